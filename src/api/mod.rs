@@ -1,0 +1,1 @@
+//! REST and gRPC front ends over one core (DESIGN §5), auth and error mapping.

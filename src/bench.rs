@@ -1,0 +1,1 @@
+//! `causalnav bench ...`: machine-readable benchmarks at the reference scale (DESIGN §7).

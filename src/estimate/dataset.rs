@@ -1,0 +1,300 @@
+//! The in-memory, columnar, validated dataset of transitions (DESIGN §2).
+use super::schema::{Schema, SchemaError};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// One logged transition `(episode, t, s, c, a, s_next)` with optional `b` and `r` (DESIGN §2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Transition {
+    /// Episode identifier.
+    pub episode: String,
+    /// Time step within the episode.
+    pub t: i64,
+    /// State `s`.
+    pub state: Vec<f64>,
+    /// Feature `c`.
+    pub feature: Vec<f64>,
+    /// Index of the action `a` in the schema's action set.
+    pub action: usize,
+    /// Next state `s_next`.
+    pub next_state: Vec<f64>,
+    /// Logged behaviour propensity `b` in (0, 1], if known.
+    pub propensity: Option<f64>,
+    /// Logged reward `r`, if known.
+    pub reward: Option<f64>,
+}
+
+/// A transition that breaks a rule of DESIGN §2. Rows are 1-based data rows.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum DataError {
+    /// The schema itself is invalid.
+    #[error(transparent)]
+    Schema(#[from] SchemaError),
+    /// A value is NaN or infinite.
+    #[error("row {row}, column `{field}`: value is not finite ({value})")]
+    NonFinite {
+        /// 1-based data row.
+        row: usize,
+        /// Column name (e.g. `state`, `next_x`, `feature[0]`).
+        field: String,
+        /// The offending value, printed.
+        value: String,
+    },
+    /// A vector has the wrong length.
+    #[error("row {row}, column `{field}`: expected {expected} values, got {got}")]
+    WrongDimension {
+        /// 1-based data row.
+        row: usize,
+        /// Column name.
+        field: String,
+        /// Length required by the schema.
+        expected: usize,
+        /// Length given.
+        got: usize,
+    },
+    /// The action is not in the action set.
+    #[error("row {row}, column `action`: unknown action `{action}`")]
+    UnknownAction {
+        /// 1-based data row.
+        row: usize,
+        /// The action as given (index or name).
+        action: String,
+    },
+    /// The logged propensity is outside (0, 1].
+    #[error("row {row}, column `propensity`: {value} is outside (0, 1]")]
+    PropensityOutOfRange {
+        /// 1-based data row.
+        row: usize,
+        /// The value given.
+        value: f64,
+    },
+    /// Some rows carry a propensity or reward and others do not.
+    #[error("row {row}, column `{field}`: present in some rows but missing here")]
+    InconsistentOptional {
+        /// 1-based data row.
+        row: usize,
+        /// `propensity` or `reward`.
+        field: &'static str,
+    },
+    /// The dataset has no transitions.
+    #[error("dataset has no transitions")]
+    Empty,
+}
+
+/// Check one transition against the schema; `row` is its 1-based data-row number.
+pub fn validate_transition(schema: &Schema, row: usize, tr: &Transition) -> Result<(), DataError> {
+    let ds = schema.state_dim();
+    let dc = schema.feature_dim();
+    check_vec(row, "state", &tr.state, ds, schema, false)?;
+    check_vec(row, "feature", &tr.feature, dc, schema, true)?;
+    check_vec(row, "next_state", &tr.next_state, ds, schema, false)?;
+    if tr.action >= schema.action_count() {
+        return Err(DataError::UnknownAction {
+            row,
+            action: tr.action.to_string(),
+        });
+    }
+    if let Some(b) = tr.propensity {
+        if !b.is_finite() {
+            return Err(DataError::NonFinite {
+                row,
+                field: "propensity".into(),
+                value: b.to_string(),
+            });
+        }
+        if !(b > 0.0 && b <= 1.0) {
+            return Err(DataError::PropensityOutOfRange { row, value: b });
+        }
+    }
+    if let Some(r) = tr.reward {
+        if !r.is_finite() {
+            return Err(DataError::NonFinite {
+                row,
+                field: "reward".into(),
+                value: r.to_string(),
+            });
+        }
+    }
+    Ok(())
+}
+
+fn check_vec(
+    row: usize,
+    field: &str,
+    v: &[f64],
+    expected: usize,
+    schema: &Schema,
+    is_feature: bool,
+) -> Result<(), DataError> {
+    if v.len() != expected {
+        return Err(DataError::WrongDimension {
+            row,
+            field: field.to_string(),
+            expected,
+            got: v.len(),
+        });
+    }
+    for (j, x) in v.iter().enumerate() {
+        if !x.is_finite() {
+            let name = if is_feature {
+                schema.features[j].name.clone()
+            } else if field == "next_state" {
+                format!("next_{}", schema.state[j].name)
+            } else {
+                schema.state[j].name.clone()
+            };
+            return Err(DataError::NonFinite {
+                row,
+                field: name,
+                value: x.to_string(),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Columnar, validated transitions. Row-major blocks: `state[i*ds..(i+1)*ds]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Dataset {
+    /// The schema every row satisfies.
+    pub schema: Schema,
+    /// Number of transitions.
+    pub len: usize,
+    /// Episode id per row.
+    pub episode: Vec<String>,
+    /// Time step per row.
+    pub t: Vec<i64>,
+    /// States, `len × state_dim`.
+    pub state: Vec<f64>,
+    /// Features, `len × feature_dim`.
+    pub feature: Vec<f64>,
+    /// Action index per row.
+    pub action: Vec<u32>,
+    /// Next states, `len × state_dim`.
+    pub next_state: Vec<f64>,
+    /// Logged propensities, when every row has one.
+    pub propensity: Option<Vec<f64>>,
+    /// Logged rewards, when every row has one.
+    pub reward: Option<Vec<f64>>,
+}
+
+impl Dataset {
+    /// Validate the schema and every transition, then store them by column.
+    pub fn from_transitions(schema: Schema, rows: &[Transition]) -> Result<Self, DataError> {
+        schema.validate()?;
+        let mut b = DatasetBuilder::new(schema)?;
+        for tr in rows {
+            b.push(tr)?;
+        }
+        b.finish()
+    }
+
+    /// Number of state dimensions.
+    pub fn state_dim(&self) -> usize {
+        self.schema.state_dim()
+    }
+
+    /// Number of feature dimensions.
+    pub fn feature_dim(&self) -> usize {
+        self.schema.feature_dim()
+    }
+
+    /// State of row i.
+    pub fn state_row(&self, i: usize) -> &[f64] {
+        let d = self.state_dim();
+        &self.state[i * d..(i + 1) * d]
+    }
+
+    /// Next state of row i.
+    pub fn next_state_row(&self, i: usize) -> &[f64] {
+        let d = self.state_dim();
+        &self.next_state[i * d..(i + 1) * d]
+    }
+
+    /// Feature of row i.
+    pub fn feature_row(&self, i: usize) -> &[f64] {
+        let d = self.feature_dim();
+        &self.feature[i * d..(i + 1) * d]
+    }
+
+    /// Count of transitions per action.
+    pub fn action_counts(&self) -> Vec<usize> {
+        let mut c = vec![0; self.schema.action_count()];
+        for &a in &self.action {
+            c[a as usize] += 1;
+        }
+        c
+    }
+}
+
+/// Builds a `Dataset` row by row, validating as it goes (used by uploads and stores).
+#[derive(Debug)]
+pub struct DatasetBuilder {
+    ds: Dataset,
+    prop_rows: usize,
+    reward_rows: usize,
+}
+
+impl DatasetBuilder {
+    /// Start an empty dataset for a validated schema.
+    pub fn new(schema: Schema) -> Result<Self, DataError> {
+        schema.validate()?;
+        Ok(Self {
+            ds: Dataset {
+                schema,
+                len: 0,
+                episode: Vec::new(),
+                t: Vec::new(),
+                state: Vec::new(),
+                feature: Vec::new(),
+                action: Vec::new(),
+                next_state: Vec::new(),
+                propensity: Some(Vec::new()),
+                reward: Some(Vec::new()),
+            },
+            prop_rows: 0,
+            reward_rows: 0,
+        })
+    }
+
+    /// Validate and append one transition.
+    pub fn push(&mut self, tr: &Transition) -> Result<(), DataError> {
+        let row = self.ds.len + 1;
+        validate_transition(&self.ds.schema, row, tr)?;
+        let d = &mut self.ds;
+        d.episode.push(tr.episode.clone());
+        d.t.push(tr.t);
+        d.state.extend_from_slice(&tr.state);
+        d.feature.extend_from_slice(&tr.feature);
+        d.action.push(tr.action as u32);
+        d.next_state.extend_from_slice(&tr.next_state);
+        if let Some(b) = tr.propensity {
+            self.prop_rows += 1;
+            if let Some(v) = d.propensity.as_mut() {
+                v.push(b);
+            }
+        }
+        if let Some(r) = tr.reward {
+            self.reward_rows += 1;
+            if let Some(v) = d.reward.as_mut() {
+                v.push(r);
+            }
+        }
+        d.len += 1;
+        Ok(())
+    }
+
+    /// Finish: optional columns are kept only when every row has them.
+    pub fn finish(mut self) -> Result<Dataset, DataError> {
+        if self.ds.len == 0 {
+            return Err(DataError::Empty);
+        }
+        if self.prop_rows != self.ds.len {
+            self.ds.propensity = None;
+        }
+        if self.reward_rows != self.ds.len {
+            self.ds.reward = None;
+        }
+        Ok(self.ds)
+    }
+}

@@ -1,0 +1,1 @@
+//! Background jobs (DESIGN §5.4): queue, leases, runner.

@@ -1,0 +1,22 @@
+//! causalnav: de-biased motion-model learning and diffusion-MDP planning as a service.
+//!
+//! The numerical core (`estimate`, `plan`) knows nothing of HTTP or SQL; `store`, `jobs` and
+//! `api` are the service layers that call it. `sim` holds the simulators and experiments.
+
+pub mod api;
+pub mod bench;
+pub mod estimate;
+pub mod jobs;
+pub mod plan;
+pub mod sim;
+pub mod store;
+
+/// Generated gRPC code for `proto/causalnav.proto` (DESIGN §5.2).
+pub mod proto {
+    #![allow(missing_docs, clippy::all)]
+    tonic::include_proto!("causalnav.v1");
+
+    /// The encoded file descriptor set, for gRPC server reflection.
+    pub const FILE_DESCRIPTOR_SET: &[u8] =
+        include_bytes!(concat!(env!("OUT_DIR"), "/causalnav_descriptor.bin"));
+}

@@ -1,0 +1,2 @@
+//! The `causalnav` command line.
+fn main() {}

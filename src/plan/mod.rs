@@ -1,0 +1,1 @@
+//! Planner (DESIGN §4): kernel, linear system, policy iteration, pessimism, rewards, queries.
