@@ -1,1 +1,0 @@
-//! `causalnav bench ...`: machine-readable benchmarks at the reference scale (DESIGN §7).

@@ -1,0 +1,729 @@
+//! The batch moment estimator: a whole field of points × actions in parallel (DESIGN §3).
+use super::dataset::Dataset;
+use super::dr::dr_estimate;
+use super::field::{Diagnostics, MomentField, ShiftFrame};
+use super::frames::dataset_shifts;
+use super::ipw::{ipw_estimate, WeightStats};
+use super::metric::Metric;
+use super::neighbours::{IndexError, Neighbour, QueryScratch, SpatialIndex};
+use super::propensity::nadaraya_watson;
+use super::psd::project_psd;
+use super::regression::RegressionModel;
+use super::settings::{EstimatorKind, PropensityOn, PropensitySource, ValidEstimatorSettings};
+use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, OnceLock};
+use thiserror::Error;
+
+/// Points per parallel work item: large enough to amortise scheduling, small enough to
+/// report progress and notice cancellation often.
+const CHUNK: usize = 32;
+
+/// Estimation failed.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum EstimateError {
+    /// The settings were validated against a schema with other dimensions.
+    #[error("settings were validated for u-dimensions {expected:?}, the dataset has {got:?}")]
+    SchemaMismatch {
+        /// Dimension names the settings know.
+        expected: Vec<String>,
+        /// Dimension names of the dataset.
+        got: Vec<String>,
+    },
+    /// `k` exceeds the number of transitions.
+    #[error("`k` = {k} exceeds the dataset's {n} transitions")]
+    TooFewTransitions {
+        /// The requested neighbourhood size.
+        k: usize,
+        /// Transitions in the dataset.
+        n: usize,
+    },
+    /// `propensity = logged` but the dataset has no propensity column.
+    #[error("`propensity = logged` needs a propensity on every transition")]
+    NoLoggedPropensity,
+    /// A logged reward was asked for but the dataset has no reward column.
+    #[error("the dataset has no logged reward on every transition")]
+    NoLoggedReward,
+    /// The points buffer is not a whole number of rows.
+    #[error("points: {len} values is not a multiple of the row length {row}")]
+    PointsShape {
+        /// Values given.
+        len: usize,
+        /// Values per point.
+        row: usize,
+    },
+    /// A query point holds NaN or ∞.
+    #[error("point {point}, dimension `{dim}`: value is not finite ({value})")]
+    NonFinitePoint {
+        /// 0-based point index.
+        point: usize,
+        /// The dimension's name.
+        dim: String,
+        /// The offending value.
+        value: f64,
+    },
+    /// Every state dimension is excluded from the metric, so states alone have no distance.
+    #[error("every state dimension is excluded from the metric")]
+    NoStateMetricDims,
+    /// Building a spatial index failed.
+    #[error(transparent)]
+    Index(#[from] IndexError),
+    /// The cancel flag was raised.
+    #[error("estimation cancelled")]
+    Cancelled,
+}
+
+/// Moments of the state shift for many points × all actions, with diagnostics (DESIGN §3).
+pub struct MomentEstimator {
+    data: Arc<Dataset>,
+    settings: ValidEstimatorSettings,
+    metric: Metric,
+    index: SpatialIndex,
+    regression: RegressionModel,
+    /// Per row: Δs then the upper triangle of ΔsΔsᵀ, row by row.
+    moments: Vec<f64>,
+    covariates: Vec<f64>,
+    cov_dims: usize,
+    cov_period: Vec<f64>,
+    state_index: OnceLock<Result<SpatialIndex, EstimateError>>,
+}
+
+impl std::fmt::Debug for MomentEstimator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("MomentEstimator")
+            .field("transitions", &self.data.len)
+            .field("settings", &self.settings)
+            .field("metric", &self.metric)
+            .finish()
+    }
+}
+
+/// Per-point outcome estimates before they become a field: `points × actions × p`.
+struct Estimates {
+    values: Vec<f64>,
+    diagnostics: Vec<Diagnostics>,
+}
+
+/// Per-thread buffers for one point's work, sized once per thread.
+struct Scratch {
+    query: QueryScratch,
+    nbrs: Vec<Neighbour>,
+    reg_nbrs: Vec<Neighbour>,
+    acts: Vec<u32>,
+    e: Vec<f64>,
+    clipped: Vec<bool>,
+    numer: Vec<f64>,
+    denom: Vec<f64>,
+    z: Vec<f64>,
+    y: Vec<f64>,
+    fhat: Vec<f64>,
+    counts: Vec<u32>,
+    chol: Vec<f64>,
+}
+
+impl Scratch {
+    fn new(k: usize, p: usize, cov_dims: usize, actions: usize, d: usize) -> Self {
+        Self {
+            query: QueryScratch::default(),
+            nbrs: Vec::with_capacity(2 * k),
+            reg_nbrs: Vec::new(),
+            acts: vec![0; k],
+            e: vec![0.0; k],
+            clipped: vec![false; k],
+            numer: vec![0.0; k],
+            denom: vec![0.0; k],
+            z: vec![0.0; k * cov_dims],
+            y: vec![0.0; k * p],
+            fhat: vec![0.0; k * p],
+            counts: vec![0; actions],
+            chol: vec![0.0; d * d],
+        }
+    }
+}
+
+/// Progress across the stages of one batch, reported as a fraction in [0, 1].
+struct Progress<'a> {
+    report: &'a (dyn Fn(f64) + Sync),
+    done: AtomicUsize,
+    total: usize,
+}
+
+impl Progress<'_> {
+    fn add(&self, units: usize) {
+        let done = self.done.fetch_add(units, Ordering::Relaxed) + units;
+        (self.report)((done as f64 / self.total.max(1) as f64).min(1.0));
+    }
+}
+
+fn packed_len(d: usize) -> usize {
+    d + d * (d + 1) / 2
+}
+
+impl MomentEstimator {
+    /// Compute the shifts, the metric and the spatial indices for `data`.
+    pub fn new(
+        data: Arc<Dataset>,
+        settings: ValidEstimatorSettings,
+    ) -> Result<Self, EstimateError> {
+        let got: Vec<String> = data
+            .schema
+            .state
+            .iter()
+            .map(|d| d.name.clone())
+            .chain(data.schema.features.iter().map(|f| f.name.clone()))
+            .collect();
+        if got != settings.u_names() {
+            return Err(EstimateError::SchemaMismatch {
+                expected: settings.u_names().to_vec(),
+                got,
+            });
+        }
+        let s = settings.settings();
+        if s.k > data.len {
+            return Err(EstimateError::TooFewTransitions {
+                k: s.k,
+                n: data.len,
+            });
+        }
+        if s.propensity == PropensitySource::Logged && data.propensity.is_none() {
+            return Err(EstimateError::NoLoggedPropensity);
+        }
+        let metric = Metric::new(&data, &settings);
+        let q = metric.dims();
+        let ds = data.state_dim();
+        let mut coords = vec![0.0; data.len * q];
+        coords
+            .par_chunks_mut(q)
+            .enumerate()
+            .for_each(|(i, out)| metric.project_parts(data.state_row(i), data.feature_row(i), out));
+        let regression = RegressionModel::build(
+            &coords,
+            q,
+            metric.periods(),
+            &data.action,
+            data.schema.action_count(),
+            s.k_reg,
+        )?;
+        let cov: Vec<usize> = (0..q)
+            .filter(|&m| s.propensity_on == PropensityOn::StateFeature || !metric.is_state(m))
+            .collect();
+        let h = s.bandwidth;
+        let mut covariates = Vec::with_capacity(data.len * cov.len());
+        for row in coords.chunks_exact(q) {
+            covariates.extend(cov.iter().map(|&m| row[m] / h));
+        }
+        let cov_period = cov.iter().map(|&m| metric.periods()[m] / h).collect();
+        let index = SpatialIndex::build(coords, q, metric.periods().to_vec())?;
+        let shifts = dataset_shifts(&data, settings.frame());
+        let p = packed_len(ds);
+        let mut moments = vec![0.0; data.len * p];
+        for (row, ds_i) in moments.chunks_exact_mut(p).zip(shifts.chunks_exact(ds)) {
+            row[..ds].copy_from_slice(ds_i);
+            let mut o = ds;
+            for a in 0..ds {
+                for b in a..ds {
+                    row[o] = ds_i[a] * ds_i[b];
+                    o += 1;
+                }
+            }
+        }
+        Ok(Self {
+            data,
+            settings,
+            metric,
+            index,
+            regression,
+            moments,
+            cov_dims: cov.len(),
+            covariates,
+            cov_period,
+            state_index: OnceLock::new(),
+        })
+    }
+
+    /// The frame of the moments (§3.1).
+    pub fn frame(&self) -> ShiftFrame {
+        self.settings.frame()
+    }
+
+    /// The validated settings.
+    pub fn settings(&self) -> &ValidEstimatorSettings {
+        &self.settings
+    }
+
+    /// The scaled metric (§3.2).
+    pub fn metric(&self) -> &Metric {
+        &self.metric
+    }
+
+    /// The dataset.
+    pub fn dataset(&self) -> &Arc<Dataset> {
+        &self.data
+    }
+
+    /// N(u) of one point (s, c): the `k` nearest transitions as (row, scaled distance),
+    /// nearest first (§3.2). The rows behind every estimate at that point.
+    pub fn neighbourhood(&self, point: &[f64]) -> Result<Vec<(usize, f64)>, EstimateError> {
+        if point.len() != self.metric.u_dim() {
+            return Err(EstimateError::PointsShape {
+                len: point.len(),
+                row: self.metric.u_dim(),
+            });
+        }
+        let q = self.project_points(point)?;
+        let mut nbrs = Vec::new();
+        self.index.knn(
+            &q,
+            self.settings.settings().k,
+            &mut QueryScratch::default(),
+            &mut nbrs,
+        );
+        Ok(nbrs
+            .iter()
+            .map(|nb| (nb.item as usize, nb.dist2.sqrt()))
+            .collect())
+    }
+
+    /// The moment field at `points` (row-major, each row (s, c)), in `self.frame()`.
+    pub fn field(&self, points: &[f64]) -> Result<MomentField, EstimateError> {
+        self.field_with(points, &|_| {}, &AtomicBool::new(false))
+    }
+
+    /// [`Self::field`] with a progress callback (fraction done) and a cancel flag.
+    pub fn field_with(
+        &self,
+        points: &[f64],
+        progress: &(dyn Fn(f64) + Sync),
+        cancel: &AtomicBool,
+    ) -> Result<MomentField, EstimateError> {
+        let d = self.data.state_dim();
+        let p = packed_len(d);
+        let est = self.estimate(points, &self.moments, p, progress, cancel)?;
+        let a_count = self.data.schema.action_count();
+        let n = est.diagnostics.len() / a_count.max(1);
+        let mut field = MomentField::new(n, a_count, d, self.frame());
+        field.diagnostics = est.diagnostics;
+        field
+            .mu
+            .par_chunks_mut(d)
+            .zip(field.sigma.par_chunks_mut(d * d))
+            .zip(field.diagnostics.par_iter_mut())
+            .zip(est.values.par_chunks(p))
+            .for_each_init(
+                || vec![0.0; d * d],
+                |chol, (((mu, sigma), diag), v)| {
+                    if !diag.defined {
+                        return;
+                    }
+                    mu.copy_from_slice(&v[..d]);
+                    let mut o = d;
+                    for a in 0..d {
+                        for b in a..d {
+                            sigma[a * d + b] = v[o];
+                            sigma[b * d + a] = v[o];
+                            o += 1;
+                        }
+                    }
+                    diag.psd_projected = project_psd(sigma, d, chol);
+                },
+            );
+        Ok(field)
+    }
+
+    /// The logged reward estimated like μ (same estimator, weights and neighbourhoods):
+    /// `points × actions`, NaN where undefined.
+    pub fn reward_field(&self, points: &[f64]) -> Result<Vec<f64>, EstimateError> {
+        let reward = self
+            .data
+            .reward
+            .as_deref()
+            .ok_or(EstimateError::NoLoggedReward)?;
+        let est = self.estimate(points, reward, 1, &|_| {}, &AtomicBool::new(false))?;
+        Ok(est.values)
+    }
+
+    /// Kernel-weighted mean feature of the `k` data nearest to each state, by the state part of
+    /// the metric (DESIGN §4.1 `from_data`): `states.len()/state_dim × feature_dim`.
+    ///
+    /// Weights are `exp(−½ (d² − d²_min)/h²)`: the Gaussian kernel of bandwidth h, shifted by the
+    /// nearest distance so that a state far from all data still gets its nearest data's feature
+    /// instead of 0/0.
+    pub fn mean_feature_near(&self, states: &[f64]) -> Result<Vec<f64>, EstimateError> {
+        let ds = self.data.state_dim();
+        let dc = self.data.feature_dim();
+        if states.len() % ds != 0 {
+            return Err(EstimateError::PointsShape {
+                len: states.len(),
+                row: ds,
+            });
+        }
+        for (t, row) in states.chunks_exact(ds).enumerate() {
+            if let Some(j) = row.iter().position(|x| !x.is_finite()) {
+                return Err(EstimateError::NonFinitePoint {
+                    point: t,
+                    dim: self.settings.u_names()[j].clone(),
+                    value: row[j],
+                });
+            }
+        }
+        let n = states.len() / ds;
+        if dc == 0 {
+            return Ok(Vec::new());
+        }
+        let state_dims: Vec<usize> = (0..self.metric.dims())
+            .filter(|&m| self.metric.is_state(m))
+            .collect();
+        let index = self
+            .state_index
+            .get_or_init(|| {
+                if state_dims.is_empty() {
+                    return Err(EstimateError::NoStateMetricDims);
+                }
+                let mut coords = Vec::with_capacity(self.data.len * state_dims.len());
+                for i in 0..self.data.len {
+                    let p = self.index.point(i as u32);
+                    coords.extend(state_dims.iter().map(|&m| p[m]));
+                }
+                let period = state_dims
+                    .iter()
+                    .map(|&m| self.metric.periods()[m])
+                    .collect();
+                Ok(SpatialIndex::build(coords, state_dims.len(), period)?)
+            })
+            .as_ref()
+            .map_err(Clone::clone)?;
+        let k = self.settings.settings().k;
+        let h2 = self.settings.settings().bandwidth.powi(2);
+        let zero_c = vec![0.0; dc];
+        let mut out = vec![0.0; n * dc];
+        out.par_chunks_mut(dc)
+            .zip(states.par_chunks(ds))
+            .for_each_init(
+                || {
+                    (
+                        QueryScratch::default(),
+                        Vec::new(),
+                        vec![0.0; self.metric.dims()],
+                        Vec::new(),
+                    )
+                },
+                |(qs, nbrs, full, q), (o, s)| {
+                    self.metric.project_parts(s, &zero_c, full);
+                    q.clear();
+                    q.extend(state_dims.iter().map(|&m| full[m]));
+                    index.knn(q, k, qs, nbrs);
+                    let d2min = nbrs.first().map_or(0.0, |nb| nb.dist2);
+                    let mut wsum = 0.0;
+                    o.fill(0.0);
+                    for nb in nbrs.iter() {
+                        let w = (-0.5 * (nb.dist2 - d2min) / h2).exp();
+                        wsum += w;
+                        for (oj, &c) in o.iter_mut().zip(self.data.feature_row(nb.item as usize)) {
+                            *oj += w * c;
+                        }
+                    }
+                    o.iter_mut().for_each(|x| *x /= wsum);
+                },
+            );
+        Ok(out)
+    }
+
+    /// Check the points and project them into the metric's coordinates.
+    fn project_points(&self, points: &[f64]) -> Result<Vec<f64>, EstimateError> {
+        let m = self.metric.u_dim();
+        if points.len() % m != 0 {
+            return Err(EstimateError::PointsShape {
+                len: points.len(),
+                row: m,
+            });
+        }
+        for (t, row) in points.chunks_exact(m).enumerate() {
+            if let Some(j) = row.iter().position(|x| !x.is_finite()) {
+                return Err(EstimateError::NonFinitePoint {
+                    point: t,
+                    dim: self.settings.u_names()[j].clone(),
+                    value: row[j],
+                });
+            }
+        }
+        let q = self.metric.dims();
+        let mut out = vec![0.0; points.len() / m * q];
+        for (o, u) in out.chunks_exact_mut(q).zip(points.chunks_exact(m)) {
+            self.metric.project(u, o);
+        }
+        Ok(out)
+    }
+
+    /// Estimate `outcomes` (`p` per dataset row) for every point × action with the configured
+    /// estimator: neighbourhoods, then (DR) the outcome-model cache, then the estimates.
+    fn estimate(
+        &self,
+        points: &[f64],
+        outcomes: &[f64],
+        p: usize,
+        report: &(dyn Fn(f64) + Sync),
+        cancel: &AtomicBool,
+    ) -> Result<Estimates, EstimateError> {
+        let qpts = self.project_points(points)?;
+        let q = self.metric.dims();
+        let n_pts = qpts.len() / q;
+        let s = self.settings.settings();
+        let k = s.k;
+        let a_count = self.data.schema.action_count();
+        let d = self.data.state_dim();
+
+        // Stage 1: N(u) for every point; DR needs them all up front to find the distinct
+        // neighbours whose f̂, ĝ it caches.
+        let mut neigh = vec![0u32; n_pts * k];
+        let mut radius = vec![0.0; n_pts];
+        let is_dr = s.estimator == EstimatorKind::Dr;
+        let progress = Progress {
+            report,
+            done: AtomicUsize::new(0),
+            total: 3 * n_pts + if is_dr { n_pts * k / 4 } else { 0 },
+        };
+        neigh
+            .par_chunks_mut(CHUNK * k)
+            .zip(radius.par_chunks_mut(CHUNK))
+            .enumerate()
+            .try_for_each_init(
+                || (QueryScratch::default(), Vec::with_capacity(2 * k)),
+                |(qs, nbrs), (c, (nb_out, r_out))| {
+                    if cancel.load(Ordering::Relaxed) {
+                        return Err(EstimateError::Cancelled);
+                    }
+                    for (t, r) in r_out.iter_mut().enumerate() {
+                        let u = c * CHUNK + t;
+                        self.index.knn(&qpts[u * q..(u + 1) * q], k, qs, nbrs);
+                        for (o, nb) in nb_out[t * k..(t + 1) * k].iter_mut().zip(nbrs.iter()) {
+                            *o = nb.item;
+                        }
+                        *r = nbrs.last().map_or(0.0, |nb| nb.dist2.sqrt());
+                    }
+                    progress.add(r_out.len());
+                    Ok(())
+                },
+            )?;
+
+        // Stage 2 (DR): f̂_a(u_i), ĝ_a(u_i) once per distinct neighbour i and action a.
+        let (slot_of, cache) = if is_dr {
+            self.outcome_cache(&neigh, outcomes, p, &progress, cancel)?
+        } else {
+            (Vec::new(), Vec::new())
+        };
+
+        // Stage 3: propensities, ε-ball counts and the estimates, per point.
+        let mut values = vec![f64::NAN; n_pts * a_count * p];
+        let mut diagnostics = vec![Diagnostics::default(); n_pts * a_count];
+        let eps2 = s.unknown_epsilon * s.unknown_epsilon;
+        let logged = self.data.propensity.as_deref();
+        values
+            .par_chunks_mut(CHUNK * a_count * p)
+            .zip(diagnostics.par_chunks_mut(CHUNK * a_count))
+            .enumerate()
+            .try_for_each_init(
+                || Scratch::new(k, p, self.cov_dims, a_count, d),
+                |sc, (c, (v_out, d_out))| {
+                    if cancel.load(Ordering::Relaxed) {
+                        return Err(EstimateError::Cancelled);
+                    }
+                    let pts_here = d_out.len() / a_count.max(1);
+                    for t in 0..pts_here {
+                        let u = c * CHUNK + t;
+                        let rows = &neigh[u * k..(u + 1) * k];
+                        let qu = &qpts[u * q..(u + 1) * q];
+                        self.point_estimates(
+                            qu,
+                            rows,
+                            radius[u],
+                            outcomes,
+                            p,
+                            (logged, eps2),
+                            (&slot_of, &cache),
+                            sc,
+                            &mut v_out[t * a_count * p..(t + 1) * a_count * p],
+                            &mut d_out[t * a_count..(t + 1) * a_count],
+                        );
+                    }
+                    progress.add(2 * pts_here);
+                    Ok(())
+                },
+            )?;
+        Ok(Estimates {
+            values,
+            diagnostics,
+        })
+    }
+
+    /// The DR outcome-model cache: `slot_of[row]` (u32::MAX = not a neighbour of any point)
+    /// and `cache[(slot·A + a)·p ..]` = f̂_a at that row (NaN when a has no data).
+    fn outcome_cache(
+        &self,
+        neigh: &[u32],
+        outcomes: &[f64],
+        p: usize,
+        progress: &Progress<'_>,
+        cancel: &AtomicBool,
+    ) -> Result<(Vec<u32>, Vec<f64>), EstimateError> {
+        let a_count = self.data.schema.action_count();
+        let mut slot_of = vec![u32::MAX; self.data.len];
+        let mut distinct: Vec<u32> = Vec::new();
+        for &r in neigh {
+            if slot_of[r as usize] == u32::MAX {
+                slot_of[r as usize] = distinct.len() as u32;
+                distinct.push(r);
+            }
+        }
+        // Spread the cache stage's share of the progress over its rows.
+        let units_total = neigh.len() / 4;
+        let per_row = units_total as f64 / distinct.len().max(1) as f64;
+        let mut cache = vec![f64::NAN; distinct.len() * a_count * p];
+        let row_len = a_count * p;
+        cache
+            .par_chunks_mut(CHUNK * row_len)
+            .zip(distinct.par_chunks(CHUNK))
+            .try_for_each_init(
+                || (QueryScratch::default(), Vec::new()),
+                |(qs, nbrs), (out, rows)| {
+                    if cancel.load(Ordering::Relaxed) {
+                        return Err(EstimateError::Cancelled);
+                    }
+                    for (o, &r) in out.chunks_exact_mut(row_len).zip(rows) {
+                        let qr = self.index.point(r);
+                        for a in 0..a_count {
+                            self.regression.predict(
+                                qr,
+                                a,
+                                outcomes,
+                                p,
+                                qs,
+                                nbrs,
+                                &mut o[a * p..(a + 1) * p],
+                            );
+                        }
+                    }
+                    progress.add((rows.len() as f64 * per_row).round() as usize);
+                    Ok(())
+                },
+            )?;
+        Ok((slot_of, cache))
+    }
+
+    /// All actions' estimates and diagnostics at one point with neighbourhood `rows`.
+    #[allow(clippy::too_many_arguments)]
+    fn point_estimates(
+        &self,
+        qu: &[f64],
+        rows: &[u32],
+        radius: f64,
+        outcomes: &[f64],
+        p: usize,
+        (logged, eps2): (Option<&[f64]>, f64),
+        (slot_of, cache): (&[u32], &[f64]),
+        sc: &mut Scratch,
+        v_out: &mut [f64],
+        d_out: &mut [Diagnostics],
+    ) {
+        let s = self.settings.settings();
+        let k = rows.len();
+        let a_count = d_out.len();
+        for (j, &r) in rows.iter().enumerate() {
+            let r = r as usize;
+            sc.acts[j] = self.data.action[r];
+            sc.y[j * p..(j + 1) * p].copy_from_slice(&outcomes[r * p..(r + 1) * p]);
+        }
+        match (s.propensity, logged) {
+            (PropensitySource::Logged, Some(b)) => {
+                // §3.3: the logged b_i is exact; it is already in (0, 1] and is not clipped.
+                for (j, &r) in rows.iter().enumerate() {
+                    sc.e[j] = b[r as usize];
+                    sc.clipped[j] = false;
+                }
+            }
+            _ => {
+                let cd = self.cov_dims;
+                for (j, &r) in rows.iter().enumerate() {
+                    let r = r as usize;
+                    sc.z[j * cd..(j + 1) * cd]
+                        .copy_from_slice(&self.covariates[r * cd..(r + 1) * cd]);
+                }
+                nadaraya_watson(
+                    &sc.z[..k * cd],
+                    cd,
+                    &self.cov_period,
+                    &sc.acts[..k],
+                    s.clip,
+                    &mut sc.numer,
+                    &mut sc.denom,
+                    &mut sc.e,
+                    &mut sc.clipped,
+                );
+            }
+        }
+        sc.counts.fill(0);
+        let acts = &self.data.action;
+        let counts = &mut sc.counts;
+        self.index.within(qu, eps2, &mut sc.query, |i| {
+            counts[acts[i as usize] as usize] += 1
+        });
+        for a in 0..a_count {
+            let a32 = a as u32;
+            let stats = WeightStats::new(&sc.acts[..k], &sc.e[..k], &sc.clipped[..k], a32);
+            let out = &mut v_out[a * p..(a + 1) * p];
+            let defined = match s.estimator {
+                EstimatorKind::Regression => self.regression.predict(
+                    qu,
+                    a,
+                    outcomes,
+                    p,
+                    &mut sc.query,
+                    &mut sc.reg_nbrs,
+                    out,
+                ),
+                EstimatorKind::Ipw => ipw_estimate(
+                    &sc.y[..k * p],
+                    p,
+                    &sc.acts[..k],
+                    &sc.e[..k],
+                    &stats,
+                    a32,
+                    s.normalization,
+                    out,
+                ),
+                EstimatorKind::Dr => {
+                    if stats.n_a > 0 {
+                        for (j, &r) in rows.iter().enumerate() {
+                            let slot = slot_of[r as usize] as usize;
+                            let src =
+                                &cache[(slot * a_count + a) * p..(slot * a_count + a + 1) * p];
+                            sc.fhat[j * p..(j + 1) * p].copy_from_slice(src);
+                        }
+                    }
+                    dr_estimate(
+                        &sc.y[..k * p],
+                        &sc.fhat[..k * p],
+                        p,
+                        &sc.acts[..k],
+                        &sc.e[..k],
+                        &stats,
+                        a32,
+                        s.normalization,
+                        out,
+                    )
+                }
+            };
+            d_out[a] = Diagnostics {
+                n_a: stats.n_a,
+                ess: stats.ess(),
+                e_min: stats.e_min,
+                e_max: stats.e_max,
+                n_clipped: stats.n_clipped,
+                weight_ratio: stats.sum_w / k as f64,
+                radius,
+                psd_projected: false,
+                unknown: (sc.counts[a] as usize) < s.unknown_n_min,
+                defined,
+            };
+        }
+    }
+}
