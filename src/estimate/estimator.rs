@@ -107,7 +107,6 @@ struct Estimates {
 /// Per-thread buffers for one point's work, sized once per thread.
 struct Scratch {
     query: QueryScratch,
-    nbrs: Vec<Neighbour>,
     reg_nbrs: Vec<Neighbour>,
     acts: Vec<u32>,
     e: Vec<f64>,
@@ -118,14 +117,12 @@ struct Scratch {
     y: Vec<f64>,
     fhat: Vec<f64>,
     counts: Vec<u32>,
-    chol: Vec<f64>,
 }
 
 impl Scratch {
-    fn new(k: usize, p: usize, cov_dims: usize, actions: usize, d: usize) -> Self {
+    fn new(k: usize, p: usize, cov_dims: usize, actions: usize) -> Self {
         Self {
             query: QueryScratch::default(),
-            nbrs: Vec::with_capacity(2 * k),
             reg_nbrs: Vec::new(),
             acts: vec![0; k],
             e: vec![0.0; k],
@@ -136,7 +133,6 @@ impl Scratch {
             y: vec![0.0; k * p],
             fhat: vec![0.0; k * p],
             counts: vec![0; actions],
-            chol: vec![0.0; d * d],
         }
     }
 }
@@ -470,7 +466,6 @@ impl MomentEstimator {
         let s = self.settings.settings();
         let k = s.k;
         let a_count = self.data.schema.action_count();
-        let d = self.data.state_dim();
 
         // Stage 1: N(u) for every point; DR needs them all up front to find the distinct
         // neighbours whose f̂, ĝ it caches.
@@ -522,7 +517,7 @@ impl MomentEstimator {
             .zip(diagnostics.par_chunks_mut(CHUNK * a_count))
             .enumerate()
             .try_for_each_init(
-                || Scratch::new(k, p, self.cov_dims, a_count, d),
+                || Scratch::new(k, p, self.cov_dims, a_count),
                 |sc, (c, (v_out, d_out))| {
                     if cancel.load(Ordering::Relaxed) {
                         return Err(EstimateError::Cancelled);

@@ -250,23 +250,29 @@ impl SpatialIndex {
     ) {
         let items = &mut scratch.items;
         items.clear();
-        self.raw_within(q, r2, items);
+        // The tree and `wrapped_dist2` round differently (an image's coordinate difference is
+        // q − P − p, the wrapped one P − |q − p|), so the tree is asked for a hair more and
+        // the answer is decided by the wrapped distance alone.
+        let r2_tree = r2 * (1.0 + 1e-9) + f64::MIN_POSITIVE;
+        self.raw_within(q, r2_tree, items);
         let near = if self.periodic.is_empty() {
             0
         } else {
-            self.near_boundaries(q, r2)
+            self.near_boundaries(q, r2_tree)
         };
         if near != 0 {
             let near_dims = self.near_dims(near);
             for subset in 1u32..(1u32 << near_dims.len()) {
                 self.image_of(q, &near_dims, subset, &mut scratch.image);
-                self.raw_within(&scratch.image, r2, items);
+                self.raw_within(&scratch.image, r2_tree, items);
             }
             items.sort_unstable();
             items.dedup();
         }
         for &i in items.iter() {
-            visit(i);
+            if wrapped_dist2(q, self.point(i), &self.period) <= r2 {
+                visit(i);
+            }
         }
     }
 
