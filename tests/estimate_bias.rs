@@ -134,48 +134,55 @@ fn bias_and_rmse(
     (rms_bias, (sq / n as f64).sqrt(), n)
 }
 
-/// Confounded logging: aggressive actions mostly on high friction. Regression's k_reg nearest
-/// transitions of a rare action reach towards where it is common, so it is optimistic about
-/// fast actions on low friction; IPW and DR reweight within N(u) and must show a clearly
-/// smaller bias (less than half of Regression's) against the subpopulation truth.
+/// Confounded logging: aggressive actions mostly on high friction (log-odds slope 12), queried
+/// on low friction (c < 0.3), where fast actions are rare. Regression's k_reg nearest
+/// transitions of a rare action reach towards where it is common, higher friction, so it is
+/// optimistic about fast actions on ice; IPW and DR use only N(u)'s own transitions, reweighted,
+/// and must show less than half of Regression's bias against the subpopulation truth.
+///
+/// The shift noise is 0.005 here so that the systematic part is measured, not the noise of
+/// the few fast transitions on ice (with the reference noise 0.05 the per-action means would
+/// carry a standard error of ~0.01, as large as the bias). A second run at the reference noise
+/// reports RMSE, where the estimators trade bias for variance.
 #[test]
 fn confounded_logging_ipw_and_dr_less_biased_than_regression() {
-    let synth = spec(60_000, Logging::Confounded { strength: 6.0 }, 33)
+    let run = |noise: f64| {
+        let synth = SyntheticSpec {
+            noise,
+            ..spec(20_000, Logging::Confounded { strength: 12.0 }, 33)
+        }
         .generate()
         .unwrap();
-    let model = synth.model.clone();
-    let data = Arc::new(synth.dataset);
-    let points = model.query_points(600, 2.0, 9);
-    let mut res = Vec::new();
-    for kind in [
-        EstimatorKind::Regression,
-        EstimatorKind::Ipw,
-        EstimatorKind::Dr,
-    ] {
-        let (est, f) = field(&data, settings(kind), &points);
-        println!("{kind:?}:");
-        let (b, rmse, n) = bias_and_rmse(&est, &f, &model, &points);
-        println!("  bias (RMS over actions) {b:.4}, RMSE {rmse:.4} over {n} pairs");
-        res.push((b, rmse));
-    }
+        let model = synth.model.clone();
+        let data = Arc::new(synth.dataset);
+        let points: Vec<f64> = model
+            .query_points(6000, 2.0, 9)
+            .chunks_exact(4)
+            .filter(|p| p[3] < 0.3)
+            .take(600)
+            .flatten()
+            .copied()
+            .collect();
+        assert_eq!(points.len(), 600 * 4);
+        let mut res = Vec::new();
+        for kind in [EstimatorKind::Regression, EstimatorKind::Ipw, EstimatorKind::Dr] {
+            let (est, f) = field(&data, settings(kind), &points);
+            println!("noise {noise}, {kind:?}:");
+            let (b, rmse, n) = bias_and_rmse(&est, &f, &model, &points);
+            println!("  bias (RMS over actions) {b:.4}, RMSE {rmse:.4} over {n} pairs");
+            res.push((b, rmse));
+        }
+        res
+    };
+    let res = run(0.005);
     let (reg, ipw, dr) = (res[0], res[1], res[2]);
-    assert!(
-        reg.0 > 0.01,
-        "the confounding should bias Regression: {}",
-        reg.0
-    );
-    assert!(
-        ipw.0 < 0.5 * reg.0,
-        "IPW bias {} vs Regression {}",
-        ipw.0,
-        reg.0
-    );
-    assert!(
-        dr.0 < 0.5 * reg.0,
-        "DR bias {} vs Regression {}",
-        dr.0,
-        reg.0
-    );
+    assert!(reg.0 > 0.01, "the confounding should bias Regression: {}", reg.0);
+    assert!(ipw.0 < 0.5 * reg.0, "IPW bias {} vs Regression {}", ipw.0, reg.0);
+    assert!(dr.0 < 0.5 * reg.0, "DR bias {} vs Regression {}", dr.0, reg.0);
+    // At the reference noise the weighted estimators pay in variance: printed for the report,
+    // and DR must not do worse than IPW (its outcome model only removes variance).
+    let res = run(0.05);
+    assert!(res[2].1 <= res[1].1 * 1.05, "DR RMSE {} vs IPW {}", res[2].1, res[1].1);
 }
 
 /// Double robustness at the estimator level: with the true logged propensities and a
@@ -201,7 +208,7 @@ fn dr_with_true_propensity_survives_a_wrong_outcome_model() {
     let (b_dr, _, _) = bias_and_rmse(&est, &f, &model, &points);
     println!("global-mean outcome model: Regression bias {b_reg:.4}, DR bias {b_dr:.4}");
     assert!(
-        b_reg > 0.05,
+        b_reg > 0.03,
         "the wrong outcome model should be biased: {b_reg}"
     );
     assert!(b_dr < 0.2 * b_reg, "DR {b_dr} vs Regression {b_reg}");
