@@ -1,0 +1,530 @@
+//! The planned policy: what the store keeps and what a fleet queries (§4.7).
+use super::error::{PlanError, PolicyDecodeError, QueryError};
+use super::frames::body_to_world;
+use super::index::SupportIndex;
+use super::kernel::{accumulate, dispatch_dim, finish_derivatives, pair_terms, wrap_angle, ArdRbf, Geometry, ValueDerivatives, MAX_DIM};
+use super::pessimism::{unknown_score, PairStatus};
+use super::problem::{PlanProblem, PreparedProblem};
+use super::reward::CompiledReward;
+use super::settings::PlannerSettings;
+use crate::estimate::{ActionSpec, MomentField, PoseIndex, ShiftFrame};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::cell::RefCell;
+use std::f64::consts::PI;
+
+const MAGIC: &[u8; 8] = b"CNPOLICY";
+const FORMAT_VERSION: u16 = 1;
+
+/// The answer to `action(state, feature)` (§4.7).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ActionAnswer {
+    /// Index of the argmax action.
+    pub action: usize,
+    /// v(s) = Σ_j α_j k(s, s_j) (truncated kernel sum).
+    pub value: f64,
+    /// Per action `Q(s,a) = R(s,a) + γ(v(s) + μ_aᵀ∇v + ½ tr(σ_a ∇²v))`, or `R + γV_halt` for an
+    /// unknown pair; NaN for an action that is unavailable here (undefined moments, no pessimism).
+    pub q_values: Vec<f64>,
+    /// s is farther than `out_of_support_radius` lengthscales from every supporting state, or
+    /// the chosen action is unknown under pessimism.
+    pub out_of_support: bool,
+}
+
+/// Everything that is stored; the rest of [`Policy`] is rebuilt from it deterministically.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct PolicyBody {
+    state_names: Vec<String>,
+    angle: Vec<bool>,
+    pose: Option<PoseIndex>,
+    feature_names: Vec<String>,
+    actions: Vec<ActionSpec>,
+    action_params: Vec<String>,
+    /// JSON, because the settings use internally tagged enums that postcard cannot read back.
+    settings_json: String,
+    lengthscales: Vec<f64>,
+    feature_scales: Vec<f64>,
+    support: Vec<f64>,
+    support_feature: Vec<f64>,
+    alpha: Vec<f64>,
+    moments: MomentField,
+    status: Vec<PairStatus>,
+    reward_at_support: Vec<f64>,
+    actions_at_support: Vec<usize>,
+}
+
+/// A planned policy: supporting states, α, the cached moment field, actions and settings (§4.7).
+#[derive(Debug, Clone)]
+pub struct Policy {
+    body: PolicyBody,
+    settings: PlannerSettings,
+    kernel: ArdRbf,
+    period: Vec<f64>,
+    /// Scaled coordinates in index order, structure-of-arrays `d × N`.
+    z_sorted: Vec<f64>,
+    alpha_sorted: Vec<f64>,
+    /// Scaled features in index order, `dc × N`.
+    c_sorted: Vec<f64>,
+    index: SupportIndex,
+    reward: CompiledReward,
+    params: Vec<Vec<f64>>,
+    halt: Option<(f64, f64)>,
+}
+
+#[derive(Default)]
+struct QueryScratch {
+    ranges: Vec<(usize, usize)>,
+    q: Vec<f64>,
+    k: Vec<f64>,
+    u: Vec<f64>,
+    slots: Vec<usize>,
+    nearest: Vec<(f64, usize)>,
+}
+
+thread_local! {
+    static SCRATCH: RefCell<QueryScratch> = RefCell::new(QueryScratch::default());
+}
+
+fn feature_scales(settings: &PlannerSettings, support_feature: &[f64], dc: usize) -> Result<Vec<f64>, PlanError> {
+    if let Some(s) = &settings.feature_scales {
+        if s.len() != dc {
+            return Err(PlanError::ShapeMismatch { field: "feature_scales", expected: dc, got: s.len() });
+        }
+        return Ok(s.clone());
+    }
+    let n = if dc == 0 { 0 } else { support_feature.len() / dc };
+    Ok((0..dc)
+        .map(|k| {
+            let mean = support_feature.iter().skip(k).step_by(dc).sum::<f64>() / n.max(1) as f64;
+            let var = support_feature.iter().skip(k).step_by(dc).map(|v| (v - mean).powi(2)).sum::<f64>() / n.max(1) as f64;
+            // A constant feature has no spread to scale by; 1 keeps distances finite.
+            if var > 0.0 {
+                var.sqrt()
+            } else {
+                1.0
+            }
+        })
+        .collect())
+}
+
+impl Policy {
+    /// Assemble the policy from a finished plan.
+    pub(crate) fn from_plan(
+        problem: &PlanProblem,
+        settings: &PlannerSettings,
+        prep: &PreparedProblem,
+        alpha: &[f64],
+        actions_at_support: Vec<usize>,
+    ) -> Result<Self, PlanError> {
+        let body = PolicyBody {
+            state_names: problem.state_names.clone(),
+            angle: problem.angle.clone(),
+            pose: problem.pose,
+            feature_names: problem.feature_names.clone(),
+            actions: problem.actions.clone(),
+            action_params: problem.action_params.clone(),
+            settings_json: serde_json::to_string(settings).map_err(|e| PlanError::InvalidSetting {
+                field: "settings",
+                reason: e.to_string(),
+            })?,
+            lengthscales: prep.kernel.lengthscales().to_vec(),
+            feature_scales: feature_scales(settings, &problem.support_feature, prep.dc)?,
+            support: problem.support.clone(),
+            support_feature: problem.support_feature.clone(),
+            alpha: alpha.to_vec(),
+            moments: problem.moments.clone(),
+            status: prep.status.clone(),
+            reward_at_support: prep.reward.clone(),
+            actions_at_support,
+        };
+        Self::rebuild(body).map_err(|reason| PlanError::InvalidSetting { field: "policy", reason })
+    }
+
+    fn rebuild(body: PolicyBody) -> Result<Self, String> {
+        let settings: PlannerSettings = serde_json::from_str(&body.settings_json).map_err(|e| e.to_string())?;
+        settings.validate().map_err(|e| e.to_string())?;
+        let d = body.angle.len();
+        let dc = body.feature_names.len();
+        let a = body.actions.len();
+        if d == 0 || d > MAX_DIM || body.state_names.len() != d {
+            return Err(format!("state dimension {d} is unsupported or inconsistent"));
+        }
+        let n = body.support.len() / d;
+        let ok = n > 0
+            && body.support.len() == n * d
+            && body.support_feature.len() == n * dc
+            && body.alpha.len() == n
+            && body.lengthscales.len() == d
+            && body.feature_scales.len() == dc
+            && body.moments.points == n
+            && body.moments.actions == a
+            && body.moments.dim == d
+            && body.moments.mu.len() == n * a * d
+            && body.moments.sigma.len() == n * a * d * d
+            && body.moments.diagnostics.len() == n * a
+            && body.status.len() == n * a
+            && body.reward_at_support.len() == n * a
+            && body.actions_at_support.len() == n
+            && body.actions_at_support.iter().all(|&x| x < a)
+            && body.actions.iter().all(|x| x.params.len() == body.action_params.len())
+            && (body.moments.frame == ShiftFrame::World || body.pose.is_some());
+        if !ok {
+            return Err("array shapes disagree".into());
+        }
+        let kernel = ArdRbf::new(&body.lengthscales, &body.angle).map_err(|e| e.to_string())?;
+        let period: Vec<f64> = (0..d)
+            .map(|k| if body.angle[k] { 2.0 * PI / body.lengthscales[k] } else { 0.0 })
+            .collect();
+        let mut z = vec![0.0; d * n];
+        for (j, row) in body.support.chunks_exact(d).enumerate() {
+            for k in 0..d {
+                let s = if body.angle[k] { wrap_angle(row[k]) } else { row[k] };
+                z[k * n + j] = s / body.lengthscales[k];
+            }
+        }
+        let index = SupportIndex::new(&z, n, d, &period, settings.truncation);
+        let mut z_sorted = vec![0.0; d * n];
+        let mut c_sorted = vec![0.0; dc * n];
+        let mut alpha_sorted = vec![0.0; n];
+        for (t, &j) in index.order.iter().enumerate() {
+            for k in 0..d {
+                z_sorted[k * n + t] = z[k * n + j];
+            }
+            for k in 0..dc {
+                c_sorted[k * n + t] = body.support_feature[j * dc + k] / body.feature_scales[k];
+            }
+            alpha_sorted[t] = body.alpha[j];
+        }
+        let reward = CompiledReward::compile(
+            &settings.reward,
+            &body.state_names,
+            &body.feature_names,
+            &body.action_params,
+            &body.angle,
+        )
+        .map_err(|e| e.to_string())?;
+        let params = body.actions.iter().map(|x| x.params.clone()).collect();
+        let halt = settings.pessimism.as_ref().map(|p| (p.kappa, p.v_halt(settings.gamma)));
+        Ok(Self {
+            body,
+            settings,
+            kernel,
+            period,
+            z_sorted,
+            alpha_sorted,
+            c_sorted,
+            index,
+            reward,
+            params,
+            halt,
+        })
+    }
+
+    /// Serialise losslessly (f64 bit-exact): magic, format version, postcard body.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(16 + 8 * self.body.alpha.len() * (2 + self.body.actions.len()));
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        // Infallible: the body holds only sized sequences, strings, numbers and plain enums,
+        // all of which postcard encodes into a growable Vec.
+        let body = postcard::to_allocvec(&self.body).expect("postcard encodes PolicyBody");
+        out.extend_from_slice(&body);
+        out
+    }
+
+    /// Decode bytes written by [`Policy::to_bytes`], checking magic, version and consistency.
+    pub fn from_bytes(b: &[u8]) -> Result<Policy, PolicyDecodeError> {
+        if b.len() < MAGIC.len() + 2 || &b[..MAGIC.len()] != MAGIC {
+            return Err(PolicyDecodeError::BadMagic);
+        }
+        let version = u16::from_le_bytes([b[MAGIC.len()], b[MAGIC.len() + 1]]);
+        if version != FORMAT_VERSION {
+            return Err(PolicyDecodeError::UnsupportedVersion(version));
+        }
+        let body: PolicyBody =
+            postcard::from_bytes(&b[MAGIC.len() + 2..]).map_err(|e| PolicyDecodeError::Body(e.to_string()))?;
+        Self::rebuild(body).map_err(PolicyDecodeError::Invalid)
+    }
+
+    /// The planner settings the policy was solved with.
+    pub fn settings(&self) -> &PlannerSettings {
+        &self.settings
+    }
+
+    /// The action set.
+    pub fn actions(&self) -> &[ActionSpec] {
+        &self.body.actions
+    }
+
+    /// Supporting states, row-major N × d.
+    pub fn support(&self) -> &[f64] {
+        &self.body.support
+    }
+
+    /// Number of supporting states.
+    pub fn len(&self) -> usize {
+        self.body.alpha.len()
+    }
+
+    /// Whether there are no supporting states (never true for a built policy).
+    pub fn is_empty(&self) -> bool {
+        self.body.alpha.is_empty()
+    }
+
+    /// The kernel weights α of `v = Σ α_j k(·, s_j)`.
+    pub fn alpha(&self) -> &[f64] {
+        &self.body.alpha
+    }
+
+    /// The lengthscales used.
+    pub fn lengthscales(&self) -> &[f64] {
+        &self.body.lengthscales
+    }
+
+    /// π(s_i) at every supporting state: the greedy action under the final v (§4.4).
+    pub fn actions_at_support(&self) -> &[usize] {
+        &self.body.actions_at_support
+    }
+
+    /// The status of every (supporting state, action) pair, N × A.
+    pub fn pair_status(&self) -> &[PairStatus] {
+        &self.body.status
+    }
+
+    /// `V = (λI + K) α` at the supporting states, the quantity the linear system pins (§4.3).
+    pub fn supporting_values(&self) -> Vec<f64> {
+        let d = self.body.angle.len();
+        let s = &self.body.support;
+        let lambda = self.settings.lambda;
+        (0..self.len())
+            .into_par_iter()
+            .map(|i| {
+                let xi = &s[i * d..(i + 1) * d];
+                let kv: f64 = (0..self.len())
+                    .map(|j| self.body.alpha[j] * self.kernel.value(xi, &s[j * d..(j + 1) * d]))
+                    .sum();
+                kv + lambda * self.body.alpha[i]
+            })
+            .collect()
+    }
+
+    /// Answer many queries in parallel: `states` N_q × d, `features` N_q × dc.
+    pub fn actions_batch(&self, states: &[f64], features: &[f64]) -> Vec<Result<ActionAnswer, QueryError>> {
+        let d = self.body.angle.len();
+        let dc = self.body.feature_names.len();
+        let nq = states.len() / d;
+        (0..nq)
+            .into_par_iter()
+            .map(|i| {
+                let f = if dc == 0 { &features[0..0] } else { features.get(i * dc..(i + 1) * dc).unwrap_or(&[]) };
+                self.action(&states[i * d..(i + 1) * d], f)
+            })
+            .collect()
+    }
+
+    /// The action at (state, feature), with value, Q values and the out-of-support flag (§4.7).
+    pub fn action(&self, state: &[f64], feature: &[f64]) -> Result<ActionAnswer, QueryError> {
+        let d = self.body.angle.len();
+        let dc = self.body.feature_names.len();
+        if state.len() != d {
+            return Err(QueryError::WrongStateDim { expected: d, got: state.len() });
+        }
+        if feature.len() != dc {
+            return Err(QueryError::WrongFeatureDim { expected: dc, got: feature.len() });
+        }
+        if let Some(index) = state.iter().position(|v| !v.is_finite()) {
+            return Err(QueryError::NonFinite { field: "state", index });
+        }
+        if let Some(index) = feature.iter().position(|v| !v.is_finite()) {
+            return Err(QueryError::NonFinite { field: "feature", index });
+        }
+        SCRATCH.with(|cell| {
+            let mut scratch = cell.borrow_mut();
+            dispatch_dim!(d, query(self, state, feature, &mut scratch))
+        })
+    }
+}
+
+/// The generator score `R + γ(μᵀ∇v + ½ tr(σ∇²v))` of a known pair (§4.4, §4.7).
+pub(crate) fn generator_score(reward: f64, mu: &[f64], sigma: &[f64], der: &ValueDerivatives, d: usize, gamma: f64) -> f64 {
+    let mut lin = 0.0;
+    let mut tr = 0.0;
+    for r in 0..d {
+        lin += mu[r] * der.grad[r];
+        for c in 0..d {
+            tr += sigma[r * d + c] * der.hess[c * d + r];
+        }
+    }
+    reward + gamma * (lin + 0.5 * tr)
+}
+
+fn query<const D: usize>(p: &Policy, state: &[f64], feature: &[f64], s: &mut QueryScratch) -> Result<ActionAnswer, QueryError> {
+    let n = p.len();
+    let dc = p.body.feature_names.len();
+    let a = p.body.actions.len();
+    let gamma = p.settings.gamma;
+    let geo = Geometry::<D>::new(&p.period, &p.body.lengthscales);
+    let mut zq = [0.0; D];
+    for k in 0..D {
+        let v = if p.body.angle[k] { wrap_angle(state[k]) } else { state[k] };
+        zq[k] = v / p.body.lengthscales[k];
+    }
+    p.index.candidate_ranges(&zq, &mut s.ranges);
+    let total: usize = s.ranges.iter().map(|(a, b)| b - a).sum();
+    if s.q.len() < total {
+        s.q.resize(total, 0.0);
+        s.k.resize(total, 0.0);
+        s.u.resize(D * total, 0.0);
+        s.slots.resize(total, 0);
+    }
+    let stride = total;
+    let mut acc = ValueDerivatives::ZERO;
+    let mut off = 0;
+    let r2 = p.settings.truncation * p.settings.truncation;
+    for &(st, en) in &s.ranges {
+        let m = en - st;
+        let mut cols: [&[f64]; D] = [&[]; D];
+        for k in 0..D {
+            cols[k] = &p.z_sorted[k * n + st..k * n + en];
+        }
+        pair_terms::<D>(&zq, cols, &geo, &mut s.q[off..off + m], &mut s.k[off..off + m], &mut s.u, stride, off);
+        accumulate::<D>(&p.alpha_sorted[st..en], &s.q[off..off + m], &s.k[off..off + m], &s.u, stride, off, r2, &mut acc);
+        for (t, slot) in s.slots[off..off + m].iter_mut().enumerate() {
+            *slot = st + t;
+        }
+        off += m;
+    }
+    finish_derivatives::<D>(&mut acc, p.kernel.inv_l2());
+
+    // k nearest supporting states in scaled u-space (state distance + scaled feature distance).
+    let kn = p.settings.interpolation_neighbours.min(n);
+    s.nearest.clear();
+    let mut push = |nearest: &mut Vec<(f64, usize)>, qu: f64, j: usize| {
+        if nearest.len() < kn {
+            nearest.push((qu, j));
+            nearest.sort_by(|x, y| x.0.total_cmp(&y.0));
+        } else if qu < nearest[kn - 1].0 {
+            nearest[kn - 1] = (qu, j);
+            nearest.sort_by(|x, y| x.0.total_cmp(&y.0));
+        }
+    };
+    let feat_dist = |slot: usize| -> f64 {
+        let mut f = 0.0;
+        for k in 0..dc {
+            let dlt = feature[k] / p.body.feature_scales[k] - p.c_sorted[k * n + slot];
+            f += dlt * dlt;
+        }
+        f
+    };
+    let mut qmin = f64::INFINITY;
+    for t in 0..total {
+        qmin = qmin.min(s.q[t]);
+        let qu = s.q[t] + feat_dist(s.slots[t]);
+        if s.nearest.len() < kn || qu < s.nearest[kn - 1].0 {
+            push(&mut s.nearest, qu, s.slots[t]);
+        }
+    }
+    if s.nearest.is_empty() {
+        // Far from every supporting state: find the nearest ones by a full scan (rare path).
+        for slot in 0..n {
+            let mut q = 0.0;
+            for k in 0..D {
+                let mut dl = zq[k] - p.z_sorted[k * n + slot];
+                dl -= geo.period[k] * (dl * geo.inv_period[k]).round();
+                q += dl * dl;
+            }
+            qmin = qmin.min(q);
+            push(&mut s.nearest, q + feat_dist(slot), slot);
+        }
+    }
+    let oos_r2 = p.settings.out_of_support_radius * p.settings.out_of_support_radius;
+    let mut out_of_support = qmin > oos_r2;
+
+    // Rewards at the query point.
+    let mut rewards = vec![f64::NAN; a];
+    let exact = s.nearest[0].0 < 1e-24;
+    let weights: Vec<(f64, usize)> = if exact {
+        vec![(1.0, p.index.order[s.nearest[0].1])]
+    } else {
+        // Inverse-squared-distance weights reproduce the cached values exactly at the nodes.
+        s.nearest.iter().map(|&(qu, slot)| (1.0 / qu, p.index.order[slot])).collect()
+    };
+    match &p.reward {
+        CompiledReward::Logged => {
+            for (act, r) in rewards.iter_mut().enumerate() {
+                let (mut sw, mut sr) = (0.0, 0.0);
+                for &(w, j) in &weights {
+                    let v = p.body.reward_at_support[j * a + act];
+                    if v.is_finite() {
+                        sw += w;
+                        sr += w * v;
+                    }
+                }
+                if sw > 0.0 {
+                    *r = sr / sw;
+                }
+            }
+        }
+        cr => cr
+            .evaluate(state, feature, &p.params, &mut rewards)
+            .map_err(|(action, reason)| QueryError::Reward { action, reason })?,
+    }
+
+    let nearest_j = weights[0].1;
+    let mut q_values = vec![f64::NAN; a];
+    let mut best: Option<(usize, f64)> = None;
+    let mut mu = [0.0; MAX_DIM];
+    let mut sigma = [0.0; MAX_DIM * MAX_DIM];
+    let mf = &p.body.moments;
+    for act in 0..a {
+        let status = p.body.status[nearest_j * a + act];
+        let q = match status {
+            PairStatus::Unavailable => continue,
+            PairStatus::Unknown => {
+                let (kappa, v_halt) = p.halt.unwrap_or((0.0, 0.0));
+                unknown_score(rewards[act], kappa, gamma, v_halt, acc.v)
+            }
+            PairStatus::Known => {
+                let mut sw = 0.0;
+                mu[..D].fill(0.0);
+                sigma[..D * D].fill(0.0);
+                for &(w, j) in &weights {
+                    if p.body.status[j * a + act] != PairStatus::Known {
+                        continue;
+                    }
+                    sw += w;
+                    for (m, v) in mu[..D].iter_mut().zip(mf.mu(j, act)) {
+                        *m += w * v;
+                    }
+                    for (m, v) in sigma[..D * D].iter_mut().zip(mf.sigma(j, act)) {
+                        *m += w * v;
+                    }
+                }
+                for m in mu[..D].iter_mut().chain(sigma[..D * D].iter_mut()) {
+                    *m /= sw;
+                }
+                if let (ShiftFrame::Body, Some(pose)) = (mf.frame, p.body.pose) {
+                    body_to_world(&mut mu[..D], &mut sigma[..D * D], D, pose, state[pose.heading]);
+                }
+                if !rewards[act].is_finite() {
+                    continue;
+                }
+                generator_score(rewards[act], &mu[..D], &sigma[..D * D], &acc, D, gamma)
+            }
+        };
+        q_values[act] = q + gamma * acc.v;
+        if best.is_none_or(|(_, bq)| q > bq) {
+            best = Some((act, q));
+        }
+    }
+    let (action, _) = best.ok_or(QueryError::NoAvailableAction)?;
+    if p.body.status[nearest_j * a + action] == PairStatus::Unknown {
+        out_of_support = true;
+    }
+    Ok(ActionAnswer {
+        action,
+        value: acc.v,
+        q_values,
+        out_of_support,
+    })
+}
