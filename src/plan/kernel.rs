@@ -234,14 +234,19 @@ pub(crate) fn pair_terms<const D: usize>(
         assert_eq!(c.len(), m);
     }
     assert_eq!(k.len(), m);
-    assert!(u.len() >= (D - 1) * stride + off + m);
+    let mut rows = u.chunks_mut(stride);
+    // Exact-length slices per dimension let the compiler drop the bounds checks and vectorise.
+    let us: [&mut [f64]; D] = std::array::from_fn(|_| rows.next().map_or(&mut [][..], |r| &mut r[off..off + m]));
+    for row in &us {
+        assert_eq!(row.len(), m);
+    }
     for t in 0..m {
         let mut qt = 0.0;
         for dd in 0..D {
             let mut delta = zi[dd] - z_cols[dd][t];
             delta -= geo.period[dd] * round_half_even(delta * geo.inv_period[dd]);
             qt += delta * delta;
-            u[dd * stride + off + t] = delta * geo.inv_l[dd];
+            us[dd][t] = delta * geo.inv_l[dd];
         }
         q[t] = qt;
         k[t] = exp_nonpositive(-0.5 * qt);

@@ -399,7 +399,7 @@ fn query<const D: usize>(p: &Policy, state: &[f64], feature: &[f64], s: &mut Que
     // k nearest supporting states in scaled u-space (state distance + scaled feature distance).
     let kn = p.settings.interpolation_neighbours.min(n);
     s.nearest.clear();
-    let mut push = |nearest: &mut Vec<(f64, usize)>, qu: f64, j: usize| {
+    let push = |nearest: &mut Vec<(f64, usize)>, qu: f64, j: usize| {
         if nearest.len() < kn {
             nearest.push((qu, j));
             nearest.sort_by(|x, y| x.0.total_cmp(&y.0));

@@ -2,8 +2,7 @@
 use super::error::PlanError;
 use super::kernel::wrap_angle;
 use evalexpr::{
-    build_operator_tree, Context, DefaultNumericTypes, EvalexprError, EvalexprResult,
-    EvalexprResultValue, Node, Value,
+    build_operator_tree, Context, DefaultNumericTypes, EvalexprError, EvalexprResult, Node, Value,
 };
 use serde::{Deserialize, Serialize};
 
@@ -90,7 +89,7 @@ impl Context for Variables<'_> {
         &self,
         identifier: &str,
         _argument: &Value<DefaultNumericTypes>,
-    ) -> EvalexprResultValue<DefaultNumericTypes> {
+    ) -> EvalexprResult<Value<DefaultNumericTypes>, DefaultNumericTypes> {
         Err(EvalexprError::FunctionIdentifierNotFound(identifier.to_string()))
     }
 
