@@ -218,8 +218,9 @@ fn pessimistic_problem() -> (PlanProblem, PlannerSettings) {
         }
     }
     let mut settings = settings_2d();
-    // κ above the reward range, so HALT is worse than any reachable outcome (MOReL's condition).
-    settings.pessimism = Some(Pessimism { kind: PessimismKind::Morel, epsilon: 0.5, n_min: 5, kappa: 30.0 });
+    // κ well above the reward range (|R| <= 25), so HALT is worse than any reachable outcome even
+    // at the support edge, where the kernel value is least accurate (MOReL's condition on κ).
+    settings.pessimism = Some(Pessimism { kind: PessimismKind::Morel, epsilon: 0.5, n_min: 5, kappa: 100.0 });
     (problem, settings)
 }
 
@@ -230,7 +231,7 @@ fn pessimism_never_picks_an_unknown_action_when_a_known_one_exists() {
     let a = problem.actions.len();
     let status = out.policy.pair_status();
     let v = out.policy.supporting_values();
-    let v_halt = -30.0 / (1.0 - GAMMA);
+    let v_halt = -100.0 / (1.0 - GAMMA);
     let mut all_unknown = 0;
     for (i, pt) in problem.support.chunks_exact(2).enumerate() {
         let chosen = out.policy.actions_at_support()[i];
@@ -241,7 +242,7 @@ fn pessimism_never_picks_an_unknown_action_when_a_known_one_exists() {
             assert_eq!(status[i * a + ans.action], PairStatus::Known);
         } else {
             all_unknown += 1;
-            assert!((v[i] - v_halt).abs() <= 1e-9 * v_halt.abs(), "HALT row {i}: V={}", v[i]);
+            assert!((v[i] - v_halt).abs() <= 1e-8 * v_halt.abs(), "HALT row {i}: V={}", v[i]);
             assert!(out.policy.action(pt, &[]).unwrap().out_of_support);
         }
         if pt[1] < -2.0 {

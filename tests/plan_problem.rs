@@ -64,7 +64,7 @@ fn problem_shape_and_reward_errors_name_the_field() {
     body.moments.frame = ShiftFrame::Body;
     assert_eq!(run(&body, &settings_1d("s")), Err(PlanError::BodyFrameWithoutPose));
     assert!(matches!(run(&problem, &settings_1d("s + speed")), Err(PlanError::Reward(m)) if m.contains("speed")));
-    assert!(matches!(run(&problem, &settings_1d("s +* 2")), Err(PlanError::Reward(_))));
+    assert!(matches!(run(&problem, &settings_1d("(s + 2")), Err(PlanError::Reward(_))));
     let logged = PlannerSettings { reward: RewardSpec::Logged, ..settings_1d("s") };
     assert!(matches!(run(&problem, &logged), Err(PlanError::Reward(_))));
     let mut undefined = problem.clone();

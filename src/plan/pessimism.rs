@@ -5,6 +5,13 @@
 //! known. Without pessimism it is `Unavailable` and excluded from the argmax; with pessimism it is
 //! `Unknown` (like a pair flagged `unknown` by the estimator) and takes the HALT score
 //! `R + γ(V_halt − v(s))`, where an undefined R counts as the HALT penalty `−κ`.
+//!
+//! Known actions dominate: an unknown action is chosen only where no known action exists. With κ
+//! chosen as MOReL prescribes, V_halt lies below every reachable value, so the §4.5 score of an
+//! unknown pair is the lower one anyway; enforcing it keeps kernel-approximation errors next to
+//! HALT rows (which can pull v(s) below `R + γV_halt` and then cascade from row to row) from
+//! flipping that order. The score still ranks the unknown actions among themselves and is their
+//! reported Q value.
 use crate::estimate::MomentField;
 use serde::{Deserialize, Serialize};
 

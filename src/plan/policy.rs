@@ -472,7 +472,8 @@ fn query<const D: usize>(p: &Policy, state: &[f64], feature: &[f64], s: &mut Que
 
     let nearest_j = weights[0].1;
     let mut q_values = vec![f64::NAN; a];
-    let mut best: Option<(usize, f64)> = None;
+    // Known actions dominate unknown ones, as in planning (see `pessimism` module docs).
+    let mut best: [Option<(usize, f64)>; 2] = [None, None];
     let mut mu = [0.0; MAX_DIM];
     let mut sigma = [0.0; MAX_DIM * MAX_DIM];
     let mf = &p.body.moments;
@@ -513,11 +514,12 @@ fn query<const D: usize>(p: &Policy, state: &[f64], feature: &[f64], s: &mut Que
             }
         };
         q_values[act] = q + gamma * acc.v;
-        if best.is_none_or(|(_, bq)| q > bq) {
-            best = Some((act, q));
+        let slot = usize::from(status == PairStatus::Unknown);
+        if best[slot].is_none_or(|(_, bq)| q > bq) {
+            best[slot] = Some((act, q));
         }
     }
-    let (action, _) = best.ok_or(QueryError::NoAvailableAction)?;
+    let (action, _) = best[0].or(best[1]).ok_or(QueryError::NoAvailableAction)?;
     if p.body.status[nearest_j * a + action] == PairStatus::Unknown {
         out_of_support = true;
     }

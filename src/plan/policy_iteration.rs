@@ -58,9 +58,12 @@ fn choose(prep: &PreparedProblem, i: usize, der: Option<&ValueDerivatives>, init
     let (a, d) = (prep.a, prep.d);
     let zero = ValueDerivatives::ZERO;
     let der = der.unwrap_or(&zero);
-    let mut best: Option<(usize, f64)> = None;
+    // Known actions dominate unknown ones (see `pessimism` module docs); `best[0]` is the best
+    // known action, `best[1]` the best unknown one.
+    let mut best: [Option<(usize, f64)>; 2] = [None, None];
     for act in 0..a {
         let p = i * a + act;
+        let slot = usize::from(prep.status[p] == PairStatus::Unknown);
         let score = match prep.status[p] {
             PairStatus::Unavailable => continue,
             PairStatus::Unknown => {
@@ -76,11 +79,11 @@ fn choose(prep: &PreparedProblem, i: usize, der: Option<&ValueDerivatives>, init
                 prep.gamma,
             ),
         };
-        if best.is_none_or(|(_, b)| score > b) {
-            best = Some((act, score));
+        if best[slot].is_none_or(|(_, b)| score > b) {
+            best[slot] = Some((act, score));
         }
     }
-    let mut action = best.map_or(0, |(x, _)| x);
+    let mut action = best[0].or(best[1]).map_or(0, |(x, _)| x);
     if let Some(init) = initial {
         if init[i] < a && prep.status[i * a + init[i]] != PairStatus::Unavailable {
             action = init[i];
