@@ -2,11 +2,12 @@
 use causalnav::bench::estimate::{run as run_estimate_bench, EstimateBenchOptions};
 use causalnav::estimate::EstimatorKind;
 use clap::{Parser, Subcommand, ValueEnum};
+use serde::Serialize;
 use std::process::ExitCode;
 
-/// De-biased motion-model learning and diffusion-MDP planning.
+/// causalnav: de-biased motion models and diffusion-MDP planning.
 #[derive(Debug, Parser)]
-#[command(name = "causalnav", version)]
+#[command(name = "causalnav", version, about)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -14,7 +15,7 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Machine-readable benchmarks (JSON on stdout).
+    /// Machine-readable benchmarks (JSON on stdout, DESIGN §7).
     Bench {
         #[command(subcommand)]
         which: BenchCommand,
@@ -25,6 +26,8 @@ enum Command {
 enum BenchCommand {
     /// Full moment fields per estimator on synthetic confounded logs.
     Estimate(EstimateArgs),
+    /// Planner: B assembly, LU vs plain faer LU, policy iteration, action() latency.
+    Plan(PlanBenchArgs),
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -62,6 +65,37 @@ struct EstimateArgs {
     seed: u64,
 }
 
+#[derive(Debug, clap::Args)]
+struct PlanBenchArgs {
+    /// Supporting-state counts to plan at.
+    #[arg(
+        long,
+        env = "CAUSALNAV_BENCH_SIZES",
+        value_delimiter = ',',
+        default_value = "1024,2048,4096"
+    )]
+    sizes: Vec<usize>,
+    /// Single queries timed at the largest size (the batch uses 5× as many).
+    #[arg(long, env = "CAUSALNAV_BENCH_QUERIES", default_value_t = 20_000)]
+    queries: usize,
+}
+
+/// Print a report as pretty JSON, or the error, and turn it into an exit code.
+fn print_json<T: Serialize, E: std::fmt::Display>(what: &str, r: Result<T, E>) -> ExitCode {
+    match r.map_err(|e| e.to_string()).and_then(|v| {
+        serde_json::to_string_pretty(&v).map_err(|e| format!("cannot encode the report: {e}"))
+    }) {
+        Ok(s) => {
+            println!("{s}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("{what}: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
@@ -86,22 +120,10 @@ fn main() -> ExitCode {
                 exclude: a.exclude,
                 seed: a.seed,
             };
-            match run_estimate_bench(&opts) {
-                Ok(report) => match serde_json::to_string_pretty(&report) {
-                    Ok(s) => {
-                        println!("{s}");
-                        ExitCode::SUCCESS
-                    }
-                    Err(e) => {
-                        eprintln!("error: {e}");
-                        ExitCode::FAILURE
-                    }
-                },
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    ExitCode::FAILURE
-                }
-            }
+            print_json("bench estimate", run_estimate_bench(&opts))
         }
+        Command::Bench {
+            which: BenchCommand::Plan(a),
+        } => print_json("bench plan", causalnav::bench::plan::run(&a.sizes, a.queries)),
     }
 }

@@ -1,6 +1,7 @@
 //! `causalnav bench ...`: machine-readable benchmarks at the reference scale (DESIGN §7).
 
 pub mod estimate;
+pub mod plan;
 
 /// Peak resident set size of this process in MiB (`VmHWM` of /proc/self/status), if readable.
 pub fn peak_rss_mib() -> Option<f64> {

@@ -1,0 +1,220 @@
+//! The glue from a dataset to a policy (DESIGN §3–§4): supporting states → their features →
+//! the moment field at `(s_i, c_i)` → policy iteration. Jobs, the REST moments endpoint and the
+//! experiments all call this, so that every path plans the same way.
+use crate::estimate::{
+    Dataset, EstimateError, EstimatorSettings, MomentEstimator, MomentField, SettingsError,
+};
+use crate::plan::{
+    supporting_states, IterationReport, PlanError, PlanOutcome, PlanProblem, PlannerSettings,
+    PolicyIteration, RewardSpec,
+};
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use thiserror::Error;
+
+/// Where the feature at each supporting state comes from (DESIGN §4.1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum SupportFeature {
+    /// One context vector for every supporting state (e.g. mass = 20).
+    Constant {
+        /// The feature vector, one value per feature dimension.
+        value: Vec<f64>,
+    },
+    /// The kernel-weighted mean feature of the nearest data.
+    FromData,
+    /// Given by the caller per supporting state, row-major N × dc (library use: terrain maps).
+    #[serde(skip)]
+    Given(Vec<f64>),
+}
+
+impl Default for SupportFeature {
+    fn default() -> Self {
+        SupportFeature::FromData
+    }
+}
+
+/// The stage a pipeline run is in, for job progress.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stage {
+    /// Building indices and estimating the moment field.
+    Estimating,
+    /// Policy iteration.
+    Planning,
+}
+
+impl Stage {
+    /// The name stored in a job row.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Stage::Estimating => "estimating",
+            Stage::Planning => "planning",
+        }
+    }
+}
+
+/// A pipeline run failed.
+#[derive(Debug, Error)]
+pub enum PipelineError {
+    /// The estimator settings break a rule.
+    #[error("estimator settings: {0}")]
+    Settings(#[from] SettingsError),
+    /// Estimation failed.
+    #[error("estimation: {0}")]
+    Estimate(#[from] EstimateError),
+    /// Planning failed.
+    #[error("planning: {0}")]
+    Plan(#[from] PlanError),
+    /// A feature vector has the wrong length.
+    #[error("feature: expected {expected} values, got {got}")]
+    FeatureShape {
+        /// Values required.
+        expected: usize,
+        /// Values given.
+        got: usize,
+    },
+    /// A feature value is NaN or infinite.
+    #[error("feature: value {index} is not finite")]
+    FeatureNotFinite {
+        /// Index of the offending value.
+        index: usize,
+    },
+}
+
+/// The supporting states and the moment field estimated at them.
+#[derive(Debug, Clone)]
+pub struct SupportField {
+    /// Supporting states, row-major N × ds.
+    pub support: Vec<f64>,
+    /// Feature per supporting state, row-major N × dc.
+    pub support_feature: Vec<f64>,
+    /// The moment field at `(s_i, c_i)`.
+    pub moments: MomentField,
+    /// Logged reward N × A when the planner's reward is `logged`.
+    pub logged_reward: Option<Vec<f64>>,
+}
+
+/// Per state dimension `[min, max]` over the dataset's states (DESIGN §4.1 data bounds).
+pub fn data_bounds(data: &Dataset) -> Vec<[f64; 2]> {
+    let d = data.state_dim();
+    let mut b = vec![[f64::INFINITY, f64::NEG_INFINITY]; d];
+    for row in data.state.chunks_exact(d) {
+        for (bj, &x) in b.iter_mut().zip(row) {
+            bj[0] = bj[0].min(x);
+            bj[1] = bj[1].max(x);
+        }
+    }
+    b
+}
+
+/// Estimator settings with the pessimism rule's ε and n_min copied in, so the `unknown` flags
+/// the planner reads are the ones its pessimism names (§4.5).
+pub fn effective_estimator(est: &EstimatorSettings, plan: &PlannerSettings) -> EstimatorSettings {
+    let mut e = est.clone();
+    if let Some(p) = &plan.pessimism {
+        e.unknown_epsilon = p.epsilon;
+        e.unknown_n_min = p.n_min;
+    }
+    e
+}
+
+/// Supporting states, their features and the moment field there.
+pub fn support_field(
+    data: Arc<Dataset>,
+    est: &EstimatorSettings,
+    plan: &PlannerSettings,
+    feature: &SupportFeature,
+    progress: &(dyn Fn(Stage, f64) + Sync),
+    cancel: &AtomicBool,
+) -> Result<SupportField, PipelineError> {
+    plan.validate()?;
+    let schema = data.schema.clone();
+    let valid = effective_estimator(est, plan).validate(&schema)?;
+    let estimator = MomentEstimator::new(data.clone(), valid)?;
+    let support = supporting_states(&plan.support, &data_bounds(&data), &schema.angle_mask())?;
+    let ds = schema.state_dim();
+    let dc = schema.feature_dim();
+    let n = support.len() / ds;
+    let support_feature = match feature {
+        SupportFeature::Constant { value } => {
+            check_feature(value, dc)?;
+            value.iter().copied().cycle().take(n * dc).collect()
+        }
+        SupportFeature::FromData => estimator.mean_feature_near(&support)?,
+        SupportFeature::Given(v) => {
+            check_feature(v, n * dc)?;
+            v.clone()
+        }
+    };
+    let mut points = Vec::with_capacity(n * (ds + dc));
+    for i in 0..n {
+        points.extend_from_slice(&support[i * ds..(i + 1) * ds]);
+        points.extend_from_slice(&support_feature[i * dc..(i + 1) * dc]);
+    }
+    let report = |f: f64| progress(Stage::Estimating, f);
+    let moments = estimator.field_with(&points, &report, cancel)?;
+    let logged_reward = match plan.reward {
+        RewardSpec::Logged => Some(estimator.reward_field(&points)?),
+        _ => None,
+    };
+    Ok(SupportField {
+        support,
+        support_feature,
+        moments,
+        logged_reward,
+    })
+}
+
+fn check_feature(v: &[f64], expected: usize) -> Result<(), PipelineError> {
+    if v.len() != expected {
+        return Err(PipelineError::FeatureShape {
+            expected,
+            got: v.len(),
+        });
+    }
+    match v.iter().position(|x| !x.is_finite()) {
+        Some(index) => Err(PipelineError::FeatureNotFinite { index }),
+        None => Ok(()),
+    }
+}
+
+/// The planning problem for a dataset's schema and an estimated support field.
+pub fn problem_for(data: &Dataset, field: SupportField, terminal: Option<Vec<Option<f64>>>) -> PlanProblem {
+    let schema = &data.schema;
+    let n = field.support.len() / schema.state_dim().max(1);
+    PlanProblem {
+        state_names: schema.state.iter().map(|d| d.name.clone()).collect(),
+        angle: schema.angle_mask(),
+        pose: schema.pose_index(),
+        feature_names: schema.features.iter().map(|f| f.name.clone()).collect(),
+        actions: schema.actions.clone(),
+        action_params: schema.action_params.clone(),
+        support: field.support,
+        support_feature: field.support_feature,
+        moments: field.moments,
+        logged_reward: field.logged_reward,
+        terminal: terminal.unwrap_or_else(|| vec![None; n]),
+        initial_policy: None,
+    }
+}
+
+/// Learn the moment field from `data` and plan a policy on it (DESIGN §3–§4).
+pub fn learn_and_plan(
+    data: Arc<Dataset>,
+    est: &EstimatorSettings,
+    plan: &PlannerSettings,
+    feature: &SupportFeature,
+    terminal: Option<Vec<Option<f64>>>,
+    progress: &(dyn Fn(Stage, f64) + Sync),
+    cancel: &AtomicBool,
+) -> Result<PlanOutcome, PipelineError> {
+    let field = support_field(data.clone(), est, plan, feature, progress, cancel)?;
+    let problem = problem_for(&data, field, terminal);
+    let max = plan.max_iterations.max(1) as f64;
+    let mut observer = |r: &IterationReport| {
+        progress(Stage::Planning, ((r.iteration as f64) / max).min(1.0));
+    };
+    Ok(PolicyIteration::run(&problem, plan, &mut observer, cancel)?)
+}
