@@ -124,6 +124,9 @@ fn main() -> ExitCode {
         }
         Command::Bench {
             which: BenchCommand::Plan(a),
-        } => print_json("bench plan", causalnav::bench::plan::run(&a.sizes, a.queries)),
+        } => print_json(
+            "bench plan",
+            causalnav::bench::plan::run(&a.sizes, a.queries),
+        ),
     }
 }

@@ -181,7 +181,11 @@ fn check_feature(v: &[f64], expected: usize) -> Result<(), PipelineError> {
 }
 
 /// The planning problem for a dataset's schema and an estimated support field.
-pub fn problem_for(data: &Dataset, field: SupportField, terminal: Option<Vec<Option<f64>>>) -> PlanProblem {
+pub fn problem_for(
+    data: &Dataset,
+    field: SupportField,
+    terminal: Option<Vec<Option<f64>>>,
+) -> PlanProblem {
     let schema = &data.schema;
     let n = field.support.len() / schema.state_dim().max(1);
     PlanProblem {

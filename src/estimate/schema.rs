@@ -155,7 +155,10 @@ impl Schema {
 
     /// Per state dimension: is it an angle?
     pub fn angle_mask(&self) -> Vec<bool> {
-        self.state.iter().map(|d| d.kind == DimKind::Angle).collect()
+        self.state
+            .iter()
+            .map(|d| d.kind == DimKind::Angle)
+            .collect()
     }
 
     /// The pose resolved to indices, if declared (call after `validate`).
@@ -179,7 +182,10 @@ impl Schema {
         }
         check_names("state", self.state.iter().map(|d| d.name.as_str()))?;
         check_names("features", self.features.iter().map(|d| d.name.as_str()))?;
-        check_names("action_params", self.action_params.iter().map(|s| s.as_str()))?;
+        check_names(
+            "action_params",
+            self.action_params.iter().map(|s| s.as_str()),
+        )?;
         check_names("actions", self.actions.iter().map(|a| a.name.as_str()))?;
         for a in &self.actions {
             if a.params.len() != self.action_params.len() {
@@ -197,13 +203,12 @@ impl Schema {
         }
         if let Some(pose) = &self.pose {
             let find = |role: &'static str, n: &str| {
-                self.state
-                    .iter()
-                    .position(|d| d.name == n)
-                    .ok_or_else(|| SchemaError::PoseUnknownDim {
+                self.state.iter().position(|d| d.name == n).ok_or_else(|| {
+                    SchemaError::PoseUnknownDim {
                         role,
                         name: n.to_string(),
-                    })
+                    }
+                })
             };
             let (x, y, h) = (
                 find("x", &pose.x)?,

@@ -80,7 +80,9 @@ pub struct PlannerSettings {
     /// ARD lengthscales per state dimension; `None` = `LENGTHSCALE_PER_SPACING` × the mean
     /// spacing of the supporting states per dimension (see `support::derive_lengthscales`).
     pub lengthscales: Option<Vec<f64>>,
-    /// Ridge λ of `λI + K` (§4.3).
+    /// Ridge λ of `λI + K` (§4.3). Default 1e-3: at the default lengthscale (2.5 spacings) the
+    /// Gram matrix is so ill-conditioned in 2-D and 3-D that λ = 1e-6 lets policy iteration
+    /// oscillate on estimated moments (see tests/pipeline.rs); 1e-3 keeps it stable.
     pub lambda: f64,
     /// Discount γ in (0, 1).
     pub gamma: f64,
@@ -109,7 +111,7 @@ impl Default for PlannerSettings {
         Self {
             support: SupportSpec::default(),
             lengthscales: None,
-            lambda: 1e-6,
+            lambda: 1e-3,
             gamma: 0.9,
             max_iterations: 50,
             reward: RewardSpec::Logged,
@@ -141,7 +143,10 @@ impl PlannerSettings {
         }
         if let Some(l) = &self.lengthscales {
             if l.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
-                return Err(invalid("lengthscales", "every lengthscale must be finite and > 0"));
+                return Err(invalid(
+                    "lengthscales",
+                    "every lengthscale must be finite and > 0",
+                ));
             }
         }
         if !(self.lambda.is_finite() && self.lambda >= 0.0) {
@@ -164,7 +169,10 @@ impl PlannerSettings {
         }
         if let Some(s) = &self.feature_scales {
             if s.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
-                return Err(invalid("feature_scales", "every scale must be finite and > 0"));
+                return Err(invalid(
+                    "feature_scales",
+                    "every scale must be finite and > 0",
+                ));
             }
         }
         if !(self.residual_tolerance > 0.0) {
