@@ -165,7 +165,11 @@ fn confounded_logging_ipw_and_dr_less_biased_than_regression() {
             .collect();
         assert_eq!(points.len(), 600 * 4);
         let mut res = Vec::new();
-        for kind in [EstimatorKind::Regression, EstimatorKind::Ipw, EstimatorKind::Dr] {
+        for kind in [
+            EstimatorKind::Regression,
+            EstimatorKind::Ipw,
+            EstimatorKind::Dr,
+        ] {
             let (est, f) = field(&data, settings(kind), &points);
             println!("noise {noise}, {kind:?}:");
             let (b, rmse, n) = bias_and_rmse(&est, &f, &model, &points);
@@ -176,13 +180,32 @@ fn confounded_logging_ipw_and_dr_less_biased_than_regression() {
     };
     let res = run(0.005);
     let (reg, ipw, dr) = (res[0], res[1], res[2]);
-    assert!(reg.0 > 0.01, "the confounding should bias Regression: {}", reg.0);
-    assert!(ipw.0 < 0.5 * reg.0, "IPW bias {} vs Regression {}", ipw.0, reg.0);
-    assert!(dr.0 < 0.5 * reg.0, "DR bias {} vs Regression {}", dr.0, reg.0);
+    assert!(
+        reg.0 > 0.01,
+        "the confounding should bias Regression: {}",
+        reg.0
+    );
+    assert!(
+        ipw.0 < 0.5 * reg.0,
+        "IPW bias {} vs Regression {}",
+        ipw.0,
+        reg.0
+    );
+    assert!(
+        dr.0 < 0.5 * reg.0,
+        "DR bias {} vs Regression {}",
+        dr.0,
+        reg.0
+    );
     // At the reference noise the weighted estimators pay in variance: printed for the report,
     // and DR must not do worse than IPW (its outcome model only removes variance).
     let res = run(0.05);
-    assert!(res[2].1 <= res[1].1 * 1.05, "DR RMSE {} vs IPW {}", res[2].1, res[1].1);
+    assert!(
+        res[2].1 <= res[1].1 * 1.05,
+        "DR RMSE {} vs IPW {}",
+        res[2].1,
+        res[1].1
+    );
 }
 
 /// Double robustness at the estimator level: with the true logged propensities and a

@@ -27,17 +27,18 @@ pub fn dr_estimate(
     let n = actions.len();
     let d = stats.denominator(norm, n);
     out[..p].fill(0.0);
-    for j in 0..n {
+    let inv_n = 1.0 / n as f64;
+    for (j, (&aj, &ej)) in actions.iter().zip(e).enumerate() {
         let f = &fhat[j * p..(j + 1) * p];
-        if actions[j] == a {
-            let w = 1.0 / e[j];
+        if aj == a {
+            let w = 1.0 / ej;
             let yj = &y[j * p..(j + 1) * p];
-            for q in 0..p {
-                out[q] += f[q] / n as f64 + w * (yj[q] - f[q]) / d;
+            for ((o, &fq), &yq) in out[..p].iter_mut().zip(f).zip(yj) {
+                *o += fq * inv_n + w * (yq - fq) / d;
             }
         } else {
-            for q in 0..p {
-                out[q] += f[q] / n as f64;
+            for (o, &fq) in out[..p].iter_mut().zip(f) {
+                *o += fq * inv_n;
             }
         }
     }

@@ -661,7 +661,7 @@ impl MomentEstimator {
         self.index.within(qu, eps2, &mut sc.query, |i| {
             counts[acts[i as usize] as usize] += 1
         });
-        for a in 0..a_count {
+        for (a, dg) in d_out.iter_mut().enumerate() {
             let a32 = a as u32;
             let stats = WeightStats::new(&sc.acts[..k], &sc.e[..k], &sc.clipped[..k], a32);
             let out = &mut v_out[a * p..(a + 1) * p];
@@ -707,7 +707,7 @@ impl MomentEstimator {
                     )
                 }
             };
-            d_out[a] = Diagnostics {
+            *dg = Diagnostics {
                 n_a: stats.n_a,
                 ess: stats.ess(),
                 e_min: stats.e_min,

@@ -29,9 +29,9 @@ pub fn shift_into(
     pose: Option<PoseIndex>,
     out: &mut [f64],
 ) {
-    for j in 0..s.len() {
-        let d = s_next[j] - s[j];
-        out[j] = if angle[j] { wrap_angle(d) } else { d };
+    for (((o, &a), &b), &is_angle) in out.iter_mut().zip(s).zip(s_next).zip(angle) {
+        let d = b - a;
+        *o = if is_angle { wrap_angle(d) } else { d };
     }
     if let (ShiftFrame::Body, Some(p)) = (frame, pose) {
         let (sin, cos) = s[p.heading].sin_cos();

@@ -31,17 +31,17 @@ impl WeightStats {
             e_max: f64::NAN,
             n_clipped: 0,
         };
-        for j in 0..actions.len() {
-            if actions[j] != a {
+        for ((&aj, &ej), &cj) in actions.iter().zip(e).zip(clipped) {
+            if aj != a {
                 continue;
             }
-            let w = 1.0 / e[j];
+            let w = 1.0 / ej;
             s.n_a += 1;
             s.sum_w += w;
             s.sum_w2 += w * w;
-            s.e_min = if s.n_a == 1 { e[j] } else { s.e_min.min(e[j]) };
-            s.e_max = if s.n_a == 1 { e[j] } else { s.e_max.max(e[j]) };
-            s.n_clipped += u32::from(clipped[j]);
+            s.e_min = if s.n_a == 1 { ej } else { s.e_min.min(ej) };
+            s.e_max = if s.n_a == 1 { ej } else { s.e_max.max(ej) };
+            s.n_clipped += u32::from(cj);
         }
         s
     }
@@ -83,11 +83,11 @@ pub fn ipw_estimate(
         return false;
     }
     out[..p].fill(0.0);
-    for j in 0..actions.len() {
-        if actions[j] != a {
+    for (j, (&aj, &ej)) in actions.iter().zip(e).enumerate() {
+        if aj != a {
             continue;
         }
-        let w = 1.0 / e[j];
+        let w = 1.0 / ej;
         for (o, &v) in out[..p].iter_mut().zip(&y[j * p..(j + 1) * p]) {
             *o += w * v;
         }

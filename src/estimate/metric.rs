@@ -140,9 +140,8 @@ impl Metric {
 /// Squared Euclidean distance with per-coordinate periods (`∞` = not periodic).
 pub fn wrapped_dist2(a: &[f64], b: &[f64], period: &[f64]) -> f64 {
     let mut s = 0.0;
-    for m in 0..a.len() {
-        let mut d = (a[m] - b[m]).abs();
-        let p = period[m];
+    for ((&x, &y), &p) in a.iter().zip(b).zip(period) {
+        let mut d = (x - y).abs();
         if d > 0.5 * p {
             d = p - d;
         }

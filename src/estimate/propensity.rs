@@ -10,7 +10,8 @@ use super::metric::wrapped_dist2;
 ///
 /// Writes ê clipped to `[clip, 1]` into `e` and whether it was clipped into `clipped`;
 /// `numer` and `denom` are scratch of the neighbourhood's length.
-#[allow(clippy::too_many_arguments)]
+// The symmetric pair loop updates rows i and j together, so it indexes by position.
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 pub fn nadaraya_watson(
     z: &[f64],
     dims: usize,
@@ -41,10 +42,15 @@ pub fn nadaraya_watson(
             }
         }
     }
-    for i in 0..k {
-        let raw = numer[i] / denom[i];
-        clipped[i] = raw < clip;
-        e[i] = raw.clamp(clip, 1.0);
+    for (((ei, ci), &nu), &de) in e
+        .iter_mut()
+        .zip(clipped.iter_mut())
+        .zip(&numer[..k])
+        .zip(&denom[..k])
+    {
+        let raw = nu / de;
+        *ci = raw < clip;
+        *ei = raw.clamp(clip, 1.0);
     }
 }
 
