@@ -10,9 +10,14 @@ fn planning(c: &mut Criterion) {
     g.sample_size(10);
     let (problem, settings) = synthetic_problem(1024).expect("synthetic problem");
     g.bench_function("policy_iteration_n1024", |b| {
-        b.iter(|| PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false)).expect("plan"))
+        b.iter(|| {
+            PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false))
+                .expect("plan")
+        })
     });
-    g.bench_function("plain_faer_lu_n1024", |b| b.iter(|| plain_lu_seconds(1024, 1)));
+    g.bench_function("plain_faer_lu_n1024", |b| {
+        b.iter(|| plain_lu_seconds(1024, 1))
+    });
     g.finish();
 }
 
@@ -23,10 +28,14 @@ fn queries(c: &mut Criterion) {
     c.bench_function("action_n4096_a25", |b| {
         b.iter(|| {
             k = (k + 1) % 4096;
-            policy.action(&states[k * 3..k * 3 + 3], &[]).expect("query")
+            policy
+                .action(&states[k * 3..k * 3 + 3], &[])
+                .expect("query")
         })
     });
-    c.bench_function("actions_batch_4096_n4096_a25", |b| b.iter(|| policy.actions_batch(&states, &[])));
+    c.bench_function("actions_batch_4096_n4096_a25", |b| {
+        b.iter(|| policy.actions_batch(&states, &[]))
+    });
 }
 
 criterion_group!(benches, planning, queries);

@@ -6,7 +6,10 @@ use std::sync::atomic::AtomicBool;
 mod common;
 use common::*;
 
-fn solve(problem: &causalnav::plan::PlanProblem, settings: &causalnav::plan::PlannerSettings) -> causalnav::plan::PlanOutcome {
+fn solve(
+    problem: &causalnav::plan::PlanProblem,
+    settings: &causalnav::plan::PlannerSettings,
+) -> causalnav::plan::PlanOutcome {
     PolicyIteration::run(problem, settings, &mut |_| {}, &AtomicBool::new(false)).unwrap()
 }
 
@@ -21,7 +24,11 @@ fn zero_moments_give_reward_over_one_minus_gamma() {
     let scale = support.iter().map(|s| s * s / 0.1).fold(0.0, f64::max);
     for (i, s) in support.iter().enumerate() {
         let want = -s * s / (1.0 - 0.9);
-        assert!((v[i] - want).abs() <= 1e-9 * scale, "s={s}: V={} want {want}", v[i]);
+        assert!(
+            (v[i] - want).abs() <= 1e-9 * scale,
+            "s={s}: V={} want {want}",
+            v[i]
+        );
     }
 }
 
@@ -32,7 +39,11 @@ fn constant_drift_quadratic_reward_matches_closed_form() {
     let support = grid_1d(-30.0, 30.0, 151);
     let problem = drift_problem_1d(support.clone(), c, c * c);
     let out = solve(&problem, &settings_1d("-(s*s)"));
-    let exact = |s: f64| -(s * s / (1.0 - g) + 2.0 * g * c * s / (1.0 - g).powi(2) + g * (1.0 + g) * c * c / (1.0 - g).powi(3));
+    let exact = |s: f64| {
+        -(s * s / (1.0 - g)
+            + 2.0 * g * c * s / (1.0 - g).powi(2)
+            + g * (1.0 + g) * c * c / (1.0 - g).powi(3))
+    };
     let v = out.policy.supporting_values();
     let mut checked = 0;
     for (i, &s) in support.iter().enumerate() {
@@ -47,7 +58,12 @@ fn constant_drift_quadratic_reward_matches_closed_form() {
     for s in [-1.9, -0.73, 0.0, 0.41, 1.55] {
         let a = out.policy.action(&[s], &[]).unwrap();
         let rel = ((a.value - exact(s)) / exact(s)).abs();
-        assert!(rel < 0.01, "query s={s}: v={} exact {} rel {rel}", a.value, exact(s));
+        assert!(
+            rel < 0.01,
+            "query s={s}: v={} exact {} rel {rel}",
+            a.value,
+            exact(s)
+        );
     }
 }
 
@@ -79,7 +95,11 @@ fn dirichlet_rows_take_exactly_their_value() {
     let out = solve(&problem, &settings_1d("-(s*s)"));
     let v = out.policy.supporting_values();
     for &(i, want) in &pinned {
-        assert!((v[i] - want).abs() <= 1e-9 * want.abs(), "state {i}: V={} want {want}", v[i]);
+        assert!(
+            (v[i] - want).abs() <= 1e-9 * want.abs(),
+            "state {i}: V={} want {want}",
+            v[i]
+        );
     }
 }
 
@@ -90,7 +110,8 @@ fn duplicated_states_without_ridge_are_reported_singular_at_iteration_one() {
     let problem = drift_problem_1d(support, 0.0, 0.0);
     let mut settings = settings_1d("-(s*s)");
     settings.lambda = 0.0;
-    let err = PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap_err();
+    let err = PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false))
+        .unwrap_err();
     assert!(
         matches!(err, PlanError::SingularSystem { iteration: 1, .. }),
         "got {err:?}"

@@ -21,7 +21,9 @@ pub fn known() -> Diagnostics {
 
 /// A 1-D grid of `n` states on [lo, hi].
 pub fn grid_1d(lo: f64, hi: f64, n: usize) -> Vec<f64> {
-    (0..n).map(|k| lo + (hi - lo) * k as f64 / (n - 1) as f64).collect()
+    (0..n)
+        .map(|k| lo + (hi - lo) * k as f64 / (n - 1) as f64)
+        .collect()
 }
 
 /// A 1-D, single-action problem with constant drift `c` and raw second moment `sigma`.
@@ -38,7 +40,10 @@ pub fn drift_problem_1d(support: Vec<f64>, c: f64, sigma: f64) -> PlanProblem {
         angle: vec![false],
         pose: None,
         feature_names: vec![],
-        actions: vec![ActionSpec { name: "go".into(), params: vec![] }],
+        actions: vec![ActionSpec {
+            name: "go".into(),
+            params: vec![],
+        }],
         action_params: vec![],
         support,
         support_feature: vec![],

@@ -12,8 +12,16 @@ fn gradient_and_hessian_match_central_differences() {
     let kern = ArdRbf::new(&[0.7, 1.3, 0.9], &[false, false, true]).unwrap();
     let h = 1e-5;
     for _ in 0..200 {
-        let x: Vec<f64> = vec![rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0), rng.random_range(-3.0..3.0)];
-        let mut y: Vec<f64> = vec![rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0), rng.random_range(-3.0..3.0)];
+        let x: Vec<f64> = vec![
+            rng.random_range(-2.0..2.0),
+            rng.random_range(-2.0..2.0),
+            rng.random_range(-3.0..3.0),
+        ];
+        let mut y: Vec<f64> = vec![
+            rng.random_range(-2.0..2.0),
+            rng.random_range(-2.0..2.0),
+            rng.random_range(-3.0..3.0),
+        ];
         // Stay away from the wrap's kink at |Δθ| = π, where k is not differentiable.
         let dth = causalnav::plan::kernel::wrap_angle(x[2] - y[2]);
         if dth.abs() > 2.8 {
@@ -33,13 +41,21 @@ fn gradient_and_hessian_match_central_differences() {
             xp[d] += h;
             xm[d] -= h;
             let fd = (kern.value(&xp, &y) - kern.value(&xm, &y)) / (2.0 * h);
-            assert!(rel_err(g[d], fd, gscale) < 1e-6, "grad[{d}] {} vs fd {fd}", g[d]);
+            assert!(
+                rel_err(g[d], fd, gscale) < 1e-6,
+                "grad[{d}] {} vs fd {fd}",
+                g[d]
+            );
             let (mut gp, mut gm) = (vec![0.0; 3], vec![0.0; 3]);
             kern.gradient(&xp, &y, &mut gp);
             kern.gradient(&xm, &y, &mut gm);
             for e in 0..3 {
                 let fd2 = (gp[e] - gm[e]) / (2.0 * h);
-                assert!(rel_err(hess[e * 3 + d], fd2, hscale) < 1e-6, "hess[{e},{d}] {} vs fd {fd2}", hess[e * 3 + d]);
+                assert!(
+                    rel_err(hess[e * 3 + d], fd2, hscale) < 1e-6,
+                    "hess[{e},{d}] {} vs fd {fd2}",
+                    hess[e * 3 + d]
+                );
             }
         }
     }

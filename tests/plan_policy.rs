@@ -1,8 +1,9 @@
 //! The 2-D stochastic system against fine-grid value iteration, pessimism, queries and storage.
 use causalnav::estimate::{ActionSpec, MomentField, ShiftFrame};
 use causalnav::plan::{
-    ActionAnswer, PairStatus, Pessimism, PessimismKind, PlanProblem, PlannerSettings, Policy, PolicyDecodeError,
-    PolicyIteration, QueryError, RewardSpec, SupportLayout, SupportSpec, Termination,
+    ActionAnswer, PairStatus, Pessimism, PessimismKind, PlanProblem, PlannerSettings, Policy,
+    PolicyDecodeError, PolicyIteration, QueryError, RewardSpec, SupportLayout, SupportSpec,
+    Termination,
 };
 use std::sync::atomic::AtomicBool;
 
@@ -66,7 +67,10 @@ fn problem_2d(m_per_dim: usize, half: f64) -> PlanProblem {
         actions: acts
             .iter()
             .enumerate()
-            .map(|(k, (_, _, cost))| ActionSpec { name: format!("a{k}"), params: vec![*cost] })
+            .map(|(k, (_, _, cost))| ActionSpec {
+                name: format!("a{k}"),
+                params: vec![*cost],
+            })
             .collect(),
         action_params: vec!["cost".into()],
         support,
@@ -81,7 +85,9 @@ fn problem_2d(m_per_dim: usize, half: f64) -> PlanProblem {
 fn settings_2d() -> PlannerSettings {
     PlannerSettings {
         gamma: GAMMA,
-        reward: RewardSpec::Expression { expr: REWARD.into() },
+        reward: RewardSpec::Expression {
+            expr: REWARD.into(),
+        },
         ..PlannerSettings::default()
     }
 }
@@ -113,9 +119,18 @@ fn value_iteration(h: f64, half: f64) -> (usize, Vec<usize>) {
                 for (k, (mu, noise, cost)) in acts.iter().enumerate() {
                     let sx = mu[0] * mu[0] + noise;
                     let sy = mu[1] * mu[1] + noise;
-                    let (qxp, qxm) = (sx / (2.0 * h * h) + mu[0] / (2.0 * h), sx / (2.0 * h * h) - mu[0] / (2.0 * h));
-                    let (qyp, qym) = (sy / (2.0 * h * h) + mu[1] / (2.0 * h), sy / (2.0 * h * h) - mu[1] / (2.0 * h));
-                    assert!(qxm >= 0.0 && qym >= 0.0, "grid too coarse for a positive scheme");
+                    let (qxp, qxm) = (
+                        sx / (2.0 * h * h) + mu[0] / (2.0 * h),
+                        sx / (2.0 * h * h) - mu[0] / (2.0 * h),
+                    );
+                    let (qyp, qym) = (
+                        sy / (2.0 * h * h) + mu[1] / (2.0 * h),
+                        sy / (2.0 * h * h) - mu[1] / (2.0 * h),
+                    );
+                    assert!(
+                        qxm >= 0.0 && qym >= 0.0,
+                        "grid too coarse for a positive scheme"
+                    );
                     let total = qxp + qxm + qyp + qym;
                     let flow = qxp * nb(1, 0) + qxm * nb(-1, 0) + qyp * nb(0, 1) + qym * nb(0, -1);
                     let val = (reward(x, y, *cost) + GAMMA * flow) / (1.0 - GAMMA + GAMMA * total);
@@ -139,7 +154,13 @@ fn value_iteration(h: f64, half: f64) -> (usize, Vec<usize>) {
 fn kernel_policy_agrees_with_fine_grid_value_iteration() {
     let (half, m_sup) = (3.0, 21); // spacing 0.3
     let problem = problem_2d(m_sup, half);
-    let out = PolicyIteration::run(&problem, &settings_2d(), &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    let out = PolicyIteration::run(
+        &problem,
+        &settings_2d(),
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )
+    .unwrap();
     assert_eq!(out.termination, Termination::PolicyStable);
     let h = 0.05;
     let (m, vi) = value_iteration(h, half);
@@ -166,10 +187,20 @@ fn kernel_policy_agrees_with_fine_grid_value_iteration() {
 #[test]
 fn action_at_a_supporting_state_is_its_planned_action() {
     let problem = problem_2d(15, 3.0);
-    let out = PolicyIteration::run(&problem, &settings_2d(), &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    let out = PolicyIteration::run(
+        &problem,
+        &settings_2d(),
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )
+    .unwrap();
     for (i, pt) in problem.support.chunks_exact(2).enumerate() {
         let ans = out.policy.action(pt, &[]).unwrap();
-        assert_eq!(ans.action, out.policy.actions_at_support()[i], "state {i} at {pt:?}");
+        assert_eq!(
+            ans.action,
+            out.policy.actions_at_support()[i],
+            "state {i} at {pt:?}"
+        );
         assert!(!ans.out_of_support);
     }
     // Far away the query says so.
@@ -180,18 +211,41 @@ fn action_at_a_supporting_state_is_its_planned_action() {
 fn observer_sees_every_iteration_and_cancel_stops() {
     let problem = problem_2d(11, 3.0);
     let mut seen = Vec::new();
-    let out = PolicyIteration::run(&problem, &settings_2d(), &mut |r| seen.push((r.iteration, r.changed, r.residual)), &AtomicBool::new(false)).unwrap();
+    let out = PolicyIteration::run(
+        &problem,
+        &settings_2d(),
+        &mut |r| seen.push((r.iteration, r.changed, r.residual)),
+        &AtomicBool::new(false),
+    )
+    .unwrap();
     assert_eq!(seen.len(), out.reports.len());
-    assert!(seen.iter().enumerate().all(|(k, r)| r.0 == k + 1 && r.2 < 1e-8));
+    assert!(seen
+        .iter()
+        .enumerate()
+        .all(|(k, r)| r.0 == k + 1 && r.2 < 1e-8));
     assert_eq!(seen.last().map(|r| r.1), Some(0));
-    let cancelled = PolicyIteration::run(&problem, &settings_2d(), &mut |_| {}, &AtomicBool::new(true)).unwrap();
+    let cancelled = PolicyIteration::run(
+        &problem,
+        &settings_2d(),
+        &mut |_| {},
+        &AtomicBool::new(true),
+    )
+    .unwrap();
     assert_eq!(cancelled.termination, Termination::Cancelled);
     assert!(cancelled.reports.is_empty());
     let mut capped = settings_2d();
     capped.max_iterations = 1;
-    let one = PolicyIteration::run(&problem, &capped, &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    let one =
+        PolicyIteration::run(&problem, &capped, &mut |_| {}, &AtomicBool::new(false)).unwrap();
     assert_eq!(one.reports.len(), 1);
-    assert_eq!(one.termination, if one.reports[0].changed == 0 { Termination::PolicyStable } else { Termination::MaxIterations });
+    assert_eq!(
+        one.termination,
+        if one.reports[0].changed == 0 {
+            Termination::PolicyStable
+        } else {
+            Termination::MaxIterations
+        }
+    );
 }
 
 /// Mark the moves toward +x unknown on the right half of the plane.
@@ -220,14 +274,20 @@ fn pessimistic_problem() -> (PlanProblem, PlannerSettings) {
     let mut settings = settings_2d();
     // κ well above the reward range (|R| <= 25), so HALT is worse than any reachable outcome even
     // at the support edge, where the kernel value is least accurate (MOReL's condition on κ).
-    settings.pessimism = Some(Pessimism { kind: PessimismKind::Morel, epsilon: 0.5, n_min: 5, kappa: 100.0 });
+    settings.pessimism = Some(Pessimism {
+        kind: PessimismKind::Morel,
+        epsilon: 0.5,
+        n_min: 5,
+        kappa: 100.0,
+    });
     (problem, settings)
 }
 
 #[test]
 fn pessimism_never_picks_an_unknown_action_when_a_known_one_exists() {
     let (problem, settings) = pessimistic_problem();
-    let out = PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    let out =
+        PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
     let a = problem.actions.len();
     let status = out.policy.pair_status();
     let v = out.policy.supporting_values();
@@ -237,12 +297,20 @@ fn pessimism_never_picks_an_unknown_action_when_a_known_one_exists() {
         let chosen = out.policy.actions_at_support()[i];
         let any_known = (0..a).any(|k| status[i * a + k] == PairStatus::Known);
         if any_known {
-            assert_eq!(status[i * a + chosen], PairStatus::Known, "state {i} at {pt:?} chose unknown {chosen}");
+            assert_eq!(
+                status[i * a + chosen],
+                PairStatus::Known,
+                "state {i} at {pt:?} chose unknown {chosen}"
+            );
             let ans = out.policy.action(pt, &[]).unwrap();
             assert_eq!(status[i * a + ans.action], PairStatus::Known);
         } else {
             all_unknown += 1;
-            assert!((v[i] - v_halt).abs() <= 1e-8 * v_halt.abs(), "HALT row {i}: V={}", v[i]);
+            assert!(
+                (v[i] - v_halt).abs() <= 1e-8 * v_halt.abs(),
+                "HALT row {i}: V={}",
+                v[i]
+            );
             assert!(out.policy.action(pt, &[]).unwrap().out_of_support);
         }
         if pt[1] < -2.0 {
@@ -259,7 +327,13 @@ fn undefined_moments_without_pessimism_are_never_chosen() {
     for i in 0..problem.support.len() / 2 {
         problem.moments.diagnostics[i * a + 3].defined = false;
     }
-    let out = PolicyIteration::run(&problem, &settings_2d(), &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    let out = PolicyIteration::run(
+        &problem,
+        &settings_2d(),
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )
+    .unwrap();
     assert!(out.policy.actions_at_support().iter().all(|&x| x != 3));
     let ans = out.policy.action(&[0.1, -2.0], &[]).unwrap();
     assert!(ans.q_values[3].is_nan());
@@ -270,33 +344,72 @@ fn same_answer(x: &ActionAnswer, y: &ActionAnswer) -> bool {
     x.action == y.action
         && x.value.to_bits() == y.value.to_bits()
         && x.out_of_support == y.out_of_support
-        && x.q_values.iter().zip(&y.q_values).all(|(a, b)| a.to_bits() == b.to_bits())
+        && x.q_values
+            .iter()
+            .zip(&y.q_values)
+            .all(|(a, b)| a.to_bits() == b.to_bits())
 }
 
 #[test]
 fn serialise_round_trip_gives_identical_answers() {
     let (problem, settings) = pessimistic_problem();
-    let out = PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    let out =
+        PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
     let bytes = out.policy.to_bytes();
     let back = Policy::from_bytes(&bytes).unwrap();
     assert_eq!(back.to_bytes(), bytes);
     for k in 0..200 {
-        let s = [-3.5 + 7.0 * ((k * 37) % 200) as f64 / 200.0, -3.5 + 7.0 * ((k * 91) % 200) as f64 / 200.0];
-        assert!(same_answer(&out.policy.action(&s, &[]).unwrap(), &back.action(&s, &[]).unwrap()), "at {s:?}");
+        let s = [
+            -3.5 + 7.0 * ((k * 37) % 200) as f64 / 200.0,
+            -3.5 + 7.0 * ((k * 91) % 200) as f64 / 200.0,
+        ];
+        assert!(
+            same_answer(
+                &out.policy.action(&s, &[]).unwrap(),
+                &back.action(&s, &[]).unwrap()
+            ),
+            "at {s:?}"
+        );
     }
-    assert_eq!(Policy::from_bytes(b"nonsense").unwrap_err(), PolicyDecodeError::BadMagic);
+    assert_eq!(
+        Policy::from_bytes(b"nonsense").unwrap_err(),
+        PolicyDecodeError::BadMagic
+    );
     let mut v2 = bytes.clone();
     v2[8] = 9;
-    assert_eq!(Policy::from_bytes(&v2).unwrap_err(), PolicyDecodeError::UnsupportedVersion(9));
-    assert!(matches!(Policy::from_bytes(&bytes[..bytes.len() / 2]).unwrap_err(), PolicyDecodeError::Body(_)));
-    assert_eq!(back.action(&[0.0], &[]).unwrap_err(), QueryError::WrongStateDim { expected: 2, got: 1 });
-    assert_eq!(back.action(&[0.0, f64::NAN], &[]).unwrap_err(), QueryError::NonFinite { field: "state", index: 1 });
+    assert_eq!(
+        Policy::from_bytes(&v2).unwrap_err(),
+        PolicyDecodeError::UnsupportedVersion(9)
+    );
+    assert!(matches!(
+        Policy::from_bytes(&bytes[..bytes.len() / 2]).unwrap_err(),
+        PolicyDecodeError::Body(_)
+    ));
+    assert_eq!(
+        back.action(&[0.0], &[]).unwrap_err(),
+        QueryError::WrongStateDim {
+            expected: 2,
+            got: 1
+        }
+    );
+    assert_eq!(
+        back.action(&[0.0, f64::NAN], &[]).unwrap_err(),
+        QueryError::NonFinite {
+            field: "state",
+            index: 1
+        }
+    );
 }
 
 #[test]
 fn halton_support_and_derived_lengthscales_plan() {
     let support = causalnav::plan::supporting_states(
-        &SupportSpec { layout: SupportLayout::Halton, n: 300, bounds: Some(vec![[-3.0, 3.0], [-3.0, 3.0]]), margin: 0.25 },
+        &SupportSpec {
+            layout: SupportLayout::Halton,
+            n: 300,
+            bounds: Some(vec![[-3.0, 3.0], [-3.0, 3.0]]),
+            margin: 0.25,
+        },
         &[],
         &[false, false],
     )
@@ -318,7 +431,13 @@ fn halton_support_and_derived_lengthscales_plan() {
     problem.support = support;
     problem.moments = m;
     problem.terminal = vec![None; n];
-    let out = PolicyIteration::run(&problem, &settings_2d(), &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    let out = PolicyIteration::run(
+        &problem,
+        &settings_2d(),
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )
+    .unwrap();
     assert_eq!(out.policy.lengthscales().len(), 2);
     // Near the origin the optimal action is to stay; far right it is to move left (−x).
     assert_eq!(out.policy.action(&[0.0, 0.0], &[]).unwrap().action, 0);

@@ -1,8 +1,8 @@
 //! Supporting states, settings and problem validation, rewards and body-frame moments.
 use causalnav::estimate::{ActionSpec, MomentField, PoseIndex, ShiftFrame};
 use causalnav::plan::{
-    body_to_world, supporting_states, GoalReward, PlanError, PlannerSettings, PolicyIteration, RewardSpec,
-    SupportLayout, SupportSpec,
+    body_to_world, supporting_states, GoalReward, PlanError, PlannerSettings, PolicyIteration,
+    RewardSpec, SupportLayout, SupportSpec,
 };
 use std::f64::consts::PI;
 use std::sync::atomic::AtomicBool;
@@ -13,8 +13,18 @@ use common::*;
 
 #[test]
 fn grid_support_uses_data_bounds_plus_margin_and_wraps_angles() {
-    let spec = SupportSpec { layout: SupportLayout::Grid, n: 125, bounds: None, margin: 0.25 };
-    let s = supporting_states(&spec, &[[0.0, 4.0], [-1.0, 1.0], [-0.5, 0.5]], &[false, false, true]).unwrap();
+    let spec = SupportSpec {
+        layout: SupportLayout::Grid,
+        n: 125,
+        bounds: None,
+        margin: 0.25,
+    };
+    let s = supporting_states(
+        &spec,
+        &[[0.0, 4.0], [-1.0, 1.0], [-0.5, 0.5]],
+        &[false, false, true],
+    )
+    .unwrap();
     assert_eq!(s.len(), 125 * 3);
     let col = |d: usize| s.chunks_exact(3).map(move |r| r[d]);
     assert_eq!(col(0).fold(f64::INFINITY, f64::min), -1.0);
@@ -23,7 +33,12 @@ fn grid_support_uses_data_bounds_plus_margin_and_wraps_angles() {
     // Heading [−0.5, 0.5] widened by 25% stays inside the circle: a plain interval.
     assert!((col(2).fold(f64::INFINITY, f64::min) + 0.75).abs() < 1e-12);
     // A heading range that spills over ±π becomes the whole circle, without a duplicate end.
-    let s = supporting_states(&spec, &[[0.0, 4.0], [-1.0, 1.0], [-3.0, 3.0]], &[false, false, true]).unwrap();
+    let s = supporting_states(
+        &spec,
+        &[[0.0, 4.0], [-1.0, 1.0], [-3.0, 3.0]],
+        &[false, false, true],
+    )
+    .unwrap();
     let mut h: Vec<f64> = s.chunks_exact(3).map(|r| r[2]).collect();
     h.sort_by(f64::total_cmp);
     h.dedup();
@@ -38,17 +53,32 @@ fn degenerate_bounds_and_bad_settings_are_typed_errors() {
         supporting_states(&spec, &[[1.0, 1.0]], &[false]),
         Err(PlanError::DegenerateBounds { dim: 0, .. })
     ));
-    let explicit = SupportSpec { bounds: Some(vec![[0.0, 1.0]]), ..SupportSpec::default() };
+    let explicit = SupportSpec {
+        bounds: Some(vec![[0.0, 1.0]]),
+        ..SupportSpec::default()
+    };
     assert!(matches!(
         supporting_states(&explicit, &[], &[false, false]),
-        Err(PlanError::ShapeMismatch { field: "support.bounds", .. })
+        Err(PlanError::ShapeMismatch {
+            field: "support.bounds",
+            ..
+        })
     ));
     let mut s = settings_1d("s");
     s.gamma = 1.0;
-    assert!(matches!(s.validate(), Err(PlanError::InvalidSetting { field: "gamma", .. })));
+    assert!(matches!(
+        s.validate(),
+        Err(PlanError::InvalidSetting { field: "gamma", .. })
+    ));
     let mut s = settings_1d("s");
     s.lambda = -1.0;
-    assert!(matches!(s.validate(), Err(PlanError::InvalidSetting { field: "lambda", .. })));
+    assert!(matches!(
+        s.validate(),
+        Err(PlanError::InvalidSetting {
+            field: "lambda",
+            ..
+        })
+    ));
 }
 
 #[test]
@@ -59,27 +89,64 @@ fn problem_shape_and_reward_errors_name_the_field() {
     };
     let mut bad = problem.clone();
     bad.terminal.pop();
-    assert_eq!(run(&bad, &settings_1d("s")), Err(PlanError::ShapeMismatch { field: "terminal", expected: 9, got: 8 }));
+    assert_eq!(
+        run(&bad, &settings_1d("s")),
+        Err(PlanError::ShapeMismatch {
+            field: "terminal",
+            expected: 9,
+            got: 8
+        })
+    );
     let mut body = problem.clone();
     body.moments.frame = ShiftFrame::Body;
-    assert_eq!(run(&body, &settings_1d("s")), Err(PlanError::BodyFrameWithoutPose));
-    assert!(matches!(run(&problem, &settings_1d("s + speed")), Err(PlanError::Reward(m)) if m.contains("speed")));
-    assert!(matches!(run(&problem, &settings_1d("(s + 2")), Err(PlanError::Reward(_))));
-    let logged = PlannerSettings { reward: RewardSpec::Logged, ..settings_1d("s") };
+    assert_eq!(
+        run(&body, &settings_1d("s")),
+        Err(PlanError::BodyFrameWithoutPose)
+    );
+    assert!(
+        matches!(run(&problem, &settings_1d("s + speed")), Err(PlanError::Reward(m)) if m.contains("speed"))
+    );
+    assert!(matches!(
+        run(&problem, &settings_1d("(s + 2")),
+        Err(PlanError::Reward(_))
+    ));
+    let logged = PlannerSettings {
+        reward: RewardSpec::Logged,
+        ..settings_1d("s")
+    };
     assert!(matches!(run(&problem, &logged), Err(PlanError::Reward(_))));
     let mut undefined = problem.clone();
     undefined.moments.diagnostics[3].defined = false;
-    assert_eq!(run(&undefined, &settings_1d("s")), Err(PlanError::NoAvailableAction { state: 3 }));
-    assert!(matches!(run(&problem, &settings_1d("s / 0")), Err(PlanError::RewardValue { state: 0, action: 0, .. })));
+    assert_eq!(
+        run(&undefined, &settings_1d("s")),
+        Err(PlanError::NoAvailableAction { state: 3 })
+    );
+    assert!(matches!(
+        run(&problem, &settings_1d("s / 0")),
+        Err(PlanError::RewardValue {
+            state: 0,
+            action: 0,
+            ..
+        })
+    ));
 }
 
 #[test]
 fn logged_and_expression_rewards_agree() {
     let support = grid_1d(-30.0, 30.0, 151);
     let mut problem = drift_problem_1d(support.clone(), 0.3, 0.09);
-    let expr = PolicyIteration::run(&problem, &settings_1d("-(s*s)"), &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    let expr = PolicyIteration::run(
+        &problem,
+        &settings_1d("-(s*s)"),
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )
+    .unwrap();
     problem.logged_reward = Some(support.iter().map(|s| -s * s).collect());
-    let logged = PlannerSettings { reward: RewardSpec::Logged, ..settings_1d("-(s*s)") };
+    let logged = PlannerSettings {
+        reward: RewardSpec::Logged,
+        ..settings_1d("-(s*s)")
+    };
     let lg = PolicyIteration::run(&problem, &logged, &mut |_| {}, &AtomicBool::new(false)).unwrap();
     assert_eq!(expr.policy.alpha(), lg.policy.alpha());
     // At a node the logged reward is reproduced exactly, between nodes it is interpolated.
@@ -103,8 +170,14 @@ fn goal_reward_pins_the_region_and_drives_toward_it() {
     }
     let mut problem = drift_problem_1d(support.clone(), 0.0, 0.0);
     problem.actions = vec![
-        ActionSpec { name: "left".into(), params: vec![] },
-        ActionSpec { name: "right".into(), params: vec![] },
+        ActionSpec {
+            name: "left".into(),
+            params: vec![],
+        },
+        ActionSpec {
+            name: "right".into(),
+            params: vec![],
+        },
     ];
     problem.moments = m;
     let settings = PlannerSettings {
@@ -117,15 +190,24 @@ fn goal_reward_pins_the_region_and_drives_toward_it() {
         }),
         ..settings_1d("s")
     };
-    let out = PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    let out =
+        PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
     let v = out.policy.supporting_values();
     for (i, &s) in support.iter().enumerate() {
         if (s - 2.0).abs() <= 0.3 {
             assert!((v[i] - 10.0).abs() < 1e-9);
         } else if s < 1.0 {
-            assert_eq!(out.policy.actions_at_support()[i], 1, "s={s} should go right");
+            assert_eq!(
+                out.policy.actions_at_support()[i],
+                1,
+                "s={s} should go right"
+            );
         } else if s > 3.0 {
-            assert_eq!(out.policy.actions_at_support()[i], 0, "s={s} should go left");
+            assert_eq!(
+                out.policy.actions_at_support()[i],
+                0,
+                "s={s} should go left"
+            );
         }
     }
 }
@@ -134,10 +216,19 @@ fn goal_reward_pins_the_region_and_drives_toward_it() {
 fn body_frame_moments_plan_like_their_world_frame_rotation() {
     // 3-D (x, y, heading) with forward motion in body frame; the world-frame field is the same
     // field rotated by the heading at each supporting state (§3.1).
-    let spec = SupportSpec { layout: SupportLayout::Grid, n: 216, bounds: Some(vec![[-2.0, 2.0], [-2.0, 2.0], [-PI, PI]]), margin: 0.0 };
+    let spec = SupportSpec {
+        layout: SupportLayout::Grid,
+        n: 216,
+        bounds: Some(vec![[-2.0, 2.0], [-2.0, 2.0], [-PI, PI]]),
+        margin: 0.0,
+    };
     let support = supporting_states(&spec, &[], &[false, false, true]).unwrap();
     let n = support.len() / 3;
-    let pose = PoseIndex { x: 0, y: 1, heading: 2 };
+    let pose = PoseIndex {
+        x: 0,
+        y: 1,
+        heading: 2,
+    };
     let body_moves = [[0.3, 0.0, 0.0], [0.2, 0.0, 0.4], [0.2, 0.0, -0.4]];
     let mut body = MomentField::new(n, 3, 3, ShiftFrame::Body);
     for i in 0..n {
@@ -157,7 +248,10 @@ fn body_frame_moments_plan_like_their_world_frame_rotation() {
     for i in 0..n {
         for k in 0..3 {
             let o = i * 3 + k;
-            let (mu, sg) = (&mut world.mu[o * 3..o * 3 + 3], &mut world.sigma[o * 9..o * 9 + 9]);
+            let (mu, sg) = (
+                &mut world.mu[o * 3..o * 3 + 3],
+                &mut world.sigma[o * 9..o * 9 + 9],
+            );
             body_to_world(mu, sg, 3, pose, support[i * 3 + 2]);
         }
     }
@@ -166,7 +260,12 @@ fn body_frame_moments_plan_like_their_world_frame_rotation() {
         angle: vec![false, false, true],
         pose: Some(pose),
         feature_names: vec![],
-        actions: (0..3).map(|k| ActionSpec { name: format!("a{k}"), params: vec![] }).collect(),
+        actions: (0..3)
+            .map(|k| ActionSpec {
+                name: format!("a{k}"),
+                params: vec![],
+            })
+            .collect(),
         action_params: vec![],
         support: support.clone(),
         support_feature: vec![],
@@ -175,16 +274,29 @@ fn body_frame_moments_plan_like_their_world_frame_rotation() {
         terminal: vec![None; n],
         initial_policy: None,
     };
-    let settings = PlannerSettings { reward: RewardSpec::Expression { expr: "-(x-1)*(x-1) - y*y".into() }, ..PlannerSettings::default() };
-    let pb = PolicyIteration::run(&mk(body), &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
-    let pw = PolicyIteration::run(&mk(world), &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
-    assert_eq!(pb.policy.actions_at_support(), pw.policy.actions_at_support());
+    let settings = PlannerSettings {
+        reward: RewardSpec::Expression {
+            expr: "-(x-1)*(x-1) - y*y".into(),
+        },
+        ..PlannerSettings::default()
+    };
+    let pb =
+        PolicyIteration::run(&mk(body), &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    let pw =
+        PolicyIteration::run(&mk(world), &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    assert_eq!(
+        pb.policy.actions_at_support(),
+        pw.policy.actions_at_support()
+    );
     for (a, b) in pb.policy.alpha().iter().zip(pw.policy.alpha()) {
         assert!((a - b).abs() <= 1e-9 * a.abs().max(1.0));
     }
     // Off the support, the body policy rotates the interpolated moments at the query heading.
     for q in [[0.3, -0.4, 2.9], [-1.1, 0.7, -3.1], [0.0, 0.0, 0.2]] {
-        let (x, y) = (pb.policy.action(&q, &[]).unwrap(), pw.policy.action(&q, &[]).unwrap());
+        let (x, y) = (
+            pb.policy.action(&q, &[]).unwrap(),
+            pw.policy.action(&q, &[]).unwrap(),
+        );
         assert!((x.value - y.value).abs() <= 1e-8 * x.value.abs().max(1.0));
     }
 }

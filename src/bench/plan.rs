@@ -2,8 +2,8 @@
 //! reference scale (3-D pose state, 25 actions, N up to 4096), as JSON.
 use crate::estimate::{ActionSpec, Diagnostics, MomentField, PoseIndex, ShiftFrame};
 use crate::plan::{
-    supporting_states, PlanError, PlanProblem, PlannerSettings, Policy, PolicyIteration, RewardSpec, SupportLayout,
-    SupportSpec, Termination,
+    supporting_states, PlanError, PlanProblem, PlannerSettings, Policy, PolicyIteration,
+    RewardSpec, SupportLayout, SupportSpec, Termination,
 };
 use faer::Mat;
 use rand::{Rng, SeedableRng};
@@ -89,7 +89,10 @@ pub fn unicycle_actions() -> Vec<ActionSpec> {
     let mut out = Vec::new();
     for v in [0.0, 1.0, 2.0, 3.0, 4.0] {
         for w in [-1.0, -0.5, 0.0, 0.5, 1.0] {
-            out.push(ActionSpec { name: format!("v{v}_w{w}"), params: vec![v, w] });
+            out.push(ActionSpec {
+                name: format!("v{v}_w{w}"),
+                params: vec![v, w],
+            });
         }
     }
     out
@@ -113,21 +116,36 @@ pub fn synthetic_problem(n: usize) -> Result<(PlanProblem, PlannerSettings), Pla
         for (k, act) in actions.iter().enumerate() {
             let (v, w) = (act.params[0], act.params[1]);
             let mu = [v * DT, 0.5 * v * w * DT * DT, w * DT];
-            let noise = [0.02 + 0.03 * v * DT, 0.02 + 0.02 * v * DT, 0.01 + 0.05 * w.abs() * DT];
+            let noise = [
+                0.02 + 0.03 * v * DT,
+                0.02 + 0.02 * v * DT,
+                0.01 + 0.05 * w.abs() * DT,
+            ];
             let o = i * a + k;
             m.mu[o * 3..o * 3 + 3].copy_from_slice(&mu);
             for r in 0..3 {
                 for c in 0..3 {
-                    m.sigma[o * 9 + r * 3 + c] = mu[r] * mu[c] + if r == c { noise[r] * noise[r] } else { 0.0 };
+                    m.sigma[o * 9 + r * 3 + c] =
+                        mu[r] * mu[c] + if r == c { noise[r] * noise[r] } else { 0.0 };
                 }
             }
-            m.diagnostics[o] = Diagnostics { n_a: 64, ess: 64.0, defined: true, weight_ratio: 1.0, ..Diagnostics::default() };
+            m.diagnostics[o] = Diagnostics {
+                n_a: 64,
+                ess: 64.0,
+                defined: true,
+                weight_ratio: 1.0,
+                ..Diagnostics::default()
+            };
         }
     }
     let problem = PlanProblem {
         state_names: vec!["x".into(), "y".into(), "heading".into()],
         angle: angle.to_vec(),
-        pose: Some(PoseIndex { x: 0, y: 1, heading: 2 }),
+        pose: Some(PoseIndex {
+            x: 0,
+            y: 1,
+            heading: 2,
+        }),
         feature_names: vec![],
         actions,
         action_params: vec!["v".into(), "w".into()],
@@ -140,7 +158,9 @@ pub fn synthetic_problem(n: usize) -> Result<(PlanProblem, PlannerSettings), Pla
     };
     let settings = PlannerSettings {
         support: spec,
-        reward: RewardSpec::Expression { expr: "-(x*x + y*y)/100 - 0.01*v*v - 0.01*w*w".into() },
+        reward: RewardSpec::Expression {
+            expr: "-(x*x + y*y)/100 - 0.01*v*v - 0.01*w*w".into(),
+        },
         ..PlannerSettings::default()
     };
     Ok((problem, settings))
@@ -206,7 +226,11 @@ pub fn query_states(count: usize, seed: u64) -> Vec<f64> {
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     (0..count)
         .flat_map(|_| {
-            [rng.random_range(-ARENA..ARENA), rng.random_range(-ARENA..ARENA), rng.random_range(-PI..PI)]
+            [
+                rng.random_range(-ARENA..ARENA),
+                rng.random_range(-ARENA..ARENA),
+                rng.random_range(-PI..PI),
+            ]
         })
         .collect::<Vec<f64>>()
 }
@@ -225,7 +249,10 @@ pub fn bench_queries(policy: &Policy, queries: usize) -> QueryFigures {
             .chunks_exact(3)
             .filter(|p| {
                 let dh = crate::plan::kernel::wrap_angle(s[2] - p[2]);
-                ((s[0] - p[0]) / l[0]).powi(2) + ((s[1] - p[1]) / l[1]).powi(2) + (dh / l[2]).powi(2) <= r2
+                ((s[0] - p[0]) / l[0]).powi(2)
+                    + ((s[1] - p[1]) / l[1]).powi(2)
+                    + (dh / l[2]).powi(2)
+                    <= r2
             })
             .count();
     }
@@ -265,7 +292,10 @@ pub fn run(sizes: &[usize], queries: usize) -> Result<PlanBenchReport, PlanError
     Ok(PlanBenchReport {
         sizes: figs,
         query,
-        lengthscales: last.as_ref().map(|p| p.lengthscales().to_vec()).unwrap_or_default(),
+        lengthscales: last
+            .as_ref()
+            .map(|p| p.lengthscales().to_vec())
+            .unwrap_or_default(),
         truncation: last.as_ref().map_or(0.0, |p| p.settings().truncation),
     })
 }

@@ -30,7 +30,11 @@ mod tests {
 
     #[test]
     fn matches_explicit_r_sigma_rt() {
-        let pose = PoseIndex { x: 0, y: 1, heading: 2 };
+        let pose = PoseIndex {
+            x: 0,
+            y: 1,
+            heading: 2,
+        };
         let d = 4;
         let h = 0.7_f64;
         let mu0 = [1.0, -0.5, 0.2, 3.0];

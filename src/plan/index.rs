@@ -44,7 +44,11 @@ impl SupportIndex {
             cells[k] = (cells[k] / 2).max(1);
         }
         for k in 0..dims {
-            side[k] = if extent[k] > 0.0 { extent[k] / cells[k] as f64 } else { radius };
+            side[k] = if extent[k] > 0.0 {
+                extent[k] / cells[k] as f64
+            } else {
+                radius
+            };
             // Never below the radius, so a 3-cell window per dimension covers the ball.
             side[k] = side[k].max(radius);
         }
@@ -62,7 +66,10 @@ impl SupportIndex {
             .map(|j| {
                 let mut id = 0;
                 for k in 0..dims {
-                    id = id * idx.cells[k] + idx.cell_of(k, z[k * n + j]).clamp(0, idx.cells[k] as i64 - 1) as usize;
+                    id = id * idx.cells[k]
+                        + idx
+                            .cell_of(k, z[k * n + j])
+                            .clamp(0, idx.cells[k] as i64 - 1) as usize;
                 }
                 id
             })
@@ -149,7 +156,10 @@ impl SupportIndex {
                     t += 1;
                     end += 1;
                 }
-                let (s, e) = (self.cell_start[base + start], self.cell_start[base + end + 1]);
+                let (s, e) = (
+                    self.cell_start[base + start],
+                    self.cell_start[base + end + 1],
+                );
                 if e > s {
                     out.push((s, e));
                 }
@@ -196,7 +206,11 @@ mod tests {
         }
         let mut ranges = Vec::new();
         for _ in 0..300 {
-            let q = [rng.random_range(-6.0..6.0), rng.random_range(-1.0..4.0), rng.random_range(-3.0..3.0)];
+            let q = [
+                rng.random_range(-6.0..6.0),
+                rng.random_range(-1.0..4.0),
+                rng.random_range(-3.0..3.0),
+            ];
             idx.candidate_ranges(&q, &mut ranges);
             for j in 0..n {
                 let mut dist2 = 0.0;
@@ -209,7 +223,11 @@ mod tests {
                 }
                 if dist2 <= r * r {
                     let t = slot_of[j];
-                    assert!(ranges.iter().any(|&(s, e)| s <= t && t < e), "missed point {j} at distance {}", dist2.sqrt());
+                    assert!(
+                        ranges.iter().any(|&(s, e)| s <= t && t < e),
+                        "missed point {j} at distance {}",
+                        dist2.sqrt()
+                    );
                 }
             }
             // Ranges are disjoint.

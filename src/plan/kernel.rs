@@ -207,7 +207,11 @@ impl<const D: usize> Geometry<D> {
         };
         for k in 0..D {
             g.period[k] = period[k];
-            g.inv_period[k] = if period[k] > 0.0 { 1.0 / period[k] } else { 0.0 };
+            g.inv_period[k] = if period[k] > 0.0 {
+                1.0 / period[k]
+            } else {
+                0.0
+            };
             g.inv_l[k] = 1.0 / lengthscales[k];
         }
         g
@@ -236,7 +240,8 @@ pub(crate) fn pair_terms<const D: usize>(
     assert_eq!(k.len(), m);
     let mut rows = u.chunks_mut(stride);
     // Exact-length slices per dimension let the compiler drop the bounds checks and vectorise.
-    let us: [&mut [f64]; D] = std::array::from_fn(|_| rows.next().map_or(&mut [][..], |r| &mut r[off..off + m]));
+    let us: [&mut [f64]; D] =
+        std::array::from_fn(|_| rows.next().map_or(&mut [][..], |r| &mut r[off..off + m]));
     for row in &us {
         assert_eq!(row.len(), m);
     }
@@ -341,8 +346,17 @@ mod tests {
 
     #[test]
     fn wrap_is_in_half_open_interval() {
-        for &(x, want) in &[(3.0 * PI, PI), (-PI, PI), (0.5, 0.5), (-7.0, -7.0 + 2.0 * PI)] {
-            assert!((wrap_angle(x) - want).abs() < 1e-12, "{x} -> {}", wrap_angle(x));
+        for &(x, want) in &[
+            (3.0 * PI, PI),
+            (-PI, PI),
+            (0.5, 0.5),
+            (-7.0, -7.0 + 2.0 * PI),
+        ] {
+            assert!(
+                (wrap_angle(x) - want).abs() < 1e-12,
+                "{x} -> {}",
+                wrap_angle(x)
+            );
         }
     }
 }

@@ -2,7 +2,10 @@
 use super::error::{PlanError, PolicyDecodeError, QueryError};
 use super::frames::body_to_world;
 use super::index::SupportIndex;
-use super::kernel::{accumulate, dispatch_dim, finish_derivatives, pair_terms, wrap_angle, ArdRbf, Geometry, ValueDerivatives, MAX_DIM};
+use super::kernel::{
+    accumulate, dispatch_dim, finish_derivatives, pair_terms, wrap_angle, ArdRbf, Geometry,
+    ValueDerivatives, MAX_DIM,
+};
 use super::pessimism::{unknown_score, PairStatus};
 use super::problem::{PlanProblem, PreparedProblem};
 use super::reward::CompiledReward;
@@ -85,18 +88,36 @@ thread_local! {
     static SCRATCH: RefCell<QueryScratch> = RefCell::new(QueryScratch::default());
 }
 
-fn feature_scales(settings: &PlannerSettings, support_feature: &[f64], dc: usize) -> Result<Vec<f64>, PlanError> {
+fn feature_scales(
+    settings: &PlannerSettings,
+    support_feature: &[f64],
+    dc: usize,
+) -> Result<Vec<f64>, PlanError> {
     if let Some(s) = &settings.feature_scales {
         if s.len() != dc {
-            return Err(PlanError::ShapeMismatch { field: "feature_scales", expected: dc, got: s.len() });
+            return Err(PlanError::ShapeMismatch {
+                field: "feature_scales",
+                expected: dc,
+                got: s.len(),
+            });
         }
         return Ok(s.clone());
     }
-    let n = if dc == 0 { 0 } else { support_feature.len() / dc };
+    let n = if dc == 0 {
+        0
+    } else {
+        support_feature.len() / dc
+    };
     Ok((0..dc)
         .map(|k| {
             let mean = support_feature.iter().skip(k).step_by(dc).sum::<f64>() / n.max(1) as f64;
-            let var = support_feature.iter().skip(k).step_by(dc).map(|v| (v - mean).powi(2)).sum::<f64>() / n.max(1) as f64;
+            let var = support_feature
+                .iter()
+                .skip(k)
+                .step_by(dc)
+                .map(|v| (v - mean).powi(2))
+                .sum::<f64>()
+                / n.max(1) as f64;
             // A constant feature has no spread to scale by; 1 keeps distances finite.
             if var > 0.0 {
                 var.sqrt()
@@ -123,9 +144,11 @@ impl Policy {
             feature_names: problem.feature_names.clone(),
             actions: problem.actions.clone(),
             action_params: problem.action_params.clone(),
-            settings_json: serde_json::to_string(settings).map_err(|e| PlanError::InvalidSetting {
-                field: "settings",
-                reason: e.to_string(),
+            settings_json: serde_json::to_string(settings).map_err(|e| {
+                PlanError::InvalidSetting {
+                    field: "settings",
+                    reason: e.to_string(),
+                }
             })?,
             lengthscales: prep.kernel.lengthscales().to_vec(),
             feature_scales: feature_scales(settings, &problem.support_feature, prep.dc)?,
@@ -137,17 +160,23 @@ impl Policy {
             reward_at_support: prep.reward.clone(),
             actions_at_support,
         };
-        Self::rebuild(body).map_err(|reason| PlanError::InvalidSetting { field: "policy", reason })
+        Self::rebuild(body).map_err(|reason| PlanError::InvalidSetting {
+            field: "policy",
+            reason,
+        })
     }
 
     fn rebuild(body: PolicyBody) -> Result<Self, String> {
-        let settings: PlannerSettings = serde_json::from_str(&body.settings_json).map_err(|e| e.to_string())?;
+        let settings: PlannerSettings =
+            serde_json::from_str(&body.settings_json).map_err(|e| e.to_string())?;
         settings.validate().map_err(|e| e.to_string())?;
         let d = body.angle.len();
         let dc = body.feature_names.len();
         let a = body.actions.len();
         if d == 0 || d > MAX_DIM || body.state_names.len() != d {
-            return Err(format!("state dimension {d} is unsupported or inconsistent"));
+            return Err(format!(
+                "state dimension {d} is unsupported or inconsistent"
+            ));
         }
         let n = body.support.len() / d;
         let ok = n > 0
@@ -166,19 +195,32 @@ impl Policy {
             && body.reward_at_support.len() == n * a
             && body.actions_at_support.len() == n
             && body.actions_at_support.iter().all(|&x| x < a)
-            && body.actions.iter().all(|x| x.params.len() == body.action_params.len())
+            && body
+                .actions
+                .iter()
+                .all(|x| x.params.len() == body.action_params.len())
             && (body.moments.frame == ShiftFrame::World || body.pose.is_some());
         if !ok {
             return Err("array shapes disagree".into());
         }
         let kernel = ArdRbf::new(&body.lengthscales, &body.angle).map_err(|e| e.to_string())?;
         let period: Vec<f64> = (0..d)
-            .map(|k| if body.angle[k] { 2.0 * PI / body.lengthscales[k] } else { 0.0 })
+            .map(|k| {
+                if body.angle[k] {
+                    2.0 * PI / body.lengthscales[k]
+                } else {
+                    0.0
+                }
+            })
             .collect();
         let mut z = vec![0.0; d * n];
         for (j, row) in body.support.chunks_exact(d).enumerate() {
             for k in 0..d {
-                let s = if body.angle[k] { wrap_angle(row[k]) } else { row[k] };
+                let s = if body.angle[k] {
+                    wrap_angle(row[k])
+                } else {
+                    row[k]
+                };
                 z[k * n + j] = s / body.lengthscales[k];
             }
         }
@@ -204,7 +246,10 @@ impl Policy {
         )
         .map_err(|e| e.to_string())?;
         let params = body.actions.iter().map(|x| x.params.clone()).collect();
-        let halt = settings.pessimism.as_ref().map(|p| (p.kappa, p.v_halt(settings.gamma)));
+        let halt = settings
+            .pessimism
+            .as_ref()
+            .map(|p| (p.kappa, p.v_halt(settings.gamma)));
         Ok(Self {
             body,
             settings,
@@ -222,7 +267,8 @@ impl Policy {
 
     /// Serialise losslessly (f64 bit-exact): magic, format version, postcard body.
     pub fn to_bytes(&self) -> Vec<u8> {
-        let mut out = Vec::with_capacity(16 + 8 * self.body.alpha.len() * (2 + self.body.actions.len()));
+        let mut out =
+            Vec::with_capacity(16 + 8 * self.body.alpha.len() * (2 + self.body.actions.len()));
         out.extend_from_slice(MAGIC);
         out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
         // Infallible: the body holds only sized sequences, strings, numbers and plain enums,
@@ -241,8 +287,8 @@ impl Policy {
         if version != FORMAT_VERSION {
             return Err(PolicyDecodeError::UnsupportedVersion(version));
         }
-        let body: PolicyBody =
-            postcard::from_bytes(&b[MAGIC.len() + 2..]).map_err(|e| PolicyDecodeError::Body(e.to_string()))?;
+        let body: PolicyBody = postcard::from_bytes(&b[MAGIC.len() + 2..])
+            .map_err(|e| PolicyDecodeError::Body(e.to_string()))?;
         Self::rebuild(body).map_err(PolicyDecodeError::Invalid)
     }
 
@@ -309,14 +355,22 @@ impl Policy {
     }
 
     /// Answer many queries in parallel: `states` N_q × d, `features` N_q × dc.
-    pub fn actions_batch(&self, states: &[f64], features: &[f64]) -> Vec<Result<ActionAnswer, QueryError>> {
+    pub fn actions_batch(
+        &self,
+        states: &[f64],
+        features: &[f64],
+    ) -> Vec<Result<ActionAnswer, QueryError>> {
         let d = self.body.angle.len();
         let dc = self.body.feature_names.len();
         let nq = states.len() / d;
         (0..nq)
             .into_par_iter()
             .map(|i| {
-                let f = if dc == 0 { &features[0..0] } else { features.get(i * dc..(i + 1) * dc).unwrap_or(&[]) };
+                let f = if dc == 0 {
+                    &features[0..0]
+                } else {
+                    features.get(i * dc..(i + 1) * dc).unwrap_or(&[])
+                };
                 self.action(&states[i * d..(i + 1) * d], f)
             })
             .collect()
@@ -327,16 +381,28 @@ impl Policy {
         let d = self.body.angle.len();
         let dc = self.body.feature_names.len();
         if state.len() != d {
-            return Err(QueryError::WrongStateDim { expected: d, got: state.len() });
+            return Err(QueryError::WrongStateDim {
+                expected: d,
+                got: state.len(),
+            });
         }
         if feature.len() != dc {
-            return Err(QueryError::WrongFeatureDim { expected: dc, got: feature.len() });
+            return Err(QueryError::WrongFeatureDim {
+                expected: dc,
+                got: feature.len(),
+            });
         }
         if let Some(index) = state.iter().position(|v| !v.is_finite()) {
-            return Err(QueryError::NonFinite { field: "state", index });
+            return Err(QueryError::NonFinite {
+                field: "state",
+                index,
+            });
         }
         if let Some(index) = feature.iter().position(|v| !v.is_finite()) {
-            return Err(QueryError::NonFinite { field: "feature", index });
+            return Err(QueryError::NonFinite {
+                field: "feature",
+                index,
+            });
         }
         SCRATCH.with(|cell| {
             let mut scratch = cell.borrow_mut();
@@ -346,7 +412,14 @@ impl Policy {
 }
 
 /// The generator score `R + γ(μᵀ∇v + ½ tr(σ∇²v))` of a known pair (§4.4, §4.7).
-pub(crate) fn generator_score(reward: f64, mu: &[f64], sigma: &[f64], der: &ValueDerivatives, d: usize, gamma: f64) -> f64 {
+pub(crate) fn generator_score(
+    reward: f64,
+    mu: &[f64],
+    sigma: &[f64],
+    der: &ValueDerivatives,
+    d: usize,
+    gamma: f64,
+) -> f64 {
     let mut lin = 0.0;
     let mut tr = 0.0;
     for r in 0..d {
@@ -358,7 +431,12 @@ pub(crate) fn generator_score(reward: f64, mu: &[f64], sigma: &[f64], der: &Valu
     reward + gamma * (lin + 0.5 * tr)
 }
 
-fn query<const D: usize>(p: &Policy, state: &[f64], feature: &[f64], s: &mut QueryScratch) -> Result<ActionAnswer, QueryError> {
+fn query<const D: usize>(
+    p: &Policy,
+    state: &[f64],
+    feature: &[f64],
+    s: &mut QueryScratch,
+) -> Result<ActionAnswer, QueryError> {
     let n = p.len();
     let dc = p.body.feature_names.len();
     let a = p.body.actions.len();
@@ -366,7 +444,11 @@ fn query<const D: usize>(p: &Policy, state: &[f64], feature: &[f64], s: &mut Que
     let geo = Geometry::<D>::new(&p.period, &p.body.lengthscales);
     let mut zq = [0.0; D];
     for k in 0..D {
-        let v = if p.body.angle[k] { wrap_angle(state[k]) } else { state[k] };
+        let v = if p.body.angle[k] {
+            wrap_angle(state[k])
+        } else {
+            state[k]
+        };
         zq[k] = v / p.body.lengthscales[k];
     }
     p.index.candidate_ranges(&zq, &mut s.ranges);
@@ -387,8 +469,26 @@ fn query<const D: usize>(p: &Policy, state: &[f64], feature: &[f64], s: &mut Que
         for k in 0..D {
             cols[k] = &p.z_sorted[k * n + st..k * n + en];
         }
-        pair_terms::<D>(&zq, cols, &geo, &mut s.q[off..off + m], &mut s.k[off..off + m], &mut s.u, stride, off);
-        accumulate::<D>(&p.alpha_sorted[st..en], &s.q[off..off + m], &s.k[off..off + m], &s.u, stride, off, r2, &mut acc);
+        pair_terms::<D>(
+            &zq,
+            cols,
+            &geo,
+            &mut s.q[off..off + m],
+            &mut s.k[off..off + m],
+            &mut s.u,
+            stride,
+            off,
+        );
+        accumulate::<D>(
+            &p.alpha_sorted[st..en],
+            &s.q[off..off + m],
+            &s.k[off..off + m],
+            &s.u,
+            stride,
+            off,
+            r2,
+            &mut acc,
+        );
         for (t, slot) in s.slots[off..off + m].iter_mut().enumerate() {
             *slot = st + t;
         }
@@ -447,7 +547,10 @@ fn query<const D: usize>(p: &Policy, state: &[f64], feature: &[f64], s: &mut Que
         vec![(1.0, p.index.order[s.nearest[0].1])]
     } else {
         // Inverse-squared-distance weights reproduce the cached values exactly at the nodes.
-        s.nearest.iter().map(|&(qu, slot)| (1.0 / qu, p.index.order[slot])).collect()
+        s.nearest
+            .iter()
+            .map(|&(qu, slot)| (1.0 / qu, p.index.order[slot]))
+            .collect()
     };
     match &p.reward {
         CompiledReward::Logged => {
@@ -505,7 +608,13 @@ fn query<const D: usize>(p: &Policy, state: &[f64], feature: &[f64], s: &mut Que
                     *m /= sw;
                 }
                 if let (ShiftFrame::Body, Some(pose)) = (mf.frame, p.body.pose) {
-                    body_to_world(&mut mu[..D], &mut sigma[..D * D], D, pose, state[pose.heading]);
+                    body_to_world(
+                        &mut mu[..D],
+                        &mut sigma[..D * D],
+                        D,
+                        pose,
+                        state[pose.heading],
+                    );
                 }
                 if !rewards[act].is_finite() {
                     continue;

@@ -54,7 +54,12 @@ pub struct PlanOutcome {
 pub struct PolicyIteration;
 
 /// The best action at state i under `der` (None = v ≡ 0) and the Dirichlet decision (§4.4, §4.5).
-fn choose(prep: &PreparedProblem, i: usize, der: Option<&ValueDerivatives>, initial: Option<&[usize]>) -> RowChoice {
+fn choose(
+    prep: &PreparedProblem,
+    i: usize,
+    der: Option<&ValueDerivatives>,
+    initial: Option<&[usize]>,
+) -> RowChoice {
     let (a, d) = (prep.a, prep.d);
     let zero = ValueDerivatives::ZERO;
     let der = der.unwrap_or(&zero);
@@ -93,7 +98,10 @@ fn choose(prep: &PreparedProblem, i: usize, der: Option<&ValueDerivatives>, init
         return RowChoice::Dirichlet { action, value };
     }
     match (prep.status[i * a + action], prep.halt) {
-        (PairStatus::Unknown, Some((_, v_halt))) => RowChoice::Dirichlet { action, value: v_halt },
+        (PairStatus::Unknown, Some((_, v_halt))) => RowChoice::Dirichlet {
+            action,
+            value: v_halt,
+        },
         _ => RowChoice::Generator { action },
     }
 }
@@ -117,7 +125,8 @@ impl PolicyIteration {
     ) -> Result<PlanOutcome, PlanError> {
         let prep = PreparedProblem::new(problem, settings)?;
         for i in 0..prep.n {
-            let usable = (0..prep.a).any(|x| prep.status[i * prep.a + x] != PairStatus::Unavailable);
+            let usable =
+                (0..prep.a).any(|x| prep.status[i * prep.a + x] != PairStatus::Unavailable);
             if !usable && prep.terminal[i].is_none() {
                 return Err(PlanError::NoAvailableAction { state: i });
             }

@@ -83,7 +83,11 @@ pub struct PreparedProblem {
 
 fn check_len(field: &'static str, expected: usize, got: usize) -> Result<(), PlanError> {
     if expected != got {
-        return Err(PlanError::ShapeMismatch { field, expected, got });
+        return Err(PlanError::ShapeMismatch {
+            field,
+            expected,
+            got,
+        });
     }
     Ok(())
 }
@@ -101,16 +105,27 @@ impl PreparedProblem {
         settings.validate()?;
         let d = problem.angle.len();
         if d == 0 || d > MAX_DIM {
-            return Err(PlanError::UnsupportedDimension { max: MAX_DIM, got: d });
+            return Err(PlanError::UnsupportedDimension {
+                max: MAX_DIM,
+                got: d,
+            });
         }
         check_len("state_names", d, problem.state_names.len())?;
         let dc = problem.feature_names.len();
         let a = problem.actions.len();
         if a == 0 {
-            return Err(PlanError::ShapeMismatch { field: "actions", expected: 1, got: 0 });
+            return Err(PlanError::ShapeMismatch {
+                field: "actions",
+                expected: 1,
+                got: 0,
+            });
         }
         for act in &problem.actions {
-            check_len("actions[].params", problem.action_params.len(), act.params.len())?;
+            check_len(
+                "actions[].params",
+                problem.action_params.len(),
+                act.params.len(),
+            )?;
         }
         if problem.support.is_empty() || problem.support.len() % d != 0 {
             return Err(PlanError::ShapeMismatch {
@@ -136,7 +151,10 @@ impl PreparedProblem {
         }
         for (i, t) in problem.terminal.iter().enumerate() {
             if matches!(t, Some(v) if !v.is_finite()) {
-                return Err(PlanError::NonFinite { field: "terminal", index: i });
+                return Err(PlanError::NonFinite {
+                    field: "terminal",
+                    index: i,
+                });
             }
         }
         let pose = match (m.frame, problem.pose) {
@@ -146,7 +164,11 @@ impl PreparedProblem {
         };
         if let Some(p) = pose {
             if p.x >= d || p.y >= d || p.heading >= d {
-                return Err(PlanError::ShapeMismatch { field: "pose", expected: d, got: p.x.max(p.y).max(p.heading) + 1 });
+                return Err(PlanError::ShapeMismatch {
+                    field: "pose",
+                    expected: d,
+                    got: p.x.max(p.y).max(p.heading) + 1,
+                });
             }
         }
 
@@ -159,12 +181,22 @@ impl PreparedProblem {
         };
         let kernel = ArdRbf::new(&lengthscales, &problem.angle)?;
         let period: Vec<f64> = (0..d)
-            .map(|k| if problem.angle[k] { 2.0 * PI / lengthscales[k] } else { 0.0 })
+            .map(|k| {
+                if problem.angle[k] {
+                    2.0 * PI / lengthscales[k]
+                } else {
+                    0.0
+                }
+            })
             .collect();
         let mut z = vec![0.0; d * n];
         for (j, row) in problem.support.chunks_exact(d).enumerate() {
             for k in 0..d {
-                let s = if problem.angle[k] { wrap_angle(row[k]) } else { row[k] };
+                let s = if problem.angle[k] {
+                    wrap_angle(row[k])
+                } else {
+                    row[k]
+                };
                 z[k * n + j] = s / lengthscales[k];
             }
         }
@@ -203,7 +235,13 @@ impl PreparedProblem {
                             &params,
                             out,
                         )
-                        .map_err(|(action, reason)| PlanError::RewardValue { state: i, action, reason })
+                        .map_err(|(action, reason)| {
+                            PlanError::RewardValue {
+                                state: i,
+                                action,
+                                reason,
+                            }
+                        })
                     })?;
             }
         }
@@ -212,10 +250,15 @@ impl PreparedProblem {
             .terminal
             .iter()
             .enumerate()
-            .map(|(i, t)| t.or_else(|| compiled_reward.terminal_value(&problem.support[i * d..(i + 1) * d])))
+            .map(|(i, t)| {
+                t.or_else(|| compiled_reward.terminal_value(&problem.support[i * d..(i + 1) * d]))
+            })
             .collect();
 
-        let halt = settings.pessimism.as_ref().map(|p| (p.kappa, p.v_halt(settings.gamma)));
+        let halt = settings
+            .pessimism
+            .as_ref()
+            .map(|p| (p.kappa, p.v_halt(settings.gamma)));
         let inv_l2 = kernel.inv_l2().to_vec();
         let mut mu_w = m.mu.clone();
         let mut sigma_w = m.sigma.clone();

@@ -43,7 +43,10 @@ impl RewardSpec {
     pub fn validate(&self) -> Result<(), PlanError> {
         match self {
             RewardSpec::Goal(g) => {
-                if g.dims.is_empty() || g.center.len() != g.dims.len() || g.tolerance.len() != g.dims.len() {
+                if g.dims.is_empty()
+                    || g.center.len() != g.dims.len()
+                    || g.tolerance.len() != g.dims.len()
+                {
                     return Err(PlanError::Reward(
                         "goal: `dims`, `center` and `tolerance` must be non-empty and of equal length".into(),
                     ));
@@ -56,7 +59,9 @@ impl RewardSpec {
                     ));
                 }
                 if !(g.arrival.is_finite() && g.step_cost.is_finite()) {
-                    return Err(PlanError::Reward("goal: `arrival` and `step_cost` must be finite".into()));
+                    return Err(PlanError::Reward(
+                        "goal: `arrival` and `step_cost` must be finite".into(),
+                    ));
                 }
                 Ok(())
             }
@@ -82,7 +87,10 @@ impl Context for Variables<'_> {
     type NumericTypes = DefaultNumericTypes;
 
     fn get_value(&self, identifier: &str) -> Option<&Value<DefaultNumericTypes>> {
-        self.names.iter().position(|n| n == identifier).map(|i| &self.values[i])
+        self.names
+            .iter()
+            .position(|n| n == identifier)
+            .map(|i| &self.values[i])
     }
 
     fn call_function(
@@ -90,14 +98,19 @@ impl Context for Variables<'_> {
         identifier: &str,
         _argument: &Value<DefaultNumericTypes>,
     ) -> EvalexprResult<Value<DefaultNumericTypes>, DefaultNumericTypes> {
-        Err(EvalexprError::FunctionIdentifierNotFound(identifier.to_string()))
+        Err(EvalexprError::FunctionIdentifierNotFound(
+            identifier.to_string(),
+        ))
     }
 
     fn are_builtin_functions_disabled(&self) -> bool {
         false
     }
 
-    fn set_builtin_functions_disabled(&mut self, disabled: bool) -> EvalexprResult<(), DefaultNumericTypes> {
+    fn set_builtin_functions_disabled(
+        &mut self,
+        disabled: bool,
+    ) -> EvalexprResult<(), DefaultNumericTypes> {
         if disabled {
             Err(EvalexprError::BuiltinFunctionsCannotBeDisabled)
         } else {
@@ -224,7 +237,13 @@ impl CompiledReward {
                         .iter()
                         .chain(feature)
                         .map(|&v| Value::Float(v))
-                        .chain(action_params.first().into_iter().flatten().map(|&v| Value::Float(v)))
+                        .chain(
+                            action_params
+                                .first()
+                                .into_iter()
+                                .flatten()
+                                .map(|&v| Value::Float(v)),
+                        )
                         .collect(),
                 };
                 let base = state.len() + feature.len();

@@ -141,7 +141,10 @@ impl PlannerSettings {
         }
         if let Some(l) = &self.lengthscales {
             if l.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
-                return Err(invalid("lengthscales", "every lengthscale must be finite and > 0"));
+                return Err(invalid(
+                    "lengthscales",
+                    "every lengthscale must be finite and > 0",
+                ));
             }
         }
         if !(self.lambda.is_finite() && self.lambda >= 0.0) {
@@ -164,7 +167,10 @@ impl PlannerSettings {
         }
         if let Some(s) = &self.feature_scales {
             if s.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
-                return Err(invalid("feature_scales", "every scale must be finite and > 0"));
+                return Err(invalid(
+                    "feature_scales",
+                    "every scale must be finite and > 0",
+                ));
             }
         }
         if !(self.residual_tolerance > 0.0) {

@@ -38,7 +38,11 @@ fn resolve_bounds(
                 // An explicit angle range of a full turn (or more) is the whole circle.
                 let periodic = is_angle && hi - lo >= 2.0 * PI - 1e-12;
                 out.push(if periodic {
-                    Interval { lo: -PI, hi: PI, periodic }
+                    Interval {
+                        lo: -PI,
+                        hi: PI,
+                        periodic,
+                    }
                 } else {
                     Interval { lo, hi, periodic }
                 });
@@ -61,9 +65,17 @@ fn resolve_bounds(
                 // A widened angle range that leaves (−π, π] wraps onto itself: use the circle.
                 let periodic = is_angle && (wlo < -PI || whi > PI);
                 out.push(if periodic {
-                    Interval { lo: -PI, hi: PI, periodic }
+                    Interval {
+                        lo: -PI,
+                        hi: PI,
+                        periodic,
+                    }
                 } else {
-                    Interval { lo: wlo, hi: whi, periodic }
+                    Interval {
+                        lo: wlo,
+                        hi: whi,
+                        periodic,
+                    }
                 });
             }
         }
@@ -105,7 +117,10 @@ pub fn supporting_states(
 ) -> Result<Vec<f64>, PlanError> {
     let d = angle.len();
     if d == 0 {
-        return Err(PlanError::UnsupportedDimension { max: super::kernel::MAX_DIM, got: 0 });
+        return Err(PlanError::UnsupportedDimension {
+            max: super::kernel::MAX_DIM,
+            got: 0,
+        });
     }
     if spec.n == 0 {
         return Err(PlanError::InvalidSetting {
@@ -177,7 +192,11 @@ pub fn supporting_states(
 /// The default lengthscales: `LENGTHSCALE_PER_SPACING × range_d / (n^{1/d} − 1)`, with
 /// `range_d` the extent of the supporting states in dimension d (a full turn for an angle
 /// dimension whose points span more than half the circle).
-pub fn derive_lengthscales(support: &[f64], dim: usize, angle: &[bool]) -> Result<Vec<f64>, PlanError> {
+pub fn derive_lengthscales(
+    support: &[f64],
+    dim: usize,
+    angle: &[bool],
+) -> Result<Vec<f64>, PlanError> {
     let n = support.len() / dim.max(1);
     let per_dim = (n as f64).powf(1.0 / dim as f64);
     let mut out = Vec::with_capacity(dim);

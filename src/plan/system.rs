@@ -1,7 +1,9 @@
 //! The linear system `B α = r` of §4.3: parallel row assembly fused with the policy
 //! improvement, one dense faer LU per evaluation, and the pivot and residual checks.
 use super::error::PlanError;
-use super::kernel::{accumulate, dispatch_dim, finish_derivatives, pair_terms, Geometry, ValueDerivatives};
+use super::kernel::{
+    accumulate, dispatch_dim, finish_derivatives, pair_terms, Geometry, ValueDerivatives,
+};
 use super::problem::PreparedProblem;
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::lu::partial_pivoting::{factor, solve};
@@ -78,7 +80,12 @@ fn abs_sum(x: &[f64]) -> f64 {
 fn dot(x: &[f64], y: &[f64]) -> f64 {
     let mut acc = [0.0; 8];
     let (cx, cy) = (x.chunks_exact(8), y.chunks_exact(8));
-    let tail: f64 = cx.remainder().iter().zip(cy.remainder()).map(|(a, b)| a * b).sum();
+    let tail: f64 = cx
+        .remainder()
+        .iter()
+        .zip(cy.remainder())
+        .map(|(a, b)| a * b)
+        .sum();
     for (a, b) in cx.zip(cy) {
         for l in 0..8 {
             acc[l] += a[l] * b[l];
@@ -220,13 +227,28 @@ impl DenseSystem {
 
     /// Copy B, factor it (partial-pivot LU of Bᵀ), solve `B α = r`, check the pivots and the
     /// normwise backward error. Errors name the 1-based `iteration`.
-    pub fn solve(&mut self, iteration: usize, tolerance: f64, times: &mut PhaseTimes) -> Result<f64, PlanError> {
+    pub fn solve(
+        &mut self,
+        iteration: usize,
+        tolerance: f64,
+        times: &mut PhaseTimes,
+    ) -> Result<f64, PlanError> {
         let n = self.n;
         let t0 = Instant::now();
-        self.lu.par_chunks_mut(n).zip(self.b.par_chunks(n)).for_each(|(d, s)| d.copy_from_slice(s));
+        self.lu
+            .par_chunks_mut(n)
+            .zip(self.b.par_chunks(n))
+            .for_each(|(d, s)| d.copy_from_slice(s));
         let mut stack = MemStack::new(&mut self.stack);
         let lu = MatMut::from_column_major_slice_mut(&mut self.lu, n, n);
-        let (_, perm) = factor::lu_in_place(lu, &mut self.perm, &mut self.perm_inv, self.par, stack, Default::default());
+        let (_, perm) = factor::lu_in_place(
+            lu,
+            &mut self.perm,
+            &mut self.perm_inv,
+            self.par,
+            stack,
+            Default::default(),
+        );
         times.factor_s = t0.elapsed().as_secs_f64();
         let t1 = Instant::now();
         let lu = MatRef::from_column_major_slice(&self.lu, n, n);
@@ -234,14 +256,22 @@ impl DenseSystem {
         for p in 0..n {
             let v = lu[(p, p)];
             if !v.is_finite() || v == 0.0 {
-                return Err(PlanError::SingularSystem { iteration, pivot: p, value: v });
+                return Err(PlanError::SingularSystem {
+                    iteration,
+                    pivot: p,
+                    value: v,
+                });
             }
             umax = umax.max(v.abs());
         }
         for p in 0..n {
             let v = lu[(p, p)];
             if v.abs() <= f64::EPSILON * umax {
-                return Err(PlanError::SingularSystem { iteration, pivot: p, value: v });
+                return Err(PlanError::SingularSystem {
+                    iteration,
+                    pivot: p,
+                    value: v,
+                });
             }
         }
         self.alpha.copy_from_slice(&self.rhs);
@@ -273,7 +303,11 @@ impl DenseSystem {
         if !(backward.is_finite() && alpha.iter().all(|v| v.is_finite())) || backward > tolerance {
             return Err(PlanError::InaccurateSolve {
                 iteration,
-                backward_error: if backward.is_finite() { backward } else { f64::NAN },
+                backward_error: if backward.is_finite() {
+                    backward
+                } else {
+                    f64::NAN
+                },
                 tolerance,
             });
         }
@@ -289,7 +323,11 @@ fn assemble_all<const D: usize>(
 ) {
     let n = sys.n;
     let geo = Geometry::<D>::new(&prep.period, prep.kernel.lengthscales());
-    let alpha = if use_alpha { Some(&sys.alpha[..]) } else { None };
+    let alpha = if use_alpha {
+        Some(&sys.alpha[..])
+    } else {
+        None
+    };
     sys.b
         .par_chunks_mut(n)
         .zip(sys.rhs.par_iter_mut())
