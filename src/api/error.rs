@@ -1,0 +1,329 @@
+//! The one domain error of the service front ends, mapped once to HTTP and once to gRPC (DESIGN §5.1).
+//!
+//! Both mappings are a single exhaustive `match`, so a new variant is a compile error in both places
+//! and nothing falls through as an anonymous 500.
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use serde_json::{json, Map, Value};
+use thiserror::Error;
+
+use crate::estimate::{DataError, SchemaError};
+
+/// Everything a REST handler or an RPC can fail with.
+#[derive(Debug, Error)]
+pub enum ApiError {
+    /// No bearer token, or one that matches no configured token (§5.3).
+    #[error("missing or invalid bearer token")]
+    Unauthenticated,
+    /// A valid token whose scope does not cover the operation (§5.3).
+    #[error("this operation needs the `{needed}` scope")]
+    PermissionDenied {
+        /// The scope the operation needs.
+        needed: &'static str,
+    },
+    /// A named thing does not exist.
+    #[error("{kind} `{id}` not found")]
+    NotFound {
+        /// What was looked up: dataset, job, policy, policy version.
+        kind: &'static str,
+        /// The identifier given.
+        id: String,
+    },
+    /// A request field is malformed or out of range.
+    #[error("invalid `{field}`: {reason}")]
+    BadRequest {
+        /// The field, as named in the request.
+        field: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// The dataset schema breaks a rule of DESIGN §2.
+    #[error(transparent)]
+    InvalidSchema(#[from] SchemaError),
+    /// One uploaded row is invalid; the whole upload was rejected (§5.1).
+    #[error("row {row}, column `{column}`: {reason}")]
+    InvalidRow {
+        /// 1-based data row.
+        row: usize,
+        /// The column, as named in the header or the field.
+        column: String,
+        /// What is wrong with the value.
+        reason: String,
+    },
+    /// The request body is larger than the configured limit.
+    #[error("request body exceeds the limit of {limit_bytes} bytes")]
+    PayloadTooLarge {
+        /// The configured limit.
+        limit_bytes: u64,
+    },
+    /// The upload's content type is none of NDJSON, CSV or JSON.
+    #[error("unsupported content type `{content_type}`; use application/x-ndjson, text/csv or application/json")]
+    UnsupportedMediaType {
+        /// The content type given.
+        content_type: String,
+    },
+    /// An `Idempotency-Key` was reused with a different request body.
+    #[error("idempotency key `{key}` was already used for a different request")]
+    IdempotencyConflict {
+        /// The key.
+        key: String,
+    },
+    /// The request conflicts with the current state (e.g. cancelling a finished job).
+    #[error("{reason}")]
+    Conflict {
+        /// Why the request cannot be applied now.
+        reason: String,
+    },
+    /// A batch is larger than the configured limit.
+    #[error("`{field}` has {got} entries, the limit is {limit}")]
+    TooManyItems {
+        /// The field holding the batch.
+        field: &'static str,
+        /// Entries given.
+        got: usize,
+        /// The configured limit.
+        limit: usize,
+    },
+    /// The query point cannot be answered by the policy (wrong dimension, non-finite value, ...).
+    #[error("invalid query: {reason}")]
+    InvalidQuery {
+        /// What is wrong with the query.
+        reason: String,
+    },
+    /// The estimator rejected the request's settings or points.
+    #[error("estimation failed: {reason}")]
+    Estimation {
+        /// The estimator's message.
+        reason: String,
+    },
+    /// The service is shutting down or a dependency is unreachable.
+    #[error("service unavailable: {reason}")]
+    Unavailable {
+        /// What is unavailable.
+        reason: String,
+    },
+    /// A fault inside the service (store failure, corrupt stored policy, ...). The message is logged;
+    /// the caller sees a generic text plus this reason.
+    #[error("internal error: {reason}")]
+    Internal {
+        /// What failed.
+        reason: String,
+    },
+}
+
+impl ApiError {
+    /// The stable machine-readable code of the `{"error": {"code": ...}}` body.
+    pub fn code(&self) -> &'static str {
+        match self {
+            ApiError::Unauthenticated => "unauthenticated",
+            ApiError::PermissionDenied { .. } => "permission_denied",
+            ApiError::NotFound { .. } => "not_found",
+            ApiError::BadRequest { .. } => "bad_request",
+            ApiError::InvalidSchema(_) => "invalid_schema",
+            ApiError::InvalidRow { .. } => "invalid_row",
+            ApiError::PayloadTooLarge { .. } => "payload_too_large",
+            ApiError::UnsupportedMediaType { .. } => "unsupported_media_type",
+            ApiError::IdempotencyConflict { .. } => "idempotency_conflict",
+            ApiError::Conflict { .. } => "conflict",
+            ApiError::TooManyItems { .. } => "too_many_items",
+            ApiError::InvalidQuery { .. } => "invalid_query",
+            ApiError::Estimation { .. } => "estimation_failed",
+            ApiError::Unavailable { .. } => "unavailable",
+            ApiError::Internal { .. } => "internal",
+        }
+    }
+
+    /// The HTTP status of this error (the one HTTP mapping).
+    pub fn http_status(&self) -> StatusCode {
+        match self {
+            ApiError::Unauthenticated => StatusCode::UNAUTHORIZED,
+            ApiError::PermissionDenied { .. } => StatusCode::FORBIDDEN,
+            ApiError::NotFound { .. } => StatusCode::NOT_FOUND,
+            ApiError::BadRequest { .. }
+            | ApiError::InvalidSchema(_)
+            | ApiError::InvalidRow { .. }
+            | ApiError::InvalidQuery { .. } => StatusCode::BAD_REQUEST,
+            ApiError::Estimation { .. } => StatusCode::UNPROCESSABLE_ENTITY,
+            ApiError::PayloadTooLarge { .. } | ApiError::TooManyItems { .. } => {
+                StatusCode::PAYLOAD_TOO_LARGE
+            }
+            ApiError::UnsupportedMediaType { .. } => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            ApiError::IdempotencyConflict { .. } | ApiError::Conflict { .. } => {
+                StatusCode::CONFLICT
+            }
+            ApiError::Unavailable { .. } => StatusCode::SERVICE_UNAVAILABLE,
+            ApiError::Internal { .. } => StatusCode::INTERNAL_SERVER_ERROR,
+        }
+    }
+
+    /// The gRPC status code of this error (the one gRPC mapping).
+    pub fn grpc_code(&self) -> tonic::Code {
+        match self {
+            ApiError::Unauthenticated => tonic::Code::Unauthenticated,
+            ApiError::PermissionDenied { .. } => tonic::Code::PermissionDenied,
+            ApiError::NotFound { .. } => tonic::Code::NotFound,
+            ApiError::BadRequest { .. }
+            | ApiError::InvalidSchema(_)
+            | ApiError::InvalidRow { .. }
+            | ApiError::InvalidQuery { .. }
+            | ApiError::UnsupportedMediaType { .. } => tonic::Code::InvalidArgument,
+            ApiError::Estimation { .. } => tonic::Code::FailedPrecondition,
+            ApiError::PayloadTooLarge { .. } | ApiError::TooManyItems { .. } => {
+                tonic::Code::ResourceExhausted
+            }
+            ApiError::IdempotencyConflict { .. } | ApiError::Conflict { .. } => {
+                tonic::Code::AlreadyExists
+            }
+            ApiError::Unavailable { .. } => tonic::Code::Unavailable,
+            ApiError::Internal { .. } => tonic::Code::Internal,
+        }
+    }
+
+    /// Extra fields of the error body that a client can act on (row, column, limit, ...).
+    fn details(&self) -> Map<String, Value> {
+        let mut m = Map::new();
+        match self {
+            ApiError::PermissionDenied { needed } => {
+                m.insert("needed_scope".into(), json!(needed));
+            }
+            ApiError::NotFound { kind, id } => {
+                m.insert("kind".into(), json!(kind));
+                m.insert("id".into(), json!(id));
+            }
+            ApiError::BadRequest { field, reason } => {
+                m.insert("field".into(), json!(field));
+                m.insert("reason".into(), json!(reason));
+            }
+            ApiError::InvalidRow {
+                row,
+                column,
+                reason,
+            } => {
+                m.insert("row".into(), json!(row));
+                m.insert("column".into(), json!(column));
+                m.insert("reason".into(), json!(reason));
+            }
+            ApiError::PayloadTooLarge { limit_bytes } => {
+                m.insert("limit_bytes".into(), json!(limit_bytes));
+            }
+            ApiError::TooManyItems { field, got, limit } => {
+                m.insert("field".into(), json!(field));
+                m.insert("got".into(), json!(got));
+                m.insert("limit".into(), json!(limit));
+            }
+            ApiError::UnsupportedMediaType { content_type } => {
+                m.insert("content_type".into(), json!(content_type));
+            }
+            ApiError::IdempotencyConflict { key } => {
+                m.insert("idempotency_key".into(), json!(key));
+            }
+            ApiError::Unauthenticated
+            | ApiError::InvalidSchema(_)
+            | ApiError::Conflict { .. }
+            | ApiError::InvalidQuery { .. }
+            | ApiError::Estimation { .. }
+            | ApiError::Unavailable { .. }
+            | ApiError::Internal { .. } => {}
+        }
+        m
+    }
+
+    /// The `{"error": {"code", "message", ...details}}` body of DESIGN §5.1.
+    pub fn body(&self) -> Value {
+        let mut inner = self.details();
+        inner.insert("code".into(), json!(self.code()));
+        inner.insert("message".into(), json!(self.to_string()));
+        json!({ "error": inner })
+    }
+}
+
+impl From<DataError> for ApiError {
+    fn from(e: DataError) -> Self {
+        let reason = e.to_string();
+        match e {
+            DataError::Schema(s) => ApiError::InvalidSchema(s),
+            DataError::NonFinite { row, field, .. }
+            | DataError::WrongDimension { row, field, .. } => ApiError::InvalidRow {
+                row,
+                column: field,
+                reason,
+            },
+            DataError::UnknownAction { row, .. } => ApiError::InvalidRow {
+                row,
+                column: "action".into(),
+                reason,
+            },
+            DataError::PropensityOutOfRange { row, .. } => ApiError::InvalidRow {
+                row,
+                column: "propensity".into(),
+                reason,
+            },
+            DataError::InconsistentOptional { row, field } => ApiError::InvalidRow {
+                row,
+                column: field.into(),
+                reason,
+            },
+            DataError::Empty => ApiError::BadRequest {
+                field: "transitions".into(),
+                reason,
+            },
+        }
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let status = self.http_status();
+        if status.is_server_error() {
+            tracing::error!(code = self.code(), error = %self, "request failed");
+        }
+        (status, Json(self.body())).into_response()
+    }
+}
+
+impl From<ApiError> for tonic::Status {
+    fn from(e: ApiError) -> Self {
+        let code = e.grpc_code();
+        if matches!(code, tonic::Code::Internal) {
+            tracing::error!(code = e.code(), error = %e, "rpc failed");
+        }
+        tonic::Status::new(code, e.to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn invalid_row_body_names_row_and_column() {
+        let e = ApiError::from(DataError::UnknownAction {
+            row: 7,
+            action: "fly".into(),
+        });
+        assert_eq!(e.http_status(), StatusCode::BAD_REQUEST);
+        let b = e.body();
+        assert_eq!(b["error"]["code"], "invalid_row");
+        assert_eq!(b["error"]["row"], 7);
+        assert_eq!(b["error"]["column"], "action");
+        assert!(b["error"]["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("fly")));
+    }
+
+    #[test]
+    fn auth_errors_map_to_401_403_and_grpc_codes() {
+        assert_eq!(
+            ApiError::Unauthenticated.http_status(),
+            StatusCode::UNAUTHORIZED
+        );
+        let denied = ApiError::PermissionDenied { needed: "admin" };
+        assert_eq!(denied.http_status(), StatusCode::FORBIDDEN);
+        assert_eq!(denied.grpc_code(), tonic::Code::PermissionDenied);
+        assert_eq!(
+            tonic::Status::from(ApiError::Unauthenticated).code(),
+            tonic::Code::Unauthenticated
+        );
+    }
+}

@@ -1,0 +1,291 @@
+//! Published policies as the front ends serve them: references, the in-memory cache and answers.
+//!
+//! A request resolves its policy to one `Arc<ServedPolicy>` and answers every state in it from that
+//! Arc, so a version published meanwhile takes effect between requests, never during one (§5.2).
+use std::collections::HashMap;
+use std::sync::{Arc, RwLock};
+
+use serde::Serialize;
+use utoipa::ToSchema;
+
+use super::error::ApiError;
+use crate::estimate::ActionSpec;
+
+/// A parsed policy reference: `name` (the current version) or `name@version`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PolicyRef {
+    /// The policy name.
+    pub name: String,
+    /// A pinned version, or `None` for the current one.
+    pub version: Option<u64>,
+}
+
+impl PolicyRef {
+    /// Parse `name` or `name@version`; the field name is used in the error.
+    pub fn parse(text: &str, field: &str) -> Result<Self, ApiError> {
+        let bad = |reason: &str| ApiError::BadRequest {
+            field: field.to_owned(),
+            reason: reason.to_owned(),
+        };
+        let (name, version) = match text.rsplit_once('@') {
+            Some((n, v)) => {
+                let v: u64 = v
+                    .parse()
+                    .map_err(|_| bad("the part after `@` must be a version number"))?;
+                (n, Some(v))
+            }
+            None => (text, None),
+        };
+        if name.is_empty() {
+            return Err(bad("a policy name is required (`name` or `name@version`)"));
+        }
+        Ok(Self {
+            name: name.to_owned(),
+            version,
+        })
+    }
+}
+
+impl std::fmt::Display for PolicyRef {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.version {
+            Some(v) => write!(f, "{}@{}", self.name, v),
+            None => f.write_str(&self.name),
+        }
+    }
+}
+
+/// One action choice at a query point (DESIGN §4.7).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActionAnswer {
+    /// Index of the chosen action.
+    pub action: usize,
+    /// The chosen action's score.
+    pub value: f64,
+    /// Every action's score, in action order.
+    pub q_values: Vec<f64>,
+    /// The point lies outside the support (or is unknown under pessimism).
+    pub out_of_support: bool,
+}
+
+/// What the service needs from a solved policy: its query-time action (DESIGN §4.7).
+pub trait ActionModel: Send + Sync {
+    /// The action at state `s` with feature `c`; `Err` carries the planner's reason.
+    fn action(&self, state: &[f64], feature: &[f64]) -> Result<ActionAnswer, String>;
+    /// The number of supporting states N.
+    fn supporting_states(&self) -> usize;
+}
+
+/// Decode a stored policy blob (`plan::Policy::to_bytes`, DESIGN §5.4) into a servable model.
+///
+/// The planner lives on the `plan` branch; until it is merged this build cannot read a stored
+/// policy and says so instead of answering.
+pub fn decode_model(bytes: &[u8]) -> Result<Arc<dyn ActionModel>, String> {
+    Err(format!(
+        "this build has no planner to decode a {}-byte policy (merge the `plan` branch)",
+        bytes.len()
+    ))
+}
+
+/// The descriptive part of a published policy version.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct PolicyMeta {
+    /// The policy name.
+    pub name: String,
+    /// The immutable version number (1, 2, ...).
+    pub version: u64,
+    /// The dataset it was planned from.
+    pub dataset_id: String,
+    /// The plan job that published it.
+    pub job_id: String,
+    /// Publication time, RFC 3339.
+    pub created_at: String,
+    /// State dimension names, in order.
+    pub state_names: Vec<String>,
+    /// Feature dimension names, in order.
+    pub feature_names: Vec<String>,
+    /// Names of the action parameters.
+    pub action_params: Vec<String>,
+    /// The action set.
+    #[schema(value_type = Vec<Object>)]
+    pub actions: Vec<ActionSpec>,
+    /// Estimator and planner settings as given to the job.
+    #[schema(value_type = Object)]
+    pub settings: serde_json::Value,
+}
+
+/// A published policy version ready to answer queries.
+pub struct ServedPolicy {
+    /// Name, version, provenance and schema names.
+    pub meta: PolicyMeta,
+    /// The solved policy.
+    pub model: Arc<dyn ActionModel>,
+}
+
+impl std::fmt::Debug for ServedPolicy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ServedPolicy")
+            .field("name", &self.meta.name)
+            .field("version", &self.meta.version)
+            .finish()
+    }
+}
+
+/// One answered query, with everything a reply names.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct ActionOutcome {
+    /// Index of the chosen action.
+    pub action: usize,
+    /// Its name.
+    pub action_name: String,
+    /// Its parameters.
+    pub action_params: Vec<f64>,
+    /// Its score.
+    pub value: f64,
+    /// Every action's score, in action order.
+    pub q_values: Vec<f64>,
+    /// The state lies outside the support.
+    pub out_of_support: bool,
+    /// The policy version that answered.
+    pub policy_version: u64,
+}
+
+impl ServedPolicy {
+    /// Answer one query, checking the dimensions first so the error names the field.
+    pub fn answer(&self, state: &[f64], feature: &[f64]) -> Result<ActionOutcome, ApiError> {
+        check_vector("state", state, self.meta.state_names.len())?;
+        check_vector("feature", feature, self.meta.feature_names.len())?;
+        let a = self
+            .model
+            .action(state, feature)
+            .map_err(|reason| ApiError::InvalidQuery { reason })?;
+        let spec = self
+            .meta
+            .actions
+            .get(a.action)
+            .ok_or_else(|| ApiError::Internal {
+                reason: format!(
+                    "policy {}@{} chose action {} of {}",
+                    self.meta.name,
+                    self.meta.version,
+                    a.action,
+                    self.meta.actions.len()
+                ),
+            })?;
+        Ok(ActionOutcome {
+            action: a.action,
+            action_name: spec.name.clone(),
+            action_params: spec.params.clone(),
+            value: a.value,
+            q_values: a.q_values,
+            out_of_support: a.out_of_support,
+            policy_version: self.meta.version,
+        })
+    }
+}
+
+fn check_vector(field: &str, v: &[f64], expected: usize) -> Result<(), ApiError> {
+    if v.len() != expected {
+        return Err(ApiError::InvalidQuery {
+            reason: format!(
+                "`{field}` has {} values, the policy expects {expected}",
+                v.len()
+            ),
+        });
+    }
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return Err(ApiError::InvalidQuery {
+            reason: format!("`{field}[{i}]` is not finite"),
+        });
+    }
+    Ok(())
+}
+
+/// Decoded policy versions in memory: the current version per name and pinned versions.
+#[derive(Default)]
+pub struct PolicyCache {
+    current: RwLock<HashMap<String, Arc<ServedPolicy>>>,
+    pinned: RwLock<HashMap<(String, u64), Arc<ServedPolicy>>>,
+}
+
+/// How many pinned (`name@version`) entries the cache keeps before it forgets them all; they are
+/// reloaded from the store on the next miss.
+const MAX_PINNED: usize = 64;
+
+impl PolicyCache {
+    /// The cached current version of `name`.
+    pub fn current(&self, name: &str) -> Option<Arc<ServedPolicy>> {
+        // A poisoned lock only means another thread panicked while holding it; the map itself is
+        // always in a consistent state because every write is a single insert.
+        let map = self.current.read().unwrap_or_else(|p| p.into_inner());
+        map.get(name).cloned()
+    }
+
+    /// A cached specific version of `name`.
+    pub fn version(&self, name: &str, version: u64) -> Option<Arc<ServedPolicy>> {
+        if let Some(p) = self.current(name).filter(|p| p.meta.version == version) {
+            return Some(p);
+        }
+        let map = self.pinned.read().unwrap_or_else(|p| p.into_inner());
+        map.get(&(name.to_owned(), version)).cloned()
+    }
+
+    /// Make `policy` the current version of its name unless a newer one is already current.
+    /// Returns whether it became current.
+    pub fn install_current(&self, policy: Arc<ServedPolicy>) -> bool {
+        let mut map = self.current.write().unwrap_or_else(|p| p.into_inner());
+        match map.get(&policy.meta.name) {
+            Some(old) if old.meta.version >= policy.meta.version => false,
+            _ => {
+                map.insert(policy.meta.name.clone(), policy);
+                true
+            }
+        }
+    }
+
+    /// Keep a pinned version for `name@version` queries.
+    pub fn install_pinned(&self, policy: Arc<ServedPolicy>) {
+        let mut map = self.pinned.write().unwrap_or_else(|p| p.into_inner());
+        if map.len() >= MAX_PINNED {
+            map.clear();
+        }
+        map.insert((policy.meta.name.clone(), policy.meta.version), policy);
+    }
+
+    /// `(name, version)` of every cached current policy.
+    pub fn current_versions(&self) -> Vec<(String, u64)> {
+        let map = self.current.read().unwrap_or_else(|p| p.into_inner());
+        map.values()
+            .map(|p| (p.meta.name.clone(), p.meta.version))
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_references() {
+        assert_eq!(
+            PolicyRef::parse("track", "policy").unwrap(),
+            PolicyRef {
+                name: "track".into(),
+                version: None
+            }
+        );
+        assert_eq!(
+            PolicyRef::parse("track@12", "policy").unwrap().version,
+            Some(12)
+        );
+        for bad in ["", "@3", "track@", "track@x", "track@-1"] {
+            assert!(
+                matches!(
+                    PolicyRef::parse(bad, "policy"),
+                    Err(ApiError::BadRequest { .. })
+                ),
+                "{bad}"
+            );
+        }
+    }
+}

@@ -1,0 +1,180 @@
+//! Datasets and uploads over real HTTP (DESIGN §5.1): three formats, atomic rejection with row and
+//! column, idempotent retry, the size limit.
+mod common;
+
+use common::*;
+use reqwest::StatusCode;
+use serde_json::{json, Value};
+
+#[tokio::test]
+async fn create_list_and_show_dataset() {
+    let app = TestApp::start().await;
+    let id = app.create_dataset().await;
+    let (status, list) = app.get("/v1/datasets", Some(ADMIN)).await;
+    assert_eq!(status, StatusCode::OK);
+    assert_eq!(list.as_array().map(Vec::len), Some(1));
+    assert_eq!(list[0]["id"], id.as_str());
+    let (status, one) = app.get(&format!("/v1/datasets/{id}"), Some(ADMIN)).await;
+    assert_eq!(status, StatusCode::OK);
+    assert_eq!(one["name"], "unit-track");
+    assert_eq!(one["count"], 0);
+    assert_eq!(one["counts_per_action"][2]["action"], "right");
+    // Unknown and malformed ids.
+    let (status, body) = app
+        .get(
+            "/v1/datasets/00000000-0000-0000-0000-000000000000",
+            Some(ADMIN),
+        )
+        .await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    assert_eq!(body["error"]["code"], "not_found");
+    let (status, body) = app.get("/v1/datasets/not-a-uuid", Some(ADMIN)).await;
+    assert_eq!(status, StatusCode::BAD_REQUEST);
+    assert_eq!(body["error"]["field"], "id");
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn invalid_schema_is_rejected_with_the_rule() {
+    let app = TestApp::start().await;
+    let mut schema = schema_body();
+    schema["actions"][1]["params"] = json!([0.0]);
+    let (status, body) = app.post("/v1/datasets", Some(ADMIN), &schema).await;
+    assert_eq!(status, StatusCode::BAD_REQUEST);
+    assert_eq!(body["error"]["code"], "invalid_schema");
+    assert!(body["error"]["message"].as_str().unwrap().contains("stay"));
+    // A body that is not JSON at all still gets the §5.1 error body.
+    let resp = app
+        .http
+        .post(format!("{}/v1/datasets", app.rest))
+        .bearer_auth(ADMIN)
+        .header("content-type", "application/json")
+        .body("{not json")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(resp.status(), StatusCode::BAD_REQUEST);
+    let body: Value = resp.json().await.unwrap();
+    assert_eq!(body["error"]["code"], "bad_request");
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn upload_then_count_in_all_three_formats() {
+    let app = TestApp::start().await;
+    let id = app.create_dataset().await;
+    let rows = transitions(120, 1);
+    let (s, b) = app
+        .upload(&id, "application/x-ndjson", ndjson(&rows[..50]), None)
+        .await;
+    assert_eq!(s, StatusCode::CREATED, "{b}");
+    assert_eq!(b["inserted"], 50);
+    assert_eq!(app.count(&id).await, 50);
+    let (s, b) = app.upload(&id, "text/csv", csv(&rows[50..90]), None).await;
+    assert_eq!(s, StatusCode::CREATED, "{b}");
+    assert_eq!(app.count(&id).await, 90);
+    let array = Value::Array(rows[90..].to_vec()).to_string();
+    let (s, b) = app.upload(&id, "application/json", array, None).await;
+    assert_eq!(s, StatusCode::CREATED, "{b}");
+    assert_eq!(b["total"], 120);
+    assert_eq!(app.count(&id).await, 120);
+    // Counts per action add up to the rows uploaded, by the actions in the rows.
+    let (_, one) = app.get(&format!("/v1/datasets/{id}"), Some(ADMIN)).await;
+    let mut expected = [0u64; 3];
+    for r in &rows {
+        expected[r["action"].as_u64().unwrap() as usize] += 1;
+    }
+    for (a, n) in expected.iter().enumerate() {
+        assert_eq!(one["counts_per_action"][a]["count"], *n);
+    }
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn malformed_uploads_name_row_and_column_and_change_nothing() {
+    let app = TestApp::start().await;
+    let id = app.create_dataset().await;
+    let good = transitions(10, 2);
+    let (s, _) = app
+        .upload(&id, "application/x-ndjson", ndjson(&good), None)
+        .await;
+    assert_eq!(s, StatusCode::CREATED);
+
+    let rows = transitions(5, 3);
+    let mut text: Vec<String> = rows.iter().map(Value::to_string).collect();
+    // (what is broken, the NDJSON body, expected row, expected column)
+    let mut cases: Vec<(&str, String, u64, &str)> = Vec::new();
+    let mut bad_number = text.clone();
+    bad_number[2] = bad_number[2].replacen("\"t\":2", "\"t\":\"two\"", 1);
+    cases.push(("bad number", bad_number.join("\n"), 3, "t"));
+    let mut wrong_dim = rows.clone();
+    wrong_dim[3]["state"] = json!([1.0]);
+    cases.push(("wrong dimension", ndjson(&wrong_dim), 4, "state"));
+    let mut unknown_action = rows.clone();
+    unknown_action[1]["action"] = json!("fly");
+    cases.push(("unknown action", ndjson(&unknown_action), 2, "action"));
+    text[4].truncate(text[4].len() / 2);
+    cases.push(("truncated line", text.join("\n"), 5, ""));
+    for (what, body, row, column) in cases {
+        let (s, b) = app.upload(&id, "application/x-ndjson", body, None).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST, "{what}: {b}");
+        assert_eq!(b["error"]["row"], row, "{what}: {b}");
+        if !column.is_empty() {
+            assert_eq!(b["error"]["column"], column, "{what}: {b}");
+        }
+        assert_eq!(app.count(&id).await, 10, "{what} changed the count");
+    }
+    // A NaN in CSV (JSON cannot spell NaN): row 2, column next_y.
+    let mut table = csv(&rows);
+    let lines: Vec<&str> = table.lines().collect();
+    let mut fields: Vec<String> = lines[2].split(',').map(str::to_owned).collect();
+    fields[7] = "NaN".into();
+    let mut rebuilt: Vec<String> = lines.iter().map(|l| l.to_string()).collect();
+    rebuilt[2] = fields.join(",");
+    table = rebuilt.join("\n") + "\n";
+    let (s, b) = app.upload(&id, "text/csv", table, None).await;
+    assert_eq!(s, StatusCode::BAD_REQUEST, "{b}");
+    assert_eq!(b["error"]["row"], 2, "{b}");
+    assert_eq!(b["error"]["column"], "next_y", "{b}");
+    assert_eq!(app.count(&id).await, 10);
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn idempotent_retry_stores_once() {
+    let app = TestApp::start().await;
+    let id = app.create_dataset().await;
+    let body = ndjson(&transitions(30, 4));
+    let (s1, b1) = app
+        .upload(
+            &id,
+            "application/x-ndjson",
+            body.clone(),
+            Some("batch-0001"),
+        )
+        .await;
+    assert_eq!(s1, StatusCode::CREATED, "{b1}");
+    assert_eq!(b1["idempotent_replay"], false);
+    let (s2, b2) = app
+        .upload(&id, "application/x-ndjson", body, Some("batch-0001"))
+        .await;
+    assert_eq!(s2, StatusCode::OK, "{b2}");
+    assert_eq!(b2["idempotent_replay"], true);
+    assert_eq!(app.count(&id).await, 30);
+    assert_eq!(b1["inserted"], b2["inserted"]);
+    assert_eq!(b1["total"], b2["total"]);
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn upload_over_the_limit_gets_413_and_stores_nothing() {
+    let app = TestApp::start_with(|c| c.max_upload_bytes = 4096).await;
+    let id = app.create_dataset().await;
+    let body = ndjson(&transitions(200, 5));
+    assert!(body.len() > 4096);
+    let (s, b) = app.upload(&id, "application/x-ndjson", body, None).await;
+    assert_eq!(s, StatusCode::PAYLOAD_TOO_LARGE, "{b}");
+    assert_eq!(b["error"]["code"], "payload_too_large");
+    assert_eq!(app.count(&id).await, 0);
+    app.stop().await;
+}

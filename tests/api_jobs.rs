@@ -1,0 +1,172 @@
+//! The job lifecycle over REST (DESIGN §5.1, §5.4): queued → running → succeeded with rising
+//! progress and a published policy; cancellation; a failure with a clear error.
+mod common;
+
+use std::time::Duration;
+
+use common::*;
+use reqwest::StatusCode;
+use serde_json::json;
+
+const ORDER: [&str; 3] = ["queued", "running", "succeeded"];
+
+#[tokio::test]
+async fn lifecycle_queued_running_succeeded_with_rising_progress() {
+    // A server with no workers holds the job in `queued`; a second server on the same file then
+    // runs it, so every state is observed deterministically.
+    let front = TestApp::start_with(|c| c.workers = 0).await;
+    let dataset = front.dataset_with(400, 21).await;
+    let job = front
+        .submit(&plan_spec(&dataset, "life", 400, "-(x*x + y*y)"))
+        .await;
+    let (s, body) = front.get(&format!("/v1/jobs/{job}"), Some(ADMIN)).await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(body["status"], "queued");
+    assert_eq!(body["progress"], 0.0);
+    let (_, list) = front.get("/v1/jobs?status=queued", Some(ADMIN)).await;
+    assert_eq!(list.as_array().unwrap().len(), 1);
+
+    let dir = front.stop().await;
+    let config = config_in(dir.path());
+    let worker = TestApp::start_in(dir, config).await;
+    let seen = worker.wait_job(&job, Duration::from_secs(300)).await;
+    let statuses: Vec<&str> = seen.iter().map(|b| b["status"].as_str().unwrap()).collect();
+    let mut rank = 0;
+    for s in &statuses {
+        let r = ORDER
+            .iter()
+            .position(|o| o == s)
+            .expect("a lifecycle status");
+        assert!(r >= rank, "status went back: {statuses:?}");
+        rank = r;
+    }
+    assert_eq!(*statuses.last().unwrap(), "succeeded");
+    let progress: Vec<f64> = seen
+        .iter()
+        .map(|b| b["progress"].as_f64().unwrap())
+        .collect();
+    assert!(
+        progress.windows(2).all(|w| w[1] >= w[0]),
+        "progress fell: {progress:?}"
+    );
+    let last = seen.last().unwrap();
+    assert_eq!(last["progress"], 1.0);
+    assert!(last["started_at"].is_string() && last["finished_at"].is_string());
+    assert_eq!(last["artifact"]["name"], "life");
+    assert_eq!(last["artifact"]["version"], 1);
+    // The published policy is listed with its settings.
+    let (s, pol) = worker.get("/v1/policies/life", Some(ADMIN)).await;
+    assert_eq!(s, StatusCode::OK, "{pol}");
+    assert_eq!(pol["current"]["version"], 1);
+    assert_eq!(pol["current"]["job"], job.as_str());
+    worker.stop().await;
+}
+
+#[tokio::test]
+async fn cancel_a_queued_and_a_running_job() {
+    let front = TestApp::start_with(|c| c.workers = 0).await;
+    let dataset = front.dataset_with(400, 22).await;
+    let queued = front
+        .submit(&plan_spec(&dataset, "never", 64, "-(x*x)"))
+        .await;
+    let (s, body) = front
+        .post(
+            &format!("/v1/jobs/{queued}/cancel"),
+            Some(ADMIN),
+            &json!({}),
+        )
+        .await;
+    assert_eq!(s, StatusCode::OK, "{body}");
+    assert_eq!(body["status"], "cancelled");
+    // A big job, cancelled once it runs.
+    let running = front
+        .submit(&plan_spec(&dataset, "big", 3600, "-(x*x + y*y)"))
+        .await;
+    let dir = front.stop().await;
+    let config = config_in(dir.path());
+    let app = TestApp::start_in(dir, config).await;
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(120);
+    loop {
+        let (_, b) = app.get(&format!("/v1/jobs/{running}"), Some(ADMIN)).await;
+        if b["status"] == "running" {
+            break;
+        }
+        assert_eq!(b["status"], "queued", "{b}");
+        assert!(tokio::time::Instant::now() < deadline, "never started");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let (s, b) = app
+        .post(
+            &format!("/v1/jobs/{running}/cancel"),
+            Some(ADMIN),
+            &json!({}),
+        )
+        .await;
+    assert_eq!(s, StatusCode::OK, "{b}");
+    assert_eq!(b["cancel_requested"], true);
+    let seen = app.wait_job(&running, Duration::from_secs(300)).await;
+    assert_eq!(seen.last().unwrap()["status"], "cancelled");
+    // Nothing was published by either job.
+    let (s, _) = app.get("/v1/policies/big", Some(ADMIN)).await;
+    assert_eq!(s, StatusCode::NOT_FOUND);
+    // The cancelled queued job never ran.
+    let (_, b) = app.get(&format!("/v1/jobs/{queued}"), Some(ADMIN)).await;
+    assert_eq!(b["status"], "cancelled");
+    assert_eq!(b["attempts"], 0);
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn a_failing_job_reports_a_clear_error() {
+    let app = TestApp::start().await;
+    let dataset = app.dataset_with(200, 23).await;
+    // The reward names a variable the schema does not have: a run-time planner error.
+    let job = app
+        .submit(&plan_spec(&dataset, "broken", 64, "-(x*x + zeta*zeta)"))
+        .await;
+    let seen = app.wait_job(&job, Duration::from_secs(120)).await;
+    let last = seen.last().unwrap();
+    assert_eq!(last["status"], "failed", "{last}");
+    let error = last["error"].as_str().unwrap();
+    assert!(
+        error.contains("zeta"),
+        "error does not name the variable: {error}"
+    );
+    let (s, _) = app.get("/v1/policies/broken", Some(ADMIN)).await;
+    assert_eq!(s, StatusCode::NOT_FOUND);
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn invalid_job_specs_are_400_before_enqueueing() {
+    let app = TestApp::start().await;
+    let dataset = app.create_dataset().await;
+    let cases = [
+        (
+            json!({"kind": "plan", "dataset": dataset, "publish_as": "a@b"}),
+            "publish_as",
+        ),
+        (json!({"kind": "plan", "dataset": dataset}), "body"),
+        (json!({"kind": "fly", "dataset": dataset}), "body"),
+        (
+            json!({"kind": "plan", "dataset": dataset, "publish_as": "p", "feature": {"constant": [1.0, 2.0]}}),
+            "feature",
+        ),
+    ];
+    for (spec, field) in cases {
+        let (s, b) = app.post("/v1/jobs", Some(ADMIN), &spec).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST, "{spec}: {b}");
+        assert_eq!(b["error"]["field"], field, "{spec}: {b}");
+    }
+    let (s, _) = app
+        .post(
+            "/v1/jobs",
+            Some(ADMIN),
+            &json!({"kind": "plan", "dataset": "00000000-0000-0000-0000-000000000000", "publish_as": "p"}),
+        )
+        .await;
+    assert_eq!(s, StatusCode::NOT_FOUND);
+    let (_, list) = app.get("/v1/jobs", Some(ADMIN)).await;
+    assert_eq!(list.as_array().unwrap().len(), 0);
+    app.stop().await;
+}

@@ -1,0 +1,125 @@
+//! Two `causalnav serve` processes on one PostgreSQL database (DESIGN §5): every job runs exactly
+//! once, and both replicas answer queries for the published policies.
+//! Needs `TEST_DATABASE_URL` (`.ci/run` sets it); otherwise prints a skip line.
+mod common;
+
+use std::time::Duration;
+
+use causalnav::proto::planner_client::PlannerClient;
+use causalnav::proto::ActionRequest;
+use common::*;
+use reqwest::StatusCode;
+use tonic::transport::Channel;
+
+#[tokio::test]
+async fn two_replicas_run_each_job_once_and_both_answer() {
+    let Ok(base) = std::env::var("TEST_DATABASE_URL") else {
+        println!(
+            "skipped: two_replicas_run_each_job_once_and_both_answer (TEST_DATABASE_URL not set)"
+        );
+        return;
+    };
+    let schema = format!("api_{}", uuid::Uuid::new_v4().simple());
+    let admin = sqlx::PgPool::connect(&base).await.expect("connect");
+    sqlx::query(sqlx::AssertSqlSafe(format!("CREATE SCHEMA {schema}")))
+        .execute(&admin)
+        .await
+        .expect("create schema");
+    let sep = if base.contains('?') { '&' } else { '?' };
+    let url = format!("{base}{sep}options[search_path]={schema}");
+
+    let a = ServeProcess::spawn(&url, &["--lease-seconds", "3"]);
+    let b = ServeProcess::spawn(&url, &["--lease-seconds", "3"]);
+    let ra = Rest::new(&a.rest);
+    let rb = Rest::new(&b.rest);
+    let (s, ds) = ra.post("/v1/datasets", &schema_body()).await;
+    assert_eq!(s, StatusCode::CREATED, "{ds}");
+    let dataset = ds["id"].as_str().unwrap().to_owned();
+    let (s, up) = rb
+        .upload_ndjson(&dataset, ndjson(&transitions(300, 51)))
+        .await;
+    assert_eq!(s, StatusCode::CREATED, "{up}");
+
+    // Six jobs, submitted alternately to both replicas, all publishing under one name.
+    let mut jobs = Vec::new();
+    for i in 0..6 {
+        let rest = if i % 2 == 0 { &ra } else { &rb };
+        let (s, j) = rest
+            .post(
+                "/v1/jobs",
+                &plan_spec(&dataset, "shared", 49, "-(x*x + y*y)"),
+            )
+            .await;
+        assert_eq!(s, StatusCode::ACCEPTED, "{j}");
+        jobs.push(j["id"].as_str().unwrap().to_owned());
+    }
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(600);
+    let mut finished = Vec::new();
+    for job in &jobs {
+        loop {
+            let (_, j) = ra.get(&format!("/v1/jobs/{job}")).await;
+            if j["status"] == "succeeded" {
+                finished.push(j);
+                break;
+            }
+            assert!(j["status"] == "queued" || j["status"] == "running", "{j}");
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "job {job} stuck: {j}"
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+    // Exactly once: one claim each, and six distinct versions 1..=6 under the name.
+    for j in &finished {
+        assert_eq!(j["attempts"], 1, "{j}");
+    }
+    let mut versions: Vec<u64> = finished
+        .iter()
+        .map(|j| j["artifact"]["version"].as_u64().unwrap())
+        .collect();
+    versions.sort_unstable();
+    assert_eq!(versions, (1..=6).collect::<Vec<u64>>());
+    let (_, pol) = rb.get("/v1/policies/shared").await;
+    assert_eq!(pol["versions"].as_array().unwrap().len(), 6, "{pol}");
+
+    // Both replicas answer for the current version (each follows the store within its refresh).
+    let state = vec![0.5, -0.5];
+    let mut replies = Vec::new();
+    for grpc in [&a.grpc, &b.grpc] {
+        let channel = Channel::from_shared(grpc.clone())
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+        let mut client = PlannerClient::new(channel);
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
+        let reply = loop {
+            let r = client
+                .get_action(with_token(
+                    ActionRequest {
+                        policy: "shared".into(),
+                        state: state.clone(),
+                        feature: vec![0.7],
+                        request_id: String::new(),
+                    },
+                    ROBOT,
+                ))
+                .await
+                .expect("GetAction")
+                .into_inner();
+            if r.policy_version == 6 {
+                break r;
+            }
+            assert!(tokio::time::Instant::now() < deadline, "stuck at {r:?}");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        };
+        replies.push(reply);
+    }
+    assert_eq!(replies[0], replies[1]);
+    assert_eq!(a.terminate().code(), Some(0));
+    assert_eq!(b.terminate().code(), Some(0));
+    let _ = sqlx::query(sqlx::AssertSqlSafe(format!("DROP SCHEMA {schema} CASCADE")))
+        .execute(&admin)
+        .await;
+}

@@ -1,0 +1,467 @@
+//! The test app builder: a real server on ephemeral loopback ports over a fresh SQLite file, and
+//! real clients (reqwest for REST, the generated tonic client for gRPC).
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use causalnav::api::serve::{self, RunningServer, ServeConfig};
+use causalnav::proto::planner_client::PlannerClient;
+use reqwest::StatusCode;
+use serde_json::{json, Value};
+use tonic::transport::Channel;
+
+/// The admin token every test server accepts.
+pub const ADMIN: &str = "test-admin-token-0123456789";
+/// The robot token every test server accepts.
+pub const ROBOT: &str = "test-robot-token-0123456789";
+
+/// A running server and the temporary directory holding its SQLite file.
+pub struct TestApp {
+    pub server: Option<RunningServer>,
+    pub dir: tempfile::TempDir,
+    pub http: reqwest::Client,
+    pub rest: String,
+    pub grpc: String,
+}
+
+/// A server config with the test tokens on a SQLite file inside `dir`.
+pub fn config_in(dir: &std::path::Path) -> ServeConfig {
+    let mut c = ServeConfig::ephemeral(sqlite_url(dir));
+    c.admin_tokens = vec![ADMIN.into()];
+    c.robot_tokens = vec![ROBOT.into()];
+    c.policy_refresh_ms = 100;
+    c.lease_seconds = 5.0;
+    c.shutdown_grace_seconds = 10.0;
+    c
+}
+
+/// The SQLite URL of the test database in `dir`.
+pub fn sqlite_url(dir: &std::path::Path) -> String {
+    format!("sqlite:{}", db_path(dir).display())
+}
+
+/// The SQLite file in `dir`.
+pub fn db_path(dir: &std::path::Path) -> PathBuf {
+    dir.join("causalnav.db")
+}
+
+impl TestApp {
+    /// A fresh server with default test settings.
+    pub async fn start() -> Self {
+        Self::start_with(|_| {}).await
+    }
+
+    /// A fresh server after `tweak` adjusts the config.
+    pub async fn start_with(tweak: impl FnOnce(&mut ServeConfig)) -> Self {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let mut config = config_in(dir.path());
+        tweak(&mut config);
+        Self::start_in(dir, config).await
+    }
+
+    /// A server on an existing directory (restart tests).
+    pub async fn start_in(dir: tempfile::TempDir, config: ServeConfig) -> Self {
+        serve::init_logging(serve::LogFormat::Text, "warn");
+        let server = serve::start(config).await.expect("server starts");
+        let rest = server.rest_url();
+        let grpc = server.grpc_url();
+        Self {
+            server: Some(server),
+            dir,
+            http: reqwest::Client::new(),
+            rest,
+            grpc,
+        }
+    }
+
+    /// Stop gracefully and give back the directory, for a restart on the same file.
+    pub async fn stop(mut self) -> tempfile::TempDir {
+        if let Some(s) = self.server.take() {
+            s.shutdown().await.expect("clean shutdown");
+        }
+        self.dir
+    }
+
+    /// `GET path` with a token.
+    pub async fn get(&self, path: &str, token: Option<&str>) -> (StatusCode, Value) {
+        let mut req = self.http.get(format!("{}{}", self.rest, path));
+        if let Some(t) = token {
+            req = req.bearer_auth(t);
+        }
+        let resp = req.send().await.expect("request");
+        let status = resp.status();
+        let body = resp.json().await.unwrap_or(Value::Null);
+        (status, body)
+    }
+
+    /// `POST path` with a JSON body and a token.
+    pub async fn post(&self, path: &str, token: Option<&str>, body: &Value) -> (StatusCode, Value) {
+        let mut req = self.http.post(format!("{}{}", self.rest, path)).json(body);
+        if let Some(t) = token {
+            req = req.bearer_auth(t);
+        }
+        let resp = req.send().await.expect("request");
+        let status = resp.status();
+        let body = resp.json().await.unwrap_or(Value::Null);
+        (status, body)
+    }
+
+    /// Upload a raw body with a content type (and optional idempotency key) as admin.
+    pub async fn upload(
+        &self,
+        dataset: &str,
+        content_type: &str,
+        body: impl Into<reqwest::Body>,
+        key: Option<&str>,
+    ) -> (StatusCode, Value) {
+        let mut req = self
+            .http
+            .post(format!("{}/v1/datasets/{}/transitions", self.rest, dataset))
+            .bearer_auth(ADMIN)
+            .header("content-type", content_type)
+            .body(body);
+        if let Some(k) = key {
+            req = req.header("idempotency-key", k);
+        }
+        let resp = req.send().await.expect("upload request");
+        let status = resp.status();
+        let body = resp.json().await.unwrap_or(Value::Null);
+        (status, body)
+    }
+
+    /// Create the small test dataset and return its id.
+    pub async fn create_dataset(&self) -> String {
+        let (status, body) = self.post("/v1/datasets", Some(ADMIN), &schema_body()).await;
+        assert_eq!(status, StatusCode::CREATED, "{body}");
+        body["id"].as_str().expect("dataset id").to_owned()
+    }
+
+    /// The dataset's transition count.
+    pub async fn count(&self, dataset: &str) -> u64 {
+        let (status, body) = self
+            .get(&format!("/v1/datasets/{dataset}"), Some(ADMIN))
+            .await;
+        assert_eq!(status, StatusCode::OK, "{body}");
+        body["count"].as_u64().expect("count")
+    }
+
+    /// A gRPC channel to the server.
+    pub async fn channel(&self) -> Channel {
+        Channel::from_shared(self.grpc.clone())
+            .expect("uri")
+            .connect()
+            .await
+            .expect("grpc connect")
+    }
+
+    /// A Planner client (no token; add one per request with [`with_token`]).
+    pub async fn planner(&self) -> PlannerClient<Channel> {
+        PlannerClient::new(self.channel().await)
+    }
+
+    /// Poll a job until it reaches a terminal status; returns every observed body.
+    pub async fn wait_job(&self, job: &str, timeout: Duration) -> Vec<Value> {
+        let deadline = tokio::time::Instant::now() + timeout;
+        let mut seen = Vec::new();
+        loop {
+            let (status, body) = self.get(&format!("/v1/jobs/{job}"), Some(ADMIN)).await;
+            assert_eq!(status, StatusCode::OK, "{body}");
+            let s = body["status"].as_str().unwrap_or("").to_owned();
+            seen.push(body);
+            if matches!(s.as_str(), "succeeded" | "failed" | "cancelled") {
+                return seen;
+            }
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "job {job} did not finish in {timeout:?}; last: {}",
+                seen.last().unwrap()
+            );
+            tokio::time::sleep(Duration::from_millis(25)).await;
+        }
+    }
+}
+
+/// Attach `Bearer token` to a tonic request.
+pub fn with_token<T>(msg: T, token: &str) -> tonic::Request<T> {
+    let mut req = tonic::Request::new(msg);
+    req.metadata_mut().insert(
+        "authorization",
+        format!("Bearer {token}").parse().expect("ascii token"),
+    );
+    req
+}
+
+/// The test schema: a 2-D state (x, y), one feature (friction) and 3 actions on (v, w).
+pub fn schema_body() -> Value {
+    json!({
+        "name": "unit-track",
+        "state": [{"name": "x", "kind": "linear"}, {"name": "y", "kind": "linear"}],
+        "features": [{"name": "friction"}],
+        "action_params": ["vx", "vy"],
+        "actions": [
+            {"name": "left", "params": [-1.0, 0.0]},
+            {"name": "stay", "params": [0.0, 0.0]},
+            {"name": "right", "params": [1.0, 0.0]}
+        ]
+    })
+}
+
+/// Deterministic test transitions: a drift by the action's vx with a small seeded wobble.
+pub fn transitions(n: usize, seed: u64) -> Vec<Value> {
+    let mut state = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    let mut next = move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((state >> 11) as f64) / ((1u64 << 53) as f64)
+    };
+    (0..n)
+        .map(|i| {
+            let x = 4.0 * next() - 2.0;
+            let y = 4.0 * next() - 2.0;
+            let a = (next() * 3.0) as usize % 3;
+            let vx = [-1.0, 0.0, 1.0][a];
+            json!({
+                "episode": format!("ep-{}", i / 50),
+                "t": (i % 50) as i64,
+                "state": [x, y],
+                "feature": [0.5 + 0.4 * next()],
+                "action": a,
+                "next_state": [x + 0.1 * vx + 0.01 * (next() - 0.5), y + 0.01 * (next() - 0.5)],
+            })
+        })
+        .collect()
+}
+
+/// Transitions as NDJSON.
+pub fn ndjson(rows: &[Value]) -> String {
+    rows.iter().map(|r| format!("{r}\n")).collect()
+}
+
+/// Transitions as CSV with the §5.1a header.
+pub fn csv(rows: &[Value]) -> String {
+    let mut out = String::from("episode,t,x,y,friction,action,next_x,next_y\n");
+    for r in rows {
+        out.push_str(&format!(
+            "{},{},{},{},{},{},{},{}\n",
+            r["episode"].as_str().unwrap(),
+            r["t"],
+            r["state"][0],
+            r["state"][1],
+            r["feature"][0],
+            r["action"],
+            r["next_state"][0],
+            r["next_state"][1]
+        ));
+    }
+    out
+}
+
+/// A small plan job on `dataset`: DR estimator, `n` grid supporting states, a reward that
+/// prefers the origin, a constant feature.
+pub fn plan_spec(dataset: &str, publish_as: &str, n: usize, expr: &str) -> Value {
+    json!({
+        "kind": "plan",
+        "dataset": dataset,
+        "publish_as": publish_as,
+        "estimator": {"estimator": "dr", "k": 32, "k_reg": 8},
+        "planner": {
+            "support": {"layout": "grid", "n": n},
+            "gamma": 0.9,
+            "max_iterations": 20,
+            "reward": {"kind": "expression", "expr": expr}
+        },
+        "feature": {"constant": [0.7]}
+    })
+}
+
+impl TestApp {
+    /// The running server's core (to read the store directly in assertions).
+    pub fn core(&self) -> &causalnav::api::AppCore {
+        self.server.as_ref().expect("server running").core()
+    }
+
+    /// Create a dataset, upload `rows` seeded transitions, return the dataset id.
+    pub async fn dataset_with(&self, rows: usize, seed: u64) -> String {
+        let id = self.create_dataset().await;
+        let (s, b) = self
+            .upload(
+                &id,
+                "application/x-ndjson",
+                ndjson(&transitions(rows, seed)),
+                None,
+            )
+            .await;
+        assert_eq!(s, StatusCode::CREATED, "{b}");
+        id
+    }
+
+    /// Submit a job spec as admin; returns the job id.
+    pub async fn submit(&self, spec: &Value) -> String {
+        let (s, b) = self.post("/v1/jobs", Some(ADMIN), spec).await;
+        assert_eq!(s, StatusCode::ACCEPTED, "{b}");
+        b["id"].as_str().expect("job id").to_owned()
+    }
+
+    /// Submit a plan job and wait for it to succeed.
+    pub async fn plan(&self, spec: &Value) -> Value {
+        let job = self.submit(spec).await;
+        let seen = self.wait_job(&job, Duration::from_secs(300)).await;
+        let last = seen.last().unwrap().clone();
+        assert_eq!(last["status"], "succeeded", "{last}");
+        last
+    }
+}
+
+/// A deterministic set of query states inside `[-r, r]²`.
+pub fn query_states(n: usize, r: f64, seed: u64) -> Vec<Vec<f64>> {
+    let mut s = seed ^ 0x9e37_79b9_7f4a_7c15;
+    let mut next = move || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    };
+    (0..n)
+        .map(|_| vec![r * (2.0 * next() - 1.0), r * (2.0 * next() - 1.0)])
+        .collect()
+}
+
+/// A `causalnav serve` child process of the real binary, with its parsed listen addresses.
+pub struct ServeProcess {
+    pub child: std::process::Child,
+    pub rest: String,
+    pub grpc: String,
+}
+
+impl ServeProcess {
+    /// Spawn `causalnav serve` with JSON logs and the test tokens, and wait for its
+    /// "causalnav serving" line to learn the ephemeral ports.
+    pub fn spawn(database_url: &str, extra: &[&str]) -> Self {
+        use std::io::{BufRead, BufReader};
+        use std::process::{Command, Stdio};
+        let mut child = Command::new(env!("CARGO_BIN_EXE_causalnav"))
+            .args([
+                "serve",
+                "--database-url",
+                database_url,
+                "--rest-addr",
+                "127.0.0.1:0",
+                "--grpc-addr",
+                "127.0.0.1:0",
+                "--admin-token",
+                ADMIN,
+                "--robot-token",
+                ROBOT,
+                "--log-format",
+                "json",
+                "--policy-refresh-ms",
+                "100",
+            ])
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("spawn causalnav serve");
+        let stdout = child.stdout.take().expect("stdout");
+        let mut lines = BufReader::new(stdout).lines();
+        let (rest, grpc) = loop {
+            let line = lines
+                .next()
+                .expect("serve exited before listening")
+                .expect("read serve output");
+            let Ok(v) = serde_json::from_str::<Value>(&line) else {
+                continue;
+            };
+            if v["message"] == "causalnav serving" {
+                break (
+                    format!("http://{}", v["rest_addr"].as_str().expect("rest_addr")),
+                    format!("http://{}", v["grpc_addr"].as_str().expect("grpc_addr")),
+                );
+            }
+        };
+        // Keep draining the child's output so it never blocks on a full pipe.
+        std::thread::spawn(move || for _ in lines.by_ref() {});
+        Self { child, rest, grpc }
+    }
+
+    /// SIGKILL: no shutdown code runs.
+    pub fn kill(mut self) {
+        self.child.kill().expect("kill");
+        self.child.wait().expect("reap");
+    }
+
+    /// SIGTERM and wait for a clean exit.
+    pub fn terminate(mut self) -> std::process::ExitStatus {
+        let pid = self.child.id().to_string();
+        std::process::Command::new("kill")
+            .args(["-TERM", &pid])
+            .status()
+            .expect("send SIGTERM");
+        self.child.wait().expect("reap")
+    }
+}
+
+impl Drop for ServeProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A REST client bound to a base URL (for child processes).
+pub struct Rest {
+    pub http: reqwest::Client,
+    pub base: String,
+}
+
+impl Rest {
+    pub fn new(base: &str) -> Self {
+        Self {
+            http: reqwest::Client::new(),
+            base: base.to_owned(),
+        }
+    }
+
+    pub async fn get(&self, path: &str) -> (StatusCode, Value) {
+        let resp = self
+            .http
+            .get(format!("{}{}", self.base, path))
+            .bearer_auth(ADMIN)
+            .send()
+            .await
+            .expect("request");
+        let s = resp.status();
+        (s, resp.json().await.unwrap_or(Value::Null))
+    }
+
+    pub async fn post(&self, path: &str, body: &Value) -> (StatusCode, Value) {
+        let resp = self
+            .http
+            .post(format!("{}{}", self.base, path))
+            .bearer_auth(ADMIN)
+            .json(body)
+            .send()
+            .await
+            .expect("request");
+        let s = resp.status();
+        (s, resp.json().await.unwrap_or(Value::Null))
+    }
+
+    pub async fn upload_ndjson(&self, dataset: &str, body: String) -> (StatusCode, Value) {
+        let resp = self
+            .http
+            .post(format!("{}/v1/datasets/{}/transitions", self.base, dataset))
+            .bearer_auth(ADMIN)
+            .header("content-type", "application/x-ndjson")
+            .body(body)
+            .send()
+            .await
+            .expect("upload");
+        let s = resp.status();
+        (s, resp.json().await.unwrap_or(Value::Null))
+    }
+}
