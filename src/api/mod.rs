@@ -14,6 +14,7 @@ pub mod openapi;
 pub mod policy;
 pub mod rest;
 pub mod serve;
+pub mod upload;
 
 pub use self::core::{AppCore, Limits};
 pub use error::ApiError;

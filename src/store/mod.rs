@@ -1,1 +1,51 @@
-//! Durable store (DESIGN §5.4): one trait, SQLite and PostgreSQL implementations.
+//! Durable store (DESIGN §5.4): one `Store` trait with SQLite (WAL, the default) and PostgreSQL
+//! implementations, picked by the URL scheme in `connect`.
+//!
+//! Transitions are stored packed by column, one database row per chunk of up to `CHUNK_ROWS`
+//! transitions (`chunk.rs`); jobs carry a lease for at-most-one live worker; policy versions are
+//! immutable and a name's pointer moves to a new version in the publishing transaction.
+
+pub mod backend;
+pub mod chunk;
+pub mod error;
+pub mod postgres;
+mod sql_impl;
+pub mod sqlite;
+pub mod types;
+
+pub use backend::{Store, UploadBegin, UploadTx};
+pub use chunk::{ChunkStats, TransitionChunk, CHUNK_ROWS};
+pub use error::StoreError;
+pub use postgres::PostgresStore;
+pub use sqlite::SqliteStore;
+pub use types::*;
+
+use std::sync::Arc;
+
+/// Open the store a URL names: `sqlite:path` (created if missing) or `postgres://…` /
+/// `postgresql://…`. Migrations run before it returns.
+pub async fn connect(url: &str) -> Result<Arc<dyn Store>, StoreError> {
+    if url.starts_with("sqlite:") {
+        Ok(Arc::new(SqliteStore::connect(url).await?))
+    } else if url.starts_with("postgres://") || url.starts_with("postgresql://") {
+        Ok(Arc::new(PostgresStore::connect(url).await?))
+    } else {
+        Err(StoreError::UnsupportedUrl {
+            url: redact_password(url),
+        })
+    }
+}
+
+/// The URL with any `user:password@` password replaced, for error messages and logs.
+pub fn redact_password(url: &str) -> String {
+    let Some((scheme, rest)) = url.split_once("://") else {
+        return url.to_string();
+    };
+    let Some((userinfo, host)) = rest.split_once('@') else {
+        return url.to_string();
+    };
+    match userinfo.split_once(':') {
+        Some((user, _)) => format!("{scheme}://{user}:***@{host}"),
+        None => url.to_string(),
+    }
+}

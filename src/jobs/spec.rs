@@ -1,0 +1,264 @@
+//! Job specs, the body of `POST /jobs` (DESIGN §5.1): `{kind, dataset, estimator, planner,
+//! publish_as, ...}`, validated against the dataset's schema before a job is enqueued.
+use crate::estimate::Schema;
+use crate::store::JobKind;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+use uuid::Uuid;
+
+/// Estimator settings as submitted (DESIGN §3); `estimate::EstimatorSettings` parses them.
+pub type EstimatorSettingsJson = serde_json::Value;
+/// Planner settings as submitted (DESIGN §4); `plan::PlannerSettings` parses them.
+pub type PlannerSettingsJson = serde_json::Value;
+
+/// Longest accepted policy name.
+pub const MAX_POLICY_NAME: usize = 128;
+
+/// A job to run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum JobSpec {
+    /// Estimate the moment field at a set of points and store it.
+    Estimate(EstimateJob),
+    /// Estimate at the supporting states, solve the policy and publish it.
+    Plan(PlanJob),
+}
+
+/// How the feature at each supporting state is chosen (DESIGN §4.1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum SupportFeatureSpec {
+    /// The kernel-weighted mean feature of the nearest data.
+    #[default]
+    FromData,
+    /// One constant feature vector everywhere, e.g. `{"constant": [20.0]}`.
+    Constant(Vec<f64>),
+}
+
+/// `kind: "estimate"`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimateJob {
+    /// The dataset to learn from.
+    pub dataset: Uuid,
+    /// Estimator settings; defaults per DESIGN §3.
+    #[serde(default = "empty_object")]
+    pub estimator: EstimatorSettingsJson,
+    /// Query points `(s, c)`, one row each; when absent, the planner's supporting states.
+    #[serde(default)]
+    pub points: Option<Vec<Vec<f64>>>,
+    /// Planner settings, used for the supporting states when `points` is absent.
+    #[serde(default = "empty_object")]
+    pub planner: PlannerSettingsJson,
+    /// The feature at the supporting states when `points` is absent.
+    #[serde(default)]
+    pub feature: SupportFeatureSpec,
+}
+
+/// `kind: "plan"`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlanJob {
+    /// The dataset to learn from.
+    pub dataset: Uuid,
+    /// Estimator settings; defaults per DESIGN §3.
+    #[serde(default = "empty_object")]
+    pub estimator: EstimatorSettingsJson,
+    /// Planner settings; defaults per DESIGN §4.
+    #[serde(default = "empty_object")]
+    pub planner: PlannerSettingsJson,
+    /// The policy name the new version is published under.
+    pub publish_as: String,
+    /// The feature at the supporting states.
+    #[serde(default)]
+    pub feature: SupportFeatureSpec,
+}
+
+fn empty_object() -> serde_json::Value {
+    serde_json::Value::Object(serde_json::Map::new())
+}
+
+/// A job spec that cannot run on its dataset.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum SpecError {
+    /// The JSON does not match the spec's shape.
+    #[error("invalid job spec: {0}")]
+    Shape(String),
+    /// `publish_as` is empty, too long, or has characters outside `[A-Za-z0-9._-]`.
+    #[error("`publish_as` `{name}`: {reason}")]
+    PolicyName {
+        /// The name given.
+        name: String,
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// A query point has the wrong length.
+    #[error("`points[{index}]` has {got} values, the schema needs {expected} (state then feature)")]
+    PointDimension {
+        /// 0-based point index.
+        index: usize,
+        /// state_dim + feature_dim.
+        expected: usize,
+        /// Given.
+        got: usize,
+    },
+    /// A query point has a NaN or infinite value.
+    #[error("`points[{index}]` has a non-finite value")]
+    PointNotFinite {
+        /// 0-based point index.
+        index: usize,
+    },
+    /// `points` is present but empty.
+    #[error("`points` is empty")]
+    NoPoints,
+    /// The constant feature has the wrong length or a non-finite value.
+    #[error("`feature.constant` must be {expected} finite values")]
+    ConstantFeature {
+        /// feature_dim.
+        expected: usize,
+    },
+    /// `estimator` or `planner` is not a JSON object.
+    #[error("`{field}` must be a JSON object")]
+    NotAnObject {
+        /// `estimator` or `planner`.
+        field: &'static str,
+    },
+}
+
+impl JobSpec {
+    /// Parse a submitted spec.
+    pub fn from_json(v: &serde_json::Value) -> Result<Self, SpecError> {
+        serde_json::from_value(v.clone()).map_err(|e| SpecError::Shape(e.to_string()))
+    }
+
+    /// The spec as stored JSON.
+    pub fn to_json(&self) -> serde_json::Value {
+        // A derived Serialize of plain data into a Value cannot fail.
+        serde_json::to_value(self).unwrap_or(serde_json::Value::Null)
+    }
+
+    /// Estimate or plan.
+    pub fn kind(&self) -> JobKind {
+        match self {
+            JobSpec::Estimate(_) => JobKind::Estimate,
+            JobSpec::Plan(_) => JobKind::Plan,
+        }
+    }
+
+    /// The dataset the job reads.
+    pub fn dataset(&self) -> Uuid {
+        match self {
+            JobSpec::Estimate(e) => e.dataset,
+            JobSpec::Plan(p) => p.dataset,
+        }
+    }
+
+    /// Check everything that can be checked against the schema before the job runs.
+    pub fn validate(&self, schema: &Schema) -> Result<(), SpecError> {
+        let (estimator, planner, feature) = match self {
+            JobSpec::Estimate(e) => {
+                if let Some(points) = &e.points {
+                    validate_points(points, schema)?;
+                }
+                (&e.estimator, &e.planner, &e.feature)
+            }
+            JobSpec::Plan(p) => {
+                validate_policy_name(&p.publish_as)?;
+                (&p.estimator, &p.planner, &p.feature)
+            }
+        };
+        if !estimator.is_object() {
+            return Err(SpecError::NotAnObject { field: "estimator" });
+        }
+        if !planner.is_object() {
+            return Err(SpecError::NotAnObject { field: "planner" });
+        }
+        if let SupportFeatureSpec::Constant(c) = feature {
+            if c.len() != schema.feature_dim() || c.iter().any(|v| !v.is_finite()) {
+                return Err(SpecError::ConstantFeature {
+                    expected: schema.feature_dim(),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Policy names are path segments and the `name` of `name@version`, so keep them plain.
+pub fn validate_policy_name(name: &str) -> Result<(), SpecError> {
+    let bad = |reason| SpecError::PolicyName {
+        name: name.to_string(),
+        reason,
+    };
+    if name.is_empty() {
+        return Err(bad("must not be empty"));
+    }
+    if name.len() > MAX_POLICY_NAME {
+        return Err(bad("longer than 128 bytes"));
+    }
+    if !name
+        .bytes()
+        .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'))
+    {
+        return Err(bad("may contain only A-Z, a-z, 0-9, `.`, `_` and `-`"));
+    }
+    Ok(())
+}
+
+fn validate_points(points: &[Vec<f64>], schema: &Schema) -> Result<(), SpecError> {
+    if points.is_empty() {
+        return Err(SpecError::NoPoints);
+    }
+    let expected = schema.state_dim() + schema.feature_dim();
+    for (index, p) in points.iter().enumerate() {
+        if p.len() != expected {
+            return Err(SpecError::PointDimension {
+                index,
+                expected,
+                got: p.len(),
+            });
+        }
+        if p.iter().any(|v| !v.is_finite()) {
+            return Err(SpecError::PointNotFinite { index });
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn plan_spec_parses_with_defaults_and_rejects_unknown_fields() {
+        let id = Uuid::new_v4();
+        let spec =
+            JobSpec::from_json(&json!({"kind": "plan", "dataset": id, "publish_as": "track"}))
+                .unwrap();
+        let JobSpec::Plan(p) = &spec else {
+            panic!("expected a plan spec");
+        };
+        assert_eq!(p.feature, SupportFeatureSpec::FromData);
+        assert_eq!(spec.kind(), JobKind::Plan);
+        assert_eq!(JobSpec::from_json(&spec.to_json()).unwrap(), spec);
+        let typo = json!({"kind": "plan", "dataset": id, "publishAs": "x"});
+        assert!(matches!(JobSpec::from_json(&typo), Err(SpecError::Shape(_))));
+        let constant = json!({"kind": "estimate", "dataset": id, "feature": {"constant": [2.0]}});
+        let JobSpec::Estimate(e) = JobSpec::from_json(&constant).unwrap() else {
+            panic!("expected an estimate spec");
+        };
+        assert_eq!(e.feature, SupportFeatureSpec::Constant(vec![2.0]));
+    }
+
+    #[test]
+    fn policy_names_are_plain() {
+        assert!(validate_policy_name("track-v2.1_a").is_ok());
+        for bad in ["", "a@3", "a/b", "sp ace"] {
+            assert!(
+                matches!(validate_policy_name(bad), Err(SpecError::PolicyName { .. })),
+                "{bad}"
+            );
+        }
+    }
+}

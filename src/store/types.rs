@@ -1,0 +1,328 @@
+//! Records the store reads and writes: datasets, jobs, policy versions and moment fields.
+use crate::estimate::{MomentField, Schema};
+use serde::{Deserialize, Serialize};
+use uuid::Uuid;
+
+/// Milliseconds since the Unix epoch, the store's one time representation.
+pub fn now_ms() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as i64)
+        // A clock before 1970 is a broken machine; 0 keeps ordering total rather than failing.
+        .unwrap_or(0)
+}
+
+/// Which engine a store runs on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Engine {
+    /// An embedded SQLite file in WAL mode.
+    Sqlite,
+    /// A PostgreSQL server (several replicas may share it).
+    Postgres,
+}
+
+/// Per-dimension `[min, max]` of a dataset's states and features (empty before the first row).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Bounds {
+    /// `[min, max]` per state dimension, over both `state` and `next_state`.
+    pub state: Vec<[f64; 2]>,
+    /// `[min, max]` per feature dimension.
+    pub feature: Vec<[f64; 2]>,
+}
+
+/// A dataset as listed: schema, counts per action, bounds and stored size (DESIGN §5.1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetInfo {
+    /// The dataset's id.
+    pub id: Uuid,
+    /// Its human name.
+    pub name: String,
+    /// Its validated schema.
+    pub schema: Schema,
+    /// Creation time, ms since the epoch.
+    pub created_ms: i64,
+    /// Number of transitions stored.
+    pub rows: u64,
+    /// Transitions per action, indexed like `schema.actions`.
+    pub action_counts: Vec<u64>,
+    /// Rows carrying a logged propensity.
+    pub propensity_rows: u64,
+    /// Rows carrying a logged reward.
+    pub reward_rows: u64,
+    /// Bounds of the stored states and features.
+    pub bounds: Bounds,
+    /// Bytes of packed transition blobs.
+    pub size_bytes: u64,
+}
+
+/// The state of a job (DESIGN §5.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JobStatus {
+    /// Waiting for a worker.
+    Queued,
+    /// Claimed by a worker that holds its lease.
+    Running,
+    /// Finished with a result.
+    Succeeded,
+    /// Finished with an error.
+    Failed,
+    /// Cancelled by a user before it finished.
+    Cancelled,
+}
+
+impl JobStatus {
+    /// The text stored in the `status` column.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobStatus::Queued => "queued",
+            JobStatus::Running => "running",
+            JobStatus::Succeeded => "succeeded",
+            JobStatus::Failed => "failed",
+            JobStatus::Cancelled => "cancelled",
+        }
+    }
+
+    /// Parse the stored text.
+    pub fn parse(s: &str) -> Option<Self> {
+        Some(match s {
+            "queued" => JobStatus::Queued,
+            "running" => JobStatus::Running,
+            "succeeded" => JobStatus::Succeeded,
+            "failed" => JobStatus::Failed,
+            "cancelled" => JobStatus::Cancelled,
+            _ => return None,
+        })
+    }
+
+    /// Succeeded, failed or cancelled: the job will not change again.
+    pub fn is_terminal(self) -> bool {
+        matches!(
+            self,
+            JobStatus::Succeeded | JobStatus::Failed | JobStatus::Cancelled
+        )
+    }
+}
+
+/// What a job computes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JobKind {
+    /// Estimate a moment field and store it.
+    Estimate,
+    /// Estimate, solve a policy and publish it under a name.
+    Plan,
+}
+
+impl JobKind {
+    /// The text stored in the `kind` column.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobKind::Estimate => "estimate",
+            JobKind::Plan => "plan",
+        }
+    }
+
+    /// Parse the stored text.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "estimate" => Some(JobKind::Estimate),
+            "plan" => Some(JobKind::Plan),
+            _ => None,
+        }
+    }
+}
+
+/// A job to enqueue; `spec` is the validated job spec as JSON (see `jobs::JobSpec`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewJob {
+    /// Estimate or plan.
+    pub kind: JobKind,
+    /// The dataset the job reads.
+    pub dataset: Uuid,
+    /// The full spec, stored verbatim.
+    pub spec: serde_json::Value,
+}
+
+/// What a finished job produced and where it lives.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ArtifactRef {
+    /// A published policy version.
+    Policy {
+        /// The policy name.
+        name: String,
+        /// The version the job published.
+        version: u32,
+    },
+    /// A stored moment field.
+    MomentField {
+        /// The moment field's id.
+        id: Uuid,
+    },
+}
+
+/// A job row (DESIGN §5.4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobRecord {
+    /// The job's id.
+    pub id: Uuid,
+    /// Estimate or plan.
+    pub kind: JobKind,
+    /// The dataset it reads.
+    pub dataset: Uuid,
+    /// The spec as submitted.
+    pub spec: serde_json::Value,
+    /// Current status.
+    pub status: JobStatus,
+    /// Progress in [0, 1] of the whole job.
+    pub progress: f64,
+    /// The stage the job is in (e.g. `loading`, `estimating`, `planning`).
+    pub stage: String,
+    /// When it was enqueued, ms since the epoch.
+    pub created_ms: i64,
+    /// When a worker first claimed it.
+    pub started_ms: Option<i64>,
+    /// When it reached a terminal status.
+    pub finished_ms: Option<i64>,
+    /// Last write to the row.
+    pub updated_ms: i64,
+    /// The error of a failed job.
+    pub error: Option<String>,
+    /// The result summary of a succeeded job.
+    pub result: Option<serde_json::Value>,
+    /// The artifact a succeeded job stored.
+    pub artifact: Option<ArtifactRef>,
+    /// The worker holding the lease, while running.
+    pub lease_owner: Option<String>,
+    /// When the lease ends unless renewed, ms since the epoch.
+    pub lease_expires_ms: Option<i64>,
+    /// A user asked to cancel it.
+    pub cancel_requested: bool,
+    /// How many times a worker claimed it.
+    pub attempts: u32,
+}
+
+/// Stage and fraction of a running job, written to its row by the heartbeat.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    /// The stage name.
+    pub stage: String,
+    /// Whole-job progress in [0, 1].
+    pub fraction: f64,
+}
+
+/// What a lease renewal learned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LeaseState {
+    /// A user asked to cancel the job.
+    pub cancel_requested: bool,
+}
+
+/// Queued and running job counts, for the `queue depth` metric.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct QueueDepth {
+    /// Jobs waiting for a worker.
+    pub queued: u64,
+    /// Jobs claimed by a worker.
+    pub running: u64,
+}
+
+/// A policy version to publish.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewPolicy {
+    /// The name the version is published under (the job's `publish_as`).
+    pub name: String,
+    /// The encoded policy (`Policy::to_bytes`).
+    pub blob: Vec<u8>,
+    /// The settings it was planned with, shown by `GET /policies/{name}`.
+    pub settings: serde_json::Value,
+    /// The dataset it was learned from.
+    pub dataset: Uuid,
+    /// The job that produced it, if any.
+    pub job: Option<Uuid>,
+}
+
+/// A stored, immutable policy version (without its blob).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PolicyVersionInfo {
+    /// The policy name.
+    pub name: String,
+    /// The version, 1, 2, … per name.
+    pub version: u32,
+    /// The settings it was planned with.
+    pub settings: serde_json::Value,
+    /// The dataset it was learned from.
+    pub dataset: Uuid,
+    /// The job that produced it.
+    pub job: Option<Uuid>,
+    /// When it was published, ms since the epoch.
+    pub created_ms: i64,
+    /// Size of the encoded policy.
+    pub size_bytes: u64,
+    /// This is the version the name currently points at.
+    pub current: bool,
+}
+
+/// A moment field to store.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewMomentField {
+    /// The dataset it was estimated from.
+    pub dataset: Uuid,
+    /// The job that produced it, if any.
+    pub job: Option<Uuid>,
+    /// The query points, row-major `points × (state_dim + feature_dim)`.
+    pub points: Vec<f64>,
+    /// The estimator settings used, as JSON.
+    pub settings: serde_json::Value,
+    /// The field.
+    pub field: MomentField,
+}
+
+/// A stored moment field with its query points.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredMomentField {
+    /// Its id.
+    pub id: Uuid,
+    /// The dataset it was estimated from.
+    pub dataset: Uuid,
+    /// The job that produced it.
+    pub job: Option<Uuid>,
+    /// The query points, row-major.
+    pub points: Vec<f64>,
+    /// The estimator settings used.
+    pub settings: serde_json::Value,
+    /// The field.
+    pub field: MomentField,
+    /// When it was stored, ms since the epoch.
+    pub created_ms: i64,
+}
+
+/// A job's artifact, written in the same transaction that marks the job succeeded.
+#[derive(Debug, Clone, PartialEq)]
+pub enum NewArtifact {
+    /// Publish a policy version and move its name to it.
+    Policy(NewPolicy),
+    /// Store a moment field.
+    MomentField(NewMomentField),
+}
+
+/// How a job ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum JobOutcome {
+    /// Success with a result summary and optionally an artifact.
+    Succeeded {
+        /// The JSON summary shown by `GET /jobs/{id}`.
+        result: serde_json::Value,
+        /// What to store with it.
+        artifact: Option<NewArtifact>,
+    },
+    /// Failure with a message for the user.
+    Failed {
+        /// What went wrong.
+        error: String,
+    },
+    /// The user's cancellation took effect.
+    Cancelled,
+}

@@ -1,0 +1,246 @@
+//! Shared fixtures for the store and jobs suites: a fresh SQLite file per test, and, when
+//! `TEST_DATABASE_URL` is set, a fresh PostgreSQL schema per test so tests run in parallel.
+#![allow(dead_code)]
+
+use causalnav::estimate::{ActionSpec, DimKind, FeatureDim, Schema, StateDim, Transition};
+use causalnav::store::{PostgresStore, SqliteStore, Store};
+use sqlx::postgres::PgConnectOptions;
+use std::str::FromStr;
+use std::sync::Arc;
+
+/// Where a test's store lives.
+pub enum Place {
+    /// A SQLite file in a temporary directory.
+    Sqlite(tempfile::TempDir),
+    /// A schema of the PostgreSQL database at `url`.
+    Postgres { url: String, schema: String },
+}
+
+/// A store for one test.
+pub struct TestStore {
+    /// The store under test.
+    pub store: Arc<dyn Store>,
+    place: Place,
+}
+
+impl TestStore {
+    /// A fresh SQLite file.
+    pub async fn sqlite() -> Self {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let url = format!("sqlite:{}", dir.path().join("store.db").display());
+        let store = SqliteStore::connect(&url).await.expect("open sqlite");
+        Self {
+            store: Arc::new(store),
+            place: Place::Sqlite(dir),
+        }
+    }
+
+    /// A fresh PostgreSQL schema, or `None` (after printing the skip line) without
+    /// `TEST_DATABASE_URL`.
+    pub async fn postgres(test: &str) -> Option<Self> {
+        let Ok(url) = std::env::var("TEST_DATABASE_URL") else {
+            println!("skipped: {test} (TEST_DATABASE_URL not set)");
+            return None;
+        };
+        let schema = format!("t_{}", uuid::Uuid::new_v4().simple());
+        let admin = sqlx::PgPool::connect(&url).await.expect("connect to TEST_DATABASE_URL");
+        sqlx::query(sqlx::AssertSqlSafe(format!("CREATE SCHEMA {schema}")))
+            .execute(&admin)
+            .await
+            .expect("create schema");
+        admin.close().await;
+        let store = Self::open_pg(&url, &schema).await;
+        Some(Self {
+            store,
+            place: Place::Postgres { url, schema },
+        })
+    }
+
+    async fn open_pg(url: &str, schema: &str) -> Arc<dyn Store> {
+        let opts = PgConnectOptions::from_str(url)
+            .expect("parse TEST_DATABASE_URL")
+            .options([("search_path", schema)]);
+        Arc::new(PostgresStore::connect_with(opts).await.expect("open postgres"))
+    }
+
+    /// A second, independent connection pool to the same database (as a second process would
+    /// have).
+    pub async fn reopen(&self) -> Arc<dyn Store> {
+        match &self.place {
+            Place::Sqlite(dir) => {
+                let url = format!("sqlite:{}", dir.path().join("store.db").display());
+                Arc::new(SqliteStore::connect(&url).await.expect("reopen sqlite"))
+            }
+            Place::Postgres { url, schema } => Self::open_pg(url, schema).await,
+        }
+    }
+
+    /// Drop the PostgreSQL schema (SQLite's directory goes with the value).
+    pub async fn cleanup(self) {
+        if let Place::Postgres { url, schema } = &self.place {
+            if let Ok(admin) = sqlx::PgPool::connect(url).await {
+                let _ = sqlx::query(sqlx::AssertSqlSafe(format!("DROP SCHEMA {schema} CASCADE")))
+                    .execute(&admin)
+                    .await;
+                admin.close().await;
+            }
+        }
+    }
+}
+
+/// Generate `sqlite::<name>` and `postgres::<name>` tests from `async fn <name>(&TestStore)`.
+#[macro_export]
+macro_rules! store_suite {
+    ($($name:ident),* $(,)?) => {
+        mod sqlite {
+            $(
+                #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+                async fn $name() {
+                    let t = $crate::store_support::TestStore::sqlite().await;
+                    super::$name(&t).await;
+                    t.cleanup().await;
+                }
+            )*
+        }
+        mod postgres {
+            $(
+                #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+                async fn $name() {
+                    let Some(t) = $crate::store_support::TestStore::postgres(
+                        concat!("postgres::", stringify!($name)),
+                    )
+                    .await
+                    else {
+                        return;
+                    };
+                    super::$name(&t).await;
+                    t.cleanup().await;
+                }
+            )*
+        }
+    };
+}
+
+/// The §5.1a example schema: pose (x, y, heading), friction, four actions with (v, w).
+pub fn track_schema() -> Schema {
+    let lin = |n: &str| StateDim {
+        name: n.into(),
+        kind: DimKind::Linear,
+    };
+    Schema {
+        state: vec![
+            lin("x"),
+            lin("y"),
+            StateDim {
+                name: "heading".into(),
+                kind: DimKind::Angle,
+            },
+        ],
+        features: vec![FeatureDim {
+            name: "friction".into(),
+        }],
+        action_params: vec!["v".into(), "w".into()],
+        actions: [("slow-left", 1.0, -1.0), ("slow-right", 1.0, 1.0), ("fast-left", 6.0, -1.0), ("fast-right", 6.0, 1.0)]
+            .iter()
+            .map(|&(n, v, w)| ActionSpec {
+                name: n.into(),
+                params: vec![v, w],
+            })
+            .collect(),
+        pose: Some(causalnav::estimate::Pose {
+            x: "x".into(),
+            y: "y".into(),
+            heading: "heading".into(),
+        }),
+    }
+}
+
+/// Deterministic transitions: row i has exactly representable values and action i mod 4.
+pub fn transitions(n: usize, with_propensity: bool) -> Vec<Transition> {
+    (0..n)
+        .map(|i| {
+            let x = (i % 97) as f64 * 0.5;
+            let y = (i % 13) as f64 * 0.25 - 1.0;
+            let h = ((i % 7) as f64 - 3.0) * 0.125;
+            Transition {
+                episode: format!("run-{}", i / 50),
+                t: (i % 50) as i64,
+                state: vec![x, y, h],
+                feature: vec![0.125 * (i % 8) as f64],
+                action: i % 4,
+                next_state: vec![x + 0.5, y - 0.25, h + 0.0625],
+                propensity: with_propensity.then_some(0.25),
+                reward: None,
+            }
+        })
+        .collect()
+}
+
+/// NDJSON for transitions, actions by name on odd rows and by index on even rows.
+pub fn ndjson(schema: &Schema, rows: &[Transition]) -> String {
+    let mut out = String::new();
+    for (i, t) in rows.iter().enumerate() {
+        let action = if i % 2 == 1 {
+            serde_json::Value::from(schema.actions[t.action].name.clone())
+        } else {
+            serde_json::Value::from(t.action)
+        };
+        let mut v = serde_json::json!({
+            "episode": t.episode, "t": t.t, "state": t.state, "feature": t.feature,
+            "action": action, "next_state": t.next_state,
+        });
+        if let Some(b) = t.propensity {
+            v["propensity"] = b.into();
+        }
+        out.push_str(&v.to_string());
+        out.push('\n');
+    }
+    out
+}
+
+/// A JSON array of the same objects as `ndjson`.
+pub fn json_array(schema: &Schema, rows: &[Transition]) -> String {
+    let body = ndjson(schema, rows);
+    let lines: Vec<&str> = body.lines().collect();
+    format!("[\n{}\n]", lines.join(",\n"))
+}
+
+/// CSV with the §5.1a header (plus `propensity` when the rows have one).
+pub fn csv(schema: &Schema, rows: &[Transition]) -> String {
+    let mut head: Vec<String> = vec!["episode".into(), "t".into()];
+    head.extend(schema.state.iter().map(|d| d.name.clone()));
+    head.extend(schema.features.iter().map(|d| d.name.clone()));
+    head.push("action".into());
+    head.extend(schema.state.iter().map(|d| format!("next_{}", d.name)));
+    let prop = rows.first().is_some_and(|r| r.propensity.is_some());
+    if prop {
+        head.push("propensity".into());
+    }
+    let mut out = head.join(",") + "\n";
+    for t in rows {
+        let mut f: Vec<String> = vec![format!("\"{}\"", t.episode), t.t.to_string()];
+        f.extend(t.state.iter().map(|v| v.to_string()));
+        f.extend(t.feature.iter().map(|v| v.to_string()));
+        f.push(schema.actions[t.action].name.clone());
+        f.extend(t.next_state.iter().map(|v| v.to_string()));
+        if let Some(b) = t.propensity {
+            f.push(b.to_string());
+        }
+        out.push_str(&f.join(","));
+        out.push('\n');
+    }
+    out
+}
+
+/// A body stream of `body` in frames of `frame` bytes, as a client would send it.
+pub fn body_stream(
+    body: String,
+    frame: usize,
+) -> impl futures::Stream<Item = Result<bytes::Bytes, std::io::Error>> + Send {
+    let bytes = bytes::Bytes::from(body);
+    let frames: Vec<_> = (0..bytes.len())
+        .step_by(frame.max(1))
+        .map(|i| Ok(bytes.slice(i..(i + frame).min(bytes.len()))))
+        .collect();
+    futures::stream::iter(frames)
+}
