@@ -113,7 +113,8 @@ async fn malformed_uploads_name_row_and_column_and_change_nothing() {
     let mut unknown_action = rows.clone();
     unknown_action[1]["action"] = json!("fly");
     cases.push(("unknown action", ndjson(&unknown_action), 2, "action"));
-    text[4].truncate(text[4].len() / 2);
+    let half = text[4].len() / 2;
+    text[4].truncate(half);
     cases.push(("truncated line", text.join("\n"), 5, ""));
     for (what, body, row, column) in cases {
         let (s, b) = app.upload(&id, "application/x-ndjson", body, None).await;

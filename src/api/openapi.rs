@@ -24,6 +24,7 @@ impl Modify for BearerScheme {
     info(title = "causalnav", description = "De-biased motion models and diffusion-MDP policies as a service (DESIGN §5)."),
     paths(
         rest::create_dataset, rest::list_datasets, rest::get_dataset,
+        crate::api::upload::upload_transitions,
         rest::create_job, rest::list_jobs, rest::get_job, rest::cancel_job,
         rest::list_policies, rest::get_policy, rest::policy_action,
         rest::healthz, rest::readyz, rest::metrics, rest::openapi,

@@ -18,6 +18,7 @@ use super::core::{rfc3339, AppCore};
 use super::error::ApiError;
 use super::metrics::track_http;
 use super::policy::{ActionOutcome, PolicyRef};
+use super::upload::upload_transitions;
 use crate::estimate::Schema;
 use crate::jobs::JobSpec;
 use crate::store::{DatasetInfo, JobRecord, JobStatus, PolicyVersionInfo};
@@ -525,6 +526,12 @@ pub fn router(core: AppCore, tokens: TokenSet) -> Router {
     let admin = Router::new()
         .route("/v1/datasets", post(create_dataset).get(list_datasets))
         .route("/v1/datasets/{id}", get(get_dataset))
+        // Uploads stream and enforce `--max-upload-bytes` themselves (413), so the JSON body
+        // limit must not apply to them.
+        .route(
+            "/v1/datasets/{id}/transitions",
+            post(upload_transitions).layer(DefaultBodyLimit::disable()),
+        )
         .route("/v1/jobs", post(create_job).get(list_jobs))
         .route("/v1/jobs/{id}", get(get_job))
         .route("/v1/jobs/{id}/cancel", post(cancel_job))
