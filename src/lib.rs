@@ -7,6 +7,7 @@ pub mod api;
 pub mod bench;
 pub mod estimate;
 pub mod jobs;
+pub mod pipeline;
 pub mod plan;
 pub mod sim;
 pub mod store;

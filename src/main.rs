@@ -1,12 +1,13 @@
-//! The `causalnav` command line: `serve`, `query` and `loadtest` (DESIGN §5, §7).
-use std::process::ExitCode;
-
-use clap::{Parser, Subcommand};
-
+//! The `causalnav` command line: `serve`, `query`, `loadtest` (DESIGN §5) and `bench` (§7).
 use causalnav::api::client::{run_loadtest, run_query, LoadtestArgs, QueryArgs};
 use causalnav::api::serve::{self, ServeConfig};
+use causalnav::bench::estimate::{run as run_estimate_bench, EstimateBenchOptions};
+use causalnav::estimate::EstimatorKind;
+use clap::{Parser, Subcommand, ValueEnum};
+use serde::Serialize;
+use std::process::ExitCode;
 
-/// De-biased motion models and diffusion-MDP policies, as a service.
+/// causalnav: de-biased motion models and diffusion-MDP planning.
 #[derive(Debug, Parser)]
 #[command(name = "causalnav", version, about)]
 struct Cli {
@@ -22,47 +23,160 @@ enum Command {
     Query(QueryArgs),
     /// Drive GetAction, GetActions or StreamActions at a fixed concurrency; print JSON figures.
     Loadtest(LoadtestArgs),
+    /// Machine-readable benchmarks (JSON on stdout, DESIGN §7).
+    Bench {
+        #[command(subcommand)]
+        which: BenchCommand,
+    },
 }
 
-fn runtime() -> Result<tokio::runtime::Runtime, std::io::Error> {
+#[derive(Debug, Subcommand)]
+enum BenchCommand {
+    /// Full moment fields per estimator on synthetic confounded logs.
+    Estimate(EstimateArgs),
+    /// Planner: B assembly, LU vs plain faer LU, policy iteration, action() latency.
+    Plan(PlanBenchArgs),
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum EstimatorArg {
+    Regression,
+    Ipw,
+    Dr,
+}
+
+#[derive(Debug, clap::Args)]
+struct EstimateArgs {
+    /// Transitions in the synthetic dataset.
+    #[arg(long, default_value_t = 200_000)]
+    transitions: usize,
+    /// Query points.
+    #[arg(long, default_value_t = 4096)]
+    points: usize,
+    /// Actions (a speeds × turn-rates grid).
+    #[arg(long, default_value_t = 25)]
+    actions: usize,
+    /// Neighbourhood size k.
+    #[arg(long, default_value_t = 64)]
+    k: usize,
+    /// Regression neighbours per action.
+    #[arg(long, default_value_t = 16)]
+    k_reg: usize,
+    /// Estimators to time, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "regression,ipw,dr")]
+    estimators: Vec<EstimatorArg>,
+    /// u-dimensions to exclude from the metric, comma-separated (e.g. heading).
+    #[arg(long, value_delimiter = ',')]
+    exclude: Vec<String>,
+    /// Seed.
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
+}
+
+#[derive(Debug, clap::Args)]
+struct PlanBenchArgs {
+    /// Supporting-state counts to plan at.
+    #[arg(
+        long,
+        env = "CAUSALNAV_BENCH_SIZES",
+        value_delimiter = ',',
+        default_value = "1024,2048,4096"
+    )]
+    sizes: Vec<usize>,
+    /// Single queries timed at the largest size (the batch uses 5× as many).
+    #[arg(long, env = "CAUSALNAV_BENCH_QUERIES", default_value_t = 20_000)]
+    queries: usize,
+}
+
+/// Print a report as pretty JSON, or the error, and turn it into an exit code.
+fn print_json<T: Serialize, E: std::fmt::Display>(what: &str, r: Result<T, E>) -> ExitCode {
+    match r.map_err(|e| e.to_string()).and_then(|v| {
+        serde_json::to_string_pretty(&v).map_err(|e| format!("cannot encode the report: {e}"))
+    }) {
+        Ok(s) => {
+            println!("{s}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("{what}: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// A multi-threaded runtime for the service and client commands.
+fn runtime() -> Result<tokio::runtime::Runtime, String> {
     tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
+        .map_err(|e| format!("cannot start the async runtime: {e}"))
+}
+
+/// Print an error and turn the outcome into an exit code.
+fn exit(what: &str, r: Result<(), String>) -> ExitCode {
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!(error = %e, "{what} failed");
+            eprintln!("{what}: {e}");
+            ExitCode::FAILURE
+        }
+    }
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let rt = match runtime() {
-        Ok(rt) => rt,
-        Err(e) => {
-            eprintln!("error: cannot start the async runtime: {e}");
-            return ExitCode::FAILURE;
-        }
-    };
-    let result: Result<(), String> = match cli.command {
+    match cli.command {
         Command::Serve(config) => {
             serve::init_logging(config.log_format, &config.log);
-            rt.block_on(serve::run(*config)).map_err(|e| e.to_string())
+            let r = runtime()
+                .and_then(|rt| rt.block_on(serve::run(*config)).map_err(|e| e.to_string()));
+            exit("serve", r)
         }
-        Command::Query(args) => rt
-            .block_on(run_query(&args))
-            .map(|json| println!("{json}"))
-            .map_err(|e| e.to_string()),
-        Command::Loadtest(args) => rt
-            .block_on(run_loadtest(&args))
-            .map_err(|e| e.to_string())
-            .and_then(|report| {
-                serde_json::to_string_pretty(&report)
-                    .map(|json| println!("{json}"))
-                    .map_err(|e| e.to_string())
-            }),
-    };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            tracing::error!(error = %e, "causalnav failed");
-            eprintln!("error: {e}");
-            ExitCode::FAILURE
+        Command::Query(args) => {
+            let r =
+                runtime().and_then(|rt| rt.block_on(run_query(&args)).map_err(|e| e.to_string()));
+            match r {
+                Ok(json) => {
+                    println!("{json}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => exit("query", Err(e)),
+            }
         }
+        Command::Loadtest(args) => {
+            let r = runtime()
+                .and_then(|rt| rt.block_on(run_loadtest(&args)).map_err(|e| e.to_string()));
+            print_json("loadtest", r)
+        }
+        Command::Bench {
+            which: BenchCommand::Estimate(a),
+        } => {
+            let opts = EstimateBenchOptions {
+                transitions: a.transitions,
+                points: a.points,
+                actions: a.actions,
+                k: a.k,
+                k_reg: a.k_reg,
+                estimators: a
+                    .estimators
+                    .iter()
+                    .map(|e| match e {
+                        EstimatorArg::Regression => EstimatorKind::Regression,
+                        EstimatorArg::Ipw => EstimatorKind::Ipw,
+                        EstimatorArg::Dr => EstimatorKind::Dr,
+                    })
+                    .collect(),
+                exclude: a.exclude,
+                seed: a.seed,
+            };
+            print_json("bench estimate", run_estimate_bench(&opts))
+        }
+        Command::Bench {
+            which: BenchCommand::Plan(a),
+        } => print_json(
+            "bench plan",
+            causalnav::bench::plan::run(&a.sizes, a.queries),
+        ),
     }
 }
