@@ -10,7 +10,9 @@ use uuid::Uuid;
 
 use super::error::ApiError;
 use super::metrics::Metrics;
-use super::policy::{decode_model, PolicyCache, PolicyMeta, PolicyRef, ServedPolicy};
+use super::moments::EstimatorCache;
+use super::policy::{PolicyCache, PolicyMeta, PolicyRef, ServedPolicy};
+use crate::plan::Policy;
 use crate::jobs::{self, JobSpec, JobWaker, SpecError, SubmitError};
 use crate::store::{JobRecord, Store, StoreError};
 
@@ -38,6 +40,7 @@ impl Default for Limits {
 struct CoreInner {
     store: Arc<dyn Store>,
     policies: PolicyCache,
+    estimators: EstimatorCache,
     metrics: Metrics,
     limits: Limits,
     required_policies: Vec<String>,
@@ -109,6 +112,7 @@ impl AppCore {
             inner: Arc::new(CoreInner {
                 store,
                 policies: PolicyCache::default(),
+                estimators: EstimatorCache::default(),
                 metrics,
                 limits,
                 required_policies,
@@ -137,6 +141,11 @@ impl AppCore {
     /// The in-memory policy cache.
     pub fn policies(&self) -> &PolicyCache {
         &self.inner.policies
+    }
+
+    /// Built moment estimators kept for repeated `/moments` requests.
+    pub fn estimators(&self) -> &EstimatorCache {
+        &self.inner.estimators
     }
 
     /// Cancelled when the server starts shutting down.
@@ -206,16 +215,14 @@ impl AppCore {
         let info = store.get_policy(name, version).await?;
         let blob = store.load_policy_blob(name, info.version).await?;
         let dataset = store.get_dataset(info.dataset).await?;
-        let model = tokio::task::spawn_blocking(move || decode_model(&blob))
+        // Decoding rebuilds the kernel index: CPU work, kept off the async workers.
+        let model = tokio::task::spawn_blocking(move || Policy::from_bytes(&blob))
             .await
             .map_err(|e| ApiError::Internal {
                 reason: format!("policy decoder: {e}"),
             })?
-            .map_err(|reason| ApiError::Internal {
-                reason: format!(
-                    "stored policy {name}@{} is unreadable: {reason}",
-                    info.version
-                ),
+            .map_err(|e| ApiError::Internal {
+                reason: format!("stored policy {name}@{} is unreadable: {e}", info.version),
             })?;
         let schema = dataset.schema;
         Ok(Arc::new(ServedPolicy {

@@ -78,7 +78,7 @@ pub fn policy_info(p: &ServedPolicy) -> PolicyInfo {
         version: m.version,
         dataset_id: m.dataset_id.clone(),
         job_id: m.job_id.clone(),
-        supporting_states: u32::try_from(p.model.supporting_states()).unwrap_or(u32::MAX),
+        supporting_states: u32::try_from(p.model.len()).unwrap_or(u32::MAX),
         action_names: m.actions.iter().map(|a| a.name.clone()).collect(),
         state_names: m.state_names.clone(),
         feature_names: m.feature_names.clone(),

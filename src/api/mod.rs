@@ -10,6 +10,7 @@ pub mod core;
 pub mod error;
 pub mod grpc;
 pub mod metrics;
+pub mod moments;
 pub mod openapi;
 pub mod policy;
 pub mod rest;
@@ -18,5 +19,5 @@ pub mod upload;
 
 pub use self::core::{AppCore, Limits};
 pub use error::ApiError;
-pub use policy::{ActionAnswer, ActionModel, ActionOutcome, PolicyRef, ServedPolicy};
+pub use policy::{ActionOutcome, PolicyRef, ServedPolicy};
 pub use serve::{RunningServer, ServeConfig};

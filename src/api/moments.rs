@@ -102,18 +102,21 @@ pub struct EstimatorCache {
     entries: Mutex<VecDeque<(EstimatorKey, Arc<MomentEstimator>)>>,
 }
 
-type EstimatorKey = (Uuid, u64, String);
+/// Dataset id, its row count, and the estimator settings as JSON.
+pub type EstimatorKey = (Uuid, u64, String);
 
 /// Estimators kept at once; each holds a dataset in memory.
 const CACHED_ESTIMATORS: usize = 4;
 
 impl EstimatorCache {
-    fn get(&self, key: &EstimatorKey) -> Option<Arc<MomentEstimator>> {
+    /// The cached estimator for `key`.
+    pub fn get(&self, key: &EstimatorKey) -> Option<Arc<MomentEstimator>> {
         let entries = self.entries.lock().unwrap_or_else(|p| p.into_inner());
         entries.iter().find(|(k, _)| k == key).map(|(_, e)| e.clone())
     }
 
-    fn put(&self, key: EstimatorKey, est: Arc<MomentEstimator>) {
+    /// Keep `est` under `key`, forgetting the oldest entry when full.
+    pub fn put(&self, key: EstimatorKey, est: Arc<MomentEstimator>) {
         let mut entries = self.entries.lock().unwrap_or_else(|p| p.into_inner());
         entries.retain(|(k, _)| *k != key);
         if entries.len() >= CACHED_ESTIMATORS {

@@ -25,6 +25,7 @@ impl Modify for BearerScheme {
     paths(
         rest::create_dataset, rest::list_datasets, rest::get_dataset,
         crate::api::upload::upload_transitions,
+        crate::api::moments::estimate_moments,
         rest::create_job, rest::list_jobs, rest::get_job, rest::cancel_job,
         rest::list_policies, rest::get_policy, rest::policy_action,
         rest::healthz, rest::readyz, rest::metrics, rest::openapi,

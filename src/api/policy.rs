@@ -10,6 +10,22 @@ use utoipa::ToSchema;
 
 use super::error::ApiError;
 use crate::estimate::ActionSpec;
+use crate::plan::{Policy, QueryError};
+
+impl From<QueryError> for ApiError {
+    fn from(e: QueryError) -> Self {
+        let reason = e.to_string();
+        match e {
+            QueryError::WrongStateDim { .. }
+            | QueryError::WrongFeatureDim { .. }
+            | QueryError::NonFinite { .. } => ApiError::InvalidQuery { reason },
+            // The policy has no usable action at this point: a property of the query point.
+            QueryError::NoAvailableAction => ApiError::InvalidQuery { reason },
+            // The stored reward formula failed to evaluate: a fault of the policy, not the caller.
+            QueryError::Reward { .. } => ApiError::Internal { reason },
+        }
+    }
+}
 
 /// A parsed policy reference: `name` (the current version) or `name@version`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -55,38 +71,6 @@ impl std::fmt::Display for PolicyRef {
     }
 }
 
-/// One action choice at a query point (DESIGN §4.7).
-#[derive(Debug, Clone, PartialEq)]
-pub struct ActionAnswer {
-    /// Index of the chosen action.
-    pub action: usize,
-    /// The chosen action's score.
-    pub value: f64,
-    /// Every action's score, in action order.
-    pub q_values: Vec<f64>,
-    /// The point lies outside the support (or is unknown under pessimism).
-    pub out_of_support: bool,
-}
-
-/// What the service needs from a solved policy: its query-time action (DESIGN §4.7).
-pub trait ActionModel: Send + Sync {
-    /// The action at state `s` with feature `c`; `Err` carries the planner's reason.
-    fn action(&self, state: &[f64], feature: &[f64]) -> Result<ActionAnswer, String>;
-    /// The number of supporting states N.
-    fn supporting_states(&self) -> usize;
-}
-
-/// Decode a stored policy blob (`plan::Policy::to_bytes`, DESIGN §5.4) into a servable model.
-///
-/// The planner lives on the `plan` branch; until it is merged this build cannot read a stored
-/// policy and says so instead of answering.
-pub fn decode_model(bytes: &[u8]) -> Result<Arc<dyn ActionModel>, String> {
-    Err(format!(
-        "this build has no planner to decode a {}-byte policy (merge the `plan` branch)",
-        bytes.len()
-    ))
-}
-
 /// The descriptive part of a published policy version.
 #[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct PolicyMeta {
@@ -118,8 +102,8 @@ pub struct PolicyMeta {
 pub struct ServedPolicy {
     /// Name, version, provenance and schema names.
     pub meta: PolicyMeta,
-    /// The solved policy.
-    pub model: Arc<dyn ActionModel>,
+    /// The solved policy, decoded once per version.
+    pub model: Policy,
 }
 
 impl std::fmt::Debug for ServedPolicy {
@@ -155,10 +139,7 @@ impl ServedPolicy {
     pub fn answer(&self, state: &[f64], feature: &[f64]) -> Result<ActionOutcome, ApiError> {
         check_vector("state", state, self.meta.state_names.len())?;
         check_vector("feature", feature, self.meta.feature_names.len())?;
-        let a = self
-            .model
-            .action(state, feature)
-            .map_err(|reason| ApiError::InvalidQuery { reason })?;
+        let a = self.model.action(state, feature)?;
         let spec = self
             .meta
             .actions

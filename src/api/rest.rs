@@ -18,6 +18,7 @@ use super::core::{rfc3339, AppCore};
 use super::error::ApiError;
 use super::metrics::track_http;
 use super::policy::{ActionOutcome, PolicyRef};
+use super::moments::estimate_moments;
 use super::upload::upload_transitions;
 use crate::estimate::Schema;
 use crate::jobs::JobSpec;
@@ -532,6 +533,7 @@ pub fn router(core: AppCore, tokens: TokenSet) -> Router {
             "/v1/datasets/{id}/transitions",
             post(upload_transitions).layer(DefaultBodyLimit::disable()),
         )
+        .route("/v1/datasets/{id}/moments", post(estimate_moments))
         .route("/v1/jobs", post(create_job).get(list_jobs))
         .route("/v1/jobs/{id}", get(get_job))
         .route("/v1/jobs/{id}/cancel", post(cancel_job))
