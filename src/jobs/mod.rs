@@ -10,8 +10,8 @@ pub mod spec;
 pub mod work;
 
 pub use runner::{JobEvent, JobWaker, Runner, RunnerConfig, RunnerHandle};
-pub use spec::{EstimateJob, JobSpec, PlanJob, SpecError, SupportFeatureSpec};
-pub use work::{JobWork, ProgressFn, WorkArtifact, WorkError, WorkOutput};
+pub use spec::{EstimateJob, JobSpec, PlanJob, SpecError};
+pub use work::{JobWork, PipelineWork, ProgressFn, WorkArtifact, WorkError, WorkOutput};
 
 use crate::store::{JobRecord, NewJob, Store, StoreError};
 use thiserror::Error;

@@ -1,15 +1,12 @@
 //! Job specs, the body of `POST /jobs` (DESIGN §5.1): `{kind, dataset, estimator, planner,
 //! publish_as, ...}`, validated against the dataset's schema before a job is enqueued.
-use crate::estimate::Schema;
+use crate::estimate::{EstimatorSettings, Schema, SettingsError};
+use crate::pipeline::{effective_estimator, SupportFeature};
+use crate::plan::{PlanError, PlannerSettings};
 use crate::store::JobKind;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 use uuid::Uuid;
-
-/// Estimator settings as submitted (DESIGN §3); `estimate::EstimatorSettings` parses them.
-pub type EstimatorSettingsJson = serde_json::Value;
-/// Planner settings as submitted (DESIGN §4); `plan::PlannerSettings` parses them.
-pub type PlannerSettingsJson = serde_json::Value;
 
 /// Longest accepted policy name.
 pub const MAX_POLICY_NAME: usize = 128;
@@ -24,17 +21,6 @@ pub enum JobSpec {
     Plan(PlanJob),
 }
 
-/// How the feature at each supporting state is chosen (DESIGN §4.1).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum SupportFeatureSpec {
-    /// The kernel-weighted mean feature of the nearest data.
-    #[default]
-    FromData,
-    /// One constant feature vector everywhere, e.g. `{"constant": [20.0]}`.
-    Constant(Vec<f64>),
-}
-
 /// `kind: "estimate"`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -42,17 +28,17 @@ pub struct EstimateJob {
     /// The dataset to learn from.
     pub dataset: Uuid,
     /// Estimator settings; defaults per DESIGN §3.
-    #[serde(default = "empty_object")]
-    pub estimator: EstimatorSettingsJson,
+    #[serde(default)]
+    pub estimator: EstimatorSettings,
     /// Query points `(s, c)`, one row each; when absent, the planner's supporting states.
     #[serde(default)]
     pub points: Option<Vec<Vec<f64>>>,
     /// Planner settings, used for the supporting states when `points` is absent.
-    #[serde(default = "empty_object")]
-    pub planner: PlannerSettingsJson,
+    #[serde(default)]
+    pub planner: PlannerSettings,
     /// The feature at the supporting states when `points` is absent.
     #[serde(default)]
-    pub feature: SupportFeatureSpec,
+    pub feature: SupportFeature,
 }
 
 /// `kind: "plan"`.
@@ -62,20 +48,16 @@ pub struct PlanJob {
     /// The dataset to learn from.
     pub dataset: Uuid,
     /// Estimator settings; defaults per DESIGN §3.
-    #[serde(default = "empty_object")]
-    pub estimator: EstimatorSettingsJson,
+    #[serde(default)]
+    pub estimator: EstimatorSettings,
     /// Planner settings; defaults per DESIGN §4.
-    #[serde(default = "empty_object")]
-    pub planner: PlannerSettingsJson,
+    #[serde(default)]
+    pub planner: PlannerSettings,
     /// The policy name the new version is published under.
     pub publish_as: String,
     /// The feature at the supporting states.
     #[serde(default)]
-    pub feature: SupportFeatureSpec,
-}
-
-fn empty_object() -> serde_json::Value {
-    serde_json::Value::Object(serde_json::Map::new())
+    pub feature: SupportFeature,
 }
 
 /// A job spec that cannot run on its dataset.
@@ -117,12 +99,12 @@ pub enum SpecError {
         /// feature_dim.
         expected: usize,
     },
-    /// `estimator` or `planner` is not a JSON object.
-    #[error("`{field}` must be a JSON object")]
-    NotAnObject {
-        /// `estimator` or `planner`.
-        field: &'static str,
-    },
+    /// The estimator settings break a rule for this schema (DESIGN §3).
+    #[error("estimator: {0}")]
+    Estimator(#[from] SettingsError),
+    /// The planner settings break a rule (DESIGN §4).
+    #[error("planner: {0}")]
+    Planner(#[from] PlanError),
 }
 
 impl JobSpec {
@@ -167,13 +149,10 @@ impl JobSpec {
                 (&p.estimator, &p.planner, &p.feature)
             }
         };
-        if !estimator.is_object() {
-            return Err(SpecError::NotAnObject { field: "estimator" });
-        }
-        if !planner.is_object() {
-            return Err(SpecError::NotAnObject { field: "planner" });
-        }
-        if let SupportFeatureSpec::Constant(c) = feature {
+        planner.validate()?;
+        // The pessimism rule's ε and n_min reach the estimator, so check them together.
+        effective_estimator(estimator, planner).validate(schema)?;
+        if let SupportFeature::Constant { value: c } = feature {
             if c.len() != schema.feature_dim() || c.iter().any(|v| !v.is_finite()) {
                 return Err(SpecError::ConstantFeature {
                     expected: schema.feature_dim(),
@@ -239,16 +218,18 @@ mod tests {
         let JobSpec::Plan(p) = &spec else {
             panic!("expected a plan spec");
         };
-        assert_eq!(p.feature, SupportFeatureSpec::FromData);
+        assert_eq!(p.feature, SupportFeature::FromData);
         assert_eq!(spec.kind(), JobKind::Plan);
         assert_eq!(JobSpec::from_json(&spec.to_json()).unwrap(), spec);
         let typo = json!({"kind": "plan", "dataset": id, "publishAs": "x"});
         assert!(matches!(JobSpec::from_json(&typo), Err(SpecError::Shape(_))));
-        let constant = json!({"kind": "estimate", "dataset": id, "feature": {"constant": [2.0]}});
+        let constant = json!({"kind": "estimate", "dataset": id,
+            "feature": {"kind": "constant", "value": [2.0]}, "estimator": {"k": 8}});
         let JobSpec::Estimate(e) = JobSpec::from_json(&constant).unwrap() else {
             panic!("expected an estimate spec");
         };
-        assert_eq!(e.feature, SupportFeatureSpec::Constant(vec![2.0]));
+        assert_eq!(e.feature, SupportFeature::Constant { value: vec![2.0] });
+        assert_eq!(e.estimator.k, 8);
     }
 
     #[test]

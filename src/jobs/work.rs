@@ -1,7 +1,9 @@
 //! The numerical step of a job, behind one trait so the runner's queue, lease, progress and
 //! cancellation mechanics do not depend on how the work is done.
-use super::spec::JobSpec;
-use crate::estimate::{Dataset, MomentField};
+use super::spec::{EstimateJob, JobSpec, PlanJob};
+use crate::estimate::{Dataset, EstimateError, MomentEstimator, MomentField};
+use crate::pipeline::{effective_estimator, learn_and_plan, support_field, PipelineError, Stage};
+use crate::plan::Termination;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use thiserror::Error;
@@ -67,4 +69,170 @@ pub trait JobWork: Send + Sync + 'static {
         progress: ProgressFn<'_>,
         cancel: &AtomicBool,
     ) -> Result<WorkOutput, WorkError>;
+}
+
+/// Share of a plan job's progress given to estimation; planning takes the rest. Estimation
+/// at N supporting states and the N×N solves take comparable time at the reference scale (§7).
+const ESTIMATION_SHARE: f64 = 0.5;
+
+/// The production work: estimation and planning through `pipeline` (DESIGN §3–§4), the same
+/// path the REST moments endpoint and the experiments use.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct PipelineWork;
+
+impl PipelineWork {
+    /// The production work as the runner takes it.
+    pub fn shared() -> Arc<dyn JobWork> {
+        Arc::new(PipelineWork)
+    }
+
+    fn plan(
+        &self,
+        job: &PlanJob,
+        data: Arc<Dataset>,
+        progress: ProgressFn<'_>,
+        cancel: &AtomicBool,
+    ) -> Result<WorkOutput, WorkError> {
+        let report = |stage: Stage, f: f64| {
+            let whole = match stage {
+                Stage::Estimating => ESTIMATION_SHARE * f,
+                Stage::Planning => ESTIMATION_SHARE + (1.0 - ESTIMATION_SHARE) * f,
+            };
+            progress(stage.as_str(), whole);
+        };
+        let outcome = learn_and_plan(
+            data.clone(),
+            &job.estimator,
+            &job.planner,
+            &job.feature,
+            None,
+            &report,
+            cancel,
+        )
+        .map_err(pipeline_error)?;
+        if outcome.termination == Termination::Cancelled {
+            return Err(WorkError::Cancelled);
+        }
+        let changed: Vec<usize> = outcome.reports.iter().map(|r| r.changed).collect();
+        let residual = outcome.reports.last().map(|r| r.residual);
+        let result = serde_json::json!({
+            "termination": outcome.termination,
+            "iterations": outcome.reports.len(),
+            "changed_per_iteration": changed,
+            "final_residual": residual,
+            "halted_states": outcome.reports.last().map(|r| r.halted),
+            "transitions": data.len,
+        });
+        let settings = serde_json::json!({
+            "estimator": job.estimator,
+            "planner": job.planner,
+            "feature": job.feature,
+        });
+        Ok(WorkOutput {
+            result,
+            artifact: WorkArtifact::Policy {
+                blob: outcome.policy.to_bytes(),
+                settings,
+            },
+        })
+    }
+
+    fn estimate(
+        &self,
+        job: &EstimateJob,
+        data: Arc<Dataset>,
+        progress: ProgressFn<'_>,
+        cancel: &AtomicBool,
+    ) -> Result<WorkOutput, WorkError> {
+        let report = |f: f64| progress(Stage::Estimating.as_str(), f);
+        let (points, field) = match &job.points {
+            Some(rows) => {
+                let valid = effective_estimator(&job.estimator, &job.planner)
+                    .validate(&data.schema)
+                    .map_err(|e| WorkError::Settings(e.to_string()))?;
+                let estimator = MomentEstimator::new(data.clone(), valid).map_err(estimate_error)?;
+                let points: Vec<f64> = rows.iter().flatten().copied().collect();
+                let field = estimator
+                    .field_with(&points, &report, cancel)
+                    .map_err(estimate_error)?;
+                (points, field)
+            }
+            None => {
+                let staged = |_: Stage, f: f64| report(f);
+                let sf = support_field(
+                    data.clone(),
+                    &job.estimator,
+                    &job.planner,
+                    &job.feature,
+                    &staged,
+                    cancel,
+                )
+                .map_err(pipeline_error)?;
+                let (ds, dc) = (data.state_dim(), data.feature_dim());
+                let n = sf.support.len() / ds.max(1);
+                let mut points = Vec::with_capacity(n * (ds + dc));
+                for i in 0..n {
+                    points.extend_from_slice(&sf.support[i * ds..(i + 1) * ds]);
+                    points.extend_from_slice(&sf.support_feature[i * dc..(i + 1) * dc]);
+                }
+                (points, sf.moments)
+            }
+        };
+        let count = |f: fn(&crate::estimate::Diagnostics) -> bool| {
+            field.diagnostics.iter().filter(|d| f(d)).count()
+        };
+        let result = serde_json::json!({
+            "points": field.points,
+            "actions": field.actions,
+            "frame": field.frame,
+            "undefined": count(|d| !d.defined),
+            "unknown": count(|d| d.unknown),
+            "psd_projected": count(|d| d.psd_projected),
+            "transitions": data.len,
+        });
+        let settings = serde_json::json!({
+            "estimator": job.estimator,
+            "planner": job.planner,
+            "feature": job.feature,
+        });
+        Ok(WorkOutput {
+            result,
+            artifact: WorkArtifact::MomentField {
+                points,
+                settings,
+                field,
+            },
+        })
+    }
+}
+
+impl JobWork for PipelineWork {
+    fn run(
+        &self,
+        _job: Uuid,
+        spec: &JobSpec,
+        data: Arc<Dataset>,
+        progress: ProgressFn<'_>,
+        cancel: &AtomicBool,
+    ) -> Result<WorkOutput, WorkError> {
+        match spec {
+            JobSpec::Plan(p) => self.plan(p, data, progress, cancel),
+            JobSpec::Estimate(e) => self.estimate(e, data, progress, cancel),
+        }
+    }
+}
+
+fn estimate_error(e: EstimateError) -> WorkError {
+    match e {
+        EstimateError::Cancelled => WorkError::Cancelled,
+        other => WorkError::Failed(format!("estimation: {other}")),
+    }
+}
+
+fn pipeline_error(e: PipelineError) -> WorkError {
+    match e {
+        PipelineError::Estimate(EstimateError::Cancelled) => WorkError::Cancelled,
+        PipelineError::Settings(s) => WorkError::Settings(s.to_string()),
+        other => WorkError::Failed(other.to_string()),
+    }
 }
