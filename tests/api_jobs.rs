@@ -149,7 +149,7 @@ async fn invalid_job_specs_are_400_before_enqueueing() {
         (json!({"kind": "plan", "dataset": dataset}), "body"),
         (json!({"kind": "fly", "dataset": dataset}), "body"),
         (
-            json!({"kind": "plan", "dataset": dataset, "publish_as": "p", "feature": {"constant": [1.0, 2.0]}}),
+            json!({"kind": "plan", "dataset": dataset, "publish_as": "p", "feature": {"kind": "constant", "value": [1.0, 2.0]}}),
             "feature",
         ),
     ];

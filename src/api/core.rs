@@ -89,7 +89,8 @@ impl From<SpecError> for ApiError {
             | SpecError::PointNotFinite { .. }
             | SpecError::NoPoints => "points",
             SpecError::ConstantFeature { .. } => "feature",
-            SpecError::NotAnObject { field } => field,
+            SpecError::Estimator(_) => "estimator",
+            SpecError::Planner(_) => "planner",
         };
         ApiError::BadRequest {
             field: field.to_owned(),

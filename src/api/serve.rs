@@ -17,7 +17,7 @@ use super::core::{AppCore, Limits};
 use super::grpc::PlannerService;
 use super::metrics::{GrpcMetricsLayer, Metrics, MetricsError};
 use super::rest;
-use crate::jobs::{JobEvent, JobWork, Runner, RunnerConfig, RunnerHandle};
+use crate::jobs::{JobEvent, JobWork, PipelineWork, Runner, RunnerConfig, RunnerHandle};
 use crate::proto::planner_server::PlannerServer;
 use crate::store::{self, StoreError};
 
@@ -237,7 +237,7 @@ pub async fn start(config: ServeConfig) -> Result<RunningServer, ServeError> {
 
 /// The job work `serve` runs: estimation and planning through the pipeline (DESIGN §5.4).
 fn production_work() -> Option<Arc<dyn JobWork>> {
-    None
+    Some(PipelineWork::shared())
 }
 
 /// [`start`] with an explicit job work; `None` runs no job workers in this process.

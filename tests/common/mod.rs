@@ -274,7 +274,7 @@ pub fn plan_spec(dataset: &str, publish_as: &str, n: usize, expr: &str) -> Value
             "max_iterations": 20,
             "reward": {"kind": "expression", "expr": expr}
         },
-        "feature": {"constant": [0.7]}
+        "feature": {"kind": "constant", "value": [0.7]}
     })
 }
 
