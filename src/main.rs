@@ -1,4 +1,6 @@
-//! The `causalnav` command line.
+//! The `causalnav` command line: `serve`, `query`, `loadtest` (DESIGN §5) and `bench` (§7).
+use causalnav::api::client::{run_loadtest, run_query, LoadtestArgs, QueryArgs};
+use causalnav::api::serve::{self, ServeConfig};
 use causalnav::bench::estimate::{run as run_estimate_bench, EstimateBenchOptions};
 use causalnav::estimate::EstimatorKind;
 use clap::{Parser, Subcommand, ValueEnum};
@@ -15,6 +17,12 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Run the service: REST and gRPC over one store.
+    Serve(Box<ServeConfig>),
+    /// Ask a running server for one action (gRPC `GetAction`) and print it as JSON.
+    Query(QueryArgs),
+    /// Drive GetAction, GetActions or StreamActions at a fixed concurrency; print JSON figures.
+    Loadtest(LoadtestArgs),
     /// Machine-readable benchmarks (JSON on stdout, DESIGN §7).
     Bench {
         #[command(subcommand)]
@@ -96,9 +104,51 @@ fn print_json<T: Serialize, E: std::fmt::Display>(what: &str, r: Result<T, E>) -
     }
 }
 
+/// A multi-threaded runtime for the service and client commands.
+fn runtime() -> Result<tokio::runtime::Runtime, String> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| format!("cannot start the async runtime: {e}"))
+}
+
+/// Print an error and turn the outcome into an exit code.
+fn exit(what: &str, r: Result<(), String>) -> ExitCode {
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!(error = %e, "{what} failed");
+            eprintln!("{what}: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
+        Command::Serve(config) => {
+            serve::init_logging(config.log_format, &config.log);
+            let r = runtime()
+                .and_then(|rt| rt.block_on(serve::run(*config)).map_err(|e| e.to_string()));
+            exit("serve", r)
+        }
+        Command::Query(args) => {
+            let r =
+                runtime().and_then(|rt| rt.block_on(run_query(&args)).map_err(|e| e.to_string()));
+            match r {
+                Ok(json) => {
+                    println!("{json}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => exit("query", Err(e)),
+            }
+        }
+        Command::Loadtest(args) => {
+            let r = runtime()
+                .and_then(|rt| rt.block_on(run_loadtest(&args)).map_err(|e| e.to_string()));
+            print_json("loadtest", r)
+        }
         Command::Bench {
             which: BenchCommand::Estimate(a),
         } => {
