@@ -4,6 +4,8 @@
 
 pub mod actions;
 pub mod env;
+pub mod experiment;
+pub mod report;
 pub mod safety;
 pub mod terrain;
 pub mod track;
@@ -19,7 +21,9 @@ pub use terrain::{Surface, Terrain, TerrainError, MU_CONCRETE, MU_ICE, MU_PEBBLE
 pub use track::{EllipseTrack, TrackError, TrackPoint};
 pub use vehicle::{StepOutcome, VehicleParams};
 
-use crate::estimate::DataError;
+use crate::estimate::{DataError, EstimateError, SettingsError};
+use crate::plan::{PlanError, QueryError};
+use std::path::{Path, PathBuf};
 
 /// Anything that can stop the race-track experiment.
 #[derive(Debug, thiserror::Error)]
@@ -33,4 +37,44 @@ pub enum RaceError {
     /// A logged transition broke the dataset contract (a simulator bug if it happens).
     #[error("logging: {0}")]
     Data(#[from] DataError),
+    /// The estimator settings do not fit the race schema.
+    #[error("estimator settings: {0}")]
+    Settings(#[from] SettingsError),
+    /// Moment estimation failed.
+    #[error("estimation: {0}")]
+    Estimate(#[from] EstimateError),
+    /// Planning failed.
+    #[error("planning: {0}")]
+    Plan(#[from] PlanError),
+    /// A policy query failed during a trial or logging.
+    #[error("policy query: {0}")]
+    Query(#[from] QueryError),
+    /// Writing an output file failed.
+    #[error("writing {path}: {source}")]
+    Io {
+        /// The file or directory.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+}
+
+/// `causalnav experiment race-track [--quick] [--seed S] [--out DIR]`: run, print the table and
+/// the written files.
+pub fn race_track_command(
+    quick: bool,
+    seed: u64,
+    out: &Path,
+) -> Result<experiment::RaceOutcome, RaceError> {
+    let settings = if quick {
+        experiment::RaceSettings::quick(seed)
+    } else {
+        experiment::RaceSettings::full(seed)
+    };
+    let outcome = experiment::run(&settings, out)?;
+    println!("{}", outcome.table);
+    for f in &outcome.files {
+        println!("wrote {}", f.display());
+    }
+    Ok(outcome)
 }
