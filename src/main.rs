@@ -5,6 +5,7 @@ use causalnav::bench::estimate::{run as run_estimate_bench, EstimateBenchOptions
 use causalnav::estimate::EstimatorKind;
 use clap::{Parser, Subcommand, ValueEnum};
 use serde::Serialize;
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// causalnav: de-biased motion models and diffusion-MDP planning.
@@ -27,6 +28,27 @@ enum Command {
     Bench {
         #[command(subcommand)]
         which: BenchCommand,
+    },
+    /// Run one of the paper's experiments in-process (DESIGN §6).
+    Experiment {
+        #[command(subcommand)]
+        which: ExperimentCommand,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum ExperimentCommand {
+    /// The race-track proof-of-concept: reward against ice coverage per estimator.
+    RaceTrack {
+        /// CI-sized run (one environment per ice level, 4 trials × 1500 steps, coarser support).
+        #[arg(long)]
+        quick: bool,
+        /// Master seed for terrains, logs and trials.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output directory for the CSV, SVG and table files.
+        #[arg(long, default_value = "results/race-track")]
+        out: PathBuf,
     },
 }
 
@@ -174,9 +196,15 @@ fn main() -> ExitCode {
         }
         Command::Bench {
             which: BenchCommand::Plan(a),
-        } => print_json(
-            "bench plan",
-            causalnav::bench::plan::run(&a.sizes, a.queries),
-        ),
+        } => print_json("bench plan", causalnav::bench::plan::run(&a.sizes, a.queries)),
+        Command::Experiment {
+            which: ExperimentCommand::RaceTrack { quick, seed, out },
+        } => match causalnav::sim::race::race_track_command(quick, seed, &out) {
+            Ok(_) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("experiment race-track failed: {e}");
+                ExitCode::FAILURE
+            }
+        },
     }
 }
