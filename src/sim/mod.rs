@@ -1,1 +1,3 @@
 //! Simulators and experiments (DESIGN §6).
+
+pub mod mass;

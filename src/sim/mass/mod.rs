@@ -1,0 +1,15 @@
+//! The physics-engine experiment (the paper's Table I): a rapier3d car whose chassis mass is the
+//! feature, biased operator logs, eight offline methods and the normalised score (DESIGN §6).
+
+pub mod baselines;
+pub mod behaviour;
+pub mod course;
+pub mod experiment;
+pub mod report;
+pub mod vehicle;
+
+pub use baselines::{BaselineError, BehaviourCloning, CloningSettings, FittedQ, FittedQSettings};
+pub use behaviour::{log_operator, log_randomised, BehaviourPolicy, LogError, OperatorSettings, World};
+pub use course::{ActionGrid, RingCourse, RingEnv, StepOutcome, TrackState};
+pub use vehicle::{ActionNoise, Command, PlanarState, Vehicle, VehicleError, VehicleParams};
+pub use report::{mean_ci95, Method, ScoreTable, TrialRecord, PAPER_TABLE};

@@ -1,0 +1,188 @@
+//! The six model-based methods and the ground-truth-model planner: moments from a dataset
+//! (DESIGN §3), diffusion-MDP policy iteration (§4), optionally with MOReL pessimism (§4.5).
+//!
+//! All planners of one experiment share the supporting states (a grid over explicit bounds, so
+//! that they do not depend on which dataset is used) and the kernel (explicit lengthscales).
+//! Supporting states off the road are Dirichlet rows at the crash penalty, as in the simulator.
+use super::course::RingCourse;
+use crate::estimate::{Dataset, EstimatorKind, EstimatorSettings, MomentEstimator};
+use crate::plan::{
+    Pessimism, PessimismKind, PlanProblem, PlannerSettings, Policy, PolicyIteration, RewardSpec,
+    SupportLayout, SupportSpec, Termination,
+};
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use thiserror::Error;
+
+/// Planner and estimator settings shared by every model-based method.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlanningSettings {
+    /// Grid points of the supporting set (⌊n^{1/3}⌋ per dimension).
+    pub support_n: usize,
+    /// Bounds of (d, psi, v); d reaches past the road edge so that crashes are represented.
+    pub bounds: Vec<[f64; 2]>,
+    /// Kernel lengthscale per grid spacing (the same rule for every planner).
+    pub lengthscale_per_spacing: f64,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Ridge λ.
+    pub lambda: f64,
+    /// Policy-iteration cap.
+    pub max_iterations: usize,
+    /// Estimator settings except the estimator kind (DESIGN §3 defaults).
+    pub estimator: EstimatorSettings,
+    /// The MOReL variant (§4.5); its ε and n_min go to the estimator's unknown test.
+    pub pessimism: Pessimism,
+    /// The estimator behind R* (on randomised data every estimator is unbiased).
+    pub ground_truth_estimator: EstimatorKind,
+}
+
+impl PlanningSettings {
+    /// Defaults for the ring course (documented in docs/experiments/mass.md).
+    pub fn standard(course: &RingCourse, support_n: usize) -> Self {
+        let gamma = 0.95;
+        Self {
+            support_n,
+            bounds: vec![
+                [-(course.half_width + 0.5), course.half_width + 0.5],
+                [-1.0, 1.0],
+                [0.0, 12.0],
+            ],
+            lengthscale_per_spacing: 1.0,
+            gamma,
+            lambda: 1e-6,
+            max_iterations: 50,
+            estimator: EstimatorSettings::default(),
+            pessimism: Pessimism {
+                kind: PessimismKind::Morel,
+                epsilon: 0.5,
+                n_min: 5,
+                // V_halt = −κ/(1−γ) equals the crash penalty: an unknown pair is as bad as a crash.
+                kappa: -course.crash_penalty * (1.0 - gamma),
+            },
+            ground_truth_estimator: EstimatorKind::Regression,
+        }
+    }
+
+    /// The shared grid of supporting states, row-major N × 3.
+    pub fn support(&self) -> Result<Vec<f64>, PlanningError> {
+        Ok(crate::plan::supporting_states(
+            &self.support_spec(),
+            &self.bounds,
+            &[false, true, false],
+        )?)
+    }
+
+    fn support_spec(&self) -> SupportSpec {
+        SupportSpec {
+            layout: SupportLayout::Grid,
+            n: self.support_n,
+            bounds: Some(self.bounds.clone()),
+            margin: 0.0,
+        }
+    }
+
+    /// Lengthscales: `lengthscale_per_spacing` × the grid spacing per dimension.
+    pub fn lengthscales(&self) -> Vec<f64> {
+        let m = ((self.support_n as f64).powf(1.0 / 3.0) + 1e-9).floor().max(2.0);
+        self.bounds
+            .iter()
+            .map(|b| self.lengthscale_per_spacing * (b[1] - b[0]) / (m - 1.0))
+            .collect()
+    }
+}
+
+/// A planner that could not be built or solved.
+#[derive(Debug, Error)]
+pub enum PlanningError {
+    /// Estimator settings or estimation failed.
+    #[error("estimate: {0}")]
+    Estimate(String),
+    /// Planning failed.
+    #[error(transparent)]
+    Plan(#[from] crate::plan::PlanError),
+}
+
+/// A solved planner and how policy iteration ended.
+#[derive(Debug)]
+pub struct Planned {
+    /// The policy.
+    pub policy: Policy,
+    /// How policy iteration stopped.
+    pub termination: Termination,
+    /// Policy-iteration steps run.
+    pub iterations: usize,
+}
+
+/// Plan for one `mass` from `data` with estimator `kind`, with or without MOReL pessimism.
+pub fn plan_for_mass(
+    data: Arc<Dataset>,
+    kind: EstimatorKind,
+    morel: bool,
+    mass: f64,
+    settings: &PlanningSettings,
+    course: &RingCourse,
+    control_period: f64,
+) -> Result<Planned, PlanningError> {
+    let schema = data.schema.clone();
+    let est = EstimatorSettings {
+        estimator: kind,
+        unknown_epsilon: settings.pessimism.epsilon,
+        unknown_n_min: settings.pessimism.n_min,
+        ..settings.estimator.clone()
+    };
+    let valid = est
+        .validate(&schema)
+        .map_err(|e| PlanningError::Estimate(e.to_string()))?;
+    let estimator =
+        MomentEstimator::new(data, valid).map_err(|e| PlanningError::Estimate(e.to_string()))?;
+    let support = settings.support()?;
+    let ds = schema.state_dim();
+    let n = support.len() / ds;
+    let mut points = Vec::with_capacity(n * (ds + 1));
+    for row in support.chunks(ds) {
+        points.extend_from_slice(row);
+        points.push(mass);
+    }
+    let moments = estimator
+        .field(&points)
+        .map_err(|e| PlanningError::Estimate(e.to_string()))?;
+    let terminal = support
+        .chunks(ds)
+        .map(|s| course.is_crash_state(s).then_some(course.crash_penalty))
+        .collect();
+    let problem = PlanProblem {
+        state_names: schema.state.iter().map(|d| d.name.clone()).collect(),
+        angle: schema.angle_mask(),
+        pose: None,
+        feature_names: schema.features.iter().map(|f| f.name.clone()).collect(),
+        actions: schema.actions.clone(),
+        action_params: schema.action_params.clone(),
+        support,
+        support_feature: vec![mass; n],
+        moments,
+        logged_reward: None,
+        terminal,
+        initial_policy: None,
+    };
+    let planner = PlannerSettings {
+        support: settings.support_spec(),
+        lengthscales: Some(settings.lengthscales()),
+        lambda: settings.lambda,
+        gamma: settings.gamma,
+        max_iterations: settings.max_iterations,
+        reward: RewardSpec::Expression {
+            expr: course.reward_expression(control_period),
+        },
+        pessimism: morel.then(|| settings.pessimism.clone()),
+        ..PlannerSettings::default()
+    };
+    let cancel = AtomicBool::new(false);
+    let outcome = PolicyIteration::run(&problem, &planner, &mut |_| {}, &cancel)?;
+    Ok(Planned {
+        iterations: outcome.reports.len(),
+        termination: outcome.termination,
+        policy: outcome.policy,
+    })
+}
