@@ -1,2 +1,129 @@
 //! The `causalnav` command line.
-fn main() {}
+use causalnav::bench::estimate::{run as run_estimate_bench, EstimateBenchOptions};
+use causalnav::estimate::EstimatorKind;
+use clap::{Parser, Subcommand, ValueEnum};
+use serde::Serialize;
+use std::process::ExitCode;
+
+/// causalnav: de-biased motion models and diffusion-MDP planning.
+#[derive(Debug, Parser)]
+#[command(name = "causalnav", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Machine-readable benchmarks (JSON on stdout, DESIGN §7).
+    Bench {
+        #[command(subcommand)]
+        which: BenchCommand,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum BenchCommand {
+    /// Full moment fields per estimator on synthetic confounded logs.
+    Estimate(EstimateArgs),
+    /// Planner: B assembly, LU vs plain faer LU, policy iteration, action() latency.
+    Plan(PlanBenchArgs),
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum EstimatorArg {
+    Regression,
+    Ipw,
+    Dr,
+}
+
+#[derive(Debug, clap::Args)]
+struct EstimateArgs {
+    /// Transitions in the synthetic dataset.
+    #[arg(long, default_value_t = 200_000)]
+    transitions: usize,
+    /// Query points.
+    #[arg(long, default_value_t = 4096)]
+    points: usize,
+    /// Actions (a speeds × turn-rates grid).
+    #[arg(long, default_value_t = 25)]
+    actions: usize,
+    /// Neighbourhood size k.
+    #[arg(long, default_value_t = 64)]
+    k: usize,
+    /// Regression neighbours per action.
+    #[arg(long, default_value_t = 16)]
+    k_reg: usize,
+    /// Estimators to time, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "regression,ipw,dr")]
+    estimators: Vec<EstimatorArg>,
+    /// u-dimensions to exclude from the metric, comma-separated (e.g. heading).
+    #[arg(long, value_delimiter = ',')]
+    exclude: Vec<String>,
+    /// Seed.
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
+}
+
+#[derive(Debug, clap::Args)]
+struct PlanBenchArgs {
+    /// Supporting-state counts to plan at.
+    #[arg(
+        long,
+        env = "CAUSALNAV_BENCH_SIZES",
+        value_delimiter = ',',
+        default_value = "1024,2048,4096"
+    )]
+    sizes: Vec<usize>,
+    /// Single queries timed at the largest size (the batch uses 5× as many).
+    #[arg(long, env = "CAUSALNAV_BENCH_QUERIES", default_value_t = 20_000)]
+    queries: usize,
+}
+
+/// Print a report as pretty JSON, or the error, and turn it into an exit code.
+fn print_json<T: Serialize, E: std::fmt::Display>(what: &str, r: Result<T, E>) -> ExitCode {
+    match r.map_err(|e| e.to_string()).and_then(|v| {
+        serde_json::to_string_pretty(&v).map_err(|e| format!("cannot encode the report: {e}"))
+    }) {
+        Ok(s) => {
+            println!("{s}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("{what}: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Bench {
+            which: BenchCommand::Estimate(a),
+        } => {
+            let opts = EstimateBenchOptions {
+                transitions: a.transitions,
+                points: a.points,
+                actions: a.actions,
+                k: a.k,
+                k_reg: a.k_reg,
+                estimators: a
+                    .estimators
+                    .iter()
+                    .map(|e| match e {
+                        EstimatorArg::Regression => EstimatorKind::Regression,
+                        EstimatorArg::Ipw => EstimatorKind::Ipw,
+                        EstimatorArg::Dr => EstimatorKind::Dr,
+                    })
+                    .collect(),
+                exclude: a.exclude,
+                seed: a.seed,
+            };
+            print_json("bench estimate", run_estimate_bench(&opts))
+        }
+        Command::Bench {
+            which: BenchCommand::Plan(a),
+        } => print_json("bench plan", causalnav::bench::plan::run(&a.sizes, a.queries)),
+    }
+}
