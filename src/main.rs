@@ -15,11 +15,35 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Run an experiment of DESIGN §6 in-process (CSV, SVG and a table).
+    Experiment {
+        #[command(subcommand)]
+        which: ExperimentCommand,
+    },
     /// Machine-readable benchmarks (JSON on stdout, DESIGN §7).
     Bench {
         #[command(subcommand)]
         which: BenchCommand,
     },
+}
+
+#[derive(Debug, Subcommand)]
+enum ExperimentCommand {
+    /// The physics-engine table (paper Table I): chassis mass as the feature, eight methods.
+    Mass(MassArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct MassArgs {
+    /// CI-sized run (one replicate, 4 trials per cell, small datasets).
+    #[arg(long)]
+    quick: bool,
+    /// Root seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output directory.
+    #[arg(long, default_value = "out/mass")]
+    out: std::path::PathBuf,
 }
 
 #[derive(Debug, Subcommand)]
@@ -99,6 +123,9 @@ fn print_json<T: Serialize, E: std::fmt::Display>(what: &str, r: Result<T, E>) -
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
+        Command::Experiment {
+            which: ExperimentCommand::Mass(a),
+        } => run_mass(&a),
         Command::Bench {
             which: BenchCommand::Estimate(a),
         } => {
@@ -125,5 +152,33 @@ fn main() -> ExitCode {
         Command::Bench {
             which: BenchCommand::Plan(a),
         } => print_json("bench plan", causalnav::bench::plan::run(&a.sizes, a.queries)),
+    }
+}
+
+fn run_mass(a: &MassArgs) -> ExitCode {
+    use causalnav::sim::mass::experiment::{run, MassSettings};
+    let settings = if a.quick {
+        MassSettings::quick(a.seed)
+    } else {
+        MassSettings::full(a.seed)
+    };
+    let bar = indicatif::ProgressBar::new(1);
+    let progress = |done: usize, total: usize, what: &str| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+        bar.set_message(what.to_string());
+    };
+    match run(&settings, &a.out, &progress) {
+        Ok(outcome) => {
+            bar.finish_and_clear();
+            println!("{}", outcome.table.markdown());
+            println!("outputs in {}", a.out.display());
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            bar.abandon();
+            eprintln!("experiment mass: {e}");
+            ExitCode::FAILURE
+        }
     }
 }

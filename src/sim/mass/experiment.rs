@@ -9,6 +9,9 @@
 use super::baselines::{BaselineError, BehaviourCloning, CloningSettings, FittedQ, FittedQSettings};
 use super::behaviour::{log_operator, log_randomised, stream_rng, LogError, OperatorSettings, World};
 use super::course::TrackState;
+use super::planning::{plan_for_mass, Planned, PlanningError, PlanningSettings};
+use crate::estimate::EstimatorKind;
+use std::sync::Arc;
 use super::report::{write_csv, Method, ScoreTable, TrialRecord};
 use rand::Rng;
 use rayon::prelude::*;
@@ -47,6 +50,8 @@ pub struct MassSettings {
     pub fitted_q: FittedQSettings,
     /// Behaviour cloning.
     pub cloning: CloningSettings,
+    /// The model-based planners and R*.
+    pub planning: PlanningSettings,
     /// Root seed.
     pub seed: u64,
 }
@@ -54,7 +59,9 @@ pub struct MassSettings {
 impl MassSettings {
     /// The full run: 50 trials per cell over 5 replicates.
     pub fn full(seed: u64) -> Self {
+        let world = World::standard();
         Self {
+            planning: PlanningSettings::standard(&world.course, 1000),
             masses: vec![15.0, 20.0, 25.0, 30.0],
             trials: 50,
             replicates: 5,
@@ -65,7 +72,7 @@ impl MassSettings {
             randomised_burst: 8,
             randomised_max_psi: 0.8,
             randomised_max_speed: 12.0,
-            world: World::standard(),
+            world,
             operator: OperatorSettings::default(),
             fitted_q: FittedQSettings::default(),
             cloning: CloningSettings::default(),
@@ -75,14 +82,16 @@ impl MassSettings {
 
     /// A CI-sized run: one replicate, few trials, small datasets.
     pub fn quick(seed: u64) -> Self {
+        let full = Self::full(seed);
         Self {
+            planning: PlanningSettings::standard(&full.world.course, 343),
             trials: 4,
             replicates: 1,
             log_episodes: 10,
             log_steps: 100,
             eval_steps: 100,
             randomised_rows: 4_000,
-            ..Self::full(seed)
+            ..full
         }
     }
 }
@@ -99,6 +108,9 @@ pub enum ExperimentError {
     /// A baseline failed.
     #[error(transparent)]
     Baseline(#[from] BaselineError),
+    /// A planner failed.
+    #[error(transparent)]
+    Planning(#[from] PlanningError),
     /// Writing the outputs failed.
     #[error("writing {path}: {source}")]
     Io {
@@ -299,4 +311,110 @@ pub fn write_outputs(dir: &Path, s: &MassSettings, records: &[TrialRecord]) -> R
     write_text(dir, "table.md", &format!("{}\nCrash rate:\n\n{}", table.markdown(), table.crash_markdown()))?;
     write_text(dir, "scores.svg", &table.svg())?;
     Ok(table)
+}
+
+/// What a run produced.
+#[derive(Debug)]
+pub struct MassOutcome {
+    /// Every trial.
+    pub records: Vec<TrialRecord>,
+    /// The aggregated table.
+    pub table: ScoreTable,
+    /// Per (replicate, mass, method): how policy iteration ended, for the report.
+    pub plans: Vec<PlanRecord>,
+}
+
+/// How one planner's policy iteration ended.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlanRecord {
+    /// Replicate.
+    pub replicate: usize,
+    /// Mass, kg.
+    pub mass: f64,
+    /// Method label (or `ground_truth`).
+    pub method: String,
+    /// `PolicyStable`, `MaxIterations` or `Cancelled`.
+    pub termination: String,
+    /// Iterations run.
+    pub iterations: usize,
+}
+
+/// The six model-based methods: (method, estimator, MOReL?).
+pub const MODEL_BASED: [(Method, EstimatorKind, bool); 6] = [
+    (Method::Regression, EstimatorKind::Regression, false),
+    (Method::Ipw, EstimatorKind::Ipw, false),
+    (Method::Dr, EstimatorKind::Dr, false),
+    (Method::Morel, EstimatorKind::Regression, true),
+    (Method::IpwMorel, EstimatorKind::Ipw, true),
+    (Method::DrMorel, EstimatorKind::Dr, true),
+];
+
+fn planned_policy(p: &Planned) -> impl Fn(&TrackState, f64, &mut rand::rngs::StdRng) -> usize + Sync + '_ {
+    move |st, m, _| {
+        // A query error (non-finite state after a physics blow-up) falls back to coasting.
+        p.policy.action(&st.to_vec(), &[m]).map(|a| a.action).unwrap_or(COAST)
+    }
+}
+
+/// Run the whole experiment and write its outputs into `out`; `progress(done, total, what)`.
+pub fn run(
+    s: &MassSettings,
+    out: &Path,
+    progress: &(dyn Fn(usize, usize, &str) + Sync),
+) -> Result<MassOutcome, ExperimentError> {
+    if s.masses.is_empty() || s.trials == 0 || s.replicates == 0 || s.replicates > s.trials {
+        return Err(ExperimentError::Settings(
+            "need at least one mass, trials ≥ replicates ≥ 1".into(),
+        ));
+    }
+    let total = s.replicates * s.masses.len() * (MODEL_BASED.len() + 3);
+    let mut done = 0;
+    let mut all = Vec::new();
+    let mut plans = Vec::new();
+    let dt = s.world.vehicle.control_period;
+    for r in 0..s.replicates {
+        let ids = trial_ids(s.trials, s.replicates, r);
+        let logs = Arc::new(operator_logs(s, r)?);
+        for &mass in &s.masses {
+            let mut block = Vec::new();
+            let what = format!("replicate {r}, {mass} kg: ground truth");
+            progress(done, total, &what);
+            let rand_data = Arc::new(randomised_logs(s, r, mass)?);
+            let gt = plan_for_mass(rand_data, s.planning.ground_truth_estimator, false, mass, &s.planning, &s.world.course, dt)?;
+            plans.push(plan_record(r, mass, GROUND_TRUTH, &gt));
+            let eps = evaluate(&s.world, mass, s.eval_steps, s.seed, &ids, &planned_policy(&gt))?;
+            block.extend(records(r, mass, GROUND_TRUTH, &ids, &eps));
+            done += 1;
+            for (method, kind, morel) in MODEL_BASED {
+                progress(done, total, &format!("replicate {r}, {mass} kg: {}", method.label()));
+                let p = plan_for_mass(logs.clone(), kind, morel, mass, &s.planning, &s.world.course, dt)?;
+                plans.push(plan_record(r, mass, method.label(), &p));
+                let eps = evaluate(&s.world, mass, s.eval_steps, s.seed, &ids, &planned_policy(&p))?;
+                block.extend(records(r, mass, method.label(), &ids, &eps));
+                done += 1;
+            }
+            progress(done, total, &format!("replicate {r}, {mass} kg: Q-learning, IL, random"));
+            block.extend(model_free_rows(s, r, &logs, &ids, mass)?);
+            done += 2;
+            normalise(&mut block);
+            all.extend(block);
+            // Partial results survive an interrupted full run.
+            write_outputs(out, s, &all)?;
+        }
+    }
+    progress(total, total, "done");
+    let table = write_outputs(out, s, &all)?;
+    let plans_json = serde_json::to_string_pretty(&plans).map_err(|e| ExperimentError::Settings(e.to_string()))?;
+    write_text(out, "plans.json", &plans_json)?;
+    Ok(MassOutcome { records: all, table, plans })
+}
+
+fn plan_record(replicate: usize, mass: f64, method: &str, p: &Planned) -> PlanRecord {
+    PlanRecord {
+        replicate,
+        mass,
+        method: method.to_string(),
+        termination: format!("{:?}", p.termination),
+        iterations: p.iterations,
+    }
 }

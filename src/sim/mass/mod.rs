@@ -5,6 +5,7 @@ pub mod baselines;
 pub mod behaviour;
 pub mod course;
 pub mod experiment;
+pub mod planning;
 pub mod report;
 pub mod vehicle;
 

@@ -5,10 +5,11 @@
 //! that they do not depend on which dataset is used) and the kernel (explicit lengthscales).
 //! Supporting states off the road are Dirichlet rows at the crash penalty, as in the simulator.
 use super::course::RingCourse;
-use crate::estimate::{Dataset, EstimatorKind, EstimatorSettings, MomentEstimator};
+use crate::estimate::{Dataset, EstimatorKind, EstimatorSettings};
+use crate::pipeline::{learn_and_plan, PipelineError, SupportFeature};
 use crate::plan::{
-    Pessimism, PessimismKind, PlanProblem, PlannerSettings, Policy, PolicyIteration, RewardSpec,
-    SupportLayout, SupportSpec, Termination,
+    Pessimism, PessimismKind, PlannerSettings, Policy, RewardSpec, SupportLayout, SupportSpec,
+    Termination,
 };
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::AtomicBool;
@@ -96,12 +97,12 @@ impl PlanningSettings {
 /// A planner that could not be built or solved.
 #[derive(Debug, Error)]
 pub enum PlanningError {
-    /// Estimator settings or estimation failed.
-    #[error("estimate: {0}")]
-    Estimate(String),
-    /// Planning failed.
+    /// Laying out the supporting states failed.
     #[error(transparent)]
     Plan(#[from] crate::plan::PlanError),
+    /// Estimation or planning failed.
+    #[error(transparent)]
+    Pipeline(#[from] PipelineError),
 }
 
 /// A solved planner and how policy iteration ended.
@@ -115,7 +116,8 @@ pub struct Planned {
     pub iterations: usize,
 }
 
-/// Plan for one `mass` from `data` with estimator `kind`, with or without MOReL pessimism.
+/// Plan for one `mass` from `data` with estimator `kind`, with or without MOReL pessimism,
+/// through `pipeline::learn_and_plan`.
 pub fn plan_for_mass(
     data: Arc<Dataset>,
     kind: EstimatorKind,
@@ -125,46 +127,9 @@ pub fn plan_for_mass(
     course: &RingCourse,
     control_period: f64,
 ) -> Result<Planned, PlanningError> {
-    let schema = data.schema.clone();
     let est = EstimatorSettings {
         estimator: kind,
-        unknown_epsilon: settings.pessimism.epsilon,
-        unknown_n_min: settings.pessimism.n_min,
         ..settings.estimator.clone()
-    };
-    let valid = est
-        .validate(&schema)
-        .map_err(|e| PlanningError::Estimate(e.to_string()))?;
-    let estimator =
-        MomentEstimator::new(data, valid).map_err(|e| PlanningError::Estimate(e.to_string()))?;
-    let support = settings.support()?;
-    let ds = schema.state_dim();
-    let n = support.len() / ds;
-    let mut points = Vec::with_capacity(n * (ds + 1));
-    for row in support.chunks(ds) {
-        points.extend_from_slice(row);
-        points.push(mass);
-    }
-    let moments = estimator
-        .field(&points)
-        .map_err(|e| PlanningError::Estimate(e.to_string()))?;
-    let terminal = support
-        .chunks(ds)
-        .map(|s| course.is_crash_state(s).then_some(course.crash_penalty))
-        .collect();
-    let problem = PlanProblem {
-        state_names: schema.state.iter().map(|d| d.name.clone()).collect(),
-        angle: schema.angle_mask(),
-        pose: None,
-        feature_names: schema.features.iter().map(|f| f.name.clone()).collect(),
-        actions: schema.actions.clone(),
-        action_params: schema.action_params.clone(),
-        support,
-        support_feature: vec![mass; n],
-        moments,
-        logged_reward: None,
-        terminal,
-        initial_policy: None,
     };
     let planner = PlannerSettings {
         support: settings.support_spec(),
@@ -178,8 +143,22 @@ pub fn plan_for_mass(
         pessimism: morel.then(|| settings.pessimism.clone()),
         ..PlannerSettings::default()
     };
+    // The pipeline lays out the same grid from the same explicit bounds; mark its crash rows.
+    let terminal = settings
+        .support()?
+        .chunks(3)
+        .map(|s| course.is_crash_state(s).then_some(course.crash_penalty))
+        .collect();
     let cancel = AtomicBool::new(false);
-    let outcome = PolicyIteration::run(&problem, &planner, &mut |_| {}, &cancel)?;
+    let outcome = learn_and_plan(
+        data,
+        &est,
+        &planner,
+        &SupportFeature::Constant { value: vec![mass] },
+        Some(terminal),
+        &|_, _| {},
+        &cancel,
+    )?;
     Ok(Planned {
         iterations: outcome.reports.len(),
         termination: outcome.termination,

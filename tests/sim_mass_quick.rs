@@ -1,0 +1,34 @@
+//! `causalnav experiment mass --quick`, end to end (issue 6).
+use causalnav::sim::mass::experiment::{run, MassSettings, GROUND_TRUTH, RANDOM};
+use causalnav::sim::mass::Method;
+
+#[test]
+fn quick_run_writes_every_output_and_a_full_table() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = MassSettings::quick(1);
+    let out = run(&s, dir.path(), &|_, _, _| {}).unwrap();
+    for f in ["trials.csv", "table.md", "scores.svg", "settings.json", "plans.json"] {
+        assert!(dir.path().join(f).is_file(), "{f} missing");
+    }
+    // Every (mass, method) cell holds `trials` scored trials, plus the two normalisers.
+    assert_eq!(out.records.len(), s.masses.len() * (Method::ALL.len() + 2) * s.trials);
+    for (row, &mass) in s.masses.iter().enumerate() {
+        for cell in &out.table.cells[row] {
+            assert_eq!(cell.n, s.trials);
+            assert!(cell.mean.is_finite());
+        }
+        let mean = |m: &str| {
+            let v: Vec<f64> = out
+                .records
+                .iter()
+                .filter(|r| r.mass == mass && r.method == m)
+                .map(|r| r.reward)
+                .collect();
+            v.iter().sum::<f64>() / v.len() as f64
+        };
+        // The normalisation is meaningful only if the ground-truth planner beats random driving.
+        assert!(mean(GROUND_TRUTH) > mean(RANDOM), "{mass} kg: R* ≤ R^rand");
+    }
+    let csv = std::fs::read_to_string(dir.path().join("trials.csv")).unwrap();
+    assert_eq!(csv.lines().count(), out.records.len() + 1);
+}
