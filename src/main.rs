@@ -50,6 +50,22 @@ enum ExperimentCommand {
         #[arg(long, default_value = "results/race-track")]
         out: PathBuf,
     },
+    /// The physics-engine table (paper Table I): chassis mass as the feature, eight methods.
+    Mass(MassArgs),
+}
+
+
+#[derive(Debug, clap::Args)]
+struct MassArgs {
+    /// CI-sized run (one replicate, 4 trials per cell, small datasets).
+    #[arg(long)]
+    quick: bool,
+    /// Root seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output directory.
+    #[arg(long, default_value = "out/mass")]
+    out: std::path::PathBuf,
 }
 
 #[derive(Debug, Subcommand)]
@@ -171,6 +187,9 @@ fn main() -> ExitCode {
                 .and_then(|rt| rt.block_on(run_loadtest(&args)).map_err(|e| e.to_string()));
             print_json("loadtest", r)
         }
+        Command::Experiment {
+            which: ExperimentCommand::Mass(a),
+        } => run_mass(&a),
         Command::Bench {
             which: BenchCommand::Estimate(a),
         } => {
@@ -206,5 +225,33 @@ fn main() -> ExitCode {
                 ExitCode::FAILURE
             }
         },
+    }
+}
+
+fn run_mass(a: &MassArgs) -> ExitCode {
+    use causalnav::sim::mass::experiment::{run, MassSettings};
+    let settings = if a.quick {
+        MassSettings::quick(a.seed)
+    } else {
+        MassSettings::full(a.seed)
+    };
+    let bar = indicatif::ProgressBar::new(1);
+    let progress = |done: usize, total: usize, what: &str| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+        bar.set_message(what.to_string());
+    };
+    match run(&settings, &a.out, &progress) {
+        Ok(outcome) => {
+            bar.finish_and_clear();
+            println!("{}", outcome.table.markdown());
+            println!("outputs in {}", a.out.display());
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            bar.abandon();
+            eprintln!("experiment mass: {e}");
+            ExitCode::FAILURE
+        }
     }
 }

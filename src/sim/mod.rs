@@ -1,4 +1,5 @@
 //! Simulators and experiments (DESIGN §6).
 
+pub mod mass;
 pub mod race;
 pub mod report;

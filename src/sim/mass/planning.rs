@@ -1,0 +1,167 @@
+//! The six model-based methods and the ground-truth-model planner: moments from a dataset
+//! (DESIGN §3), diffusion-MDP policy iteration (§4), optionally with MOReL pessimism (§4.5).
+//!
+//! All planners of one experiment share the supporting states (a grid over explicit bounds, so
+//! that they do not depend on which dataset is used) and the kernel (explicit lengthscales).
+//! Supporting states off the road are Dirichlet rows at the crash penalty, as in the simulator.
+use super::course::RingCourse;
+use crate::estimate::{Dataset, EstimatorKind, EstimatorSettings};
+use crate::pipeline::{learn_and_plan, PipelineError, SupportFeature};
+use crate::plan::{
+    Pessimism, PessimismKind, PlannerSettings, Policy, RewardSpec, SupportLayout, SupportSpec,
+    Termination,
+};
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use thiserror::Error;
+
+/// Planner and estimator settings shared by every model-based method.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlanningSettings {
+    /// Grid points of the supporting set (⌊n^{1/3}⌋ per dimension).
+    pub support_n: usize,
+    /// Bounds of (d, psi, v); d reaches past the road edge so that crashes are represented.
+    pub bounds: Vec<[f64; 2]>,
+    /// Kernel lengthscale per grid spacing (the same rule for every planner).
+    pub lengthscale_per_spacing: f64,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Ridge λ.
+    pub lambda: f64,
+    /// Policy-iteration cap.
+    pub max_iterations: usize,
+    /// Estimator settings except the estimator kind (DESIGN §3 defaults).
+    pub estimator: EstimatorSettings,
+    /// The MOReL variant (§4.5); its ε and n_min go to the estimator's unknown test.
+    pub pessimism: Pessimism,
+    /// The estimator behind R* (on randomised data every estimator is unbiased).
+    pub ground_truth_estimator: EstimatorKind,
+}
+
+impl PlanningSettings {
+    /// Defaults for the ring course (documented in docs/experiments/mass.md).
+    pub fn standard(course: &RingCourse, support_n: usize) -> Self {
+        let gamma = 0.95;
+        Self {
+            support_n,
+            bounds: vec![
+                [-(course.half_width + 0.5), course.half_width + 0.5],
+                [-1.0, 1.0],
+                [0.0, 12.0],
+            ],
+            lengthscale_per_spacing: 1.0,
+            gamma,
+            lambda: 1e-6,
+            max_iterations: 50,
+            estimator: EstimatorSettings::default(),
+            pessimism: Pessimism {
+                kind: PessimismKind::Morel,
+                epsilon: 0.5,
+                n_min: 5,
+                // V_halt = −κ/(1−γ) equals the crash penalty: an unknown pair is as bad as a crash.
+                kappa: -course.crash_penalty * (1.0 - gamma),
+            },
+            ground_truth_estimator: EstimatorKind::Regression,
+        }
+    }
+
+    /// The shared grid of supporting states, row-major N × 3.
+    pub fn support(&self) -> Result<Vec<f64>, PlanningError> {
+        Ok(crate::plan::supporting_states(
+            &self.support_spec(),
+            &self.bounds,
+            &[false, true, false],
+        )?)
+    }
+
+    fn support_spec(&self) -> SupportSpec {
+        SupportSpec {
+            layout: SupportLayout::Grid,
+            n: self.support_n,
+            bounds: Some(self.bounds.clone()),
+            margin: 0.0,
+        }
+    }
+
+    /// Lengthscales: `lengthscale_per_spacing` × the grid spacing per dimension.
+    pub fn lengthscales(&self) -> Vec<f64> {
+        let m = ((self.support_n as f64).powf(1.0 / 3.0) + 1e-9).floor().max(2.0);
+        self.bounds
+            .iter()
+            .map(|b| self.lengthscale_per_spacing * (b[1] - b[0]) / (m - 1.0))
+            .collect()
+    }
+}
+
+/// A planner that could not be built or solved.
+#[derive(Debug, Error)]
+pub enum PlanningError {
+    /// Laying out the supporting states failed.
+    #[error(transparent)]
+    Plan(#[from] crate::plan::PlanError),
+    /// Estimation or planning failed.
+    #[error(transparent)]
+    Pipeline(#[from] PipelineError),
+}
+
+/// A solved planner and how policy iteration ended.
+#[derive(Debug)]
+pub struct Planned {
+    /// The policy.
+    pub policy: Policy,
+    /// How policy iteration stopped.
+    pub termination: Termination,
+    /// Policy-iteration steps run.
+    pub iterations: usize,
+}
+
+/// Plan for one `mass` from `data` with estimator `kind`, with or without MOReL pessimism,
+/// through `pipeline::learn_and_plan`.
+pub fn plan_for_mass(
+    data: Arc<Dataset>,
+    kind: EstimatorKind,
+    morel: bool,
+    mass: f64,
+    settings: &PlanningSettings,
+    course: &RingCourse,
+    control_period: f64,
+) -> Result<Planned, PlanningError> {
+    let est = EstimatorSettings {
+        estimator: kind,
+        ..settings.estimator.clone()
+    };
+    let planner = PlannerSettings {
+        support: settings.support_spec(),
+        lengthscales: Some(settings.lengthscales()),
+        lambda: settings.lambda,
+        gamma: settings.gamma,
+        max_iterations: settings.max_iterations,
+        reward: RewardSpec::Expression {
+            expr: course.reward_expression(control_period),
+        },
+        pessimism: morel.then(|| settings.pessimism.clone()),
+        ..PlannerSettings::default()
+    };
+    // The pipeline lays out the same grid from the same explicit bounds; mark its crash rows.
+    let terminal = settings
+        .support()?
+        .chunks(3)
+        .map(|s| course.is_crash_state(s).then_some(course.crash_penalty))
+        .collect();
+    let cancel = AtomicBool::new(false);
+    let outcome = learn_and_plan(
+        data,
+        &est,
+        &planner,
+        &SupportFeature::Constant { value: vec![mass] },
+        Some(terminal),
+        &|_, _| {},
+        &cancel,
+    )?;
+    Ok(Planned {
+        iterations: outcome.reports.len(),
+        termination: outcome.termination,
+        policy: outcome.policy,
+    })
+}
