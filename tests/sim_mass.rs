@@ -1,6 +1,6 @@
 //! The `mass` experiment's physics, noise and baselines (issue 6's tests).
-use causalnav::estimate::{ActionSpec, DimKind, FeatureDim, Schema, StateDim, Transition};
 use causalnav::estimate::Dataset;
+use causalnav::estimate::{ActionSpec, DimKind, FeatureDim, Schema, StateDim, Transition};
 use causalnav::sim::mass::behaviour::stream_rng;
 use causalnav::sim::mass::{
     ActionNoise, BehaviourCloning, CloningSettings, Command, FittedQ, FittedQSettings, TrackState,
@@ -33,7 +33,10 @@ fn braking_distance(mass: f64) -> f64 {
 
 #[test]
 fn heavier_chassis_brakes_over_a_longer_distance() {
-    let d: Vec<f64> = [15.0, 20.0, 25.0, 30.0].iter().map(|&m| braking_distance(m)).collect();
+    let d: Vec<f64> = [15.0, 20.0, 25.0, 30.0]
+        .iter()
+        .map(|&m| braking_distance(m))
+        .collect();
     for w in d.windows(2) {
         assert!(w[1] > w[0] * 1.1, "braking distances {d:?}");
     }
@@ -88,7 +91,9 @@ fn noise_injection_obeys_the_seed() {
     };
     let draw = |seed| {
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-        (0..50).map(|_| noise.perturb(cmd, &mut rng)).collect::<Vec<_>>()
+        (0..50)
+            .map(|_| noise.perturb(cmd, &mut rng))
+            .collect::<Vec<_>>()
     };
     assert_eq!(draw(7), draw(7));
     assert_ne!(draw(7), draw(8));
@@ -108,9 +113,19 @@ fn noise_injection_obeys_the_seed() {
     let run = |seed| {
         let mut rng = stream_rng(seed, 0, 0);
         let mut env = quiet
-            .env(20.0, TrackState { d: 0.0, psi: 0.0, v: 4.0 }, 0.0)
+            .env(
+                20.0,
+                TrackState {
+                    d: 0.0,
+                    psi: 0.0,
+                    v: 4.0,
+                },
+                0.0,
+            )
             .unwrap();
-        (0..10).map(|_| env.step(12, &mut rng).next).collect::<Vec<_>>()
+        (0..10)
+            .map(|_| env.step(12, &mut rng).next)
+            .collect::<Vec<_>>()
     };
     assert_eq!(run(1), run(2));
 }

@@ -7,11 +7,20 @@ fn quick_run_writes_every_output_and_a_full_table() {
     let dir = tempfile::tempdir().unwrap();
     let s = MassSettings::quick(1);
     let out = run(&s, dir.path(), &|_, _, _| {}).unwrap();
-    for f in ["trials.csv", "table.md", "scores.svg", "settings.json", "plans.json"] {
+    for f in [
+        "trials.csv",
+        "table.md",
+        "scores.svg",
+        "settings.json",
+        "plans.json",
+    ] {
         assert!(dir.path().join(f).is_file(), "{f} missing");
     }
     // Every (mass, method) cell holds `trials` scored trials, plus the two normalisers.
-    assert_eq!(out.records.len(), s.masses.len() * (Method::ALL.len() + 2) * s.trials);
+    assert_eq!(
+        out.records.len(),
+        s.masses.len() * (Method::ALL.len() + 2) * s.trials
+    );
     for (row, &mass) in s.masses.iter().enumerate() {
         for cell in &out.table.cells[row] {
             assert_eq!(cell.n, s.trials);

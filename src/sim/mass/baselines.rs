@@ -160,7 +160,11 @@ impl KnnIndex {
             }
             Some((d, value, left, right)) => {
                 let diff = q[d] - value;
-                let (near, far) = if diff < 0.0 { (left, right) } else { (right, left) };
+                let (near, far) = if diff < 0.0 {
+                    (left, right)
+                } else {
+                    (right, left)
+                };
                 self.search(near, q, k, heap);
                 if heap.len() < k || heap.peek().is_some_and(|w| diff * diff < w.0) {
                     self.search(far, q, k, heap);
@@ -199,7 +203,13 @@ impl Scale {
 
     fn apply(&self, state: &[f64], feature: &[f64], out: &mut Vec<f64>) {
         out.clear();
-        out.extend(state.iter().chain(feature).zip(&self.inv).map(|(x, s)| x * s));
+        out.extend(
+            state
+                .iter()
+                .chain(feature)
+                .zip(&self.inv)
+                .map(|(x, s)| x * s),
+        );
     }
 }
 
@@ -270,7 +280,12 @@ impl FittedQ {
             next_nbrs.push(
                 per_action
                     .iter()
-                    .map(|(idx, ids)| idx.nearest(&u, settings.k).into_iter().map(|j| ids[j]).collect())
+                    .map(|(idx, ids)| {
+                        idx.nearest(&u, settings.k)
+                            .into_iter()
+                            .map(|j| ids[j])
+                            .collect()
+                    })
                     .collect(),
             );
         }
@@ -289,7 +304,12 @@ impl FittedQ {
                         .filter(|n| !n.is_empty())
                         .map(|n| n.iter().map(|&j| targets[j]).sum::<f64>() / n.len() as f64)
                         .fold(f64::NEG_INFINITY, f64::max);
-                    rewards[i] + if best.is_finite() { settings.gamma * best } else { 0.0 }
+                    rewards[i]
+                        + if best.is_finite() {
+                            settings.gamma * best
+                        } else {
+                            0.0
+                        }
                 })
                 .collect();
             for (a, b) in new.iter().zip(&targets) {
@@ -357,7 +377,9 @@ fn per_action_indices(data: &Dataset, scale: &Scale) -> Vec<(KnnIndex, Vec<usize
     let mut u = Vec::new();
     (0..actions)
         .map(|a| {
-            let ids: Vec<usize> = (0..data.len).filter(|&i| data.action[i] as usize == a).collect();
+            let ids: Vec<usize> = (0..data.len)
+                .filter(|&i| data.action[i] as usize == a)
+                .collect();
             let mut pts = Vec::with_capacity(ids.len() * dim);
             for &i in &ids {
                 scale.apply(data.state_row(i), data.feature_row(i), &mut u);
@@ -460,7 +482,9 @@ mod tests {
         let mut pts = Vec::new();
         let mut x: u64 = 12345;
         for _ in 0..500 * 3 {
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             pts.push((x >> 11) as f64 / (1u64 << 53) as f64);
         }
         let idx = KnnIndex::new(3, pts.clone());

@@ -105,7 +105,8 @@ impl BehaviourPolicy {
     /// The probability that the safety rule vetoes an aggressive command at `mass`.
     pub fn veto_probability(&self, mass: f64) -> f64 {
         let s = &self.settings;
-        self.by_mass(mass, s.light_veto, s.heavy_veto).clamp(0.0, 1.0)
+        self.by_mass(mass, s.light_veto, s.heavy_veto)
+            .clamp(0.0, 1.0)
     }
 
     /// The operator's intended action before exploration and the safety rule.
@@ -139,8 +140,11 @@ impl BehaviourPolicy {
             return action;
         };
         let cap = self.max_steer / 3.0;
-        self.grid
-            .nearest(c.throttle.min(0.0), c.steer.clamp(-cap, cap), self.max_steer)
+        self.grid.nearest(
+            c.throttle.min(0.0),
+            c.steer.clamp(-cap, cap),
+            self.max_steer,
+        )
     }
 
     /// The full action distribution π_b(· | s, mass) after exploration and the safety rule.
@@ -268,7 +272,9 @@ impl World {
 /// on thread scheduling.
 pub fn stream_rng(seed: u64, stream: u64, index: u64) -> StdRng {
     // SplitMix-style mixing keeps nearby seeds far apart.
-    let mut z = seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ index.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    let mut z = seed
+        ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ index.wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     StdRng::seed_from_u64(z ^ (z >> 31))
@@ -299,7 +305,16 @@ pub fn log_operator(
                 let s = env.state();
                 let (a, b) = operator.sample(&s, mass, &mut rng);
                 let o = env.step(a, &mut rng);
-                out.push(transition(format!("m{mass}-e{e}"), t, &s, mass, a, &o.next, Some(b), o.reward));
+                out.push(transition(
+                    format!("m{mass}-e{e}"),
+                    t,
+                    &s,
+                    mass,
+                    a,
+                    &o.next,
+                    Some(b),
+                    o.reward,
+                ));
                 if o.crashed {
                     break;
                 }
@@ -384,7 +399,10 @@ fn transition(
     }
 }
 
-fn build(world: &World, chunks: Vec<Result<Vec<Transition>, LogError>>) -> Result<Dataset, LogError> {
+fn build(
+    world: &World,
+    chunks: Vec<Result<Vec<Transition>, LogError>>,
+) -> Result<Dataset, LogError> {
     let mut b = DatasetBuilder::new(world.course.schema(&world.grid))?;
     for chunk in chunks {
         for tr in chunk? {
@@ -407,7 +425,9 @@ mod tests {
             psi: 0.0,
             v: 6.0,
         };
-        let agg: Vec<usize> = (0..w.grid.len()).filter(|&a| op.aggressive(a, &s)).collect();
+        let agg: Vec<usize> = (0..w.grid.len())
+            .filter(|&a| op.aggressive(a, &s))
+            .collect();
         assert!(!agg.is_empty());
         let mut last = f64::INFINITY;
         for m in [15.0, 20.0, 25.0, 30.0] {

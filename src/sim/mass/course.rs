@@ -297,7 +297,10 @@ mod tests {
         for a in [-7.0, -PI, 0.0, PI, 3.5, 10.0] {
             let w = wrap_angle(a);
             assert!(w > -PI && w <= PI);
-            assert!(((a - w) / (2.0 * PI)).fract().abs() < 1e-9 || ((a - w) / (2.0 * PI)).fract().abs() > 1.0 - 1e-9);
+            assert!(
+                ((a - w) / (2.0 * PI)).fract().abs() < 1e-9
+                    || ((a - w) / (2.0 * PI)).fract().abs() > 1.0 - 1e-9
+            );
         }
     }
 

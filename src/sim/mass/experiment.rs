@@ -6,17 +6,21 @@
 //! (moments from a large randomised dataset at that mass). Every policy is evaluated on the same
 //! seeded starts and noise streams (common random numbers), and scored
 //! `(R^π − R^rand)/(R* − R^rand)` with the replicate-and-mass means of R^rand and R*.
-use super::baselines::{BaselineError, BehaviourCloning, CloningSettings, FittedQ, FittedQSettings};
-use super::behaviour::{log_operator, log_randomised, stream_rng, LogError, OperatorSettings, World};
+use super::baselines::{
+    BaselineError, BehaviourCloning, CloningSettings, FittedQ, FittedQSettings,
+};
+use super::behaviour::{
+    log_operator, log_randomised, stream_rng, LogError, OperatorSettings, World,
+};
 use super::course::TrackState;
 use super::planning::{plan_for_mass, Planned, PlanningError, PlanningSettings};
-use crate::estimate::EstimatorKind;
-use std::sync::Arc;
 use super::report::{write_csv, Method, ScoreTable, TrialRecord};
+use crate::estimate::EstimatorKind;
 use rand::Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use thiserror::Error;
 
 /// Everything the experiment is run with (all of it is written to `settings.json`).
@@ -182,7 +186,9 @@ pub fn evaluate(
 }
 
 /// The uniformly random policy of R^rand.
-pub fn random_policy(actions: usize) -> impl Fn(&TrackState, f64, &mut rand::rngs::StdRng) -> usize + Sync {
+pub fn random_policy(
+    actions: usize,
+) -> impl Fn(&TrackState, f64, &mut rand::rngs::StdRng) -> usize + Sync {
     move |_, _, rng| rng.random_range(0..actions.max(1))
 }
 
@@ -195,7 +201,11 @@ pub fn write_text(dir: &Path, name: &str, text: &str) -> Result<(), ExperimentEr
 /// Score the records of one (replicate, mass): fill `score` from that block's R^rand and R*.
 pub fn normalise(records: &mut [TrialRecord]) {
     let mean_of = |rs: &[TrialRecord], m: &str| {
-        let v: Vec<f64> = rs.iter().filter(|r| r.method == m).map(|r| r.reward).collect();
+        let v: Vec<f64> = rs
+            .iter()
+            .filter(|r| r.method == m)
+            .map(|r| r.reward)
+            .collect();
         v.iter().sum::<f64>() / v.len().max(1) as f64
     };
     let rand = mean_of(records, RANDOM);
@@ -215,7 +225,13 @@ pub const RANDOM: &str = "random";
 pub const GROUND_TRUTH: &str = "ground_truth";
 
 /// Rows for one policy's episodes.
-fn records(replicate: usize, mass: f64, method: &str, trial_ids: &[usize], eps: &[Episode]) -> Vec<TrialRecord> {
+fn records(
+    replicate: usize,
+    mass: f64,
+    method: &str,
+    trial_ids: &[usize],
+    eps: &[Episode],
+) -> Vec<TrialRecord> {
     trial_ids
         .iter()
         .zip(eps)
@@ -242,7 +258,9 @@ pub fn model_free_rows(
     mass: f64,
 ) -> Result<Vec<TrialRecord>, ExperimentError> {
     let course = s.world.course.clone();
-    let fq = FittedQ::fit(data, &s.fitted_q, &|next: &[f64]| course.is_crash_state(next))?;
+    let fq = FittedQ::fit(data, &s.fitted_q, &|next: &[f64]| {
+        course.is_crash_state(next)
+    })?;
     let bc = BehaviourCloning::fit(data, &s.cloning)?;
     let mut out = Vec::new();
     let q_policy = |st: &TrackState, m: f64, _: &mut rand::rngs::StdRng| {
@@ -250,12 +268,24 @@ pub fn model_free_rows(
         fq.action(&st.to_vec(), &[m]).unwrap_or(COAST)
     };
     let eps = evaluate(&s.world, mass, s.eval_steps, s.seed, trial_ids, &q_policy)?;
-    out.extend(records(replicate, mass, Method::QLearning.label(), trial_ids, &eps));
+    out.extend(records(
+        replicate,
+        mass,
+        Method::QLearning.label(),
+        trial_ids,
+        &eps,
+    ));
     let il_policy = |st: &TrackState, m: f64, _: &mut rand::rngs::StdRng| {
         bc.action(&st.to_vec(), &[m]).unwrap_or(COAST)
     };
     let eps = evaluate(&s.world, mass, s.eval_steps, s.seed, trial_ids, &il_policy)?;
-    out.extend(records(replicate, mass, Method::Imitation.label(), trial_ids, &eps));
+    out.extend(records(
+        replicate,
+        mass,
+        Method::Imitation.label(),
+        trial_ids,
+        &eps,
+    ));
     let rnd = random_policy(s.world.grid.len());
     let eps = evaluate(&s.world, mass, s.eval_steps, s.seed, trial_ids, &rnd)?;
     out.extend(records(replicate, mass, RANDOM, trial_ids, &eps));
@@ -272,7 +302,10 @@ pub fn trial_ids(trials: usize, replicates: usize, r: usize) -> Vec<usize> {
 }
 
 /// The operator logs of replicate `r`, pooled over the masses.
-pub fn operator_logs(s: &MassSettings, r: usize) -> Result<crate::estimate::Dataset, ExperimentError> {
+pub fn operator_logs(
+    s: &MassSettings,
+    r: usize,
+) -> Result<crate::estimate::Dataset, ExperimentError> {
     let op = s.world.operator(s.operator.clone());
     Ok(log_operator(
         &s.world,
@@ -285,7 +318,11 @@ pub fn operator_logs(s: &MassSettings, r: usize) -> Result<crate::estimate::Data
 }
 
 /// The randomised dataset at `mass` of replicate `r`.
-pub fn randomised_logs(s: &MassSettings, r: usize, mass: f64) -> Result<crate::estimate::Dataset, ExperimentError> {
+pub fn randomised_logs(
+    s: &MassSettings,
+    r: usize,
+    mass: f64,
+) -> Result<crate::estimate::Dataset, ExperimentError> {
     Ok(log_randomised(
         &s.world,
         mass,
@@ -298,7 +335,11 @@ pub fn randomised_logs(s: &MassSettings, r: usize, mass: f64) -> Result<crate::e
 }
 
 /// Write the CSV, the table (markdown) and the SVG chart into `dir`.
-pub fn write_outputs(dir: &Path, s: &MassSettings, records: &[TrialRecord]) -> Result<ScoreTable, ExperimentError> {
+pub fn write_outputs(
+    dir: &Path,
+    s: &MassSettings,
+    records: &[TrialRecord],
+) -> Result<ScoreTable, ExperimentError> {
     std::fs::create_dir_all(dir).map_err(|source| ExperimentError::Io {
         path: dir.to_path_buf(),
         source,
@@ -306,9 +347,18 @@ pub fn write_outputs(dir: &Path, s: &MassSettings, records: &[TrialRecord]) -> R
     let csv = dir.join("trials.csv");
     write_csv(&csv, records).map_err(|source| ExperimentError::Io { path: csv, source })?;
     let table = ScoreTable::from_records(&s.masses, records);
-    let settings = serde_json::to_string_pretty(s).map_err(|e| ExperimentError::Settings(e.to_string()))?;
+    let settings =
+        serde_json::to_string_pretty(s).map_err(|e| ExperimentError::Settings(e.to_string()))?;
     write_text(dir, "settings.json", &settings)?;
-    write_text(dir, "table.md", &format!("{}\nCrash rate:\n\n{}", table.markdown(), table.crash_markdown()))?;
+    write_text(
+        dir,
+        "table.md",
+        &format!(
+            "{}\nCrash rate:\n\n{}",
+            table.markdown(),
+            table.crash_markdown()
+        ),
+    )?;
     write_text(dir, "scores.svg", &table.svg())?;
     Ok(table)
 }
@@ -349,10 +399,15 @@ pub const MODEL_BASED: [(Method, EstimatorKind, bool); 6] = [
     (Method::DrMorel, EstimatorKind::Dr, true),
 ];
 
-fn planned_policy(p: &Planned) -> impl Fn(&TrackState, f64, &mut rand::rngs::StdRng) -> usize + Sync + '_ {
+fn planned_policy(
+    p: &Planned,
+) -> impl Fn(&TrackState, f64, &mut rand::rngs::StdRng) -> usize + Sync + '_ {
     move |st, m, _| {
         // A query error (non-finite state after a physics blow-up) falls back to coasting.
-        p.policy.action(&st.to_vec(), &[m]).map(|a| a.action).unwrap_or(COAST)
+        p.policy
+            .action(&st.to_vec(), &[m])
+            .map(|a| a.action)
+            .unwrap_or(COAST)
     }
 }
 
@@ -380,20 +435,58 @@ pub fn run(
             let what = format!("replicate {r}, {mass} kg: ground truth");
             progress(done, total, &what);
             let rand_data = Arc::new(randomised_logs(s, r, mass)?);
-            let gt = plan_for_mass(rand_data, s.planning.ground_truth_estimator, false, mass, &s.planning, &s.world.course, dt)?;
+            let gt = plan_for_mass(
+                rand_data,
+                s.planning.ground_truth_estimator,
+                false,
+                mass,
+                &s.planning,
+                &s.world.course,
+                dt,
+            )?;
             plans.push(plan_record(r, mass, GROUND_TRUTH, &gt));
-            let eps = evaluate(&s.world, mass, s.eval_steps, s.seed, &ids, &planned_policy(&gt))?;
+            let eps = evaluate(
+                &s.world,
+                mass,
+                s.eval_steps,
+                s.seed,
+                &ids,
+                &planned_policy(&gt),
+            )?;
             block.extend(records(r, mass, GROUND_TRUTH, &ids, &eps));
             done += 1;
             for (method, kind, morel) in MODEL_BASED {
-                progress(done, total, &format!("replicate {r}, {mass} kg: {}", method.label()));
-                let p = plan_for_mass(logs.clone(), kind, morel, mass, &s.planning, &s.world.course, dt)?;
+                progress(
+                    done,
+                    total,
+                    &format!("replicate {r}, {mass} kg: {}", method.label()),
+                );
+                let p = plan_for_mass(
+                    logs.clone(),
+                    kind,
+                    morel,
+                    mass,
+                    &s.planning,
+                    &s.world.course,
+                    dt,
+                )?;
                 plans.push(plan_record(r, mass, method.label(), &p));
-                let eps = evaluate(&s.world, mass, s.eval_steps, s.seed, &ids, &planned_policy(&p))?;
+                let eps = evaluate(
+                    &s.world,
+                    mass,
+                    s.eval_steps,
+                    s.seed,
+                    &ids,
+                    &planned_policy(&p),
+                )?;
                 block.extend(records(r, mass, method.label(), &ids, &eps));
                 done += 1;
             }
-            progress(done, total, &format!("replicate {r}, {mass} kg: Q-learning, IL, random"));
+            progress(
+                done,
+                total,
+                &format!("replicate {r}, {mass} kg: Q-learning, IL, random"),
+            );
             block.extend(model_free_rows(s, r, &logs, &ids, mass)?);
             done += 2;
             normalise(&mut block);
@@ -404,9 +497,14 @@ pub fn run(
     }
     progress(total, total, "done");
     let table = write_outputs(out, s, &all)?;
-    let plans_json = serde_json::to_string_pretty(&plans).map_err(|e| ExperimentError::Settings(e.to_string()))?;
+    let plans_json = serde_json::to_string_pretty(&plans)
+        .map_err(|e| ExperimentError::Settings(e.to_string()))?;
     write_text(out, "plans.json", &plans_json)?;
-    Ok(MassOutcome { records: all, table, plans })
+    Ok(MassOutcome {
+        records: all,
+        table,
+        plans,
+    })
 }
 
 fn plan_record(replicate: usize, mass: f64, method: &str, p: &Planned) -> PlanRecord {

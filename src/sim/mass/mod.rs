@@ -10,7 +10,9 @@ pub mod report;
 pub mod vehicle;
 
 pub use baselines::{BaselineError, BehaviourCloning, CloningSettings, FittedQ, FittedQSettings};
-pub use behaviour::{log_operator, log_randomised, BehaviourPolicy, LogError, OperatorSettings, World};
+pub use behaviour::{
+    log_operator, log_randomised, BehaviourPolicy, LogError, OperatorSettings, World,
+};
 pub use course::{ActionGrid, RingCourse, RingEnv, StepOutcome, TrackState};
-pub use vehicle::{ActionNoise, Command, PlanarState, Vehicle, VehicleError, VehicleParams};
 pub use report::{mean_ci95, Method, ScoreTable, TrialRecord, PAPER_TABLE};
+pub use vehicle::{ActionNoise, Command, PlanarState, Vehicle, VehicleError, VehicleParams};

@@ -86,7 +86,9 @@ impl PlanningSettings {
 
     /// Lengthscales: `lengthscale_per_spacing` × the grid spacing per dimension.
     pub fn lengthscales(&self) -> Vec<f64> {
-        let m = ((self.support_n as f64).powf(1.0 / 3.0) + 1e-9).floor().max(2.0);
+        let m = ((self.support_n as f64).powf(1.0 / 3.0) + 1e-9)
+            .floor()
+            .max(2.0);
         self.bounds
             .iter()
             .map(|b| self.lengthscale_per_spacing * (b[1] - b[0]) / (m - 1.0))

@@ -236,8 +236,8 @@ impl Vehicle {
             RigidBodyBuilder::fixed().translation(Vector::new(0.0, -0.5, 0.0)),
             ColliderBuilder::cuboid(500.0, 0.5, 500.0).friction(0.8),
         );
-        let height = MOUNT_DROP + SUSPENSION_REST - params.static_compression()
-            + params.wheel_radius_m;
+        let height =
+            MOUNT_DROP + SUSPENSION_REST - params.static_compression() + params.wheel_radius_m;
         let forward = planar_forward(heading);
         let (chassis, _) = world.insert(
             RigidBodyBuilder::dynamic()
@@ -299,7 +299,9 @@ impl Vehicle {
     /// Hold `cmd` (clamped to the limits) for one control period.
     pub fn step(&mut self, cmd: Command) {
         let throttle = cmd.throttle.clamp(-1.0, 1.0);
-        let steer = cmd.steer.clamp(-self.params.max_steer_rad, self.params.max_steer_rad);
+        let steer = cmd
+            .steer
+            .clamp(-self.params.max_steer_rad, self.params.max_steer_rad);
         let dt = self.params.physics_dt;
         let drive = throttle.max(0.0) * self.params.drive_force_n / 2.0;
         // rapier's brake is a per-step impulse bound, so force × dt.
@@ -431,7 +433,10 @@ mod tests {
             control_period: 0.11,
             ..VehicleParams::default()
         };
-        assert!(matches!(p.validate(), Err(VehicleError::ControlPeriod { .. })));
+        assert!(matches!(
+            p.validate(),
+            Err(VehicleError::ControlPeriod { .. })
+        ));
     }
 
     #[test]
