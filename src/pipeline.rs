@@ -14,7 +14,7 @@ use std::sync::Arc;
 use thiserror::Error;
 
 /// Where the feature at each supporting state comes from (DESIGN §4.1).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum SupportFeature {
     /// One context vector for every supporting state (e.g. mass = 20).
@@ -23,16 +23,11 @@ pub enum SupportFeature {
         value: Vec<f64>,
     },
     /// The kernel-weighted mean feature of the nearest data.
+    #[default]
     FromData,
     /// Given by the caller per supporting state, row-major N × dc (library use: terrain maps).
     #[serde(skip)]
     Given(Vec<f64>),
-}
-
-impl Default for SupportFeature {
-    fn default() -> Self {
-        SupportFeature::FromData
-    }
 }
 
 /// The stage a pipeline run is in, for job progress.
