@@ -12,8 +12,8 @@ use super::error::ApiError;
 use super::metrics::Metrics;
 use super::moments::EstimatorCache;
 use super::policy::{PolicyCache, PolicyMeta, PolicyRef, ServedPolicy};
-use crate::plan::Policy;
 use crate::jobs::{self, JobSpec, JobWaker, SpecError, SubmitError};
+use crate::plan::Policy;
 use crate::store::{JobRecord, Store, StoreError};
 
 /// Request-size limits, all configurable (`serve --help`).

@@ -112,7 +112,10 @@ impl EstimatorCache {
     /// The cached estimator for `key`.
     pub fn get(&self, key: &EstimatorKey) -> Option<Arc<MomentEstimator>> {
         let entries = self.entries.lock().unwrap_or_else(|p| p.into_inner());
-        entries.iter().find(|(k, _)| k == key).map(|(_, e)| e.clone())
+        entries
+            .iter()
+            .find(|(k, _)| k == key)
+            .map(|(_, e)| e.clone())
     }
 
     /// Keep `est` under `key`, forgetting the oldest entry when full.
