@@ -11,14 +11,19 @@ use causalnav::store::{SqliteStore, Store};
 use std::time::Instant;
 
 fn schema() -> Schema {
-    let dim = |n: &str, kind| StateDim { name: n.into(), kind };
+    let dim = |n: &str, kind| StateDim {
+        name: n.into(),
+        kind,
+    };
     Schema {
         state: vec![
             dim("x", DimKind::Linear),
             dim("y", DimKind::Linear),
             dim("heading", DimKind::Angle),
         ],
-        features: vec![FeatureDim { name: "friction".into() }],
+        features: vec![FeatureDim {
+            name: "friction".into(),
+        }],
         action_params: vec!["v".into(), "w".into()],
         actions: (0..9)
             .map(|i| ActionSpec {
@@ -76,7 +81,10 @@ fn main() {
         let dir = tempfile::tempdir().expect("temp dir");
         let url = format!("sqlite:{}", dir.path().join("bench.db").display());
         let store = SqliteStore::connect(&url).await.expect("open sqlite");
-        let info = store.create_dataset("bench", &schema()).await.expect("dataset");
+        let info = store
+            .create_dataset("bench", &schema())
+            .await
+            .expect("dataset");
         let mut pool = Vec::new();
         let mut row = 0;
         for _ in 0..64 {
@@ -97,9 +105,16 @@ fn main() {
         let bytes: usize = frames.iter().map(Bytes::len).sum();
         let body = futures::stream::iter(frames.into_iter().map(Ok::<_, std::io::Error>));
         let start = Instant::now();
-        let report = ingest(&store, info.id, Some("application/x-ndjson"), body, None, u64::MAX)
-            .await
-            .expect("ingest");
+        let report = ingest(
+            &store,
+            info.id,
+            Some("application/x-ndjson"),
+            body,
+            None,
+            u64::MAX,
+        )
+        .await
+        .expect("ingest");
         let secs = start.elapsed().as_secs_f64();
         assert_eq!(report.inserted as usize, sent);
         let db_bytes = std::fs::metadata(dir.path().join("bench.db")).map_or(0, |m| m.len());

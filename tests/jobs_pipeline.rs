@@ -51,15 +51,25 @@ fn rows_of(d: &Dataset) -> Vec<Transition> {
 
 /// Upload the synthetic data as NDJSON (with propensity and reward) and return its id.
 async fn upload_synthetic(store: &dyn Store, data: &Dataset) -> Uuid {
-    let info = store.create_dataset("synthetic", &data.schema).await.unwrap();
+    let info = store
+        .create_dataset("synthetic", &data.schema)
+        .await
+        .unwrap();
     let mut body = String::new();
     for t in rows_of(data) {
         body.push_str(&serde_json::to_string(&t).unwrap());
         body.push('\n');
     }
-    let report = ingest(store, info.id, Some("application/x-ndjson"), body_stream(body, 8192), None, u64::MAX)
-        .await
-        .unwrap();
+    let report = ingest(
+        store,
+        info.id,
+        Some("application/x-ndjson"),
+        body_stream(body, 8192),
+        None,
+        u64::MAX,
+    )
+    .await
+    .unwrap();
     assert_eq!(report.total, data.len as u64);
     info.id
 }
@@ -97,31 +107,60 @@ async fn a_plan_job_publishes_the_policy_the_pipeline_computes(t: &TestStore) {
     }))
     .unwrap();
     let handle = runner(t.store.clone());
-    let job = submit(t.store.as_ref(), &spec, Some(&handle.waker())).await.unwrap();
+    let job = submit(t.store.as_ref(), &spec, Some(&handle.waker()))
+        .await
+        .unwrap();
     let (done, seen) = finish(t.store.as_ref(), job.id).await;
     assert_eq!(done.status, JobStatus::Succeeded, "{:?}", done.error);
     let fractions: Vec<f64> = seen.iter().map(|j| j.progress).collect();
-    assert!(fractions.windows(2).all(|w| w[0] <= w[1]), "progress fell: {fractions:?}");
-    assert!(seen.iter().any(|j| j.stage == "estimating" || j.stage == "planning"), "no stage seen");
+    assert!(
+        fractions.windows(2).all(|w| w[0] <= w[1]),
+        "progress fell: {fractions:?}"
+    );
+    assert!(
+        seen.iter()
+            .any(|j| j.stage == "estimating" || j.stage == "planning"),
+        "no stage seen"
+    );
     let result = done.result.clone().unwrap();
     assert!(result["iterations"].as_u64().unwrap() >= 1);
     assert_eq!(result["transitions"], 2000);
-    assert_eq!(done.artifact, Some(ArtifactRef::Policy { name: "synthetic".into(), version: 1 }));
+    assert_eq!(
+        done.artifact,
+        Some(ArtifactRef::Policy {
+            name: "synthetic".into(),
+            version: 1
+        })
+    );
 
     // The same computation in-process, on the dataset as the store returns it.
-    let JobSpec::Plan(p) = &spec else { unreachable!() };
+    let JobSpec::Plan(p) = &spec else {
+        unreachable!()
+    };
     let loaded = Arc::new(t.store.load_dataset(dataset).await.unwrap());
     assert_eq!(*loaded, data);
     let never = AtomicBool::new(false);
-    let expected = learn_and_plan(loaded, &p.estimator, &p.planner, &p.feature, None, &|_: Stage, _| {}, &never)
-        .unwrap();
-    let stored = Policy::from_bytes(&t.store.load_policy_blob("synthetic", 1).await.unwrap()).unwrap();
+    let expected = learn_and_plan(
+        loaded,
+        &p.estimator,
+        &p.planner,
+        &p.feature,
+        None,
+        &|_: Stage, _| {},
+        &never,
+    )
+    .unwrap();
+    let stored =
+        Policy::from_bytes(&t.store.load_policy_blob("synthetic", 1).await.unwrap()).unwrap();
     assert_eq!(stored.to_bytes(), expected.policy.to_bytes());
     for i in (0..data.len).step_by(97) {
         let (s, c) = (data.state_row(i), data.feature_row(i));
         let got = stored.action(s, c).unwrap();
         let want = expected.policy.action(s, c).unwrap();
-        assert_eq!((got.action, got.value.to_bits()), (want.action, want.value.to_bits()));
+        assert_eq!(
+            (got.action, got.value.to_bits()),
+            (want.action, want.value.to_bits())
+        );
     }
     let info = t.store.get_policy("synthetic", None).await.unwrap();
     assert_eq!(info.settings["planner"]["support"]["n"], 216);
@@ -132,7 +171,11 @@ async fn a_plan_job_publishes_the_policy_the_pipeline_computes(t: &TestStore) {
 async fn an_estimate_job_stores_the_pipeline_moment_field(t: &TestStore) {
     let data = synthetic();
     let dataset = upload_synthetic(t.store.as_ref(), &data).await;
-    let points = vec![vec![5.0, 5.0, 0.0, 0.5], vec![2.0, 8.0, 1.0, 0.2], vec![9.0, 1.0, -2.0, 0.8]];
+    let points = vec![
+        vec![5.0, 5.0, 0.0, 0.5],
+        vec![2.0, 8.0, 1.0, 0.2],
+        vec![9.0, 1.0, -2.0, 0.8],
+    ];
     let at_points = JobSpec::from_json(&serde_json::json!({
         "kind": "estimate", "dataset": dataset, "estimator": {"estimator": "ipw", "k": 32},
         "points": points,
@@ -146,14 +189,18 @@ async fn an_estimate_job_stores_the_pipeline_moment_field(t: &TestStore) {
     let never = AtomicBool::new(false);
     let loaded = Arc::new(t.store.load_dataset(dataset).await.unwrap());
     for spec in [at_points, at_support] {
-        let job = submit(t.store.as_ref(), &spec, Some(&handle.waker())).await.unwrap();
+        let job = submit(t.store.as_ref(), &spec, Some(&handle.waker()))
+            .await
+            .unwrap();
         let (done, _) = finish(t.store.as_ref(), job.id).await;
         assert_eq!(done.status, JobStatus::Succeeded, "{:?}", done.error);
         let Some(ArtifactRef::MomentField { id }) = done.artifact else {
             panic!("no moment field: {done:?}");
         };
         let stored = t.store.get_moment_field(id).await.unwrap();
-        let JobSpec::Estimate(e) = &spec else { unreachable!() };
+        let JobSpec::Estimate(e) = &spec else {
+            unreachable!()
+        };
         let expected = match &e.points {
             Some(rows) => {
                 let valid = e.estimator.validate(&data.schema).unwrap();
@@ -162,9 +209,18 @@ async fn an_estimate_job_stores_the_pipeline_moment_field(t: &TestStore) {
                 assert_eq!(stored.points, flat);
                 est.field(&flat).unwrap()
             }
-            None => support_field(loaded.clone(), &e.estimator, &e.planner, &e.feature, &|_: Stage, _| {}, &never)
+            None => {
+                support_field(
+                    loaded.clone(),
+                    &e.estimator,
+                    &e.planner,
+                    &e.feature,
+                    &|_: Stage, _| {},
+                    &never,
+                )
                 .unwrap()
-                .moments,
+                .moments
+            }
         };
         assert_eq!(stored.field.points, expected.points);
         // Bitwise equal, NaN (undefined) entries included.
@@ -183,12 +239,18 @@ async fn invalid_settings_are_rejected_at_submit(t: &TestStore) {
         "kind": "plan", "dataset": dataset, "publish_as": "x", "estimator": {"k": 0},
     }))
     .unwrap();
-    assert!(matches!(submit(t.store.as_ref(), &zero_k, None).await, Err(SubmitError::Spec(SpecError::Estimator(_)))));
+    assert!(matches!(
+        submit(t.store.as_ref(), &zero_k, None).await,
+        Err(SubmitError::Spec(SpecError::Estimator(_)))
+    ));
     let bad_gamma = JobSpec::from_json(&serde_json::json!({
         "kind": "plan", "dataset": dataset, "publish_as": "x", "planner": {"gamma": 1.5},
     }))
     .unwrap();
-    assert!(matches!(submit(t.store.as_ref(), &bad_gamma, None).await, Err(SubmitError::Spec(SpecError::Planner(_)))));
+    assert!(matches!(
+        submit(t.store.as_ref(), &bad_gamma, None).await,
+        Err(SubmitError::Spec(SpecError::Planner(_)))
+    ));
 }
 
 store_suite!(

@@ -41,7 +41,10 @@ async fn an_expired_lease_is_reclaimed_and_the_old_owner_cannot_publish(t: &Test
     let d = t.store.create_dataset("d", &track_schema()).await.unwrap();
     let job = enqueue(t.store.as_ref(), d.id).await;
     let a = t.store.claim_job("a", SHORT, 5).await.unwrap().unwrap();
-    assert_eq!((a.id, a.status, a.attempts), (job.id, JobStatus::Running, 1));
+    assert_eq!(
+        (a.id, a.status, a.attempts),
+        (job.id, JobStatus::Running, 1)
+    );
     assert_eq!(a.lease_owner.as_deref(), Some("a"));
     assert!(a.started_ms.is_some());
     // A live lease excludes other claimers.
@@ -57,14 +60,29 @@ async fn an_expired_lease_is_reclaimed_and_the_old_owner_cannot_publish(t: &Test
         Err(StoreError::LeaseLost { .. })
     ));
     assert!(matches!(
-        t.store.finish_job(job.id, "a", publish(d.id, job.id, "a")).await,
+        t.store
+            .finish_job(job.id, "a", publish(d.id, job.id, "a"))
+            .await,
         Err(StoreError::LeaseLost { .. })
     ));
-    assert!(t.store.list_policies().await.unwrap().is_empty(), "a lost lease published");
+    assert!(
+        t.store.list_policies().await.unwrap().is_empty(),
+        "a lost lease published"
+    );
 
-    let done = t.store.finish_job(job.id, "b", publish(d.id, job.id, "b")).await.unwrap();
+    let done = t
+        .store
+        .finish_job(job.id, "b", publish(d.id, job.id, "b"))
+        .await
+        .unwrap();
     assert_eq!((done.status, done.progress), (JobStatus::Succeeded, 1.0));
-    assert_eq!(done.artifact, Some(ArtifactRef::Policy { name: "p".into(), version: 1 }));
+    assert_eq!(
+        done.artifact,
+        Some(ArtifactRef::Policy {
+            name: "p".into(),
+            version: 1
+        })
+    );
     assert_eq!(done.result, Some(serde_json::json!({"by": "b"})));
     assert_eq!(done.lease_owner, None);
     let v = t.store.get_policy("p", None).await.unwrap();
@@ -78,13 +96,26 @@ async fn a_job_whose_workers_keep_dying_fails_after_max_attempts(t: &TestStore) 
     let d = t.store.create_dataset("d", &track_schema()).await.unwrap();
     let job = enqueue(t.store.as_ref(), d.id).await;
     for owner in ["a", "b"] {
-        assert!(t.store.claim_job(owner, Duration::from_millis(50), 2).await.unwrap().is_some());
+        assert!(t
+            .store
+            .claim_job(owner, Duration::from_millis(50), 2)
+            .await
+            .unwrap()
+            .is_some());
         tokio::time::sleep(Duration::from_millis(120)).await;
     }
     assert!(t.store.claim_job("c", LONG, 2).await.unwrap().is_none());
     let failed = t.store.get_job(job.id).await.unwrap();
     assert_eq!(failed.status, JobStatus::Failed);
-    assert!(failed.error.as_deref().unwrap_or("").contains("expired 2 times"), "{:?}", failed.error);
+    assert!(
+        failed
+            .error
+            .as_deref()
+            .unwrap_or("")
+            .contains("expired 2 times"),
+        "{:?}",
+        failed.error
+    );
 }
 
 /// Six claimers on two pools drain 30 jobs; every job is claimed exactly once.
@@ -98,13 +129,25 @@ async fn concurrent_claimers_take_each_job_exactly_once(t: &TestStore) {
     let claims: Arc<Mutex<HashMap<Uuid, Vec<String>>>> = Arc::default();
     let mut tasks = Vec::new();
     for w in 0..6 {
-        let store: Arc<dyn Store> = if w % 2 == 0 { t.store.clone() } else { second.clone() };
+        let store: Arc<dyn Store> = if w % 2 == 0 {
+            t.store.clone()
+        } else {
+            second.clone()
+        };
         let claims = claims.clone();
         tasks.push(tokio::spawn(async move {
             let owner = format!("w{w}");
             while let Some(job) = store.claim_job(&owner, LONG, 3).await.unwrap() {
-                claims.lock().unwrap().entry(job.id).or_default().push(owner.clone());
-                let out = JobOutcome::Succeeded { result: serde_json::json!({}), artifact: None };
+                claims
+                    .lock()
+                    .unwrap()
+                    .entry(job.id)
+                    .or_default()
+                    .push(owner.clone());
+                let out = JobOutcome::Succeeded {
+                    result: serde_json::json!({}),
+                    artifact: None,
+                };
                 store.finish_job(job.id, &owner, out).await.unwrap();
             }
         }));
@@ -125,10 +168,16 @@ async fn hand_back_requeues_without_counting_an_attempt(t: &TestStore) {
     let d = t.store.create_dataset("d", &track_schema()).await.unwrap();
     let job = enqueue(t.store.as_ref(), d.id).await;
     t.store.claim_job("a", LONG, 3).await.unwrap().unwrap();
-    assert!(matches!(t.store.hand_back(job.id, "b").await, Err(StoreError::LeaseLost { .. })));
+    assert!(matches!(
+        t.store.hand_back(job.id, "b").await,
+        Err(StoreError::LeaseLost { .. })
+    ));
     t.store.hand_back(job.id, "a").await.unwrap();
     let j = t.store.get_job(job.id).await.unwrap();
-    assert_eq!((j.status, j.attempts, j.lease_owner, j.lease_expires_ms), (JobStatus::Queued, 0, None, None));
+    assert_eq!(
+        (j.status, j.attempts, j.lease_owner, j.lease_expires_ms),
+        (JobStatus::Queued, 0, None, None)
+    );
     let again = t.store.claim_job("b", LONG, 3).await.unwrap().unwrap();
     assert_eq!((again.id, again.attempts), (job.id, 1));
 }
@@ -137,8 +186,15 @@ async fn renewals_write_progress_and_report_cancellation(t: &TestStore) {
     let d = t.store.create_dataset("d", &track_schema()).await.unwrap();
     let job = enqueue(t.store.as_ref(), d.id).await;
     let claimed = t.store.claim_job("a", SHORT, 3).await.unwrap().unwrap();
-    let p = Progress { stage: "estimating".into(), fraction: 0.4 };
-    let state = t.store.renew_lease(job.id, "a", LONG, Some(&p)).await.unwrap();
+    let p = Progress {
+        stage: "estimating".into(),
+        fraction: 0.4,
+    };
+    let state = t
+        .store
+        .renew_lease(job.id, "a", LONG, Some(&p))
+        .await
+        .unwrap();
     assert!(!state.cancel_requested);
     let j = t.store.get_job(job.id).await.unwrap();
     assert_eq!((j.stage.as_str(), j.progress), ("estimating", 0.4));
@@ -149,8 +205,18 @@ async fn renewals_write_progress_and_report_cancellation(t: &TestStore) {
 
     let c = t.store.request_cancel(job.id).await.unwrap();
     assert_eq!((c.status, c.cancel_requested), (JobStatus::Running, true));
-    assert!(t.store.renew_lease(job.id, "a", LONG, None).await.unwrap().cancel_requested);
-    let done = t.store.finish_job(job.id, "a", JobOutcome::Cancelled).await.unwrap();
+    assert!(
+        t.store
+            .renew_lease(job.id, "a", LONG, None)
+            .await
+            .unwrap()
+            .cancel_requested
+    );
+    let done = t
+        .store
+        .finish_job(job.id, "a", JobOutcome::Cancelled)
+        .await
+        .unwrap();
     assert_eq!((done.status, done.progress), (JobStatus::Cancelled, 0.4));
     assert_eq!(t.store.queue_depth().await.unwrap(), QueueDepth::default());
 }

@@ -56,7 +56,10 @@ impl JobWork for ScriptedWork {
         match spec {
             JobSpec::Plan(_) => Ok(WorkOutput {
                 result: serde_json::json!({"rows": data.len}),
-                artifact: WorkArtifact::Policy { blob, settings: serde_json::json!({"steps": self.steps}) },
+                artifact: WorkArtifact::Policy {
+                    blob,
+                    settings: serde_json::json!({"steps": self.steps}),
+                },
             }),
             JobSpec::Estimate(_) => Err(WorkError::Failed("scripted work only plans".into())),
         }
@@ -78,18 +81,31 @@ async fn dataset_with_rows(store: &dyn Store, n: usize) -> Uuid {
     let schema = track_schema();
     let d = store.create_dataset("d", &schema).await.unwrap();
     let body = ndjson(&schema, &transitions(n, false));
-    causalnav::api::upload::ingest(store, d.id, Some("application/x-ndjson"), body_stream(body, 4096), None, u64::MAX)
-        .await
-        .unwrap();
+    causalnav::api::upload::ingest(
+        store,
+        d.id,
+        Some("application/x-ndjson"),
+        body_stream(body, 4096),
+        None,
+        u64::MAX,
+    )
+    .await
+    .unwrap();
     d.id
 }
 
 fn plan_spec(dataset: Uuid, name: &str) -> JobSpec {
-    JobSpec::from_json(&serde_json::json!({"kind": "plan", "dataset": dataset, "publish_as": name})).unwrap()
+    JobSpec::from_json(&serde_json::json!({"kind": "plan", "dataset": dataset, "publish_as": name}))
+        .unwrap()
 }
 
 /// Poll the job until `done(job)` or the deadline; returns every observed row.
-async fn watch(store: &dyn Store, id: Uuid, secs: u64, done: impl Fn(&JobRecord) -> bool) -> Vec<JobRecord> {
+async fn watch(
+    store: &dyn Store,
+    id: Uuid,
+    secs: u64,
+    done: impl Fn(&JobRecord) -> bool,
+) -> Vec<JobRecord> {
     let deadline = Instant::now() + Duration::from_secs(secs);
     let mut seen = Vec::new();
     loop {
@@ -99,7 +115,11 @@ async fn watch(store: &dyn Store, id: Uuid, secs: u64, done: impl Fn(&JobRecord)
         if stop {
             return seen;
         }
-        assert!(Instant::now() < deadline, "job {id} did not finish: {:?}", seen.last());
+        assert!(
+            Instant::now() < deadline,
+            "job {id} did not finish: {:?}",
+            seen.last()
+        );
         tokio::time::sleep(Duration::from_millis(15)).await;
     }
 }
@@ -109,36 +129,89 @@ async fn a_plan_job_runs_with_rising_progress_and_publishes(t: &TestStore) {
     let work = Arc::new(ScriptedWork::new(40, 15));
     let runner = Runner::start(t.store.clone(), work.clone(), config(3000));
     let mut events = runner.events();
-    let job = submit(t.store.as_ref(), &plan_spec(dataset, "track"), Some(&runner.waker())).await.unwrap();
+    let job = submit(
+        t.store.as_ref(),
+        &plan_spec(dataset, "track"),
+        Some(&runner.waker()),
+    )
+    .await
+    .unwrap();
     assert_eq!(job.status, JobStatus::Queued);
     let seen = watch(t.store.as_ref(), job.id, 30, |j| j.status.is_terminal()).await;
     let last = seen.last().unwrap();
     assert_eq!(last.status, JobStatus::Succeeded, "{:?}", last.error);
     assert!(seen.iter().any(|j| j.status == JobStatus::Running));
     let fractions: Vec<f64> = seen.iter().map(|j| j.progress).collect();
-    assert!(fractions.windows(2).all(|w| w[0] <= w[1]), "progress fell: {fractions:?}");
-    assert!(fractions.iter().any(|&f| f > 0.0 && f < 1.0), "no intermediate progress: {fractions:?}");
+    assert!(
+        fractions.windows(2).all(|w| w[0] <= w[1]),
+        "progress fell: {fractions:?}"
+    );
+    assert!(
+        fractions.iter().any(|&f| f > 0.0 && f < 1.0),
+        "no intermediate progress: {fractions:?}"
+    );
     assert_eq!(last.progress, 1.0);
-    assert_eq!(last.artifact, Some(ArtifactRef::Policy { name: "track".into(), version: 1 }));
+    assert_eq!(
+        last.artifact,
+        Some(ArtifactRef::Policy {
+            name: "track".into(),
+            version: 1
+        })
+    );
     assert_eq!(last.result, Some(serde_json::json!({"rows": 500})));
     let blob = t.store.load_policy_blob("track", 1).await.unwrap();
-    assert_eq!(blob, format!("policy of {} over 500 rows", job.id).into_bytes());
+    assert_eq!(
+        blob,
+        format!("policy of {} over 500 rows", job.id).into_bytes()
+    );
 
     let mut got = Vec::new();
     while got.len() < 3 {
-        got.push(tokio::time::timeout(Duration::from_secs(5), events.recv()).await.unwrap().unwrap());
+        got.push(
+            tokio::time::timeout(Duration::from_secs(5), events.recv())
+                .await
+                .unwrap()
+                .unwrap(),
+        );
     }
-    assert_eq!(got[0], JobEvent::Started { id: job.id, kind: JobKind::Plan });
-    assert!(matches!(got[1], JobEvent::Finished { id, status: JobStatus::Succeeded, .. } if id == job.id));
-    assert_eq!(got[2], JobEvent::Published { name: "track".into(), version: 1 });
+    assert_eq!(
+        got[0],
+        JobEvent::Started {
+            id: job.id,
+            kind: JobKind::Plan
+        }
+    );
+    assert!(
+        matches!(got[1], JobEvent::Finished { id, status: JobStatus::Succeeded, .. } if id == job.id)
+    );
+    assert_eq!(
+        got[2],
+        JobEvent::Published {
+            name: "track".into(),
+            version: 1
+        }
+    );
     runner.shutdown().await;
 }
 
 async fn a_running_job_is_cancelled(t: &TestStore) {
     let dataset = dataset_with_rows(t.store.as_ref(), 100).await;
-    let runner = Runner::start(t.store.clone(), Arc::new(ScriptedWork::new(2000, 10)), config(3000));
-    let job = submit(t.store.as_ref(), &plan_spec(dataset, "c"), Some(&runner.waker())).await.unwrap();
-    watch(t.store.as_ref(), job.id, 10, |j| j.status == JobStatus::Running && j.progress > 0.0).await;
+    let runner = Runner::start(
+        t.store.clone(),
+        Arc::new(ScriptedWork::new(2000, 10)),
+        config(3000),
+    );
+    let job = submit(
+        t.store.as_ref(),
+        &plan_spec(dataset, "c"),
+        Some(&runner.waker()),
+    )
+    .await
+    .unwrap();
+    watch(t.store.as_ref(), job.id, 10, |j| {
+        j.status == JobStatus::Running && j.progress > 0.0
+    })
+    .await;
     t.store.request_cancel(job.id).await.unwrap();
     let seen = watch(t.store.as_ref(), job.id, 10, |j| j.status.is_terminal()).await;
     let last = seen.last().unwrap();
@@ -153,30 +226,85 @@ async fn a_failing_job_reports_its_error(t: &TestStore) {
     let mut work = ScriptedWork::new(3, 5);
     work.fail_with = Some("policy evaluation: singular system at iteration 2".into());
     let runner = Runner::start(t.store.clone(), Arc::new(work), config(3000));
-    let job = submit(t.store.as_ref(), &plan_spec(dataset, "f"), Some(&runner.waker())).await.unwrap();
-    let last = watch(t.store.as_ref(), job.id, 10, |j| j.status.is_terminal()).await.pop().unwrap();
+    let job = submit(
+        t.store.as_ref(),
+        &plan_spec(dataset, "f"),
+        Some(&runner.waker()),
+    )
+    .await
+    .unwrap();
+    let last = watch(t.store.as_ref(), job.id, 10, |j| j.status.is_terminal())
+        .await
+        .pop()
+        .unwrap();
     assert_eq!(last.status, JobStatus::Failed);
-    assert_eq!(last.error.as_deref(), Some("policy evaluation: singular system at iteration 2"));
+    assert_eq!(
+        last.error.as_deref(),
+        Some("policy evaluation: singular system at iteration 2")
+    );
     // A job on a dataset without rows fails with a clear error too.
-    let empty = t.store.create_dataset("empty", &track_schema()).await.unwrap();
-    let job = submit(t.store.as_ref(), &plan_spec(empty.id, "f"), Some(&runner.waker())).await.unwrap();
-    let last = watch(t.store.as_ref(), job.id, 10, |j| j.status.is_terminal()).await.pop().unwrap();
+    let empty = t
+        .store
+        .create_dataset("empty", &track_schema())
+        .await
+        .unwrap();
+    let job = submit(
+        t.store.as_ref(),
+        &plan_spec(empty.id, "f"),
+        Some(&runner.waker()),
+    )
+    .await
+    .unwrap();
+    let last = watch(t.store.as_ref(), job.id, 10, |j| j.status.is_terminal())
+        .await
+        .pop()
+        .unwrap();
     assert_eq!(last.status, JobStatus::Failed);
-    assert!(last.error.as_deref().unwrap_or("").contains("no transitions"), "{:?}", last.error);
+    assert!(
+        last.error
+            .as_deref()
+            .unwrap_or("")
+            .contains("no transitions"),
+        "{:?}",
+        last.error
+    );
     runner.shutdown().await;
 }
 
 async fn shutdown_hands_the_job_back_and_another_runner_finishes_it(t: &TestStore) {
     let dataset = dataset_with_rows(t.store.as_ref(), 100).await;
-    let slow = Runner::start(t.store.clone(), Arc::new(ScriptedWork::new(5000, 10)), config(3000));
-    let job = submit(t.store.as_ref(), &plan_spec(dataset, "h"), Some(&slow.waker())).await.unwrap();
-    watch(t.store.as_ref(), job.id, 10, |j| j.status == JobStatus::Running && j.progress > 0.0).await;
+    let slow = Runner::start(
+        t.store.clone(),
+        Arc::new(ScriptedWork::new(5000, 10)),
+        config(3000),
+    );
+    let job = submit(
+        t.store.as_ref(),
+        &plan_spec(dataset, "h"),
+        Some(&slow.waker()),
+    )
+    .await
+    .unwrap();
+    watch(t.store.as_ref(), job.id, 10, |j| {
+        j.status == JobStatus::Running && j.progress > 0.0
+    })
+    .await;
     slow.shutdown().await;
     let back = t.store.get_job(job.id).await.unwrap();
-    assert_eq!((back.status, back.attempts, back.lease_owner.as_deref()), (JobStatus::Queued, 0, None));
+    assert_eq!(
+        (back.status, back.attempts, back.lease_owner.as_deref()),
+        (JobStatus::Queued, 0, None)
+    );
 
-    let fast = Runner::start(t.reopen().await, Arc::new(ScriptedWork::new(2, 5)), config(3000));
-    let last = watch(t.store.as_ref(), job.id, 10, |j| j.status.is_terminal()).await.pop().unwrap();
+    let fast = Runner::start(
+        t.reopen().await,
+        Arc::new(ScriptedWork::new(2, 5)),
+        config(3000),
+    );
+    let last = watch(t.store.as_ref(), job.id, 10, |j| j.status.is_terminal())
+        .await
+        .pop()
+        .unwrap();
     assert_eq!((last.status, last.attempts), (JobStatus::Succeeded, 1));
     fast.shutdown().await;
 }
@@ -185,13 +313,30 @@ async fn shutdown_hands_the_job_back_and_another_runner_finishes_it(t: &TestStor
 /// reclaims it and completes it.
 async fn a_dead_workers_job_completes_after_its_lease_expires(t: &TestStore) {
     let dataset = dataset_with_rows(t.store.as_ref(), 100).await;
-    let job = submit(t.store.as_ref(), &plan_spec(dataset, "r"), None).await.unwrap();
-    let dead = t.store.claim_job("killed-process", Duration::from_millis(300), 3).await.unwrap().unwrap();
+    let job = submit(t.store.as_ref(), &plan_spec(dataset, "r"), None)
+        .await
+        .unwrap();
+    let dead = t
+        .store
+        .claim_job("killed-process", Duration::from_millis(300), 3)
+        .await
+        .unwrap()
+        .unwrap();
     assert_eq!(dead.id, job.id);
-    let runner = Runner::start(t.reopen().await, Arc::new(ScriptedWork::new(2, 5)), config(3000));
-    let last = watch(t.store.as_ref(), job.id, 15, |j| j.status.is_terminal()).await.pop().unwrap();
+    let runner = Runner::start(
+        t.reopen().await,
+        Arc::new(ScriptedWork::new(2, 5)),
+        config(3000),
+    );
+    let last = watch(t.store.as_ref(), job.id, 15, |j| j.status.is_terminal())
+        .await
+        .pop()
+        .unwrap();
     assert_eq!((last.status, last.attempts), (JobStatus::Succeeded, 2));
-    assert_eq!(t.store.get_policy("r", None).await.unwrap().job, Some(job.id));
+    assert_eq!(
+        t.store.get_policy("r", None).await.unwrap().job,
+        Some(job.id)
+    );
     runner.shutdown().await;
 }
 
@@ -202,14 +347,33 @@ async fn two_runners_run_each_job_exactly_once(t: &TestStore) {
     for store in [t.store.clone(), t.reopen().await] {
         let mut work = ScriptedWork::new(3, 5);
         work.ran = ran.clone();
-        runners.push(Runner::start(store, Arc::new(work), RunnerConfig { workers: 2, ..config(3000) }));
+        runners.push(Runner::start(
+            store,
+            Arc::new(work),
+            RunnerConfig {
+                workers: 2,
+                ..config(3000)
+            },
+        ));
     }
     let mut ids = Vec::new();
     for i in 0..12 {
-        ids.push(submit(t.store.as_ref(), &plan_spec(dataset, &format!("p{}", i % 3)), None).await.unwrap().id);
+        ids.push(
+            submit(
+                t.store.as_ref(),
+                &plan_spec(dataset, &format!("p{}", i % 3)),
+                None,
+            )
+            .await
+            .unwrap()
+            .id,
+        );
     }
     for id in &ids {
-        let last = watch(t.store.as_ref(), *id, 30, |j| j.status.is_terminal()).await.pop().unwrap();
+        let last = watch(t.store.as_ref(), *id, 30, |j| j.status.is_terminal())
+            .await
+            .pop()
+            .unwrap();
         assert_eq!((last.status, last.attempts), (JobStatus::Succeeded, 1));
     }
     let mut ran = ran.lock().unwrap().clone();
@@ -233,15 +397,25 @@ async fn submit_validates_the_spec_against_the_dataset(t: &TestStore) {
         submit(t.store.as_ref(), &bad_name, None).await,
         Err(SubmitError::Spec(SpecError::PolicyName { .. }))
     ));
-    let bad_points = JobSpec::from_json(&serde_json::json!({"kind": "estimate", "dataset": d.id, "points": [[1.0, 2.0]]})).unwrap();
+    let bad_points = JobSpec::from_json(
+        &serde_json::json!({"kind": "estimate", "dataset": d.id, "points": [[1.0, 2.0]]}),
+    )
+    .unwrap();
     assert!(matches!(
         submit(t.store.as_ref(), &bad_points, None).await,
-        Err(SubmitError::Spec(SpecError::PointDimension { index: 0, expected: 4, got: 2 }))
+        Err(SubmitError::Spec(SpecError::PointDimension {
+            index: 0,
+            expected: 4,
+            got: 2
+        }))
     ));
     let missing = plan_spec(Uuid::new_v4(), "x");
     assert!(matches!(
         submit(t.store.as_ref(), &missing, None).await,
-        Err(SubmitError::Store(StoreError::NotFound { what: "dataset", .. }))
+        Err(SubmitError::Store(StoreError::NotFound {
+            what: "dataset",
+            ..
+        }))
     ));
     assert!(t.store.list_jobs(None, 10).await.unwrap().is_empty());
 }

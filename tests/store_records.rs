@@ -16,7 +16,14 @@ async fn datasets_are_listed_and_found(t: &TestStore) {
     assert_eq!(a.rows, 0);
     assert_eq!(a.action_counts, vec![0; 4]);
     assert_eq!(a.bounds, Bounds::default());
-    let listed: Vec<Uuid> = t.store.list_datasets().await.unwrap().iter().map(|d| d.id).collect();
+    let listed: Vec<Uuid> = t
+        .store
+        .list_datasets()
+        .await
+        .unwrap()
+        .iter()
+        .map(|d| d.id)
+        .collect();
     assert_eq!(listed.len(), 2);
     assert!(listed.contains(&a.id) && listed.contains(&b.id));
     let got = t.store.get_dataset(b.id).await.unwrap();
@@ -24,7 +31,10 @@ async fn datasets_are_listed_and_found(t: &TestStore) {
     let missing = Uuid::new_v4();
     assert!(matches!(
         t.store.get_dataset(missing).await,
-        Err(StoreError::NotFound { what: "dataset", .. })
+        Err(StoreError::NotFound {
+            what: "dataset",
+            ..
+        })
     ));
     assert!(t.store.load_dataset(a.id).await.unwrap().len == 0);
     t.store.ping().await.unwrap();
@@ -47,10 +57,17 @@ async fn policy_versions_are_immutable_and_the_name_moves(t: &TestStore) {
         Err(StoreError::NotFound { what: "policy", .. })
     ));
     for i in 1..=3u32 {
-        let v = t.store.publish_policy(policy("track", d.id, &format!("v{i}"))).await.unwrap();
+        let v = t
+            .store
+            .publish_policy(policy("track", d.id, &format!("v{i}")))
+            .await
+            .unwrap();
         assert_eq!((v.version, v.current), (i, true));
     }
-    t.store.publish_policy(policy("other", d.id, "o1")).await.unwrap();
+    t.store
+        .publish_policy(policy("other", d.id, "o1"))
+        .await
+        .unwrap();
     let current = t.store.get_policy("track", None).await.unwrap();
     assert_eq!(current.version, 3);
     assert_eq!(current.settings["tag"], "v3");
@@ -58,14 +75,27 @@ async fn policy_versions_are_immutable_and_the_name_moves(t: &TestStore) {
     assert!(!old.current);
     assert_eq!(t.store.load_policy_blob("track", 1).await.unwrap(), b"v1");
     assert_eq!(t.store.load_policy_blob("track", 3).await.unwrap(), b"v3");
-    let versions: Vec<u32> = t.store.list_policy_versions("track").await.unwrap().iter().map(|v| v.version).collect();
+    let versions: Vec<u32> = t
+        .store
+        .list_policy_versions("track")
+        .await
+        .unwrap()
+        .iter()
+        .map(|v| v.version)
+        .collect();
     assert_eq!(versions, vec![1, 2, 3]);
     let names: Vec<(String, u32)> = t.store.current_versions().await.unwrap();
-    assert_eq!(names, vec![("other".to_string(), 1), ("track".to_string(), 3)]);
+    assert_eq!(
+        names,
+        vec![("other".to_string(), 1), ("track".to_string(), 3)]
+    );
     assert_eq!(t.store.list_policies().await.unwrap().len(), 2);
     assert!(matches!(
         t.store.get_policy("track", Some(9)).await,
-        Err(StoreError::NotFound { what: "policy version", .. })
+        Err(StoreError::NotFound {
+            what: "policy version",
+            ..
+        })
     ));
 }
 
@@ -84,7 +114,10 @@ async fn concurrent_publishes_are_atomic(t: &TestStore) {
                 match store.get_policy("race", None).await {
                     Ok(v) => {
                         let blob = store.load_policy_blob("race", v.version).await.unwrap();
-                        assert_eq!(serde_json::json!({"tag": String::from_utf8(blob).unwrap()}), v.settings);
+                        assert_eq!(
+                            serde_json::json!({"tag": String::from_utf8(blob).unwrap()}),
+                            v.settings
+                        );
                         seen += 1;
                     }
                     Err(StoreError::NotFound { .. }) => {}
@@ -97,10 +130,17 @@ async fn concurrent_publishes_are_atomic(t: &TestStore) {
     };
     let mut tasks = Vec::new();
     for p in 0..4 {
-        let store: Arc<dyn Store> = if p % 2 == 0 { t.store.clone() } else { second.clone() };
+        let store: Arc<dyn Store> = if p % 2 == 0 {
+            t.store.clone()
+        } else {
+            second.clone()
+        };
         tasks.push(tokio::spawn(async move {
             for i in 0..5 {
-                store.publish_policy(policy("race", d.id, &format!("p{p}-{i}"))).await.unwrap();
+                store
+                    .publish_policy(policy("race", d.id, &format!("p{p}-{i}")))
+                    .await
+                    .unwrap();
             }
         }));
     }
@@ -109,7 +149,14 @@ async fn concurrent_publishes_are_atomic(t: &TestStore) {
     }
     stop.store(true, std::sync::atomic::Ordering::SeqCst);
     assert!(reader.await.unwrap() > 0);
-    let versions: BTreeSet<u32> = t.store.list_policy_versions("race").await.unwrap().iter().map(|v| v.version).collect();
+    let versions: BTreeSet<u32> = t
+        .store
+        .list_policy_versions("race")
+        .await
+        .unwrap()
+        .iter()
+        .map(|v| v.version)
+        .collect();
     assert_eq!(versions, (1..=20).collect());
     assert_eq!(t.store.get_policy("race", None).await.unwrap().version, 20);
 }
@@ -153,7 +200,10 @@ async fn moment_fields_round_trip(t: &TestStore) {
     assert_eq!((got.field, got.points, got.dataset), (field, points, d.id));
     assert!(matches!(
         t.store.get_moment_field(Uuid::new_v4()).await,
-        Err(StoreError::NotFound { what: "moment field", .. })
+        Err(StoreError::NotFound {
+            what: "moment field",
+            ..
+        })
     ));
 }
 
@@ -166,19 +216,32 @@ async fn job_rows_enqueue_list_and_cancel(t: &TestStore) {
     };
     let a = t.store.enqueue_job(new(1)).await.unwrap();
     let b = t.store.enqueue_job(new(2)).await.unwrap();
-    assert_eq!((a.status, a.progress, a.attempts), (JobStatus::Queued, 0.0, 0));
+    assert_eq!(
+        (a.status, a.progress, a.attempts),
+        (JobStatus::Queued, 0.0, 0)
+    );
     assert_eq!(a.spec["n"], 1);
     assert_eq!(t.store.get_job(b.id).await.unwrap(), b);
     assert_eq!(t.store.list_jobs(None, 10).await.unwrap().len(), 2);
     assert_eq!(t.store.list_jobs(None, 1).await.unwrap().len(), 1);
-    assert_eq!(t.store.queue_depth().await.unwrap(), QueueDepth { queued: 2, running: 0 });
+    assert_eq!(
+        t.store.queue_depth().await.unwrap(),
+        QueueDepth {
+            queued: 2,
+            running: 0
+        }
+    );
 
     let cancelled = t.store.request_cancel(a.id).await.unwrap();
     assert_eq!(cancelled.status, JobStatus::Cancelled);
     assert!(cancelled.finished_ms.is_some());
     // Cancelling a finished job changes nothing.
     assert_eq!(t.store.request_cancel(a.id).await.unwrap(), cancelled);
-    let queued = t.store.list_jobs(Some(JobStatus::Queued), 10).await.unwrap();
+    let queued = t
+        .store
+        .list_jobs(Some(JobStatus::Queued), 10)
+        .await
+        .unwrap();
     assert_eq!(queued.iter().map(|j| j.id).collect::<Vec<_>>(), vec![b.id]);
     assert!(matches!(
         t.store.request_cancel(Uuid::new_v4()).await,

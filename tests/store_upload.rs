@@ -19,17 +19,36 @@ async fn upload(
     key: Option<&str>,
     limit: u64,
 ) -> Result<causalnav::api::upload::IngestReport, IngestError> {
-    ingest(store, id, Some(content_type), body_stream(body, 1500), key, limit).await
+    ingest(
+        store,
+        id,
+        Some(content_type),
+        body_stream(body, 1500),
+        key,
+        limit,
+    )
+    .await
 }
 
 /// Upload the same 10k rows (three chunks) in one format and read them back exactly.
-async fn round_trip(t: &TestStore, content_type: &str, encode: fn(&causalnav::estimate::Schema, &[Transition]) -> String) {
+async fn round_trip(
+    t: &TestStore,
+    content_type: &str,
+    encode: fn(&causalnav::estimate::Schema, &[Transition]) -> String,
+) {
     let schema = track_schema();
     let info = t.store.create_dataset("logs", &schema).await.unwrap();
     let rows = transitions(10_000, true);
-    let report = upload(t.store.as_ref(), info.id, content_type, encode(&schema, &rows), None, u64::MAX)
-        .await
-        .unwrap();
+    let report = upload(
+        t.store.as_ref(),
+        info.id,
+        content_type,
+        encode(&schema, &rows),
+        None,
+        u64::MAX,
+    )
+    .await
+    .unwrap();
     assert_eq!((report.inserted, report.total), (10_000, 10_000));
     assert!(!report.idempotent_replay);
     assert_eq!(report.inserted_per_action, vec![2500; 4]);
@@ -43,7 +62,11 @@ async fn round_trip(t: &TestStore, content_type: &str, encode: fn(&causalnav::es
     assert_eq!(got.bounds.state[1], [-1.25, 2.0]);
     assert_eq!(got.bounds.feature, vec![[0.0, 0.875]]);
     // 72 bytes of columns per row plus one propensity: compact, not a row per number.
-    assert!(got.size_bytes >= 10_000 * 80 && got.size_bytes < 10_000 * 90, "{}", got.size_bytes);
+    assert!(
+        got.size_bytes >= 10_000 * 80 && got.size_bytes < 10_000 * 90,
+        "{}",
+        got.size_bytes
+    );
 
     let loaded = t.store.load_dataset(info.id).await.unwrap();
     assert_eq!(loaded, Dataset::from_transitions(schema, &rows).unwrap());
@@ -67,9 +90,16 @@ async fn malformed_uploads_change_nothing(t: &TestStore) {
     let schema = track_schema();
     let info = t.store.create_dataset("logs", &schema).await.unwrap();
     let good = transitions(100, false);
-    upload(t.store.as_ref(), info.id, NDJSON, ndjson(&schema, &good), None, u64::MAX)
-        .await
-        .unwrap();
+    upload(
+        t.store.as_ref(),
+        info.id,
+        NDJSON,
+        ndjson(&schema, &good),
+        None,
+        u64::MAX,
+    )
+    .await
+    .unwrap();
 
     let rows = transitions(6000, false);
     let body = ndjson(&schema, &rows);
@@ -81,16 +111,49 @@ async fn malformed_uploads_change_nothing(t: &TestStore) {
     };
     let line = lines[4999];
     let cases: Vec<(String, &str, fn(&RowReason) -> bool)> = vec![
-        (line.replacen("\"state\":[", "\"state\":[\"zero\",", 1), "state", |r| matches!(r, RowReason::BadNumber { .. })),
-        (line.replacen("\"state\":[", "\"state\":[NaN,", 1), "state", |r| matches!(r, RowReason::NonFinite { .. })),
-        (line.replacen("\"feature\":[", "\"feature\":[1.0,", 1), "feature", |r| matches!(r, RowReason::WrongDimension { expected: 1, got: 2 })),
-        (line.replacen("\"action\":\"fast-right\"", "\"action\":\"reverse\"", 1), "action", |r| matches!(r, RowReason::UnknownAction { .. })),
-        (line[..line.len() / 2].to_string(), "", |r| matches!(r, RowReason::Truncated { .. })),
+        (
+            line.replacen("\"state\":[", "\"state\":[\"zero\",", 1),
+            "state",
+            |r| matches!(r, RowReason::BadNumber { .. }),
+        ),
+        (
+            line.replacen("\"state\":[", "\"state\":[NaN,", 1),
+            "state",
+            |r| matches!(r, RowReason::NonFinite { .. }),
+        ),
+        (
+            line.replacen("\"feature\":[", "\"feature\":[1.0,", 1),
+            "feature",
+            |r| {
+                matches!(
+                    r,
+                    RowReason::WrongDimension {
+                        expected: 1,
+                        got: 2
+                    }
+                )
+            },
+        ),
+        (
+            line.replacen("\"action\":\"fast-right\"", "\"action\":\"reverse\"", 1),
+            "action",
+            |r| matches!(r, RowReason::UnknownAction { .. }),
+        ),
+        (line[..line.len() / 2].to_string(), "", |r| {
+            matches!(r, RowReason::Truncated { .. })
+        }),
     ];
     for (bad, column, reason) in cases {
-        let err = upload(t.store.as_ref(), info.id, NDJSON, with_row_5000(&bad), None, u64::MAX)
-            .await
-            .unwrap_err();
+        let err = upload(
+            t.store.as_ref(),
+            info.id,
+            NDJSON,
+            with_row_5000(&bad),
+            None,
+            u64::MAX,
+        )
+        .await
+        .unwrap_err();
         let IngestError::Row(e) = err else {
             panic!("expected a row error for {bad}, got {err:?}");
         };
@@ -108,9 +171,16 @@ async fn malformed_uploads_change_nothing(t: &TestStore) {
     // A CSV row with a bad number names the header's column.
     let mut csv_body = csv(&schema, &rows[..10]);
     csv_body = csv_body.replacen("\n\"run-0\",3,1.5,", "\n\"run-0\",3,1.5e,", 1);
-    let err = upload(t.store.as_ref(), info.id, "text/csv", csv_body, None, u64::MAX)
-        .await
-        .unwrap_err();
+    let err = upload(
+        t.store.as_ref(),
+        info.id,
+        "text/csv",
+        csv_body,
+        None,
+        u64::MAX,
+    )
+    .await
+    .unwrap_err();
     let IngestError::Row(e) = err else {
         panic!("expected a row error, got {err:?}");
     };
@@ -123,18 +193,39 @@ async fn idempotent_retry_stores_once(t: &TestStore) {
     let a = t.store.create_dataset("a", &schema).await.unwrap();
     let b = t.store.create_dataset("b", &schema).await.unwrap();
     let body = ndjson(&schema, &transitions(300, false));
-    let first = upload(t.store.as_ref(), a.id, NDJSON, body.clone(), Some("k-1"), u64::MAX)
-        .await
-        .unwrap();
-    let retry = upload(t.store.as_ref(), a.id, NDJSON, body.clone(), Some("k-1"), u64::MAX)
-        .await
-        .unwrap();
+    let first = upload(
+        t.store.as_ref(),
+        a.id,
+        NDJSON,
+        body.clone(),
+        Some("k-1"),
+        u64::MAX,
+    )
+    .await
+    .unwrap();
+    let retry = upload(
+        t.store.as_ref(),
+        a.id,
+        NDJSON,
+        body.clone(),
+        Some("k-1"),
+        u64::MAX,
+    )
+    .await
+    .unwrap();
     assert!(!first.idempotent_replay && retry.idempotent_replay);
     assert_eq!((retry.inserted, retry.total), (300, 300));
     assert_eq!(t.store.get_dataset(a.id).await.unwrap().rows, 300);
-    let other_key = upload(t.store.as_ref(), a.id, NDJSON, body.clone(), Some("k-2"), u64::MAX)
-        .await
-        .unwrap();
+    let other_key = upload(
+        t.store.as_ref(),
+        a.id,
+        NDJSON,
+        body.clone(),
+        Some("k-2"),
+        u64::MAX,
+    )
+    .await
+    .unwrap();
     assert_eq!(other_key.total, 600);
     // Keys are per dataset.
     let on_b = upload(t.store.as_ref(), b.id, NDJSON, body, Some("k-1"), u64::MAX)
@@ -149,8 +240,14 @@ async fn failed_upload_does_not_consume_its_key(t: &TestStore) {
     let d = t.store.create_dataset("a", &schema).await.unwrap();
     let good = ndjson(&schema, &transitions(10, false));
     let bad = good.replacen("\"t\":0", "\"t\":\"zero\"", 1);
-    assert!(upload(t.store.as_ref(), d.id, NDJSON, bad, Some("k"), u64::MAX).await.is_err());
-    let ok = upload(t.store.as_ref(), d.id, NDJSON, good, Some("k"), u64::MAX).await.unwrap();
+    assert!(
+        upload(t.store.as_ref(), d.id, NDJSON, bad, Some("k"), u64::MAX)
+            .await
+            .is_err()
+    );
+    let ok = upload(t.store.as_ref(), d.id, NDJSON, good, Some("k"), u64::MAX)
+        .await
+        .unwrap();
     assert!(!ok.idempotent_replay);
     assert_eq!(ok.total, 10);
 }
@@ -163,27 +260,65 @@ async fn size_limit_rejects_and_stores_nothing(t: &TestStore) {
     let err = upload(t.store.as_ref(), d.id, NDJSON, body.clone(), None, len - 1)
         .await
         .unwrap_err();
-    assert!(matches!(err, IngestError::TooLarge { limit } if limit == len - 1), "{err:?}");
+    assert!(
+        matches!(err, IngestError::TooLarge { limit } if limit == len - 1),
+        "{err:?}"
+    );
     assert_eq!(t.store.get_dataset(d.id).await.unwrap().rows, 0);
-    let ok = upload(t.store.as_ref(), d.id, NDJSON, body, None, len).await.unwrap();
+    let ok = upload(t.store.as_ref(), d.id, NDJSON, body, None, len)
+        .await
+        .unwrap();
     assert_eq!(ok.total, 8000);
 }
 
 async fn unknown_dataset_and_empty_body(t: &TestStore) {
     let missing = Uuid::new_v4();
-    let err = upload(t.store.as_ref(), missing, NDJSON, "{}\n".into(), None, u64::MAX)
-        .await
-        .unwrap_err();
-    assert!(matches!(err, IngestError::Store(StoreError::NotFound { what: "dataset", .. })), "{err:?}");
+    let err = upload(
+        t.store.as_ref(),
+        missing,
+        NDJSON,
+        "{}\n".into(),
+        None,
+        u64::MAX,
+    )
+    .await
+    .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            IngestError::Store(StoreError::NotFound {
+                what: "dataset",
+                ..
+            })
+        ),
+        "{err:?}"
+    );
     let d = t.store.create_dataset("a", &track_schema()).await.unwrap();
-    let err = upload(t.store.as_ref(), d.id, NDJSON, "\n\n".into(), None, u64::MAX)
-        .await
-        .unwrap_err();
+    let err = upload(
+        t.store.as_ref(),
+        d.id,
+        NDJSON,
+        "\n\n".into(),
+        None,
+        u64::MAX,
+    )
+    .await
+    .unwrap_err();
     assert!(matches!(err, IngestError::Empty), "{err:?}");
-    let err = upload(t.store.as_ref(), d.id, "text/plain", "x".into(), None, u64::MAX)
-        .await
-        .unwrap_err();
-    assert!(matches!(err, IngestError::UnsupportedMediaType { .. }), "{err:?}");
+    let err = upload(
+        t.store.as_ref(),
+        d.id,
+        "text/plain",
+        "x".into(),
+        None,
+        u64::MAX,
+    )
+    .await
+    .unwrap_err();
+    assert!(
+        matches!(err, IngestError::UnsupportedMediaType { .. }),
+        "{err:?}"
+    );
 }
 
 store_suite!(

@@ -44,7 +44,9 @@ impl UploadFormat {
             .trim()
             .to_ascii_lowercase();
         match essence.as_str() {
-            "application/x-ndjson" | "application/ndjson" | "application/jsonl"
+            "application/x-ndjson"
+            | "application/ndjson"
+            | "application/jsonl"
             | "application/x-jsonlines" => Ok(UploadFormat::Ndjson),
             "text/csv" | "application/csv" => Ok(UploadFormat::Csv),
             "application/json" => Ok(UploadFormat::JsonArray),
@@ -300,12 +302,11 @@ where
             Some(t) => t,
             None => match store.begin_upload(dataset, idempotency_key).await? {
                 UploadBegin::Replay(stored) => {
-                    let mut report: IngestReport = serde_json::from_str(&stored).map_err(|e| {
-                        StoreError::Corrupt {
+                    let mut report: IngestReport =
+                        serde_json::from_str(&stored).map_err(|e| StoreError::Corrupt {
                             what: "idempotent response",
                             reason: e.to_string(),
-                        }
-                    })?;
+                        })?;
                     report.idempotent_replay = true;
                     return Ok(report);
                 }
@@ -596,7 +597,10 @@ impl<'s> RecordParser<'s> {
                 }
                 ArrayState::Open => {
                     if b != b'[' {
-                        return Err(malformed(1, "a JSON upload must be an array of transitions"));
+                        return Err(malformed(
+                            1,
+                            "a JSON upload must be an array of transitions",
+                        ));
                     }
                     self.scan += 1;
                     self.start = self.scan;
@@ -609,7 +613,10 @@ impl<'s> RecordParser<'s> {
                         b',' => self.array = ArrayState::Element,
                         b']' => self.array = ArrayState::Closed,
                         _ => {
-                            return Err(malformed(self.rows + 1, "expected `,` or `]` after an element"))
+                            return Err(malformed(
+                                self.rows + 1,
+                                "expected `,` or `]` after an element",
+                            ))
                         }
                     }
                 }
@@ -984,9 +991,9 @@ fn decode_json(schema: &Schema, row: usize, record: &[u8]) -> Result<Transition,
                 },
             ))
         }
-        ActionRef::Name(n) => schema.action_index(&n).ok_or_else(|| {
-            RowError::new(row, "action", RowReason::UnknownAction { action: n })
-        })?,
+        ActionRef::Name(n) => schema
+            .action_index(&n)
+            .ok_or_else(|| RowError::new(row, "action", RowReason::UnknownAction { action: n }))?,
     };
     Ok(Transition {
         episode: r.episode.ok_or_else(|| missing(JsonField::Episode))?,
@@ -1194,7 +1201,11 @@ impl CsvLayout {
         }
         if fields.len() < self.slots.len() {
             let detail = if last {
-                format!("the last line ends after {} of {} fields", fields.len(), self.slots.len())
+                format!(
+                    "the last line ends after {} of {} fields",
+                    fields.len(),
+                    self.slots.len()
+                )
             } else {
                 format!("{} of {} fields", fields.len(), self.slots.len())
             };
@@ -1250,7 +1261,11 @@ impl CsvLayout {
                 CsvSlot::Action => {
                     tr.action = schema
                         .action_index(text)
-                        .or_else(|| text.parse::<usize>().ok().filter(|&i| i < schema.action_count()))
+                        .or_else(|| {
+                            text.parse::<usize>()
+                                .ok()
+                                .filter(|&i| i < schema.action_count())
+                        })
                         .ok_or_else(|| {
                             RowError::new(
                                 row,
@@ -1400,8 +1415,12 @@ mod tests {
     #[test]
     fn json_array_and_csv_give_the_same_transitions_as_ndjson() {
         let nd = parse_all(UploadFormat::Ndjson, &format!("{LINE1}\n{LINE2}\n"), 5).unwrap();
-        let arr = parse_all(UploadFormat::JsonArray, &format!(" [ {LINE1} ,\n {LINE2} ] \n"), 3)
-            .unwrap();
+        let arr = parse_all(
+            UploadFormat::JsonArray,
+            &format!(" [ {LINE1} ,\n {LINE2} ] \n"),
+            3,
+        )
+        .unwrap();
         let csv = "episode,t,x,h,friction,action,next_x,next_h,propensity\r\n\
                    e1,0,0.0,0.5,0.9,fast,1.0,0.6,0.5\r\n\
                    \"7\",1,1.0,0.6,0.9,0,1.5,0.7,0.25\r\n";
@@ -1412,13 +1431,19 @@ mod tests {
 
     #[test]
     fn an_empty_json_array_has_no_rows() {
-        assert!(parse_all(UploadFormat::JsonArray, "[ ]", 1).unwrap().is_empty());
+        assert!(parse_all(UploadFormat::JsonArray, "[ ]", 1)
+            .unwrap()
+            .is_empty());
     }
 
     #[test]
     fn bad_rows_name_row_column_and_reason() {
         let bad_number = LINE2.replace("[1.5,0.7]", "[1.5,\"abc\"]");
-        let e = row_err(parse_all(UploadFormat::Ndjson, &format!("{LINE1}\n{bad_number}\n"), 9));
+        let e = row_err(parse_all(
+            UploadFormat::Ndjson,
+            &format!("{LINE1}\n{bad_number}\n"),
+            9,
+        ));
         assert_eq!((e.row, e.column.as_str()), (2, "next_state"));
         assert!(matches!(e.reason, RowReason::BadNumber { .. }), "{e}");
 
@@ -1438,7 +1463,11 @@ mod tests {
         assert!(matches!(e.reason, RowReason::NonFinite { .. }));
 
         let wrong_dim = LINE2.replace("[1.0,0.6]", "[1.0]");
-        let e = row_err(parse_all(UploadFormat::Ndjson, &format!("{LINE1}\n{wrong_dim}"), 100));
+        let e = row_err(parse_all(
+            UploadFormat::Ndjson,
+            &format!("{LINE1}\n{wrong_dim}"),
+            100,
+        ));
         assert_eq!((e.row, e.column.as_str()), (2, "state"));
         assert_eq!(
             e.reason,
@@ -1461,7 +1490,11 @@ mod tests {
         assert_eq!(e.reason, RowReason::BadPropensity { value: 1.5 });
 
         let truncated = &LINE2[..40];
-        let e = row_err(parse_all(UploadFormat::Ndjson, &format!("{LINE1}\n{truncated}"), 100));
+        let e = row_err(parse_all(
+            UploadFormat::Ndjson,
+            &format!("{LINE1}\n{truncated}"),
+            100,
+        ));
         assert_eq!(e.row, 2);
         assert!(matches!(e.reason, RowReason::Truncated { .. }), "{e}");
 
@@ -1489,11 +1522,19 @@ mod tests {
         assert_eq!((e.row, e.column.as_str()), (1, "friction"));
         assert!(matches!(e.reason, RowReason::NonFinite { .. }));
 
-        let e = row_err(parse_all(UploadFormat::Csv, &format!("{head}e,0,1,2,0.5,slow"), 100));
+        let e = row_err(parse_all(
+            UploadFormat::Csv,
+            &format!("{head}e,0,1,2,0.5,slow"),
+            100,
+        ));
         assert_eq!((e.row, e.column.as_str()), (1, "next_x"));
         assert!(matches!(e.reason, RowReason::Truncated { .. }));
 
-        match parse_all(UploadFormat::Csv, "episode,t,x,h,action,next_x,next_h\n", 100) {
+        match parse_all(
+            UploadFormat::Csv,
+            "episode,t,x,h,action,next_x,next_h\n",
+            100,
+        ) {
             Err(IngestError::Header { column, .. }) => assert_eq!(column, "friction"),
             other => panic!("expected a header error, got {other:?}"),
         }
@@ -1501,7 +1542,11 @@ mod tests {
 
     #[test]
     fn an_unclosed_json_array_is_truncated() {
-        let e = row_err(parse_all(UploadFormat::JsonArray, &format!("[{LINE1},"), 100));
+        let e = row_err(parse_all(
+            UploadFormat::JsonArray,
+            &format!("[{LINE1},"),
+            100,
+        ));
         assert_eq!(e.row, 2);
         assert!(matches!(e.reason, RowReason::Truncated { .. }));
         let e = row_err(parse_all(

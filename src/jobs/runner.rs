@@ -405,7 +405,9 @@ impl Worker {
     async fn hand_back(&self, id: Uuid) {
         match self.store.hand_back(id, &self.config.owner).await {
             Ok(()) => tracing::info!(job = %id, "job handed back to the queue"),
-            Err(e) => tracing::warn!(job = %id, error = %e, "handing the job back failed; its lease will expire"),
+            Err(e) => {
+                tracing::warn!(job = %id, error = %e, "handing the job back failed; its lease will expire")
+            }
         }
     }
 

@@ -75,7 +75,9 @@ pub enum SpecError {
         reason: &'static str,
     },
     /// A query point has the wrong length.
-    #[error("`points[{index}]` has {got} values, the schema needs {expected} (state then feature)")]
+    #[error(
+        "`points[{index}]` has {got} values, the schema needs {expected} (state then feature)"
+    )]
     PointDimension {
         /// 0-based point index.
         index: usize,
@@ -222,7 +224,10 @@ mod tests {
         assert_eq!(spec.kind(), JobKind::Plan);
         assert_eq!(JobSpec::from_json(&spec.to_json()).unwrap(), spec);
         let typo = json!({"kind": "plan", "dataset": id, "publishAs": "x"});
-        assert!(matches!(JobSpec::from_json(&typo), Err(SpecError::Shape(_))));
+        assert!(matches!(
+            JobSpec::from_json(&typo),
+            Err(SpecError::Shape(_))
+        ));
         let constant = json!({"kind": "estimate", "dataset": id,
             "feature": {"kind": "constant", "value": [2.0]}, "estimator": {"k": 8}});
         let JobSpec::Estimate(e) = JobSpec::from_json(&constant).unwrap() else {

@@ -150,7 +150,8 @@ impl PipelineWork {
                 let valid = effective_estimator(&job.estimator, &job.planner)
                     .validate(&data.schema)
                     .map_err(|e| WorkError::Settings(e.to_string()))?;
-                let estimator = MomentEstimator::new(data.clone(), valid).map_err(estimate_error)?;
+                let estimator =
+                    MomentEstimator::new(data.clone(), valid).map_err(estimate_error)?;
                 let points: Vec<f64> = rows.iter().flatten().copied().collect();
                 let field = estimator
                     .field_with(&points, &report, cancel)

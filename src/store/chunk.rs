@@ -162,7 +162,11 @@ impl TransitionChunk {
             }
         }
         let ds = self.state_dim;
-        for row in self.state.chunks_exact(ds).chain(self.next_state.chunks_exact(ds)) {
+        for row in self
+            .state
+            .chunks_exact(ds)
+            .chain(self.next_state.chunks_exact(ds))
+        {
             widen(&mut stats.bounds.state, row);
         }
         if self.feature_dim > 0 {
@@ -308,7 +312,12 @@ pub fn unpack_u64(what: &'static str, b: &[u8], expected: usize) -> Result<Vec<u
         .collect())
 }
 
-fn check_len(what: &'static str, b: &[u8], expected: usize, width: usize) -> Result<(), StoreError> {
+fn check_len(
+    what: &'static str,
+    b: &[u8],
+    expected: usize,
+    width: usize,
+) -> Result<(), StoreError> {
     if b.len() != expected * width {
         return Err(StoreError::corrupt(
             what,
@@ -324,7 +333,13 @@ fn check_len(what: &'static str, b: &[u8], expected: usize, width: usize) -> Res
 
 /// Bounds blob: per state dim then per feature dim, `min, max` as `f64` (empty = no rows).
 pub fn pack_bounds(b: &Bounds) -> Vec<u8> {
-    let flat: Vec<f64> = b.state.iter().chain(&b.feature).flatten().copied().collect();
+    let flat: Vec<f64> = b
+        .state
+        .iter()
+        .chain(&b.feature)
+        .flatten()
+        .copied()
+        .collect();
     pack_f64(&flat)
 }
 
@@ -384,9 +399,10 @@ impl DatasetAssembler {
             self.ds.episode.push(name.clone());
         }
         check_len("chunk t", &b.t, n, 8)?;
-        self.ds.t.extend(b.t.chunks_exact(8).map(|c| {
-            i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]])
-        }));
+        self.ds.t.extend(
+            b.t.chunks_exact(8)
+                .map(|c| i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]])),
+        );
         self.ds
             .state
             .extend(unpack_f64("chunk state", &b.state, n * ds)?);
@@ -398,7 +414,10 @@ impl DatasetAssembler {
             .iter()
             .any(|&a| a as usize >= self.ds.schema.action_count())
         {
-            return Err(StoreError::corrupt("chunk action", "action index out of range"));
+            return Err(StoreError::corrupt(
+                "chunk action",
+                "action index out of range",
+            ));
         }
         self.ds.action.extend(actions);
         self.ds

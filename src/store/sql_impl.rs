@@ -44,9 +44,13 @@ pub(crate) mod shared {
         "RETURNING ",
         dataset_cols!()
     );
-    pub const LIST_DATASETS: &str =
-        concat!("SELECT ", dataset_cols!(), " FROM datasets ORDER BY created_ms, id");
-    pub const GET_DATASET: &str = concat!("SELECT ", dataset_cols!(), " FROM datasets WHERE id = $1");
+    pub const LIST_DATASETS: &str = concat!(
+        "SELECT ",
+        dataset_cols!(),
+        " FROM datasets ORDER BY created_ms, id"
+    );
+    pub const GET_DATASET: &str =
+        concat!("SELECT ", dataset_cols!(), " FROM datasets WHERE id = $1");
     pub const GET_IDEMPOTENT: &str =
         "SELECT response FROM idempotency_keys WHERE dataset_id = $1 AND key = $2";
     pub const INSERT_IDEMPOTENT: &str =
@@ -54,7 +58,8 @@ pub(crate) mod shared {
     pub const INSERT_CHUNK: &str = "INSERT INTO transition_chunks (dataset_id, first_row, n_rows, \
          episodes, episode_idx, t, state, feature, action, next_state, propensity, reward) \
          VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12)";
-    pub const UPDATE_DATASET_STATS: &str = "UPDATE datasets SET row_count = $2, action_counts = $3, \
+    pub const UPDATE_DATASET_STATS: &str =
+        "UPDATE datasets SET row_count = $2, action_counts = $3, \
          propensity_rows = $4, reward_rows = $5, bounds = $6, size_bytes = $7 WHERE id = $1";
     pub const SELECT_CHUNKS: &str = "SELECT n_rows, episodes, episode_idx, t, state, feature, \
          action, next_state, propensity, reward FROM transition_chunks WHERE dataset_id = $1 \
@@ -95,7 +100,8 @@ pub(crate) mod shared {
          WHERE status = 'running' AND lease_expires_ms < $1 AND attempts >= $2";
     pub const RENEW: &str = "UPDATE jobs SET lease_expires_ms = $3, updated_ms = $4 \
          WHERE id = $1 AND lease_owner = $2 AND status = 'running' RETURNING cancel_requested";
-    pub const RENEW_WITH_PROGRESS: &str = "UPDATE jobs SET lease_expires_ms = $3, updated_ms = $4, \
+    pub const RENEW_WITH_PROGRESS: &str =
+        "UPDATE jobs SET lease_expires_ms = $3, updated_ms = $4, \
          stage = $5, progress = $6 \
          WHERE id = $1 AND lease_owner = $2 AND status = 'running' RETURNING cancel_requested";
     pub const HAND_BACK: &str = "UPDATE jobs SET status = 'queued', stage = 'queued', \
@@ -142,7 +148,8 @@ pub(crate) mod shared {
 
     pub const INSERT_FIELD: &str = "INSERT INTO moment_fields (id, dataset_id, job_id, points, \
          settings, field, created_ms) VALUES ($1, $2, $3, $4, $5, $6, $7)";
-    pub const GET_FIELD: &str = "SELECT id, dataset_id, job_id, points, settings, field, created_ms \
+    pub const GET_FIELD: &str =
+        "SELECT id, dataset_id, job_id, points, settings, field, created_ms \
          FROM moment_fields WHERE id = $1";
 }
 
@@ -160,7 +167,10 @@ pub(crate) fn parse_json<T: serde::de::DeserializeOwned>(
 }
 
 /// Encode a value the store itself produced as JSON text.
-pub(crate) fn to_json<T: serde::Serialize>(what: &'static str, v: &T) -> Result<String, StoreError> {
+pub(crate) fn to_json<T: serde::Serialize>(
+    what: &'static str,
+    v: &T,
+) -> Result<String, StoreError> {
     // Serialising our own plain structs cannot fail; the error path keeps this total anyway.
     serde_json::to_string(v).map_err(|e| StoreError::corrupt(what, e))
 }
@@ -183,8 +193,11 @@ impl DatasetParts {
     /// Decode into a `DatasetInfo`.
     pub fn decode(self) -> Result<DatasetInfo, StoreError> {
         let schema: Schema = parse_json("dataset schema", &self.schema)?;
-        let action_counts =
-            unpack_u64("dataset action counts", &self.action_counts, schema.action_count())?;
+        let action_counts = unpack_u64(
+            "dataset action counts",
+            &self.action_counts,
+            schema.action_count(),
+        )?;
         let bounds = unpack_bounds(&self.bounds, schema.state_dim(), schema.feature_dim())?;
         Ok(DatasetInfo {
             id: parse_uuid("dataset id", &self.id)?,
@@ -306,13 +319,9 @@ pub(crate) struct FieldParts {
 impl FieldParts {
     /// Decode into a `StoredMomentField`.
     pub fn decode(self) -> Result<StoredMomentField, StoreError> {
-        let field: MomentField =
-            postcard::from_bytes(&self.field).map_err(|e| StoreError::corrupt("moment field", e))?;
-        let points = unpack_f64(
-            "moment field points",
-            &self.points,
-            self.points.len() / 8,
-        )?;
+        let field: MomentField = postcard::from_bytes(&self.field)
+            .map_err(|e| StoreError::corrupt("moment field", e))?;
+        let points = unpack_f64("moment field points", &self.points, self.points.len() / 8)?;
         Ok(StoredMomentField {
             id: parse_uuid("moment field id", &self.id)?,
             dataset: parse_uuid("moment field dataset", &self.dataset_id)?,
@@ -343,6 +352,11 @@ pub(crate) fn lease_ms(lease: std::time::Duration) -> i64 {
 /// engine's `sql` module (`BEGIN_WRITE`, `LOCK_DATASET`, `CLAIM`, `LOCK_NAME`).
 macro_rules! sql_store {
     ($store:ident, $upload:ident, $db:ty, $engine:expr, $sql:ident) => {
+        use futures::TryStreamExt;
+        use sqlx::Row;
+        use std::time::Duration;
+        use uuid::Uuid;
+        use $crate::estimate::{Dataset, Schema};
         use $crate::store::backend::{Store, UploadBegin, UploadTx};
         use $crate::store::chunk::{
             pack_bounds, pack_f64, pack_u64, ChunkBlobs, ChunkStats, DatasetAssembler,
@@ -350,15 +364,10 @@ macro_rules! sql_store {
         };
         use $crate::store::error::StoreError;
         use $crate::store::sql_impl::{
-            encode_field, lease_ms, shared, to_json, DatasetParts, FieldParts,
-            JobParts, VersionParts,
+            encode_field, lease_ms, shared, to_json, DatasetParts, FieldParts, JobParts,
+            VersionParts,
         };
         use $crate::store::types::*;
-        use $crate::estimate::{Dataset, Schema};
-        use futures::TryStreamExt;
-        use sqlx::Row;
-        use std::time::Duration;
-        use uuid::Uuid;
 
         type DbRow = <$db as sqlx::Database>::Row;
         type DbTx = sqlx::Transaction<'static, $db>;

@@ -10,7 +10,8 @@ mod sql {
     /// half-way with `SQLITE_BUSY` when it first writes, and it makes claims single-writer.
     pub const BEGIN_WRITE: &str = "BEGIN IMMEDIATE";
     /// The `BEGIN IMMEDIATE` lock already excludes other writers.
-    pub const LOCK_DATASET: &str = concat!("SELECT ", dataset_cols!(), " FROM datasets WHERE id = $1");
+    pub const LOCK_DATASET: &str =
+        concat!("SELECT ", dataset_cols!(), " FROM datasets WHERE id = $1");
     pub const LOCK_NAME: &str = "SELECT current_version FROM policy_names WHERE name = $1";
     pub const CLAIM: &str = concat!(
         "UPDATE jobs SET status = 'running', stage = 'claimed', lease_owner = $1, ",
@@ -58,10 +59,4 @@ impl SqliteStore {
     }
 }
 
-crate::store::sql_impl::sql_store!(
-    SqliteStore,
-    SqliteUpload,
-    sqlx::Sqlite,
-    Engine::Sqlite,
-    sql
-);
+crate::store::sql_impl::sql_store!(SqliteStore, SqliteUpload, sqlx::Sqlite, Engine::Sqlite, sql);

@@ -43,7 +43,9 @@ impl TestStore {
             return None;
         };
         let schema = format!("t_{}", uuid::Uuid::new_v4().simple());
-        let admin = sqlx::PgPool::connect(&url).await.expect("connect to TEST_DATABASE_URL");
+        let admin = sqlx::PgPool::connect(&url)
+            .await
+            .expect("connect to TEST_DATABASE_URL");
         sqlx::query(sqlx::AssertSqlSafe(format!("CREATE SCHEMA {schema}")))
             .execute(&admin)
             .await
@@ -60,7 +62,11 @@ impl TestStore {
         let opts = PgConnectOptions::from_str(url)
             .expect("parse TEST_DATABASE_URL")
             .options([("search_path", schema)]);
-        Arc::new(PostgresStore::connect_with(opts).await.expect("open postgres"))
+        Arc::new(
+            PostgresStore::connect_with(opts)
+                .await
+                .expect("open postgres"),
+        )
     }
 
     /// A second, independent connection pool to the same database (as a second process would
@@ -140,13 +146,18 @@ pub fn track_schema() -> Schema {
             name: "friction".into(),
         }],
         action_params: vec!["v".into(), "w".into()],
-        actions: [("slow-left", 1.0, -1.0), ("slow-right", 1.0, 1.0), ("fast-left", 6.0, -1.0), ("fast-right", 6.0, 1.0)]
-            .iter()
-            .map(|&(n, v, w)| ActionSpec {
-                name: n.into(),
-                params: vec![v, w],
-            })
-            .collect(),
+        actions: [
+            ("slow-left", 1.0, -1.0),
+            ("slow-right", 1.0, 1.0),
+            ("fast-left", 6.0, -1.0),
+            ("fast-right", 6.0, 1.0),
+        ]
+        .iter()
+        .map(|&(n, v, w)| ActionSpec {
+            name: n.into(),
+            params: vec![v, w],
+        })
+        .collect(),
         pose: Some(causalnav::estimate::Pose {
             x: "x".into(),
             y: "y".into(),
