@@ -3,9 +3,11 @@
 use crate::bench::{peak_rss_mib, reset_peak_rss};
 use crate::estimate::synthetic::SyntheticSpec;
 use crate::estimate::{
-    DataError, EstimateError, EstimatorKind, EstimatorSettings, MomentEstimator, SettingsError,
+    BuildTimings, DataError, EstimateError, EstimatorKind, EstimatorSettings, FieldTimings,
+    MomentEstimator, SettingsError,
 };
 use serde::Serialize;
+use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Instant;
 use thiserror::Error;
@@ -57,10 +59,14 @@ pub struct EstimatorTiming {
     pub estimator: EstimatorKind,
     /// `MomentEstimator::new`: shifts, metric, indices.
     pub build_seconds: f64,
+    /// Where the build time went.
+    pub build_stages: BuildTimings,
     /// One full field: μ, σ and diagnostics for every point × action.
     pub field_seconds: f64,
     /// points × actions / field_seconds.
     pub point_actions_per_second: f64,
+    /// Where the field time went.
+    pub field_stages: FieldTimings,
     /// Peak RSS (MiB) during build + field, after a reset of the high-water mark when
     /// `peak_rss_reset` is true (otherwise the process peak so far).
     pub peak_rss_mib: Option<f64>,
@@ -166,14 +172,16 @@ pub fn run(opts: &EstimateBenchOptions) -> Result<EstimateBenchReport, EstimateB
         let est = MomentEstimator::new(Arc::clone(&data), settings)?;
         let build_seconds = t.elapsed().as_secs_f64();
         let t = Instant::now();
-        let field = est.field(&points)?;
+        let (field, field_stages) = est.field_timed(&points, &|_| {}, &AtomicBool::new(false))?;
         let field_seconds = t.elapsed().as_secs_f64();
         let pairs = (field.points * field.actions) as f64;
         results.push(EstimatorTiming {
             estimator: kind,
             build_seconds,
+            build_stages: est.build_timings(),
             field_seconds,
             point_actions_per_second: pairs / field_seconds,
+            field_stages,
             peak_rss_mib: peak_rss_mib(),
             peak_rss_reset,
             defined: field.diagnostics.iter().filter(|d| d.defined).count(),

@@ -8,16 +8,23 @@ use super::metric::Metric;
 use super::neighbours::{IndexError, Neighbour, QueryScratch, SpatialIndex};
 use super::propensity::nadaraya_watson;
 use super::psd::project_psd;
-use super::regression::RegressionModel;
+use super::regression::{GroupScratch, RegressionModel};
 use super::settings::{EstimatorKind, PropensityOn, PropensitySource, ValidEstimatorSettings};
 use rayon::prelude::*;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use serde::Serialize;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, OnceLock};
+use std::time::Instant;
 use thiserror::Error;
 
 /// Points per parallel work item: large enough to amortise scheduling, small enough to
 /// report progress and notice cancellation often.
 const CHUNK: usize = 32;
+
+/// Most distinct neighbours per group of the DR cache: small enough that a group is tight
+/// next to the k_reg-neighbourhoods of its rows (so its shared candidates usually prove
+/// exact), large enough to share one candidate query among many rows.
+const GROUP: usize = 16;
 
 /// Estimation failed.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -73,6 +80,66 @@ pub enum EstimateError {
     Cancelled,
 }
 
+/// Wall-clock seconds of the stages of [`MomentEstimator::new`], for benchmarks.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct BuildTimings {
+    /// Projecting every row into the metric's coordinates.
+    pub coords: f64,
+    /// The per-action k-d trees of the regression outcome model.
+    pub regression_index: f64,
+    /// The k-d tree over all rows.
+    pub index: f64,
+    /// Shifts and their outer products per row.
+    pub moments: f64,
+}
+
+/// Where the time of one field went, for benchmarks. `*_seconds` are wall-clock; `*_cpu` are
+/// summed over the worker threads (their sum over stages ≈ threads × the stage's wall time).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct FieldTimings {
+    /// Stage 1: N(u) of every point.
+    pub neighbourhoods_seconds: f64,
+    /// Stage 2 (DR): f̂_a at the neighbours, grouping included.
+    pub outcome_cache_seconds: f64,
+    /// Stage 2 (DR): spatial grouping of the distinct neighbours.
+    pub outcome_grouping_seconds: f64,
+    /// Stage 2 (DR): (row, action) pairs whose f̂_a was computed.
+    pub outcome_pairs: usize,
+    /// Stage 2 (DR): pairs that needed their own k-d tree query (the group's candidates did
+    /// not provably hold their k_reg nearest).
+    pub outcome_fallbacks: usize,
+    /// Stage 3: propensities, ε-balls and the estimates of every (point, action).
+    pub point_estimates_seconds: f64,
+    /// Stage 3: the propensity ê within N(u).
+    pub propensity_cpu: f64,
+    /// Stage 3: the ε-ball counts per action.
+    pub epsilon_ball_cpu: f64,
+    /// Stage 3: the per-action estimators (Regression: its k_reg queries).
+    pub action_estimates_cpu: f64,
+    /// μ, σ unpacking and the PSD projection.
+    pub psd_seconds: f64,
+}
+
+/// Nanosecond accumulators behind the `*_cpu` fields of [`FieldTimings`].
+#[derive(Default)]
+struct CpuClock {
+    propensity: AtomicU64,
+    epsilon_ball: AtomicU64,
+    action_estimates: AtomicU64,
+}
+
+impl CpuClock {
+    fn add(slot: &AtomicU64, since: Instant) -> Instant {
+        let now = Instant::now();
+        slot.fetch_add((now - since).as_nanos() as u64, Ordering::Relaxed);
+        now
+    }
+
+    fn seconds(slot: &AtomicU64) -> f64 {
+        slot.load(Ordering::Relaxed) as f64 * 1e-9
+    }
+}
+
 /// Moments of the state shift for many points × all actions, with diagnostics (DESIGN §3).
 pub struct MomentEstimator {
     data: Arc<Dataset>,
@@ -86,6 +153,7 @@ pub struct MomentEstimator {
     cov_dims: usize,
     cov_period: Vec<f64>,
     state_index: OnceLock<Result<SpatialIndex, EstimateError>>,
+    build_timings: BuildTimings,
 }
 
 impl std::fmt::Debug for MomentEstimator {
@@ -102,6 +170,61 @@ impl std::fmt::Debug for MomentEstimator {
 struct Estimates {
     values: Vec<f64>,
     diagnostics: Vec<Diagnostics>,
+    timings: FieldTimings,
+}
+
+/// The DR outcome-model cache: `slot_of[row]` (u32::MAX = not a neighbour of any point) and
+/// `values[(slot·A + a)·p ..]` = f̂_a at that row (NaN when not needed or a has no data).
+#[derive(Default)]
+struct OutcomeCache {
+    slot_of: Vec<u32>,
+    values: Vec<f64>,
+}
+
+/// Per-thread buffers of one group of the DR cache.
+#[derive(Default)]
+struct GroupBuffers {
+    scratch: GroupScratch,
+    centre: Vec<f64>,
+    targets: Vec<f64>,
+    pos: Vec<usize>,
+    values: Vec<f64>,
+}
+
+/// Reorder `rows` into spatially tight runs of at most `max` rows by median splits on the
+/// widest coordinate (in the index's home coordinates), and return each run's end.
+fn spatial_groups(index: &SpatialIndex, rows: &mut [u32], max: usize) -> Vec<usize> {
+    let dims = index.point(0).len();
+    let mut ends = Vec::with_capacity(2 * rows.len() / max.max(1) + 1);
+    // Left halves are popped first, so the runs come out in order.
+    let mut stack = vec![(0, rows.len())];
+    while let Some((lo, hi)) = stack.pop() {
+        if hi - lo <= max.max(1) {
+            if hi > lo {
+                ends.push(hi);
+            }
+            continue;
+        }
+        let run = &mut rows[lo..hi];
+        let mut widest = (0, f64::NEG_INFINITY);
+        for m in 0..dims {
+            let (mn, mx) = run.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &r| {
+                let x = index.point(r)[m];
+                (a.min(x), b.max(x))
+            });
+            if mx - mn > widest.1 {
+                widest = (m, mx - mn);
+            }
+        }
+        let m = widest.0;
+        let mid = run.len() / 2;
+        run.select_nth_unstable_by(mid, |&a, &b| {
+            index.point(a)[m].total_cmp(&index.point(b)[m])
+        });
+        stack.push((lo + mid, hi));
+        stack.push((lo, lo + mid));
+    }
+    ends
 }
 
 /// Per-thread buffers for one point's work, sized once per thread.
@@ -184,6 +307,7 @@ impl MomentEstimator {
         if s.propensity == PropensitySource::Logged && data.propensity.is_none() {
             return Err(EstimateError::NoLoggedPropensity);
         }
+        let t_coords = Instant::now();
         let metric = Metric::new(&data, &settings);
         let q = metric.dims();
         let ds = data.state_dim();
@@ -192,6 +316,7 @@ impl MomentEstimator {
             .par_chunks_mut(q)
             .enumerate()
             .for_each(|(i, out)| metric.project_parts(data.state_row(i), data.feature_row(i), out));
+        let t_reg = Instant::now();
         let regression = RegressionModel::build(
             &coords,
             q,
@@ -209,7 +334,9 @@ impl MomentEstimator {
             covariates.extend(cov.iter().map(|&m| row[m] / h));
         }
         let cov_period = cov.iter().map(|&m| metric.periods()[m] / h).collect();
+        let t_index = Instant::now();
         let index = SpatialIndex::build(coords, q, metric.periods().to_vec())?;
+        let t_moments = Instant::now();
         let shifts = dataset_shifts(&data, settings.frame());
         let p = packed_len(ds);
         let mut moments = vec![0.0; data.len * p];
@@ -223,6 +350,12 @@ impl MomentEstimator {
                 }
             }
         }
+        let build_timings = BuildTimings {
+            coords: (t_reg - t_coords).as_secs_f64(),
+            regression_index: (t_index - t_reg).as_secs_f64(),
+            index: (t_moments - t_index).as_secs_f64(),
+            moments: t_moments.elapsed().as_secs_f64(),
+        };
         Ok(Self {
             data,
             settings,
@@ -234,7 +367,13 @@ impl MomentEstimator {
             covariates,
             cov_period,
             state_index: OnceLock::new(),
+            build_timings,
         })
+    }
+
+    /// Where the time of [`Self::new`] went.
+    pub fn build_timings(&self) -> BuildTimings {
+        self.build_timings
     }
 
     /// The frame of the moments (§3.1).
@@ -292,11 +431,22 @@ impl MomentEstimator {
         progress: &(dyn Fn(f64) + Sync),
         cancel: &AtomicBool,
     ) -> Result<MomentField, EstimateError> {
+        Ok(self.field_timed(points, progress, cancel)?.0)
+    }
+
+    /// [`Self::field_with`], also reporting where the time went.
+    pub fn field_timed(
+        &self,
+        points: &[f64],
+        progress: &(dyn Fn(f64) + Sync),
+        cancel: &AtomicBool,
+    ) -> Result<(MomentField, FieldTimings), EstimateError> {
         let d = self.data.state_dim();
         let p = packed_len(d);
         let est = self.estimate(points, &self.moments, p, progress, cancel)?;
         let a_count = self.data.schema.action_count();
         let n = est.diagnostics.len() / a_count.max(1);
+        let t_psd = Instant::now();
         let mut field = MomentField::new(n, a_count, d, self.frame());
         field.diagnostics = est.diagnostics;
         field
@@ -323,7 +473,11 @@ impl MomentEstimator {
                     diag.psd_projected = project_psd(sigma, d, chol);
                 },
             );
-        Ok(field)
+        let timings = FieldTimings {
+            psd_seconds: t_psd.elapsed().as_secs_f64(),
+            ..est.timings
+        };
+        Ok((field, timings))
     }
 
     /// The logged reward estimated like μ (same estimator, weights and neighbourhoods):
@@ -466,9 +620,11 @@ impl MomentEstimator {
         let s = self.settings.settings();
         let k = s.k;
         let a_count = self.data.schema.action_count();
+        let mut timings = FieldTimings::default();
 
         // Stage 1: N(u) for every point; DR needs them all up front to find the distinct
         // neighbours whose f̂, ĝ it caches.
+        let t_stage = Instant::now();
         let mut neigh = vec![0u32; n_pts * k];
         let mut radius = vec![0.0; n_pts];
         let is_dr = s.estimator == EstimatorKind::Dr;
@@ -499,15 +655,20 @@ impl MomentEstimator {
                     Ok(())
                 },
             )?;
+        timings.neighbourhoods_seconds = t_stage.elapsed().as_secs_f64();
 
         // Stage 2 (DR): f̂_a(u_i), ĝ_a(u_i) once per distinct neighbour i and action a.
-        let (slot_of, cache) = if is_dr {
-            self.outcome_cache(&neigh, outcomes, p, &progress, cancel)?
+        let t_stage = Instant::now();
+        let cache = if is_dr {
+            self.outcome_cache(&neigh, outcomes, p, &progress, cancel, &mut timings)?
         } else {
-            (Vec::new(), Vec::new())
+            OutcomeCache::default()
         };
+        timings.outcome_cache_seconds = t_stage.elapsed().as_secs_f64();
 
         // Stage 3: propensities, ε-ball counts and the estimates, per point.
+        let t_stage = Instant::now();
+        let clock = CpuClock::default();
         let mut values = vec![f64::NAN; n_pts * a_count * p];
         let mut diagnostics = vec![Diagnostics::default(); n_pts * a_count];
         let eps2 = s.unknown_epsilon * s.unknown_epsilon;
@@ -534,8 +695,9 @@ impl MomentEstimator {
                             outcomes,
                             p,
                             (logged, eps2),
-                            (&slot_of, &cache),
+                            (&cache.slot_of, &cache.values),
                             sc,
+                            &clock,
                             &mut v_out[t * a_count * p..(t + 1) * a_count * p],
                             &mut d_out[t * a_count..(t + 1) * a_count],
                         );
@@ -544,14 +706,24 @@ impl MomentEstimator {
                     Ok(())
                 },
             )?;
+        timings.point_estimates_seconds = t_stage.elapsed().as_secs_f64();
+        timings.propensity_cpu = CpuClock::seconds(&clock.propensity);
+        timings.epsilon_ball_cpu = CpuClock::seconds(&clock.epsilon_ball);
+        timings.action_estimates_cpu = CpuClock::seconds(&clock.action_estimates);
         Ok(Estimates {
             values,
             diagnostics,
+            timings,
         })
     }
 
-    /// The DR outcome-model cache: `slot_of[row]` (u32::MAX = not a neighbour of any point)
-    /// and `cache[(slot·A + a)·p ..]` = f̂_a at that row (NaN when a has no data).
+    /// The DR outcome-model cache (§3.4): f̂_a at every (neighbour i, action a) that some
+    /// point's DR estimate reads, i.e. i ∈ N(u) and a occurs in N(u).
+    ///
+    /// The distinct neighbours are ordered into spatially tight groups, so that one k-d tree
+    /// query per (group, action) supplies candidates for all of the group's rows
+    /// ([`RegressionModel::predict_group`], exact). Groups own consecutive slots, which makes
+    /// their cache rows disjoint slices to fill in parallel.
     fn outcome_cache(
         &self,
         neigh: &[u32],
@@ -559,49 +731,119 @@ impl MomentEstimator {
         p: usize,
         progress: &Progress<'_>,
         cancel: &AtomicBool,
-    ) -> Result<(Vec<u32>, Vec<f64>), EstimateError> {
+        timings: &mut FieldTimings,
+    ) -> Result<OutcomeCache, EstimateError> {
+        let t_group = Instant::now();
         let a_count = self.data.schema.action_count();
-        let mut slot_of = vec![u32::MAX; self.data.len];
+        let k = self.settings.settings().k;
+        let words = a_count.div_ceil(64).max(1);
+        // need[row]: the actions whose f̂ at that row some point reads.
+        let mut need = vec![0u64; self.data.len * words];
+        let mut present = vec![0u64; words];
         let mut distinct: Vec<u32> = Vec::new();
-        for &r in neigh {
-            if slot_of[r as usize] == u32::MAX {
-                slot_of[r as usize] = distinct.len() as u32;
-                distinct.push(r);
+        for rows in neigh.chunks_exact(k.max(1)) {
+            present.fill(0);
+            for &r in rows {
+                let a = self.data.action[r as usize] as usize;
+                present[a / 64] |= 1 << (a % 64);
+            }
+            for &r in rows {
+                let nr = &mut need[r as usize * words..(r as usize + 1) * words];
+                if nr.iter().all(|&w| w == 0) {
+                    distinct.push(r);
+                }
+                nr.iter_mut().zip(&present).for_each(|(n, &pr)| *n |= pr);
             }
         }
-        // Spread the cache stage's share of the progress over its rows.
-        let units_total = neigh.len() / 4;
-        let per_row = units_total as f64 / distinct.len().max(1) as f64;
-        let mut cache = vec![f64::NAN; distinct.len() * a_count * p];
+        let groups = spatial_groups(&self.index, &mut distinct, GROUP);
+        let mut slot_of = vec![u32::MAX; self.data.len];
+        for (slot, &r) in distinct.iter().enumerate() {
+            slot_of[r as usize] = slot as u32;
+        }
+        timings.outcome_grouping_seconds = t_group.elapsed().as_secs_f64();
+
         let row_len = a_count * p;
-        cache
-            .par_chunks_mut(CHUNK * row_len)
-            .zip(distinct.par_chunks(CHUNK))
-            .try_for_each_init(
-                || (QueryScratch::default(), Vec::new()),
-                |(qs, nbrs), (out, rows)| {
-                    if cancel.load(Ordering::Relaxed) {
-                        return Err(EstimateError::Cancelled);
-                    }
-                    for (o, &r) in out.chunks_exact_mut(row_len).zip(rows) {
-                        let qr = self.index.point(r);
-                        for a in 0..a_count {
-                            self.regression.predict(
-                                qr,
-                                a,
-                                outcomes,
-                                p,
-                                qs,
-                                nbrs,
-                                &mut o[a * p..(a + 1) * p],
-                            );
+        let mut values = vec![f64::NAN; distinct.len() * row_len];
+        let mut chunks: Vec<(&[u32], &mut [f64])> = Vec::with_capacity(groups.len());
+        let mut rest = values.as_mut_slice();
+        let mut start = 0;
+        for &end in &groups {
+            let (head, tail) = rest.split_at_mut((end - start) * row_len);
+            chunks.push((&distinct[start..end], head));
+            rest = tail;
+            start = end;
+        }
+        // Spread the cache stage's share of the progress over its groups.
+        let per_row = (neigh.len() / 4) as f64 / distinct.len().max(1) as f64;
+        let pairs = AtomicUsize::new(0);
+        let fallbacks = AtomicUsize::new(0);
+        let q = self.metric.dims();
+        chunks.into_par_iter().try_for_each_init(
+            GroupBuffers::default,
+            |gb: &mut GroupBuffers, (rows, out)| {
+                let GroupBuffers {
+                    scratch: gs,
+                    centre,
+                    targets,
+                    pos,
+                    values: tmp,
+                } = gb;
+                if cancel.load(Ordering::Relaxed) {
+                    return Err(EstimateError::Cancelled);
+                }
+                centre.clear();
+                centre.resize(q, 0.0);
+                for &r in rows {
+                    centre
+                        .iter_mut()
+                        .zip(self.index.point(r))
+                        .for_each(|(c, &x)| *c += x);
+                }
+                let inv = 1.0 / rows.len() as f64;
+                centre.iter_mut().for_each(|c| *c *= inv);
+                let (mut n_pairs, mut n_fallbacks) = (0, 0);
+                for a in 0..a_count {
+                    targets.clear();
+                    pos.clear();
+                    for (j, &r) in rows.iter().enumerate() {
+                        if need[r as usize * words + a / 64] & (1 << (a % 64)) != 0 {
+                            targets.extend_from_slice(self.index.point(r));
+                            pos.push(j);
                         }
                     }
-                    progress.add((rows.len() as f64 * per_row).round() as usize);
-                    Ok(())
-                },
-            )?;
-        Ok((slot_of, cache))
+                    if pos.is_empty() {
+                        continue;
+                    }
+                    n_pairs += pos.len();
+                    let dst = &mut out[pos[0] * row_len + a * p..];
+                    if pos.len() == rows.len() {
+                        // Every row needs a: write in place, one cache row apart.
+                        n_fallbacks += self
+                            .regression
+                            .predict_group(a, centre, targets, outcomes, p, gs, dst, row_len)
+                            .unwrap_or(0);
+                    } else {
+                        tmp.clear();
+                        tmp.resize(pos.len() * p, f64::NAN);
+                        n_fallbacks += self
+                            .regression
+                            .predict_group(a, centre, targets, outcomes, p, gs, tmp, p)
+                            .unwrap_or(0);
+                        for (&j, v) in pos.iter().zip(tmp.chunks_exact(p)) {
+                            out[j * row_len + a * p..j * row_len + (a + 1) * p]
+                                .copy_from_slice(v);
+                        }
+                    }
+                }
+                pairs.fetch_add(n_pairs, Ordering::Relaxed);
+                fallbacks.fetch_add(n_fallbacks, Ordering::Relaxed);
+                progress.add((rows.len() as f64 * per_row).round() as usize);
+                Ok(())
+            },
+        )?;
+        timings.outcome_pairs = pairs.into_inner();
+        timings.outcome_fallbacks = fallbacks.into_inner();
+        Ok(OutcomeCache { slot_of, values })
     }
 
     /// All actions' estimates and diagnostics at one point with neighbourhood `rows`.
@@ -616,9 +858,11 @@ impl MomentEstimator {
         (logged, eps2): (Option<&[f64]>, f64),
         (slot_of, cache): (&[u32], &[f64]),
         sc: &mut Scratch,
+        clock: &CpuClock,
         v_out: &mut [f64],
         d_out: &mut [Diagnostics],
     ) {
+        let t0 = Instant::now();
         let s = self.settings.settings();
         let k = rows.len();
         let a_count = d_out.len();
@@ -655,12 +899,14 @@ impl MomentEstimator {
                 );
             }
         }
+        let t1 = CpuClock::add(&clock.propensity, t0);
         sc.counts.fill(0);
         let acts = &self.data.action;
         let counts = &mut sc.counts;
         self.index.within(qu, eps2, &mut sc.query, |i| {
             counts[acts[i as usize] as usize] += 1
         });
+        let t2 = CpuClock::add(&clock.epsilon_ball, t1);
         for (a, dg) in d_out.iter_mut().enumerate() {
             let a32 = a as u32;
             let stats = WeightStats::new(&sc.acts[..k], &sc.e[..k], &sc.clipped[..k], a32);
@@ -720,5 +966,6 @@ impl MomentEstimator {
                 defined,
             };
         }
+        CpuClock::add(&clock.action_estimates, t2);
     }
 }

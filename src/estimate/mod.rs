@@ -16,7 +16,7 @@ pub mod settings;
 pub mod synthetic;
 
 pub use dataset::{validate_transition, DataError, Dataset, DatasetBuilder, Transition};
-pub use estimator::{EstimateError, MomentEstimator};
+pub use estimator::{BuildTimings, EstimateError, FieldTimings, MomentEstimator};
 pub use field::{Diagnostics, MomentField, ShiftFrame};
 pub use frames::{rotate_mu_to_world, rotate_sigma_to_world, wrap_angle};
 pub use schema::{ActionSpec, DimKind, FeatureDim, Pose, PoseIndex, Schema, SchemaError, StateDim};

@@ -167,6 +167,11 @@ impl SpatialIndex {
         self.coords.is_empty()
     }
 
+    /// Period of each coordinate (`∞` for linear ones).
+    pub fn periods(&self) -> &[f64] {
+        &self.period
+    }
+
     /// The projected coordinates of point `item`.
     pub fn point(&self, item: u32) -> &[f64] {
         let o = item as usize * self.dims;
@@ -227,9 +232,10 @@ impl SpatialIndex {
         let cand = &mut scratch.candidates;
         cand.clear();
         cand.append(out);
-        let near_dims: Vec<usize> = self.near_dims(near);
+        let (dims_buf, n_near) = self.near_dims(near);
+        let near_dims = &dims_buf[..n_near];
         for subset in 1u32..(1u32 << near_dims.len()) {
-            self.image_of(q, &near_dims, subset, &mut scratch.image);
+            self.image_of(q, near_dims, subset, &mut scratch.image);
             self.raw_knn(&scratch.image, kk, cand);
         }
         for c in cand.iter_mut() {
@@ -261,9 +267,10 @@ impl SpatialIndex {
             self.near_boundaries(q, r2_tree)
         };
         if near != 0 {
-            let near_dims = self.near_dims(near);
+            let (dims_buf, n_near) = self.near_dims(near);
+            let near_dims = &dims_buf[..n_near];
             for subset in 1u32..(1u32 << near_dims.len()) {
-                self.image_of(q, &near_dims, subset, &mut scratch.image);
+                self.image_of(q, near_dims, subset, &mut scratch.image);
                 self.raw_within(&scratch.image, r2_tree, items);
             }
             items.sort_unstable();
@@ -288,13 +295,17 @@ impl SpatialIndex {
         mask
     }
 
-    fn near_dims(&self, mask: u32) -> Vec<usize> {
-        self.periodic
-            .iter()
-            .enumerate()
-            .filter(|(bit, _)| mask & (1 << bit) != 0)
-            .map(|(_, &m)| m)
-            .collect()
+    /// The periodic coordinates selected by `mask`, in a fixed buffer (no allocation per query).
+    fn near_dims(&self, mask: u32) -> ([usize; MAX_METRIC_DIMS], usize) {
+        let mut out = [0; MAX_METRIC_DIMS];
+        let mut n = 0;
+        for (bit, &m) in self.periodic.iter().enumerate() {
+            if mask & (1 << bit) != 0 {
+                out[n] = m;
+                n += 1;
+            }
+        }
+        (out, n)
     }
 
     /// The query shifted by one period, towards its nearer wrap boundary, in each coordinate of
