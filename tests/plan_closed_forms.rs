@@ -117,3 +117,53 @@ fn duplicated_states_without_ridge_are_reported_singular_at_iteration_one() {
         "got {err:?}"
     );
 }
+
+#[test]
+fn improvement_keeps_the_current_action_on_a_tie() {
+    // Two actions with identical moments and reward tie exactly at every state; the §4.4
+    // improvement tolerance keeps the initial policy (action 1) instead of flipping every state
+    // to the first-listed action, so the very first improvement changes nothing.
+    let support = grid_1d(-10.0, 10.0, 41);
+    let n = support.len();
+    let mut problem = drift_problem_1d(support, 0.3, 0.09);
+    let mut m = causalnav::estimate::MomentField::new(n, 2, 1, causalnav::estimate::ShiftFrame::World);
+    for i in 0..n {
+        for a in 0..2 {
+            m.mu[i * 2 + a] = 0.3;
+            m.sigma[i * 2 + a] = 0.09;
+            m.diagnostics[i * 2 + a] = known();
+        }
+    }
+    problem.moments = m;
+    problem.actions.push(causalnav::estimate::ActionSpec {
+        name: "same".into(),
+        params: vec![],
+    });
+    problem.initial_policy = Some(vec![1; n]);
+    let out = solve(&problem, &settings_1d("-(s*s)"));
+    assert_eq!(out.termination, Termination::PolicyStable);
+    assert_eq!(out.reports.len(), 1);
+    assert_eq!(out.reports[0].changed, 0);
+    assert!(out.policy.actions_at_support().iter().all(|&a| a == 1));
+}
+
+#[test]
+fn improvement_tolerance_must_be_finite_and_non_negative() {
+    let problem = drift_problem_1d(grid_1d(-1.0, 1.0, 5), 0.0, 0.0);
+    let settings = causalnav::plan::PlannerSettings {
+        improvement_tolerance: -1.0,
+        ..settings_1d("-(s*s)")
+    };
+    let err = PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false))
+        .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            PlanError::InvalidSetting {
+                field: "improvement_tolerance",
+                ..
+            }
+        ),
+        "{err:?}"
+    );
+}

@@ -16,6 +16,8 @@ use std::time::Instant;
 const DT: f64 = 0.2;
 /// Half-width of the synthetic arena, metres.
 const ARENA: f64 = 20.0;
+/// Policy-iteration cap of the bench problem.
+const BENCH_MAX_ITERATIONS: usize = 12;
 
 /// Figures at one support size.
 #[derive(Debug, Clone, Serialize)]
@@ -36,6 +38,8 @@ pub struct SizeFigures {
     pub policy_iteration_s: f64,
     /// Iterations run.
     pub iterations: usize,
+    /// Actions changed by each iteration's improvement (a settling policy decreases to 0).
+    pub changed_per_iteration: Vec<usize>,
     /// How it ended.
     pub termination: Termination,
     /// Largest backward error of any solve.
@@ -158,6 +162,9 @@ pub fn synthetic_problem(n: usize) -> Result<(PlanProblem, PlannerSettings), Pla
     };
     let settings = PlannerSettings {
         support: spec,
+        // The bench reports per-iteration medians; this problem does not settle (see
+        // `changed_per_iteration`), so a lower cap than the default 50 keeps N = 4096 in minutes.
+        max_iterations: BENCH_MAX_ITERATIONS,
         reward: RewardSpec::Expression {
             expr: "-(x*x + y*y)/100 - 0.01*v*v - 0.01*w*w".into(),
         },
@@ -210,6 +217,7 @@ pub fn bench_size(n: usize) -> Result<(SizeFigures, Policy), PlanError> {
         solve_check_s: median(out.reports.iter().map(|r| r.times.solve_s).collect()),
         policy_iteration_s: total,
         iterations: out.reports.len(),
+        changed_per_iteration: out.reports.iter().map(|r| r.changed).collect(),
         termination: out.termination,
         max_backward_error: out.reports.iter().map(|r| r.residual).fold(0.0, f64::max),
         lu_gflops: g,

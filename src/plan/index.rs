@@ -2,6 +2,8 @@
 //! candidates within the truncation radius come as a few contiguous ranges (§4.7). Angle
 //! dimensions wrap, so the candidate set is exact on the circle.
 
+use super::kernel::MAX_DIM;
+
 /// Grid of cells of side ≥ r in scaled space; `order[t]` is the original index of sorted slot t.
 #[derive(Debug, Clone)]
 pub struct SupportIndex {
@@ -108,7 +110,8 @@ impl SupportIndex {
         out.clear();
         let d = self.dims;
         // Candidate cells per dimension (at most 3, or all when the circle has ≤ 3 cells).
-        let mut lists: Vec<([usize; 3], usize)> = Vec::with_capacity(d);
+        // Fixed-size (no allocation per query); `d ≤ MAX_DIM` is checked by every caller.
+        let mut lists = [([0usize; 3], 0usize); MAX_DIM];
         for k in 0..d {
             let nc = self.cells[k] as i64;
             let c = self.cell_of(k, zq[k]);
@@ -137,9 +140,9 @@ impl SupportIndex {
             }
             // Sorted cells let the innermost dimension merge into contiguous ranges.
             l.0[..l.1].sort_unstable();
-            lists.push(l);
+            lists[k] = l;
         }
-        let mut pos = vec![0usize; d];
+        let mut pos = [0usize; MAX_DIM];
         let last = d - 1;
         loop {
             let mut base = 0;

@@ -60,6 +60,16 @@ pub fn exp_nonpositive(x: f64) -> f64 {
     }
 }
 
+/// Default relative kernel tail dropped by the truncated sums (§4.7): terms with
+/// `k < KERNEL_TAIL · k(0)` are left out.
+pub const KERNEL_TAIL: f64 = 1e-6;
+
+/// The truncation radius in lengthscales at which the RBF falls to `tail` of its peak,
+/// `r = √(−2 ln tail)` (5.26 for 1e-6).
+pub fn tail_radius(tail: f64) -> f64 {
+    (-2.0 * tail.ln()).sqrt()
+}
+
 /// ARD-RBF kernel `k(x,y) = exp(−½ Σ_d (d_d/l_d)²)`, `d = x − y` wrapped on angle dims (§4.2).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ArdRbf {
@@ -301,6 +311,89 @@ pub(crate) fn accumulate<const D: usize>(
     }
 }
 
+/// Lanes of the query's kernel sum: independent partial sums that the compiler maps onto SIMD
+/// registers (a single running sum is a serial dependency chain it must not reorder).
+const LANES: usize = 4;
+
+/// One-pass truncated kernel sum for a query (§4.7): for the `m` points `z_cols[k][t]` add
+/// `α_t k_t [1, −u_t, u_t u_tᵀ]` over `q_t ≤ r2` into `acc` (upper Hessian triangle, finished by
+/// [`finish_derivatives`]) and store each scaled squared distance in `q_out[t]`. No allocation;
+/// the lanes of [`LANES`] partial sums let the loop vectorise on baseline x86-64 (SSE2).
+#[inline(always)]
+pub(crate) fn fused_query_sum<const D: usize>(
+    zq: &[f64; D],
+    z_cols: [&[f64]; D],
+    alpha: &[f64],
+    geo: &Geometry<D>,
+    r2: f64,
+    q_out: &mut [f64],
+    acc: &mut ValueDerivatives,
+) {
+    let m = alpha.len();
+    for c in &z_cols {
+        assert_eq!(c.len(), m);
+    }
+    assert_eq!(q_out.len(), m);
+    let mut v = [0.0; LANES];
+    let mut g = [[0.0; LANES]; D];
+    let mut h = [[[0.0; LANES]; D]; D];
+    let full = m - m % LANES;
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn term<const D: usize>(
+        t: usize,
+        l: usize,
+        zq: &[f64; D],
+        z_cols: &[&[f64]; D],
+        alpha: &[f64],
+        geo: &Geometry<D>,
+        r2: f64,
+        q_out: &mut [f64],
+        v: &mut [f64; LANES],
+        g: &mut [[f64; LANES]; D],
+        h: &mut [[[f64; LANES]; D]; D],
+    ) {
+        let mut qt = 0.0;
+        let mut ut = [0.0; D];
+        for dd in 0..D {
+            let mut delta = zq[dd] - z_cols[dd][t];
+            delta -= geo.period[dd] * round_half_even(delta * geo.inv_period[dd]);
+            qt += delta * delta;
+            ut[dd] = delta * geo.inv_l[dd];
+        }
+        q_out[t] = qt;
+        let k = exp_nonpositive(-0.5 * qt);
+        let w = if qt <= r2 { alpha[t] * k } else { 0.0 };
+        v[l] += w;
+        for a in 0..D {
+            g[a][l] -= w * ut[a];
+            let wa = w * ut[a];
+            for b in a..D {
+                h[a][b][l] += wa * ut[b];
+            }
+        }
+    }
+    let mut t0 = 0;
+    while t0 < full {
+        for l in 0..LANES {
+            term(
+                t0 + l, l, zq, &z_cols, alpha, geo, r2, q_out, &mut v, &mut g, &mut h,
+            );
+        }
+        t0 += LANES;
+    }
+    for t in full..m {
+        term(t, 0, zq, &z_cols, alpha, geo, r2, q_out, &mut v, &mut g, &mut h);
+    }
+    acc.v += v.iter().sum::<f64>();
+    for a in 0..D {
+        acc.grad[a] += g[a].iter().sum::<f64>();
+        for b in a..D {
+            acc.hess[a * D + b] += h[a][b].iter().sum::<f64>();
+        }
+    }
+}
+
 /// Symmetrise the upper-triangle accumulation and subtract `Λ⁻¹ v` (§4.2 Hessian).
 pub(crate) fn finish_derivatives<const D: usize>(acc: &mut ValueDerivatives, inv_l2: &[f64]) {
     for a in 0..D {
@@ -342,6 +435,109 @@ mod tests {
         assert!(worst < 1e-15, "worst relative error {worst:e}");
         assert_eq!(exp_nonpositive(-800.0), 0.0);
         assert_eq!(exp_nonpositive(0.0), 1.0);
+    }
+
+    /// Untruncated `v, ∇v, ∇²v` at `x` by the reference kernel API.
+    fn full_sum(kern: &ArdRbf, pts: &[[f64; 2]], alpha: &[f64], x: &[f64; 2]) -> ValueDerivatives {
+        let mut out = ValueDerivatives::ZERO;
+        let (mut g, mut h) = ([0.0; 2], [0.0; 4]);
+        for (p, &a) in pts.iter().zip(alpha) {
+            out.v += a * kern.hessian(x, p, &mut g, &mut h);
+            for k in 0..2 {
+                out.grad[k] += a * g[k];
+            }
+            for k in 0..4 {
+                out.hess[k] += a * h[k];
+            }
+        }
+        out
+    }
+
+    /// Fused sum over all points (one range), truncated at `r` lengthscales.
+    fn fused(
+        kern: &ArdRbf,
+        pts: &[[f64; 2]],
+        alpha: &[f64],
+        x: &[f64; 2],
+        r: f64,
+    ) -> ValueDerivatives {
+        let l = kern.lengthscales();
+        // Dimension 1 is an angle of period 2π, as in the planner's scaled geometry.
+        let geo = Geometry::<2>::new(&[0.0, 2.0 * PI / l[1]], l);
+        let cols: Vec<Vec<f64>> = (0..2)
+            .map(|k| pts.iter().map(|p| p[k] / l[k]).collect())
+            .collect();
+        let zq = [x[0] / l[0], x[1] / l[1]];
+        let mut q = vec![0.0; pts.len()];
+        let mut acc = ValueDerivatives::ZERO;
+        fused_query_sum::<2>(&zq, [&cols[0], &cols[1]], alpha, &geo, r * r, &mut q, &mut acc);
+        finish_derivatives::<2>(&mut acc, kern.inv_l2());
+        acc
+    }
+
+    #[test]
+    fn fused_query_sum_matches_the_kernel_and_the_tail_bound() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+        // 2-D: a linear dimension and an angle; spacing 1 and π/16, lengthscale 2.5 spacings.
+        let l = [2.5, 2.5 * PI / 16.0];
+        let kern = ArdRbf::new(&l, &[false, true]).unwrap();
+        let mut pts = Vec::new();
+        for i in 0..61 {
+            for j in 0..32 {
+                pts.push([i as f64 - 30.0, -PI + PI / 16.0 * j as f64 + 1e-3]);
+            }
+        }
+        pts.pop(); // 1951 points: not a multiple of the lane count, so the remainder loop runs.
+        let alpha: Vec<f64> = pts.iter().map(|_| rng.random_range(-1.0..1.0)).collect();
+        let abs_alpha: f64 = alpha.iter().map(|a| a.abs()).sum();
+        let r = tail_radius(KERNEL_TAIL);
+        let l_min = l[0].min(l[1]);
+        let (mut worst_v, mut worst_g, mut worst_h) = (0.0f64, 0.0f64, 0.0f64);
+        for _ in 0..40 {
+            let x = [rng.random_range(-20.0..20.0), rng.random_range(-PI..PI)];
+            let want = full_sum(&kern, &pts, &alpha, &x);
+            // No truncation: the fused loop is the reference sum up to rounding.
+            let all = fused(&kern, &pts, &alpha, &x, 1e3);
+            assert!((all.v - want.v).abs() <= 1e-12 * abs_alpha);
+            for k in 0..2 {
+                assert!((all.grad[k] - want.grad[k]).abs() <= 1e-12 * abs_alpha / l_min);
+            }
+            for k in 0..4 {
+                assert!((all.hess[k] - want.hess[k]).abs() <= 1e-12 * abs_alpha / (l_min * l_min));
+            }
+            // Truncated at the default radius: every dropped term is below the tail bound,
+            // |k| ≤ τ, |∇k| ≤ (r/l)τ, |∇²k| ≤ ((r² + 1)/l²)τ, so the sums are within Σ|α|× that.
+            let cut = fused(&kern, &pts, &alpha, &x, r);
+            let ev = (cut.v - want.v).abs() / abs_alpha;
+            let eg = (0..2)
+                .map(|k| (cut.grad[k] - want.grad[k]).abs())
+                .fold(0.0, f64::max)
+                * l_min
+                / abs_alpha;
+            let eh = (0..4)
+                .map(|k| (cut.hess[k] - want.hess[k]).abs())
+                .fold(0.0, f64::max)
+                * l_min
+                * l_min
+                / abs_alpha;
+            worst_v = worst_v.max(ev);
+            worst_g = worst_g.max(eg);
+            worst_h = worst_h.max(eh);
+        }
+        eprintln!("truncation r={r:.3}: max |Δv|, l|Δ∇v|, l²|Δ∇²v| over Σ|α| = {worst_v:.2e}, {worst_g:.2e}, {worst_h:.2e}");
+        assert!(worst_v <= KERNEL_TAIL);
+        assert!(worst_g <= r * KERNEL_TAIL);
+        assert!(worst_h <= (r * r + 1.0) * KERNEL_TAIL);
+        // The truncation is not vacuous here: the ball leaves out most of the 60 × 2π grid.
+        assert!(worst_v > 0.0);
+    }
+
+    #[test]
+    fn default_truncation_drops_terms_below_the_tail() {
+        let r = tail_radius(KERNEL_TAIL);
+        assert!(((-0.5 * r * r).exp() - KERNEL_TAIL).abs() < 1e-18);
+        assert!((r - 5.2565).abs() < 1e-3);
     }
 
     #[test]

@@ -3,7 +3,7 @@ use super::error::{PlanError, PolicyDecodeError, QueryError};
 use super::frames::body_to_world;
 use super::index::SupportIndex;
 use super::kernel::{
-    accumulate, dispatch_dim, finish_derivatives, pair_terms, wrap_angle, ArdRbf, Geometry,
+    dispatch_dim, finish_derivatives, fused_query_sum, wrap_angle, ArdRbf, Geometry,
     ValueDerivatives, MAX_DIM,
 };
 use super::pessimism::{unknown_score, PairStatus};
@@ -78,10 +78,10 @@ pub struct Policy {
 struct QueryScratch {
     ranges: Vec<(usize, usize)>,
     q: Vec<f64>,
-    k: Vec<f64>,
-    u: Vec<f64>,
     slots: Vec<usize>,
     nearest: Vec<(f64, usize)>,
+    rewards: Vec<f64>,
+    weights: Vec<(f64, usize)>,
 }
 
 thread_local! {
@@ -455,38 +455,21 @@ fn query<const D: usize>(
     let total: usize = s.ranges.iter().map(|(a, b)| b - a).sum();
     if s.q.len() < total {
         s.q.resize(total, 0.0);
-        s.k.resize(total, 0.0);
-        s.u.resize(D * total, 0.0);
         s.slots.resize(total, 0);
     }
-    let stride = total;
     let mut acc = ValueDerivatives::ZERO;
     let mut off = 0;
     let r2 = p.settings.truncation * p.settings.truncation;
     for &(st, en) in &s.ranges {
         let m = en - st;
-        let mut cols: [&[f64]; D] = [&[]; D];
-        for k in 0..D {
-            cols[k] = &p.z_sorted[k * n + st..k * n + en];
-        }
-        pair_terms::<D>(
+        let cols: [&[f64]; D] = std::array::from_fn(|k| &p.z_sorted[k * n + st..k * n + en]);
+        fused_query_sum::<D>(
             &zq,
             cols,
-            &geo,
-            &mut s.q[off..off + m],
-            &mut s.k[off..off + m],
-            &mut s.u,
-            stride,
-            off,
-        );
-        accumulate::<D>(
             &p.alpha_sorted[st..en],
-            &s.q[off..off + m],
-            &s.k[off..off + m],
-            &s.u,
-            stride,
-            off,
+            &geo,
             r2,
+            &mut s.q[off..off + m],
             &mut acc,
         );
         for (t, slot) in s.slots[off..off + m].iter_mut().enumerate() {
@@ -508,6 +491,42 @@ fn query<const D: usize>(
             nearest.sort_by(|x, y| x.0.total_cmp(&y.0));
         }
     };
+    if dc > 0 {
+        // The feature distance joins the state distance in a separate pass, so the
+        // state-only case below stays a plain compare-and-skip scan.
+        for k in 0..dc {
+            let fq = feature[k] / p.body.feature_scales[k];
+            let col = &p.c_sorted[k * n..(k + 1) * n];
+            for (q, &slot) in s.q[..total].iter_mut().zip(&s.slots[..total]) {
+                let dlt = fq - col[slot];
+                *q += dlt * dlt;
+            }
+        }
+    }
+    let mut qmin = f64::INFINITY;
+    for (&qu, &slot) in s.q[..total].iter().zip(&s.slots[..total]) {
+        if s.nearest.len() < kn || qu < s.nearest[kn - 1].0 {
+            push(&mut s.nearest, qu, slot);
+        }
+    }
+    // The state-space distance of the nearest candidate decides out-of-support; with features
+    // the stored distances include them, so recompute the state part for the nearest only.
+    let state_q = |slot: usize| -> f64 {
+        let mut q = 0.0;
+        for k in 0..D {
+            let mut dl = zq[k] - p.z_sorted[k * n + slot];
+            dl -= geo.period[k] * (dl * geo.inv_period[k]).round();
+            q += dl * dl;
+        }
+        q
+    };
+    if dc == 0 {
+        qmin = s.nearest.first().map_or(f64::INFINITY, |x| x.0);
+    } else {
+        for &(_, slot) in &s.nearest {
+            qmin = qmin.min(state_q(slot));
+        }
+    }
     let feat_dist = |slot: usize| -> f64 {
         let mut f = 0.0;
         for k in 0..dc {
@@ -516,23 +535,10 @@ fn query<const D: usize>(
         }
         f
     };
-    let mut qmin = f64::INFINITY;
-    for t in 0..total {
-        qmin = qmin.min(s.q[t]);
-        let qu = s.q[t] + feat_dist(s.slots[t]);
-        if s.nearest.len() < kn || qu < s.nearest[kn - 1].0 {
-            push(&mut s.nearest, qu, s.slots[t]);
-        }
-    }
     if s.nearest.is_empty() {
         // Far from every supporting state: find the nearest ones by a full scan (rare path).
         for slot in 0..n {
-            let mut q = 0.0;
-            for k in 0..D {
-                let mut dl = zq[k] - p.z_sorted[k * n + slot];
-                dl -= geo.period[k] * (dl * geo.inv_period[k]).round();
-                q += dl * dl;
-            }
+            let q = state_q(slot);
             qmin = qmin.min(q);
             push(&mut s.nearest, q + feat_dist(slot), slot);
         }
@@ -541,22 +547,27 @@ fn query<const D: usize>(
     let mut out_of_support = qmin > oos_r2;
 
     // Rewards at the query point.
-    let mut rewards = vec![f64::NAN; a];
+    s.rewards.clear();
+    s.rewards.resize(a, f64::NAN);
+    let rewards = &mut s.rewards;
     let exact = s.nearest[0].0 < 1e-24;
-    let weights: Vec<(f64, usize)> = if exact {
-        vec![(1.0, p.index.order[s.nearest[0].1])]
+    s.weights.clear();
+    if exact {
+        s.weights.push((1.0, p.index.order[s.nearest[0].1]));
     } else {
         // Inverse-squared-distance weights reproduce the cached values exactly at the nodes.
-        s.nearest
-            .iter()
-            .map(|&(qu, slot)| (1.0 / qu, p.index.order[slot]))
-            .collect()
-    };
+        s.weights.extend(
+            s.nearest
+                .iter()
+                .map(|&(qu, slot)| (1.0 / qu, p.index.order[slot])),
+        );
+    }
+    let weights = &s.weights;
     match &p.reward {
         CompiledReward::Logged => {
             for (act, r) in rewards.iter_mut().enumerate() {
                 let (mut sw, mut sr) = (0.0, 0.0);
-                for &(w, j) in &weights {
+                for &(w, j) in weights {
                     let v = p.body.reward_at_support[j * a + act];
                     if v.is_finite() {
                         sw += w;
@@ -569,7 +580,7 @@ fn query<const D: usize>(
             }
         }
         cr => cr
-            .evaluate(state, feature, &p.params, &mut rewards)
+            .evaluate(state, feature, &p.params, rewards)
             .map_err(|(action, reason)| QueryError::Reward { action, reason })?,
     }
 
@@ -592,7 +603,7 @@ fn query<const D: usize>(
                 let mut sw = 0.0;
                 mu[..D].fill(0.0);
                 sigma[..D * D].fill(0.0);
-                for &(w, j) in &weights {
+                for &(w, j) in weights {
                     if p.body.status[j * a + act] != PairStatus::Known {
                         continue;
                     }

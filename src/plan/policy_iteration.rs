@@ -54,11 +54,18 @@ pub struct PlanOutcome {
 pub struct PolicyIteration;
 
 /// The best action at state i under `der` (None = v ≡ 0) and the Dirichlet decision (§4.4, §4.5).
+///
+/// `current` is the policy being improved: its action at i is kept unless another action of the
+/// same class (known/unknown) beats it by more than `tolerance · max(|Q_best|, |Q_current|)`
+/// (Q = score + γv). This is the standard policy-iteration safeguard against cycling between
+/// near-tied actions whose scores differ only by the solve's rounding and the kernel
+/// approximation's noise; with `tolerance = 0` a strictly better action always wins.
 fn choose(
     prep: &PreparedProblem,
     i: usize,
     der: Option<&ValueDerivatives>,
     initial: Option<&[usize]>,
+    current: Option<(&[usize], f64)>,
 ) -> RowChoice {
     let (a, d) = (prep.a, prep.d);
     let zero = ValueDerivatives::ZERO;
@@ -66,6 +73,7 @@ fn choose(
     // Known actions dominate unknown ones (see `pessimism` module docs); `best[0]` is the best
     // known action, `best[1]` the best unknown one.
     let mut best: [Option<(usize, f64)>; 2] = [None, None];
+    let mut current_score: Option<(usize, usize, f64)> = None;
     for act in 0..a {
         let p = i * a + act;
         let slot = usize::from(prep.status[p] == PairStatus::Unknown);
@@ -84,11 +92,25 @@ fn choose(
                 prep.gamma,
             ),
         };
+        if current.is_some_and(|(pi, _)| pi[i] == act) {
+            current_score = Some((act, slot, score));
+        }
         if best[slot].is_none_or(|(_, b)| score > b) {
             best[slot] = Some((act, score));
         }
     }
-    let mut action = best[0].or(best[1]).map_or(0, |(x, _)| x);
+    let winner = best[0].map(|b| (b, 0)).or(best[1].map(|b| (b, 1)));
+    let mut action = winner.map_or(0, |((x, _), _)| x);
+    if let (Some(((_, best_score), best_slot)), Some((cur, cur_slot, cur_score)), Some((_, tol))) =
+        (winner, current_score, current)
+    {
+        let scale = (best_score + prep.gamma * der.v)
+            .abs()
+            .max((cur_score + prep.gamma * der.v).abs());
+        if best_slot == cur_slot && best_score - cur_score <= tol * scale {
+            action = cur;
+        }
+    }
     if let Some(init) = initial {
         if init[i] < a && prep.status[i * a + init[i]] != PairStatus::Unavailable {
             action = init[i];
@@ -134,7 +156,7 @@ impl PolicyIteration {
         let mut sys = DenseSystem::new(prep.n);
         let t0 = Instant::now();
         let initial = problem.initial_policy.as_deref();
-        sys.assemble(&prep, false, &|i, _| choose(&prep, i, None, initial));
+        sys.assemble(&prep, false, &|i, _| choose(&prep, i, None, initial, None));
         let initial_assembly_s = t0.elapsed().as_secs_f64();
         let mut pi: Vec<usize> = sys.choices().iter().map(RowChoice::action).collect();
         let mut reports = Vec::new();
@@ -147,7 +169,10 @@ impl PolicyIteration {
             let mut times = PhaseTimes::default();
             let residual = sys.solve(iteration, settings.residual_tolerance, &mut times)?;
             let t = Instant::now();
-            sys.assemble(&prep, true, &|i, der| choose(&prep, i, der, None));
+            let current = (pi.as_slice(), settings.improvement_tolerance);
+            sys.assemble(&prep, true, &|i, der| {
+                choose(&prep, i, der, None, Some(current))
+            });
             times.assembly_s = t.elapsed().as_secs_f64();
             let new_pi: Vec<usize> = sys.choices().iter().map(RowChoice::action).collect();
             let changed = pi.iter().zip(&new_pi).filter(|(x, y)| x != y).count();

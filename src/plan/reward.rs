@@ -2,7 +2,8 @@
 use super::error::PlanError;
 use super::kernel::wrap_angle;
 use evalexpr::{
-    build_operator_tree, Context, DefaultNumericTypes, EvalexprError, EvalexprResult, Node, Value,
+    build_operator_tree, Context, DefaultNumericTypes, EvalexprError, EvalexprResult, Node, Operator,
+    Value,
 };
 use serde::{Deserialize, Serialize};
 
@@ -119,6 +120,130 @@ impl Context for Variables<'_> {
     }
 }
 
+/// One instruction of an [`ArithmeticProgram`] (postfix, on a value stack).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Instruction {
+    Const(f64),
+    Var(usize),
+    Add,
+    Sub,
+    Mul,
+    Div,
+    Rem,
+    Pow,
+    Neg,
+}
+
+/// Deepest value stack an [`ArithmeticProgram`] may use; deeper trees keep evalexpr's evaluator.
+const PROGRAM_STACK: usize = 32;
+
+/// The arithmetic subset of an evalexpr tree (`+ − × / % ^`, negation, variables, constants)
+/// lowered once to postfix so that a query evaluates it without evalexpr's per-node
+/// allocations (§4.6, §4.7). Variable-free subtrees are folded by evalexpr itself, so integer
+/// arithmetic between constants keeps evalexpr's semantics; every remaining operator has a
+/// variable (a float) below it, where evalexpr computes in f64 exactly as this does.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArithmeticProgram {
+    code: Vec<Instruction>,
+}
+
+impl ArithmeticProgram {
+    /// Lower `tree`; `None` when it uses anything beyond the arithmetic subset.
+    fn lower(tree: &Node<DefaultNumericTypes>, names: &[String]) -> Option<Self> {
+        let mut code = Vec::new();
+        Self::emit(tree, names, &mut code)?;
+        let (mut depth, mut deepest) = (0usize, 0usize);
+        for ins in &code {
+            match ins {
+                Instruction::Const(_) | Instruction::Var(_) => depth += 1,
+                Instruction::Neg => {}
+                _ => depth -= 1,
+            }
+            deepest = deepest.max(depth);
+        }
+        (depth == 1 && deepest <= PROGRAM_STACK).then_some(Self { code })
+    }
+
+    fn emit(
+        node: &Node<DefaultNumericTypes>,
+        names: &[String],
+        code: &mut Vec<Instruction>,
+    ) -> Option<()> {
+        // `iter_variable_identifiers` walks the descendants only, so test the node itself too.
+        let reads_variable = matches!(node.operator(), Operator::VariableIdentifierRead { .. })
+            || node.iter_variable_identifiers().next().is_some();
+        if !reads_variable {
+            return match node.eval().ok()? {
+                Value::Float(f) => Some(code.push(Instruction::Const(f))),
+                Value::Int(i) => Some(code.push(Instruction::Const(i as f64))),
+                _ => None,
+            };
+        }
+        let ch = node.children();
+        let binary = |op: Instruction, code: &mut Vec<Instruction>| -> Option<()> {
+            if ch.len() != 2 {
+                return None;
+            }
+            Self::emit(&ch[0], names, code)?;
+            Self::emit(&ch[1], names, code)?;
+            code.push(op);
+            Some(())
+        };
+        match node.operator() {
+            Operator::RootNode if ch.len() == 1 => Self::emit(&ch[0], names, code),
+            Operator::VariableIdentifierRead { identifier } => {
+                let i = names.iter().position(|n| n == identifier)?;
+                code.push(Instruction::Var(i));
+                Some(())
+            }
+            Operator::Neg if ch.len() == 1 => {
+                Self::emit(&ch[0], names, code)?;
+                code.push(Instruction::Neg);
+                Some(())
+            }
+            Operator::Add => binary(Instruction::Add, code),
+            Operator::Sub => binary(Instruction::Sub, code),
+            Operator::Mul => binary(Instruction::Mul, code),
+            Operator::Div => binary(Instruction::Div, code),
+            Operator::Mod => binary(Instruction::Rem, code),
+            Operator::Exp => binary(Instruction::Pow, code),
+            _ => None,
+        }
+    }
+
+    /// Evaluate with `vars[i]` the value of the i-th name.
+    fn eval(&self, vars: &[f64]) -> f64 {
+        let mut stack = [0.0; PROGRAM_STACK];
+        let mut top = 0usize;
+        for ins in &self.code {
+            match *ins {
+                Instruction::Const(c) => {
+                    stack[top] = c;
+                    top += 1;
+                }
+                Instruction::Var(i) => {
+                    stack[top] = vars[i];
+                    top += 1;
+                }
+                Instruction::Neg => stack[top - 1] = -stack[top - 1],
+                op => {
+                    top -= 1;
+                    let (x, y) = (stack[top - 1], stack[top]);
+                    stack[top - 1] = match op {
+                        Instruction::Add => x + y,
+                        Instruction::Sub => x - y,
+                        Instruction::Mul => x * y,
+                        Instruction::Div => x / y,
+                        Instruction::Rem => x % y,
+                        _ => x.powf(y),
+                    };
+                }
+            }
+        }
+        stack[0]
+    }
+}
+
 /// A reward ready to evaluate: the expression's operator tree is built once here.
 #[derive(Debug, Clone)]
 pub enum CompiledReward {
@@ -137,6 +262,8 @@ pub enum CompiledReward {
         tree: Node<DefaultNumericTypes>,
         /// State, then feature, then action-parameter names.
         names: Vec<String>,
+        /// The same formula lowered to postfix when it is pure arithmetic (the common case).
+        program: Option<ArithmeticProgram>,
     },
     /// Values come from the (interpolated) logged reward field.
     Logged,
@@ -191,7 +318,12 @@ impl CompiledReward {
                         )));
                     }
                 }
-                Ok(CompiledReward::Expression { tree, names })
+                let program = ArithmeticProgram::lower(&tree, &names);
+                Ok(CompiledReward::Expression {
+                    tree,
+                    names,
+                    program,
+                })
             }
             RewardSpec::Logged => Ok(CompiledReward::Logged),
         }
@@ -230,7 +362,26 @@ impl CompiledReward {
                 out.fill(-step_cost);
                 Ok(())
             }
-            CompiledReward::Expression { tree, names } => {
+            CompiledReward::Expression {
+                program: Some(program),
+                names,
+                ..
+            } if names.len() <= PROGRAM_STACK => {
+                let mut vars = [0.0; PROGRAM_STACK];
+                let base = state.len() + feature.len();
+                vars[..state.len()].copy_from_slice(state);
+                vars[state.len()..base].copy_from_slice(feature);
+                for (a, params) in action_params.iter().enumerate() {
+                    vars[base..base + params.len()].copy_from_slice(params);
+                    let v = program.eval(&vars[..names.len()]);
+                    if !v.is_finite() {
+                        return Err((a, format!("expression evaluated to {v}")));
+                    }
+                    out[a] = v;
+                }
+                Ok(())
+            }
+            CompiledReward::Expression { tree, names, .. } => {
                 let mut vars = Variables {
                     names,
                     values: state
@@ -263,5 +414,63 @@ impl CompiledReward {
             }
             CompiledReward::Logged => Ok(()),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn compiled(expr: &str) -> CompiledReward {
+        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        CompiledReward::compile(
+            &RewardSpec::Expression { expr: expr.into() },
+            &names(&["x", "y"]),
+            &names(&["c"]),
+            &names(&["v", "w"]),
+            &[false, false],
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn arithmetic_program_agrees_with_evalexpr() {
+        let params = vec![vec![0.0, -1.0], vec![2.0, 0.5], vec![4.0, 1.0]];
+        for expr in [
+            "-(x*x + y*y)/100 - 0.01*v*v - 0.01*w*w",
+            "x*(1/2) + c",    // integer division between constants is 0 in evalexpr
+            "x^2 - y % 3 + -w",
+            "(x - 1.5) * (y + 2) / (v + 1)",
+        ] {
+            let fast = compiled(expr);
+            let CompiledReward::Expression {
+                tree,
+                names,
+                program,
+            } = &fast
+            else {
+                panic!("expression expected");
+            };
+            assert!(program.is_some(), "`{expr}` should lower");
+            let slow = CompiledReward::Expression {
+                tree: tree.clone(),
+                names: names.clone(),
+                program: None,
+            };
+            for (x, y, c) in [(0.3, -1.7, 2.0), (-4.0, 2.5, 0.0), (10.0, 0.1, -3.0)] {
+                let (mut a, mut b) = (vec![0.0; 3], vec![0.0; 3]);
+                fast.evaluate(&[x, y], &[c], &params, &mut a).unwrap();
+                slow.evaluate(&[x, y], &[c], &params, &mut b).unwrap();
+                assert_eq!(a, b, "`{expr}` at ({x}, {y}, {c})");
+            }
+        }
+    }
+
+    #[test]
+    fn non_arithmetic_expressions_keep_evalexpr() {
+        let CompiledReward::Expression { program, .. } = compiled("min(x, y) + v") else {
+            panic!("expression expected");
+        };
+        assert!(program.is_none());
     }
 }

@@ -1,5 +1,6 @@
 //! Planner settings with the defaults of DESIGN §4, and their validation.
 use super::error::PlanError;
+use super::kernel::{tail_radius, KERNEL_TAIL};
 use super::reward::RewardSpec;
 use serde::{Deserialize, Serialize};
 
@@ -88,12 +89,17 @@ pub struct PlannerSettings {
     pub gamma: f64,
     /// Policy-iteration cap (default 50, §4.4).
     pub max_iterations: usize,
+    /// Relative improvement tolerance of policy iteration (§4.4): a state keeps its current
+    /// action unless another one raises Q by more than this fraction of |Q|. Guards against
+    /// cycling between near-tied actions; 0 = switch on any strict gain.
+    pub improvement_tolerance: f64,
     /// The reward (§4.6).
     pub reward: RewardSpec,
     /// Optional MOReL pessimism (§4.5).
     pub pessimism: Option<Pessimism>,
     /// Kernel sums for ∇v, ∇²v are truncated at this many lengthscales (§4.7), in planning and
-    /// in queries alike so that `action(s_i) = π(s_i)`.
+    /// in queries alike so that `action(s_i) = π(s_i)`. Default `tail_radius(KERNEL_TAIL)`
+    /// ≈ 5.26: the dropped terms are below 1e-6 of the kernel's peak.
     pub truncation: f64,
     /// Number of nearest supporting states the query interpolates moments from (§4.7).
     pub interpolation_neighbours: usize,
@@ -114,9 +120,10 @@ impl Default for PlannerSettings {
             lambda: 1e-3,
             gamma: 0.9,
             max_iterations: 50,
+            improvement_tolerance: 1e-6,
             reward: RewardSpec::Logged,
             pessimism: None,
-            truncation: 6.0,
+            truncation: tail_radius(KERNEL_TAIL),
             interpolation_neighbours: 8,
             out_of_support_radius: 3.0,
             feature_scales: None,
@@ -154,6 +161,9 @@ impl PlannerSettings {
         }
         if !(self.gamma > 0.0 && self.gamma < 1.0) {
             return Err(invalid("gamma", "must lie in (0, 1)"));
+        }
+        if !(self.improvement_tolerance.is_finite() && self.improvement_tolerance >= 0.0) {
+            return Err(invalid("improvement_tolerance", "must be finite and >= 0"));
         }
         if self.max_iterations == 0 {
             return Err(invalid("max_iterations", "must be at least 1"));
