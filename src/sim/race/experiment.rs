@@ -735,3 +735,55 @@ pub fn run(settings: &RaceSettings, out_dir: &Path) -> Result<RaceOutcome, RaceE
         files,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn support_grid_pins_exactly_the_off_track_states() {
+        let s = RaceSettings::quick(1);
+        let track = s.build_track().unwrap();
+        let g = s.support.build(&track);
+        let sup = &s.support;
+        let n = sup.arc_stations * (sup.lateral_in_track + 2 * sup.terminal_rings) * sup.headings;
+        assert_eq!(g.off_track.len(), n);
+        assert_eq!(g.states.len(), 3 * n);
+        for (i, &off) in g.off_track.iter().enumerate() {
+            let p = track.project(g.states[3 * i], g.states[3 * i + 1]);
+            assert_eq!(off, !track.on_track(&p), "state {i}: lateral {}", p.lateral);
+            let rel = track.relative_heading(&p, g.states[3 * i + 2]);
+            assert!(rel.abs() <= sup.heading_span + 1e-9);
+        }
+        // Lengthscale = 1.0 × max(arc spacing, lateral spacing); heading: 1.0 × 0.6 rad.
+        let arc = track.lap_length() / sup.arc_stations as f64;
+        let lat = 2.0 * track.half_width() / sup.lateral_in_track as f64;
+        assert!((g.lengthscales[0] - arc.max(lat)).abs() < 1e-12);
+        assert!((g.lengthscales[2] - 0.6).abs() < 1e-12);
+    }
+
+    #[test]
+    fn derived_seeds_differ_by_stream_and_repeat() {
+        let a = derive_seed(1, &[0, 0, 1]);
+        assert_eq!(a, derive_seed(1, &[0, 0, 1]));
+        assert_ne!(a, derive_seed(1, &[0, 0, 2]));
+        assert_ne!(a, derive_seed(2, &[0, 0, 1]));
+        assert_ne!(derive_seed(1, &[0, 1]), derive_seed(1, &[1, 0]));
+    }
+
+    #[test]
+    fn reward_expression_points_along_the_counter_clockwise_tangent() {
+        let s = RaceSettings::quick(1);
+        let e = s.reward_expression();
+        assert!(e.contains("x / 900") && e.contains("-y / 324"), "{e}");
+        let track = s.build_track().unwrap();
+        // atan2(x/a², −y/b²) is the tangent heading on the centreline.
+        for k in 0..16 {
+            let t = k as f64 * std::f64::consts::TAU / 16.0;
+            let (x, y) = track.centre(t);
+            let h = (x / 900.0).atan2(-y / 324.0);
+            let d = super::super::track::wrap_angle(h - track.tangent_heading(t));
+            assert!(d.abs() < 1e-12, "t = {t}: {d}");
+        }
+    }
+}
