@@ -54,7 +54,6 @@ enum ExperimentCommand {
     Mass(MassArgs),
 }
 
-
 #[derive(Debug, clap::Args)]
 struct MassArgs {
     /// CI-sized run (one replicate, 4 trials per cell, small datasets).
@@ -215,7 +214,10 @@ fn main() -> ExitCode {
         }
         Command::Bench {
             which: BenchCommand::Plan(a),
-        } => print_json("bench plan", causalnav::bench::plan::run(&a.sizes, a.queries)),
+        } => print_json(
+            "bench plan",
+            causalnav::bench::plan::run(&a.sizes, a.queries),
+        ),
         Command::Experiment {
             which: ExperimentCommand::RaceTrack { quick, seed, out },
         } => match causalnav::sim::race::race_track_command(quick, seed, &out) {

@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 //! Physics, safety and determinism of the race-track simulator (issue 5).
 use causalnav::sim::race::*;
 use rand::rngs::StdRng;

@@ -377,13 +377,25 @@ pub(crate) fn fused_query_sum<const D: usize>(
     while t0 < full {
         for l in 0..LANES {
             term(
-                t0 + l, l, zq, &z_cols, alpha, geo, r2, q_out, &mut v, &mut g, &mut h,
+                t0 + l,
+                l,
+                zq,
+                &z_cols,
+                alpha,
+                geo,
+                r2,
+                q_out,
+                &mut v,
+                &mut g,
+                &mut h,
             );
         }
         t0 += LANES;
     }
     for t in full..m {
-        term(t, 0, zq, &z_cols, alpha, geo, r2, q_out, &mut v, &mut g, &mut h);
+        term(
+            t, 0, zq, &z_cols, alpha, geo, r2, q_out, &mut v, &mut g, &mut h,
+        );
     }
     acc.v += v.iter().sum::<f64>();
     for a in 0..D {
@@ -470,7 +482,15 @@ mod tests {
         let zq = [x[0] / l[0], x[1] / l[1]];
         let mut q = vec![0.0; pts.len()];
         let mut acc = ValueDerivatives::ZERO;
-        fused_query_sum::<2>(&zq, [&cols[0], &cols[1]], alpha, &geo, r * r, &mut q, &mut acc);
+        fused_query_sum::<2>(
+            &zq,
+            [&cols[0], &cols[1]],
+            alpha,
+            &geo,
+            r * r,
+            &mut q,
+            &mut acc,
+        );
         finish_derivatives::<2>(&mut acc, kern.inv_l2());
         acc
     }

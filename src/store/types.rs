@@ -310,6 +310,8 @@ pub enum NewArtifact {
 
 /// How a job ended.
 #[derive(Debug, Clone, PartialEq)]
+// The success variant is built once per job; boxing it would buy nothing.
+#[allow(clippy::large_enum_variant)]
 pub enum JobOutcome {
     /// Success with a result summary and optionally an artifact.
     Succeeded {

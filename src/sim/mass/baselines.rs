@@ -72,7 +72,7 @@ impl Ord for Candidate {
 
 impl KnnIndex {
     fn new(dim: usize, points: Vec<f64>) -> Self {
-        let n = if dim == 0 { 0 } else { points.len() / dim };
+        let n = points.len().checked_div(dim).unwrap_or(0);
         let mut idx = Self {
             dim,
             points,
