@@ -79,7 +79,9 @@ impl Reference {
         }
         let mut m = [0.0; 12];
         for &r in &rows {
-            m.iter_mut().zip(&self.moments[r]).for_each(|(o, v)| *o += v);
+            m.iter_mut()
+                .zip(&self.moments[r])
+                .for_each(|(o, v)| *o += v);
         }
         m.iter_mut().for_each(|o| *o /= rows.len() as f64);
         Some(m)
@@ -134,7 +136,12 @@ fn dr_and_regression_fields_equal_a_brute_force_computation() {
     for (u, point) in points.chunks_exact(4).enumerate() {
         dr.metric().project(point, &mut qu);
         let nbhd = reference.nearest(&qu, K, None);
-        let mut got: Vec<usize> = dr.neighbourhood(point).unwrap().iter().map(|n| n.0).collect();
+        let mut got: Vec<usize> = dr
+            .neighbourhood(point)
+            .unwrap()
+            .iter()
+            .map(|n| n.0)
+            .collect();
         got.sort_unstable();
         let mut want = nbhd.clone();
         want.sort_unstable();

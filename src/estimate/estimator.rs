@@ -208,10 +208,12 @@ fn spatial_groups(index: &SpatialIndex, rows: &mut [u32], max: usize) -> Vec<usi
         let run = &mut rows[lo..hi];
         let mut widest = (0, f64::NEG_INFINITY);
         for m in 0..dims {
-            let (mn, mx) = run.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &r| {
-                let x = index.point(r)[m];
-                (a.min(x), b.max(x))
-            });
+            let (mn, mx) = run
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &r| {
+                    let x = index.point(r)[m];
+                    (a.min(x), b.max(x))
+                });
             if mx - mn > widest.1 {
                 widest = (m, mx - mn);
             }
@@ -830,8 +832,7 @@ impl MomentEstimator {
                             .predict_group(a, centre, targets, outcomes, p, gs, tmp, p)
                             .unwrap_or(0);
                         for (&j, v) in pos.iter().zip(tmp.chunks_exact(p)) {
-                            out[j * row_len + a * p..j * row_len + (a + 1) * p]
-                                .copy_from_slice(v);
+                            out[j * row_len + a * p..j * row_len + (a + 1) * p].copy_from_slice(v);
                         }
                     }
                 }

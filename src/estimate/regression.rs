@@ -175,8 +175,11 @@ impl RegressionModel {
             sc.best
                 .extend(sc.dist2.iter().enumerate().map(|(c, &d2)| (d2, c as u32)));
             let by_distance = |x: &(f64, u32), y: &(f64, u32)| {
-                x.0.total_cmp(&y.0)
-                    .then(sc.candidates[x.1 as usize].item.cmp(&sc.candidates[y.1 as usize].item))
+                x.0.total_cmp(&y.0).then(
+                    sc.candidates[x.1 as usize]
+                        .item
+                        .cmp(&sc.candidates[y.1 as usize].item),
+                )
             };
             if kk < mc {
                 sc.best.select_nth_unstable_by(kk - 1, by_distance);
@@ -233,7 +236,8 @@ mod tests {
     fn grouped_predictions_equal_single_queries_tight_wide_and_wrapped() {
         let (coords, _, _, outcomes, m) = model(8);
         let mut rng = StdRng::seed_from_u64(9);
-        let (mut qs, mut nb, mut gs) = (QueryScratch::default(), Vec::new(), GroupScratch::default());
+        let (mut qs, mut nb, mut gs) =
+            (QueryScratch::default(), Vec::new(), GroupScratch::default());
         let mut fallbacks = 0;
         let mut checked = 0;
         // Groups around random centres, from tight to wider than the candidates reach, some
@@ -242,13 +246,21 @@ mod tests {
             let centre = [
                 rng.random::<f64>() * 3.0,
                 rng.random::<f64>() * 3.0,
-                if g % 3 == 0 { 1.95 } else { rng.random::<f64>() * 4.0 - 2.0 },
+                if g % 3 == 0 {
+                    1.95
+                } else {
+                    rng.random::<f64>() * 4.0 - 2.0
+                },
             ];
             let mut targets = Vec::new();
             for _ in 0..12 {
                 for (j, &c) in centre.iter().enumerate() {
                     let x = c + spread * (rng.random::<f64>() - 0.5);
-                    targets.push(if j == 2 { x - 4.0 * ((x + 2.0) / 4.0).floor() } else { x });
+                    targets.push(if j == 2 {
+                        x - 4.0 * ((x + 2.0) / 4.0).floor()
+                    } else {
+                        x
+                    });
                 }
             }
             // Dataset rows as targets too (the DR cache's case: a target coinciding with data).
@@ -272,6 +284,9 @@ mod tests {
         }
         assert_eq!(checked, 40 * 3 * 13);
         // The wide groups must have exercised the fallback, the tight ones the shared path.
-        assert!(fallbacks > 0 && fallbacks < checked / 2, "{fallbacks} of {checked}");
+        assert!(
+            fallbacks > 0 && fallbacks < checked / 2,
+            "{fallbacks} of {checked}"
+        );
     }
 }
