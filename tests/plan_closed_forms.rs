@@ -126,7 +126,8 @@ fn improvement_keeps_the_current_action_on_a_tie() {
     let support = grid_1d(-10.0, 10.0, 41);
     let n = support.len();
     let mut problem = drift_problem_1d(support, 0.3, 0.09);
-    let mut m = causalnav::estimate::MomentField::new(n, 2, 1, causalnav::estimate::ShiftFrame::World);
+    let mut m =
+        causalnav::estimate::MomentField::new(n, 2, 1, causalnav::estimate::ShiftFrame::World);
     for i in 0..n {
         for a in 0..2 {
             m.mu[i * 2 + a] = 0.3;

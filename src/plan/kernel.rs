@@ -61,11 +61,12 @@ pub fn exp_nonpositive(x: f64) -> f64 {
 }
 
 /// Default relative kernel tail dropped by the truncated sums (§4.7): terms with
-/// `k < KERNEL_TAIL · k(0)` are left out.
-pub const KERNEL_TAIL: f64 = 1e-6;
+/// `k < KERNEL_TAIL · k(0)` are left out. 1e-6 (r = 5.26) was tried and flips the goal test's
+/// decisions 7 lengthscales from the goal (tests/plan_problem.rs), where the gradient is tiny.
+pub const KERNEL_TAIL: f64 = 1e-8;
 
 /// The truncation radius in lengthscales at which the RBF falls to `tail` of its peak,
-/// `r = √(−2 ln tail)` (5.26 for 1e-6).
+/// `r = √(−2 ln tail)` (6.07 for 1e-8, 5.26 for 1e-6).
 pub fn tail_radius(tail: f64) -> f64 {
     (-2.0 * tail.ln()).sqrt()
 }
@@ -377,13 +378,25 @@ pub(crate) fn fused_query_sum<const D: usize>(
     while t0 < full {
         for l in 0..LANES {
             term(
-                t0 + l, l, zq, &z_cols, alpha, geo, r2, q_out, &mut v, &mut g, &mut h,
+                t0 + l,
+                l,
+                zq,
+                &z_cols,
+                alpha,
+                geo,
+                r2,
+                q_out,
+                &mut v,
+                &mut g,
+                &mut h,
             );
         }
         t0 += LANES;
     }
     for t in full..m {
-        term(t, 0, zq, &z_cols, alpha, geo, r2, q_out, &mut v, &mut g, &mut h);
+        term(
+            t, 0, zq, &z_cols, alpha, geo, r2, q_out, &mut v, &mut g, &mut h,
+        );
     }
     acc.v += v.iter().sum::<f64>();
     for a in 0..D {
@@ -470,7 +483,15 @@ mod tests {
         let zq = [x[0] / l[0], x[1] / l[1]];
         let mut q = vec![0.0; pts.len()];
         let mut acc = ValueDerivatives::ZERO;
-        fused_query_sum::<2>(&zq, [&cols[0], &cols[1]], alpha, &geo, r * r, &mut q, &mut acc);
+        fused_query_sum::<2>(
+            &zq,
+            [&cols[0], &cols[1]],
+            alpha,
+            &geo,
+            r * r,
+            &mut q,
+            &mut acc,
+        );
         finish_derivatives::<2>(&mut acc, kern.inv_l2());
         acc
     }
@@ -537,7 +558,7 @@ mod tests {
     fn default_truncation_drops_terms_below_the_tail() {
         let r = tail_radius(KERNEL_TAIL);
         assert!(((-0.5 * r * r).exp() - KERNEL_TAIL).abs() < 1e-18);
-        assert!((r - 5.2565).abs() < 1e-3);
+        assert!((r - 6.0697).abs() < 1e-3);
     }
 
     #[test]

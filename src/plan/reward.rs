@@ -2,8 +2,8 @@
 use super::error::PlanError;
 use super::kernel::wrap_angle;
 use evalexpr::{
-    build_operator_tree, Context, DefaultNumericTypes, EvalexprError, EvalexprResult, Node, Operator,
-    Value,
+    build_operator_tree, Context, DefaultNumericTypes, EvalexprError, EvalexprResult, Node,
+    Operator, Value,
 };
 use serde::{Deserialize, Serialize};
 
@@ -438,7 +438,7 @@ mod tests {
         let params = vec![vec![0.0, -1.0], vec![2.0, 0.5], vec![4.0, 1.0]];
         for expr in [
             "-(x*x + y*y)/100 - 0.01*v*v - 0.01*w*w",
-            "x*(1/2) + c",    // integer division between constants is 0 in evalexpr
+            "x*(1/2) + c", // integer division between constants is 0 in evalexpr
             "x^2 - y % 3 + -w",
             "(x - 1.5) * (y + 2) / (v + 1)",
         ] {

@@ -91,7 +91,9 @@ pub struct PlannerSettings {
     pub max_iterations: usize,
     /// Relative improvement tolerance of policy iteration (§4.4): a state keeps its current
     /// action unless another one raises Q by more than this fraction of |Q|. Guards against
-    /// cycling between near-tied actions; 0 = switch on any strict gain.
+    /// cycling between actions tied up to rounding; 0 = switch on any strict gain. Default
+    /// 1e-12: larger values (1e-6) freeze genuine but tiny gains far from a goal (see
+    /// tests/plan_problem.rs) and did not stop the bench problem cycling.
     pub improvement_tolerance: f64,
     /// The reward (§4.6).
     pub reward: RewardSpec,
@@ -99,7 +101,7 @@ pub struct PlannerSettings {
     pub pessimism: Option<Pessimism>,
     /// Kernel sums for ∇v, ∇²v are truncated at this many lengthscales (§4.7), in planning and
     /// in queries alike so that `action(s_i) = π(s_i)`. Default `tail_radius(KERNEL_TAIL)`
-    /// ≈ 5.26: the dropped terms are below 1e-6 of the kernel's peak.
+    /// ≈ 6.07: the dropped terms are below 1e-8 of the kernel's peak.
     pub truncation: f64,
     /// Number of nearest supporting states the query interpolates moments from (§4.7).
     pub interpolation_neighbours: usize,
@@ -120,7 +122,7 @@ impl Default for PlannerSettings {
             lambda: 1e-3,
             gamma: 0.9,
             max_iterations: 50,
-            improvement_tolerance: 1e-6,
+            improvement_tolerance: 1e-12,
             reward: RewardSpec::Logged,
             pessimism: None,
             truncation: tail_radius(KERNEL_TAIL),
