@@ -61,11 +61,12 @@ pub fn exp_nonpositive(x: f64) -> f64 {
 }
 
 /// Default relative kernel tail dropped by the truncated sums (§4.7): terms with
-/// `k < KERNEL_TAIL · k(0)` are left out.
-pub const KERNEL_TAIL: f64 = 1e-6;
+/// `k < KERNEL_TAIL · k(0)` are left out. 1e-6 (r = 5.26) was tried and flips the goal test's
+/// decisions 7 lengthscales from the goal (tests/plan_problem.rs), where the gradient is tiny.
+pub const KERNEL_TAIL: f64 = 1e-8;
 
 /// The truncation radius in lengthscales at which the RBF falls to `tail` of its peak,
-/// `r = √(−2 ln tail)` (5.26 for 1e-6).
+/// `r = √(−2 ln tail)` (6.07 for 1e-8, 5.26 for 1e-6).
 pub fn tail_radius(tail: f64) -> f64 {
     (-2.0 * tail.ln()).sqrt()
 }
@@ -557,7 +558,7 @@ mod tests {
     fn default_truncation_drops_terms_below_the_tail() {
         let r = tail_radius(KERNEL_TAIL);
         assert!(((-0.5 * r * r).exp() - KERNEL_TAIL).abs() < 1e-18);
-        assert!((r - 5.2565).abs() < 1e-3);
+        assert!((r - 6.0697).abs() < 1e-3);
     }
 
     #[test]
