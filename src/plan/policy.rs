@@ -103,11 +103,7 @@ fn feature_scales(
         }
         return Ok(s.clone());
     }
-    let n = if dc == 0 {
-        0
-    } else {
-        support_feature.len() / dc
-    };
+    let n = support_feature.len().checked_div(dc).unwrap_or(0);
     Ok((0..dc)
         .map(|k| {
             let mean = support_feature.iter().skip(k).step_by(dc).sum::<f64>() / n.max(1) as f64;
