@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 //! Criterion benchmark of full moment fields per estimator (issue 2). A quarter of the
 //! reference scale so that `cargo bench` stays minutes long; `causalnav bench estimate` runs
 //! the full 200k × 4096 × 25 scale once and prints JSON.

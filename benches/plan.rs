@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 //! Criterion benchmarks of the planner (DESIGN §7): assembly + LU via a full policy iteration at
 //! N = 1024, a plain faer LU beside it, and `action()` at N = 4096 with 25 actions.
 use causalnav::bench::plan::{bench_size, plain_lu_seconds, query_states, synthetic_problem};

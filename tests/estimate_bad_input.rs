@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 //! Bad input gives a typed error naming the row and the field (§2), or the point and dimension.
 use causalnav::estimate::synthetic::SyntheticSpec;
 use causalnav::estimate::{

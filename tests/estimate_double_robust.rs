@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 //! Double robustness of DR (§3.4): a correct outcome model with a wrong propensity stays
 //! unbiased, and so does a correct propensity with a wrong outcome model.
 use causalnav::estimate::dr::dr_estimate;

@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 //! The spatial index against brute force: kNN and ε-balls with periodic coordinates (§3.2).
 use causalnav::estimate::metric::wrapped_dist2;
 use causalnav::estimate::neighbours::{QueryScratch, SpatialIndex};

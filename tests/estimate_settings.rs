@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 //! Settings validation: one test per broken rule, plus defaults and resolution (§3).
 use causalnav::estimate::synthetic::SyntheticSpec;
 use causalnav::estimate::{EstimatorSettings, Schema, SettingsError, ShiftFrame};

@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 //! End to end through the glue: randomised logs of a 2-D point robot → DR moments → policy.
 use causalnav::estimate::{
     ActionSpec, Dataset, DimKind, EstimatorKind, EstimatorSettings, FeatureDim, Schema, StateDim,

@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 //! Closed-form identities of DESIGN §4.3 and the Dirichlet rows of §4.4.
 use causalnav::plan::{PlanError, PolicyIteration, Termination};
 use std::sync::atomic::AtomicBool;

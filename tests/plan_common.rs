@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 //! Shared builders for the planner's integration tests (included with `mod common`).
 #![allow(dead_code)]
 use causalnav::estimate::{ActionSpec, Diagnostics, MomentField, ShiftFrame};

@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 //! The ARD-RBF kernel's gradient and Hessian against central finite differences (§4.2).
 use causalnav::plan::ArdRbf;
 use rand::{Rng, SeedableRng};

@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 //! The 2-D stochastic system against fine-grid value iteration, pessimism, queries and storage.
 use causalnav::estimate::{ActionSpec, MomentField, ShiftFrame};
 use causalnav::plan::{

@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 //! Supporting states, settings and problem validation, rewards and body-frame moments.
 use causalnav::estimate::{ActionSpec, MomentField, PoseIndex, ShiftFrame};
 use causalnav::plan::{
