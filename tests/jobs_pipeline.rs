@@ -34,6 +34,29 @@ fn synthetic() -> Dataset {
     .dataset
 }
 
+/// Field by field, so that a failure names the column instead of printing both datasets.
+fn assert_same_dataset(got: &Dataset, want: &Dataset) {
+    assert_eq!(got.schema, want.schema, "schema");
+    assert_eq!(got.len, want.len, "len");
+    assert_eq!(got.episode, want.episode, "episode");
+    assert_eq!(got.t, want.t, "t");
+    // Bitwise: the upload must not lose a single ulp of any value.
+    let columns = [
+        ("state", &got.state, &want.state),
+        ("feature", &got.feature, &want.feature),
+        ("next_state", &got.next_state, &want.next_state),
+    ];
+    for (name, g, w) in columns {
+        assert_eq!(g.len(), w.len(), "{name}: length");
+        if let Some(i) = (0..g.len()).find(|&i| g[i].to_bits() != w[i].to_bits()) {
+            panic!("{name}[{i}]: stored {} but uploaded {}", g[i], w[i]);
+        }
+    }
+    assert_eq!(got.action, want.action, "action");
+    assert!(got.propensity == want.propensity, "propensity");
+    assert!(got.reward == want.reward, "reward");
+}
+
 fn rows_of(d: &Dataset) -> Vec<Transition> {
     (0..d.len)
         .map(|i| Transition {
@@ -138,7 +161,7 @@ async fn a_plan_job_publishes_the_policy_the_pipeline_computes(t: &TestStore) {
         unreachable!()
     };
     let loaded = Arc::new(t.store.load_dataset(dataset).await.unwrap());
-    assert_eq!(*loaded, data);
+    assert_same_dataset(&loaded, &data);
     let never = AtomicBool::new(false);
     let expected = learn_and_plan(
         loaded,
