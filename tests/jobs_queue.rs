@@ -155,7 +155,8 @@ async fn concurrent_claimers_take_each_job_exactly_once(t: &TestStore) {
     for task in tasks {
         task.await.unwrap();
     }
-    let claims = claims.lock().unwrap();
+    // Every task has ended: take the map out so no lock is held across the awaits below.
+    let claims = std::mem::take(&mut *claims.lock().unwrap());
     assert_eq!(claims.len(), 30);
     for id in &all {
         assert_eq!(claims[id].len(), 1, "job {id} claimed by {:?}", claims[id]);

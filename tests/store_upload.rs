@@ -84,6 +84,9 @@ async fn json_array_round_trip(t: &TestStore) {
     round_trip(t, "application/json", json_array).await;
 }
 
+/// A corrupted line, the column its error must name, and the reason it must give.
+type BadLineCase<'a> = (String, &'a str, fn(&RowReason) -> bool);
+
 /// Each malformed row sits at row 5000, after the first chunk was already written: the error
 /// names the row and column and the dataset is exactly as before.
 async fn malformed_uploads_change_nothing(t: &TestStore) {
@@ -110,7 +113,7 @@ async fn malformed_uploads_change_nothing(t: &TestStore) {
         l.join("\n") + "\n"
     };
     let line = lines[4999];
-    let cases: Vec<(String, &str, fn(&RowReason) -> bool)> = vec![
+    let cases: Vec<BadLineCase> = vec![
         (
             line.replacen("\"state\":[", "\"state\":[\"zero\",", 1),
             "state",
