@@ -73,6 +73,21 @@ enum BenchCommand {
     Estimate(EstimateArgs),
     /// Planner: B assembly, LU vs plain faer LU, policy iteration, action() latency.
     Plan(PlanBenchArgs),
+    /// NDJSON upload into a fresh SQLite file: transitions/s and peak memory.
+    Upload(UploadBenchArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct UploadBenchArgs {
+    /// Transitions in the one upload.
+    #[arg(long, default_value_t = 1_000_000)]
+    rows: usize,
+    /// Bytes per body chunk.
+    #[arg(long, default_value_t = 64 * 1024)]
+    chunk_bytes: usize,
+    /// Seed.
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -218,6 +233,17 @@ fn main() -> ExitCode {
             "bench plan",
             causalnav::bench::plan::run(&a.sizes, a.queries),
         ),
+        Command::Bench {
+            which: BenchCommand::Upload(a),
+        } => {
+            let opts = causalnav::bench::upload::UploadBenchOptions {
+                rows: a.rows,
+                chunk_bytes: a.chunk_bytes,
+                seed: a.seed,
+            };
+            let r = runtime().and_then(|rt| rt.block_on(causalnav::bench::upload::run(&opts)));
+            print_json("bench upload", r)
+        }
         Command::Experiment {
             which: ExperimentCommand::RaceTrack { quick, seed, out },
         } => match causalnav::sim::race::race_track_command(quick, seed, &out) {

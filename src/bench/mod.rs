@@ -2,6 +2,7 @@
 
 pub mod estimate;
 pub mod plan;
+pub mod upload;
 
 /// Peak resident set size of this process in MiB (`VmHWM` of /proc/self/status), if readable.
 pub fn peak_rss_mib() -> Option<f64> {

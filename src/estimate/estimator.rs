@@ -112,7 +112,7 @@ pub struct FieldTimings {
     pub point_estimates_seconds: f64,
     /// Stage 3: the propensity ê within N(u).
     pub propensity_cpu: f64,
-    /// Stage 3: the ε-ball counts per action.
+    /// Stage 3: the ε-ball tests per action (IPW, DR; Regression's ride on its own queries).
     pub epsilon_ball_cpu: f64,
     /// Stage 3: the per-action estimators (Regression: its k_reg queries).
     pub action_estimates_cpu: f64,
@@ -241,7 +241,8 @@ struct Scratch {
     z: Vec<f64>,
     y: Vec<f64>,
     fhat: Vec<f64>,
-    counts: Vec<u32>,
+    /// Per action: at least n_min rows with it within ε (§4.5).
+    known: Vec<bool>,
 }
 
 impl Scratch {
@@ -257,7 +258,7 @@ impl Scratch {
             z: vec![0.0; k * cov_dims],
             y: vec![0.0; k * p],
             fhat: vec![0.0; k * p],
-            counts: vec![0; actions],
+            known: vec![false; actions],
         }
     }
 }
@@ -901,27 +902,49 @@ impl MomentEstimator {
             }
         }
         let t1 = CpuClock::add(&clock.propensity, t0);
-        sc.counts.fill(0);
-        let acts = &self.data.action;
-        let counts = &mut sc.counts;
-        self.index.within(qu, eps2, &mut sc.query, |i| {
-            counts[acts[i as usize] as usize] += 1
-        });
+        // Regression decides the ε-ball test from its own k_reg queries below.
+        if s.estimator != EstimatorKind::Regression {
+            for (a, known) in sc.known.iter_mut().enumerate() {
+                sc.reg_nbrs.clear();
+                *known = self.regression.has_within(
+                    qu,
+                    a,
+                    s.unknown_n_min,
+                    eps2,
+                    &mut sc.query,
+                    &mut sc.reg_nbrs,
+                );
+            }
+        }
         let t2 = CpuClock::add(&clock.epsilon_ball, t1);
         for (a, dg) in d_out.iter_mut().enumerate() {
             let a32 = a as u32;
             let stats = WeightStats::new(&sc.acts[..k], &sc.e[..k], &sc.clipped[..k], a32);
             let out = &mut v_out[a * p..(a + 1) * p];
             let defined = match s.estimator {
-                EstimatorKind::Regression => self.regression.predict(
-                    qu,
-                    a,
-                    outcomes,
-                    p,
-                    &mut sc.query,
-                    &mut sc.reg_nbrs,
-                    out,
-                ),
+                EstimatorKind::Regression => {
+                    let defined = self.regression.predict(
+                        qu,
+                        a,
+                        outcomes,
+                        p,
+                        &mut sc.query,
+                        &mut sc.reg_nbrs,
+                        out,
+                    );
+                    // The k_reg nearest a-rows just found decide the ε-ball test too
+                    // whenever n_min ≤ k_reg.
+                    sc.known[a] = defined
+                        && self.regression.has_within(
+                            qu,
+                            a,
+                            s.unknown_n_min,
+                            eps2,
+                            &mut sc.query,
+                            &mut sc.reg_nbrs,
+                        );
+                    defined
+                }
                 EstimatorKind::Ipw => ipw_estimate(
                     &sc.y[..k * p],
                     p,
@@ -963,7 +986,7 @@ impl MomentEstimator {
                 weight_ratio: stats.sum_w / k as f64,
                 radius,
                 psd_projected: false,
-                unknown: (sc.counts[a] as usize) < s.unknown_n_min,
+                unknown: !sc.known[a],
                 defined,
             };
         }

@@ -98,6 +98,40 @@ impl RegressionModel {
     }
 }
 
+impl RegressionModel {
+    /// Whether at least `n` rows with action `a` lie within wrapped squared distance `r2` of the
+    /// projected point `q`: the ε-ball test of §4.5, decided by the n-th nearest a-row alone,
+    /// so a dense ball costs one small k-d tree query instead of a visit to each of its rows.
+    ///
+    /// `nbrs` may already hold the nearest a-rows of `q`, ascending (as [`Self::predict`] leaves
+    /// them); when it holds at least `n`, no query runs. Clear it otherwise.
+    #[allow(clippy::too_many_arguments)]
+    pub fn has_within(
+        &self,
+        q: &[f64],
+        a: usize,
+        n: usize,
+        r2: f64,
+        scratch: &mut QueryScratch,
+        nbrs: &mut Vec<Neighbour>,
+    ) -> bool {
+        if n == 0 {
+            return true;
+        }
+        let Some(ai) = &self.per_action[a] else {
+            return false;
+        };
+        if ai.rows.len() < n {
+            return false;
+        }
+        if nbrs.len() < n {
+            ai.index.knn(q, n, scratch, nbrs);
+        }
+        nbrs.get(n - 1)
+            .is_some_and(|nb| wrapped_dist2(q, ai.index.point(nb.item), ai.index.periods()) <= r2)
+    }
+}
+
 /// Per-thread buffers of [`RegressionModel::predict_group`], reused across calls.
 #[derive(Debug, Default)]
 pub struct GroupScratch {
