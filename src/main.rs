@@ -65,6 +65,12 @@ struct MassArgs {
     /// Output directory.
     #[arg(long, default_value = "out/mass")]
     out: std::path::PathBuf,
+    /// Override the planners' discount γ (sensitivity studies; the default is documented).
+    #[arg(long)]
+    gamma: Option<f64>,
+    /// Override the planners' ridge λ.
+    #[arg(long)]
+    lambda: Option<f64>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -258,11 +264,17 @@ fn main() -> ExitCode {
 
 fn run_mass(a: &MassArgs) -> ExitCode {
     use causalnav::sim::mass::experiment::{run, MassSettings};
-    let settings = if a.quick {
+    let mut settings = if a.quick {
         MassSettings::quick(a.seed)
     } else {
         MassSettings::full(a.seed)
     };
+    if let Some(gamma) = a.gamma {
+        settings.planning.set_gamma(gamma);
+    }
+    if let Some(lambda) = a.lambda {
+        settings.planning.lambda = lambda;
+    }
     let bar = indicatif::ProgressBar::new(1);
     let progress = |done: usize, total: usize, what: &str| {
         bar.set_length(total as u64);

@@ -66,6 +66,13 @@ impl PlanningSettings {
         }
     }
 
+    /// Set γ, keeping V_halt = −κ/(1−γ) at the crash penalty.
+    pub fn set_gamma(&mut self, gamma: f64) {
+        let v_halt = -self.pessimism.kappa / (1.0 - self.gamma);
+        self.gamma = gamma;
+        self.pessimism.kappa = -v_halt * (1.0 - gamma);
+    }
+
     /// The shared grid of supporting states, row-major N × 3.
     pub fn support(&self) -> Result<Vec<f64>, PlanningError> {
         Ok(crate::plan::supporting_states(
