@@ -1,0 +1,106 @@
+//! Policy evaluation (DESIGN §4.3) of a 3-D unicycle against the exact discounted sum: the
+//! benchmark problem's body-frame moments, the fixed policy "drive straight at 2 m/s", supporting
+//! states on the default grid. Driving straight is deterministic up to small noise, so
+//! V(x, y, θ) = Σ_t γ^t R(x + t v dt cos θ, y + t v dt sin θ), whose second-order (noise) part is
+//! far below the tolerance.
+use causalnav::bench::plan::synthetic_problem;
+use causalnav::estimate::ShiftFrame;
+use causalnav::plan::{
+    supporting_states, PlanProblem, PlannerSettings, PolicyIteration, SupportLayout,
+};
+use std::sync::atomic::AtomicBool;
+
+const DT: f64 = 0.2;
+/// The action "v = 2, w = 0" of `unicycle_actions` (5 speeds × 5 turn rates).
+const STRAIGHT: usize = 12;
+
+fn exact(x: f64, y: f64, th: f64, v: f64, gamma: f64) -> f64 {
+    let (mut px, mut py, mut g, mut sum) = (x, y, 1.0, 0.0);
+    while g > 1e-15 {
+        sum += g * (-(px * px + py * py) / 100.0 - 0.01 * v * v);
+        px += v * DT * th.cos();
+        py += v * DT * th.sin();
+        g *= gamma;
+    }
+    sum
+}
+
+fn grid_problem(n: usize) -> (PlanProblem, PlannerSettings) {
+    let (mut problem, mut settings) = synthetic_problem(n).unwrap();
+    settings.support.layout = SupportLayout::Grid;
+    problem.support = supporting_states(&settings.support, &[], &problem.angle).unwrap();
+    problem.initial_policy = Some(vec![STRAIGHT; n]);
+    settings.max_iterations = 1;
+    (problem, settings)
+}
+
+/// The values of the initial (fixed) policy at the supporting states.
+fn evaluate(problem: &PlanProblem, settings: &PlannerSettings) -> Vec<f64> {
+    PolicyIteration::run(problem, settings, &mut |_| {}, &AtomicBool::new(false))
+        .unwrap()
+        .policy
+        .supporting_values()
+}
+
+#[test]
+fn straight_driving_matches_the_exact_discounted_sum_in_the_interior() {
+    let (problem, settings) = grid_problem(512);
+    assert_eq!(problem.actions[STRAIGHT].params, vec![2.0, 0.0]);
+    let values = evaluate(&problem, &settings);
+    let (mut sum, mut worst, mut count, mut range) = (0.0, 0.0f64, 0, 0.0f64);
+    for (i, s) in problem.support.chunks_exact(3).enumerate() {
+        // Away from the arena's edge (±20 m), where the kernel expansion has no support beyond.
+        if s[0].abs().max(s[1].abs()) > 12.0 {
+            continue;
+        }
+        let want = exact(s[0], s[1], s[2], 2.0, settings.gamma);
+        let err = (values[i] - want).abs();
+        sum += err;
+        worst = worst.max(err);
+        range = range.max(want.abs());
+        count += 1;
+    }
+    assert!(count >= 100, "{count} interior states");
+    // Measured: mean 0.09, worst 0.29, on values reaching 80.
+    assert!(
+        sum / (count as f64) < 0.2,
+        "mean error {}",
+        sum / count as f64
+    );
+    assert!(worst < 0.5, "worst error {worst} (values up to {range})");
+}
+
+#[test]
+fn body_and_world_frame_moments_give_the_same_values() {
+    let (body, settings) = grid_problem(216);
+    let mut world = body.clone();
+    world.moments.frame = ShiftFrame::World;
+    let a = world.actions.len();
+    for (i, s) in world.support.chunks_exact(3).enumerate() {
+        let (c, sn) = (s[2].cos(), s[2].sin());
+        let rot = [[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]];
+        for k in 0..a {
+            let o = i * a + k;
+            let mb = body.moments.mu[o * 3..o * 3 + 3].to_vec();
+            let sb = body.moments.sigma[o * 9..o * 9 + 9].to_vec();
+            for p in 0..3 {
+                world.moments.mu[o * 3 + p] = (0..3).map(|u| rot[p][u] * mb[u]).sum();
+                for q in 0..3 {
+                    world.moments.sigma[o * 9 + p * 3 + q] = (0..3)
+                        .flat_map(|u| (0..3).map(move |t| (u, t)))
+                        .map(|(u, t)| rot[p][u] * sb[u * 3 + t] * rot[q][t])
+                        .sum();
+                }
+            }
+        }
+    }
+    let vb = evaluate(&body, &settings);
+    let vw = evaluate(&world, &settings);
+    let scale = vb.iter().map(|v| v.abs()).fold(1.0, f64::max);
+    for (i, (x, y)) in vb.iter().zip(&vw).enumerate() {
+        assert!(
+            (x - y).abs() <= 1e-9 * scale,
+            "state {i}: body {x}, world {y}"
+        );
+    }
+}
