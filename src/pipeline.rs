@@ -143,11 +143,7 @@ pub fn support_field(
             v.clone()
         }
     };
-    let mut points = Vec::with_capacity(n * (ds + dc));
-    for i in 0..n {
-        points.extend_from_slice(&support[i * ds..(i + 1) * ds]);
-        points.extend_from_slice(&support_feature[i * dc..(i + 1) * dc]);
-    }
+    let points = estimator_points(&support, &support_feature, ds, dc);
     let report = |f: f64| progress(Stage::Estimating, f);
     let moments = estimator.field_with(&points, &report, cancel)?;
     let logged_reward = match plan.reward {
@@ -160,6 +156,23 @@ pub fn support_field(
         moments,
         logged_reward,
     })
+}
+
+/// The estimator's query points (s_i, c_i), row-major N × (ds + dc), from supporting states
+/// (N × ds) and their features (N × dc).
+pub fn estimator_points(
+    support: &[f64],
+    support_feature: &[f64],
+    ds: usize,
+    dc: usize,
+) -> Vec<f64> {
+    let n = support.len() / ds.max(1);
+    let mut points = Vec::with_capacity(n * (ds + dc));
+    for i in 0..n {
+        points.extend_from_slice(&support[i * ds..(i + 1) * ds]);
+        points.extend_from_slice(&support_feature[i * dc..(i + 1) * dc]);
+    }
+    points
 }
 
 fn check_feature(v: &[f64], expected: usize) -> Result<(), PipelineError> {

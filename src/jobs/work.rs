@@ -2,7 +2,9 @@
 //! cancellation mechanics do not depend on how the work is done.
 use super::spec::{EstimateJob, JobSpec, PlanJob};
 use crate::estimate::{Dataset, EstimateError, MomentEstimator, MomentField};
-use crate::pipeline::{effective_estimator, learn_and_plan, support_field, PipelineError, Stage};
+use crate::pipeline::{
+    effective_estimator, estimator_points, learn_and_plan, support_field, PipelineError, Stage,
+};
 use crate::plan::Termination;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -169,13 +171,12 @@ impl PipelineWork {
                     cancel,
                 )
                 .map_err(pipeline_error)?;
-                let (ds, dc) = (data.state_dim(), data.feature_dim());
-                let n = sf.support.len() / ds.max(1);
-                let mut points = Vec::with_capacity(n * (ds + dc));
-                for i in 0..n {
-                    points.extend_from_slice(&sf.support[i * ds..(i + 1) * ds]);
-                    points.extend_from_slice(&sf.support_feature[i * dc..(i + 1) * dc]);
-                }
+                let points = estimator_points(
+                    &sf.support,
+                    &sf.support_feature,
+                    data.state_dim(),
+                    data.feature_dim(),
+                );
                 (points, sf.moments)
             }
         };

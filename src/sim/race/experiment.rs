@@ -22,6 +22,7 @@ use super::track::EllipseTrack;
 use super::vehicle::VehicleParams;
 use super::{ActionGrid, RaceError};
 use crate::estimate::{Dataset, EstimatorKind, EstimatorSettings, MomentEstimator};
+use crate::pipeline::{estimator_points, problem_for, SupportField};
 use crate::plan::{PairStatus, PlanProblem, PlannerSettings, Policy, PolicyIteration, RewardSpec};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::rngs::StdRng;
@@ -340,35 +341,23 @@ pub fn plan_with(
     replicate: usize,
 ) -> Result<Planned, RaceError> {
     let t0 = Instant::now();
-    let schema = data.schema.clone();
-    let valid = estimator_settings(kind).validate(&schema)?;
+    let valid = estimator_settings(kind).validate(&data.schema)?;
     let transitions = data.len;
     let est = MomentEstimator::new(data, valid)?;
-    let n = support.off_track.len();
-    let mut points = Vec::with_capacity(n * 4);
-    for i in 0..n {
-        points.extend_from_slice(&support.states[3 * i..3 * i + 3]);
-        points.push(support_feature[i]);
-    }
-    let moments = est.field(&points)?;
-    let problem = PlanProblem {
-        state_names: schema.state.iter().map(|d| d.name.clone()).collect(),
-        angle: schema.angle_mask(),
-        pose: schema.pose_index(),
-        feature_names: schema.features.iter().map(|f| f.name.clone()).collect(),
-        actions: schema.actions.clone(),
-        action_params: schema.action_params.clone(),
+    let (ds, dc) = (est.dataset().state_dim(), est.dataset().feature_dim());
+    let points = estimator_points(&support.states, support_feature, ds, dc);
+    let field = SupportField {
         support: support.states.clone(),
         support_feature: support_feature.to_vec(),
-        moments,
+        moments: est.field(&points)?,
         logged_reward: None,
-        terminal: support
-            .off_track
-            .iter()
-            .map(|&off| off.then_some(-settings.crash_penalty))
-            .collect(),
-        initial_policy: None,
     };
+    let terminal = support
+        .off_track
+        .iter()
+        .map(|&off| off.then_some(-settings.crash_penalty))
+        .collect();
+    let problem = problem_for(est.dataset(), field, Some(terminal));
     let plan_settings = PlannerSettings {
         lengthscales: Some(support.lengthscales.clone()),
         lambda: settings.lambda,
