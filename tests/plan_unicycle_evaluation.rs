@@ -4,7 +4,7 @@
 //! V(x, y, θ) = Σ_t γ^t R(x + t v dt cos θ, y + t v dt sin θ), whose second-order (noise) part is
 //! far below the tolerance.
 use causalnav::bench::plan::synthetic_problem;
-use causalnav::estimate::ShiftFrame;
+use causalnav::estimate::{rotate_mu_to_world, rotate_sigma_to_world, ShiftFrame};
 use causalnav::plan::{
     supporting_states, PlanProblem, PlannerSettings, PolicyIteration, SupportLayout,
 };
@@ -76,22 +76,13 @@ fn body_and_world_frame_moments_give_the_same_values() {
     let mut world = body.clone();
     world.moments.frame = ShiftFrame::World;
     let a = world.actions.len();
-    for (i, s) in world.support.chunks_exact(3).enumerate() {
-        let (c, sn) = (s[2].cos(), s[2].sin());
-        let rot = [[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]];
+    let pose = world.pose.expect("the bench problem has a pose");
+    for i in 0..world.support.len() / 3 {
+        let heading = world.support[i * 3 + 2];
         for k in 0..a {
             let o = i * a + k;
-            let mb = body.moments.mu[o * 3..o * 3 + 3].to_vec();
-            let sb = body.moments.sigma[o * 9..o * 9 + 9].to_vec();
-            for p in 0..3 {
-                world.moments.mu[o * 3 + p] = (0..3).map(|u| rot[p][u] * mb[u]).sum();
-                for q in 0..3 {
-                    world.moments.sigma[o * 9 + p * 3 + q] = (0..3)
-                        .flat_map(|u| (0..3).map(move |t| (u, t)))
-                        .map(|(u, t)| rot[p][u] * sb[u * 3 + t] * rot[q][t])
-                        .sum();
-                }
-            }
+            rotate_mu_to_world(&mut world.moments.mu[o * 3..o * 3 + 3], pose, heading);
+            rotate_sigma_to_world(&mut world.moments.sigma[o * 9..o * 9 + 9], 3, pose, heading);
         }
     }
     let vb = evaluate(&body, &settings);

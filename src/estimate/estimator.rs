@@ -669,7 +669,7 @@ impl MomentEstimator {
         };
         timings.outcome_cache_seconds = t_stage.elapsed().as_secs_f64();
 
-        // Stage 3: propensities, ε-ball counts and the estimates, per point.
+        // Stage 3: propensities, ε-ball tests and the estimates, per point.
         let t_stage = Instant::now();
         let clock = CpuClock::default();
         let mut values = vec![f64::NAN; n_pts * a_count * p];
