@@ -121,7 +121,7 @@ pub enum EstimateBenchError {
 /// Split `a` actions into a speeds × turn-rates grid with as square a shape as divides `a`.
 fn action_grid(a: usize) -> (Vec<f64>, Vec<f64>) {
     let mut nw = (a as f64).sqrt().floor() as usize;
-    while nw > 1 && a % nw != 0 {
+    while nw > 1 && !a.is_multiple_of(nw) {
         nw -= 1;
     }
     let nw = nw.max(1);

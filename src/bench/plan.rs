@@ -69,6 +69,14 @@ pub struct QueryFigures {
     pub mean_candidates: f64,
     /// Batch throughput over all rayon threads, queries per second.
     pub batch_qps: f64,
+    /// The same batch answered on one thread, queries per second.
+    pub one_thread_qps: f64,
+    /// Instruction set of the query's kernel sum (`plan::simd::query_isa`).
+    pub isa: String,
+    /// p50 of the same single queries with the portable (scalar) kernel sum, microseconds.
+    pub portable_p50_us: f64,
+    /// `portable_p50_us / p50_us`: the vectorised sum's speed-up, measured in the same run.
+    pub vectorised_speedup: f64,
     /// Threads in the rayon pool.
     pub threads: usize,
     /// Queries timed.
@@ -246,8 +254,6 @@ pub fn query_states(count: usize, seed: u64) -> Vec<f64> {
 /// Latency percentiles (one thread) and batch throughput (all threads) of `action()`.
 pub fn bench_queries(policy: &Policy, queries: usize) -> QueryFigures {
     let states = query_states(queries, 99);
-    // Infallible: 3 significant figures is within hdrhistogram's valid range (0..=5).
-    let mut hist = hdrhistogram::Histogram::<u64>::new(3).expect("sigfig 3 is valid");
     let r2 = policy.settings().truncation.powi(2);
     let mut candidates = 0usize;
     for s in states.chunks_exact(3).take(200) {
@@ -264,24 +270,45 @@ pub fn bench_queries(policy: &Policy, queries: usize) -> QueryFigures {
             })
             .count();
     }
-    for s in states.chunks_exact(3) {
-        let t = Instant::now();
-        let ans = policy.action(s, &[]);
-        let ns = t.elapsed().as_nanos() as u64;
-        std::hint::black_box(&ans);
-        let _ = hist.record(ns.max(1));
-    }
+    let latency = |states: &[f64]| {
+        // Infallible: 3 significant figures is within hdrhistogram's valid range (0..=5).
+        let mut hist = hdrhistogram::Histogram::<u64>::new(3).expect("sigfig 3 is valid");
+        for s in states.chunks_exact(3) {
+            let t = Instant::now();
+            let ans = policy.action(s, &[]);
+            let ns = t.elapsed().as_nanos() as u64;
+            std::hint::black_box(&ans);
+            let _ = hist.record(ns.max(1));
+        }
+        hist
+    };
+    let isa = crate::plan::simd::query_isa();
+    let hist = latency(&states);
+    crate::plan::simd::force_portable_query(true);
+    let portable = latency(&states[..3 * (queries / 4).max(1)]);
+    crate::plan::simd::force_portable_query(false);
     let batch = query_states(queries * 5, 7);
     let t = Instant::now();
     let answers = policy.actions_batch(&batch, &[]);
     let dt = t.elapsed().as_secs_f64();
     std::hint::black_box(&answers);
+    let t = Instant::now();
+    for s in batch.chunks_exact(3) {
+        std::hint::black_box(&policy.action(s, &[]));
+    }
+    let dt_one = t.elapsed().as_secs_f64();
+    let p50_us = hist.value_at_quantile(0.5) as f64 / 1e3;
+    let portable_p50_us = portable.value_at_quantile(0.5) as f64 / 1e3;
     QueryFigures {
         n: policy.len(),
-        p50_us: hist.value_at_quantile(0.5) as f64 / 1e3,
+        p50_us,
         p99_us: hist.value_at_quantile(0.99) as f64 / 1e3,
         mean_candidates: candidates as f64 / 200.0,
         batch_qps: answers.len() as f64 / dt,
+        one_thread_qps: answers.len() as f64 / dt_one,
+        isa: format!("{isa:?}"),
+        portable_p50_us,
+        vectorised_speedup: portable_p50_us / p50_us,
         threads: rayon::current_num_threads(),
         queries,
     }

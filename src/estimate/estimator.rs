@@ -504,7 +504,7 @@ impl MomentEstimator {
     pub fn mean_feature_near(&self, states: &[f64]) -> Result<Vec<f64>, EstimateError> {
         let ds = self.data.state_dim();
         let dc = self.data.feature_dim();
-        if states.len() % ds != 0 {
+        if !states.len().is_multiple_of(ds) {
             return Err(EstimateError::PointsShape {
                 len: states.len(),
                 row: ds,
@@ -584,7 +584,7 @@ impl MomentEstimator {
     /// Check the points and project them into the metric's coordinates.
     fn project_points(&self, points: &[f64]) -> Result<Vec<f64>, EstimateError> {
         let m = self.metric.u_dim();
-        if points.len() % m != 0 {
+        if !points.len().is_multiple_of(m) {
             return Err(EstimateError::PointsShape {
                 len: points.len(),
                 row: m,

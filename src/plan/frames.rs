@@ -5,7 +5,17 @@ use crate::estimate::PoseIndex;
 /// Rotate one (μ, σ) pair from body to world frame at `heading`, in place.
 /// `mu` has d entries, `sigma` is row-major d×d. Body (x, y) = (forward, lateral).
 pub fn body_to_world(mu: &mut [f64], sigma: &mut [f64], d: usize, pose: PoseIndex, heading: f64) {
-    let (s, c) = heading.sin_cos();
+    body_to_world_sin_cos(mu, sigma, d, pose, heading.sin_cos());
+}
+
+/// [`body_to_world`] with the heading's `(sin, cos)` already computed (one per query).
+pub fn body_to_world_sin_cos(
+    mu: &mut [f64],
+    sigma: &mut [f64],
+    d: usize,
+    pose: PoseIndex,
+    (s, c): (f64, f64),
+) {
     let (ix, iy) = (pose.x, pose.y);
     let (f, l) = (mu[ix], mu[iy]);
     mu[ix] = c * f - s * l;

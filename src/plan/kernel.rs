@@ -319,7 +319,7 @@ const LANES: usize = 4;
 /// One-pass truncated kernel sum for a query (§4.7): for the `m` points `z_cols[k][t]` add
 /// `α_t k_t [1, −u_t, u_t u_tᵀ]` over `q_t ≤ r2` into `acc` (upper Hessian triangle, finished by
 /// [`finish_derivatives`]) and store each scaled squared distance in `q_out[t]`. No allocation;
-/// the lanes of [`LANES`] partial sums let the loop vectorise on baseline x86-64 (SSE2).
+/// on x86-64 with AVX2 and FMA the whole groups of four go through [`super::simd`].
 #[inline(always)]
 pub(crate) fn fused_query_sum<const D: usize>(
     zq: &[f64; D],
@@ -329,6 +329,22 @@ pub(crate) fn fused_query_sum<const D: usize>(
     r2: f64,
     q_out: &mut [f64],
     acc: &mut ValueDerivatives,
+) {
+    fused_query_sum_portable::<D>(zq, z_cols, alpha, geo, r2, q_out, acc, true)
+}
+
+/// [`fused_query_sum`] with the vectorised path allowed or not (tests compare the two).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn fused_query_sum_portable<const D: usize>(
+    zq: &[f64; D],
+    z_cols: [&[f64]; D],
+    alpha: &[f64],
+    geo: &Geometry<D>,
+    r2: f64,
+    q_out: &mut [f64],
+    acc: &mut ValueDerivatives,
+    vectorised: bool,
 ) {
     let m = alpha.len();
     for c in &z_cols {
@@ -374,7 +390,27 @@ pub(crate) fn fused_query_sum<const D: usize>(
             }
         }
     }
-    let mut t0 = 0;
+    // The vectorised path takes every whole group of four; the scalar lanes finish the rest.
+    #[cfg(target_arch = "x86_64")]
+    let mut t0 = {
+        use super::simd::{avx2, avx512, query_isa, QueryIsa};
+        // SAFETY: `query_isa` has detected the features each path is compiled for, and every
+        // slice holds `m` values (asserted above).
+        match query_isa() {
+            QueryIsa::Avx512 if vectorised => unsafe {
+                avx512::fused_query_sum::<D>(zq, &z_cols, alpha, geo, r2, q_out, m, acc)
+            },
+            QueryIsa::Avx2Fma if vectorised => unsafe {
+                avx2::fused_query_sum::<D>(zq, &z_cols, alpha, geo, r2, q_out, m, acc)
+            },
+            _ => 0,
+        }
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let mut t0 = {
+        let _ = vectorised;
+        0
+    };
     while t0 < full {
         for l in 0..LANES {
             term(
@@ -474,6 +510,18 @@ mod tests {
         x: &[f64; 2],
         r: f64,
     ) -> ValueDerivatives {
+        fused_with(kern, pts, alpha, x, r, true).0
+    }
+
+    /// [`fused`] with the vectorised path allowed or not; also returns the squared distances.
+    fn fused_with(
+        kern: &ArdRbf,
+        pts: &[[f64; 2]],
+        alpha: &[f64],
+        x: &[f64; 2],
+        r: f64,
+        vectorised: bool,
+    ) -> (ValueDerivatives, Vec<f64>) {
         let l = kern.lengthscales();
         // Dimension 1 is an angle of period 2π, as in the planner's scaled geometry.
         let geo = Geometry::<2>::new(&[0.0, 2.0 * PI / l[1]], l);
@@ -483,7 +531,7 @@ mod tests {
         let zq = [x[0] / l[0], x[1] / l[1]];
         let mut q = vec![0.0; pts.len()];
         let mut acc = ValueDerivatives::ZERO;
-        fused_query_sum::<2>(
+        fused_query_sum_portable::<2>(
             &zq,
             [&cols[0], &cols[1]],
             alpha,
@@ -491,9 +539,60 @@ mod tests {
             r * r,
             &mut q,
             &mut acc,
+            vectorised,
         );
         finish_derivatives::<2>(&mut acc, kern.inv_l2());
-        acc
+        (acc, q)
+    }
+
+    #[test]
+    fn vectorised_query_sum_matches_the_portable_loop() {
+        use rand::{Rng, SeedableRng};
+        if crate::plan::simd::query_isa() == crate::plan::simd::QueryIsa::Portable {
+            eprintln!("vectorised_query_sum_matches_the_portable_loop: skipped, no AVX2 here");
+            return;
+        }
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let l = [1.5, 0.4];
+        let kern = ArdRbf::new(&l, &[false, true]).unwrap();
+        // 1003 points: the last three go through the scalar remainder.
+        let pts: Vec<[f64; 2]> = (0..1003)
+            .map(|_| [rng.random_range(-10.0..10.0), rng.random_range(-PI..PI)])
+            .collect();
+        let alpha: Vec<f64> = pts.iter().map(|_| rng.random_range(-1.0..1.0)).collect();
+        let abs_alpha: f64 = alpha.iter().map(|a| a.abs()).sum();
+        let mut queries: Vec<[f64; 2]> = (0..30)
+            .map(|_| [rng.random_range(-12.0..12.0), rng.random_range(-4.0..4.0)])
+            .collect();
+        // Far away every exp underflows (exponent below −708): the sums must be exactly zero.
+        queries.push([2.0e3, 0.0]);
+        for x in &queries {
+            for r in [tail_radius(KERNEL_TAIL), 1e3] {
+                let (a, qa) = fused_with(&kern, &pts, &alpha, x, r, true);
+                let (b, qb) = fused_with(&kern, &pts, &alpha, x, r, false);
+                for (s, t) in qa.iter().zip(&qb) {
+                    assert!((s - t).abs() <= 1e-13 * t.abs().max(1.0), "q {s} vs {t}");
+                }
+                assert!(
+                    (a.v - b.v).abs() <= 1e-13 * abs_alpha,
+                    "v {} vs {}",
+                    a.v,
+                    b.v
+                );
+                for k in 0..2 {
+                    assert!((a.grad[k] - b.grad[k]).abs() <= 1e-13 * abs_alpha / 0.4);
+                }
+                for k in 0..4 {
+                    assert!((a.hess[k] - b.hess[k]).abs() <= 1e-13 * abs_alpha / 0.16);
+                }
+            }
+        }
+        let (far, _) = fused_with(&kern, &pts, &alpha, &[2.0e3, 0.0], 1e3, true);
+        assert_eq!(far.v, 0.0);
+        assert!(far.grad[..2]
+            .iter()
+            .chain(&far.hess[..4])
+            .all(|&x| x == 0.0));
     }
 
     #[test]

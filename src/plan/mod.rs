@@ -10,6 +10,7 @@ pub mod policy_iteration;
 pub mod problem;
 pub mod reward;
 pub mod settings;
+pub mod simd;
 pub mod support;
 pub mod system;
 

@@ -1,6 +1,6 @@
 //! The planned policy: what the store keeps and what a fleet queries (§4.7).
 use super::error::{PlanError, PolicyDecodeError, QueryError};
-use super::frames::body_to_world;
+use super::frames::body_to_world_sin_cos;
 use super::index::SupportIndex;
 use super::kernel::{
     dispatch_dim, finish_derivatives, fused_query_sum, wrap_angle, ArdRbf, Geometry,
@@ -78,7 +78,6 @@ pub struct Policy {
 struct QueryScratch {
     ranges: Vec<(usize, usize)>,
     q: Vec<f64>,
-    slots: Vec<usize>,
     nearest: Vec<(f64, usize)>,
     rewards: Vec<f64>,
     weights: Vec<(f64, usize)>,
@@ -451,7 +450,6 @@ fn query<const D: usize>(
     let total: usize = s.ranges.iter().map(|(a, b)| b - a).sum();
     if s.q.len() < total {
         s.q.resize(total, 0.0);
-        s.slots.resize(total, 0);
     }
     let mut acc = ValueDerivatives::ZERO;
     let mut off = 0;
@@ -468,9 +466,6 @@ fn query<const D: usize>(
             &mut s.q[off..off + m],
             &mut acc,
         );
-        for (t, slot) in s.slots[off..off + m].iter_mut().enumerate() {
-            *slot = st + t;
-        }
         off += m;
     }
     finish_derivatives::<D>(&mut acc, p.kernel.inv_l2());
@@ -478,14 +473,16 @@ fn query<const D: usize>(
     // k nearest supporting states in scaled u-space (state distance + scaled feature distance).
     let kn = p.settings.interpolation_neighbours.min(n);
     s.nearest.clear();
+    // Keeps `nearest` sorted by distance with at most kn entries.
     let push = |nearest: &mut Vec<(f64, usize)>, qu: f64, j: usize| {
-        if nearest.len() < kn {
-            nearest.push((qu, j));
-            nearest.sort_by(|x, y| x.0.total_cmp(&y.0));
-        } else if qu < nearest[kn - 1].0 {
-            nearest[kn - 1] = (qu, j);
-            nearest.sort_by(|x, y| x.0.total_cmp(&y.0));
+        if nearest.len() == kn {
+            if qu >= nearest[kn - 1].0 {
+                return;
+            }
+            nearest.pop();
         }
+        let at = nearest.partition_point(|x| x.0 <= qu);
+        nearest.insert(at, (qu, j));
     };
     if dc > 0 {
         // The feature distance joins the state distance in a separate pass, so the
@@ -493,16 +490,40 @@ fn query<const D: usize>(
         for k in 0..dc {
             let fq = feature[k] / p.body.feature_scales[k];
             let col = &p.c_sorted[k * n..(k + 1) * n];
-            for (q, &slot) in s.q[..total].iter_mut().zip(&s.slots[..total]) {
-                let dlt = fq - col[slot];
-                *q += dlt * dlt;
+            let mut off = 0;
+            for &(st, en) in &s.ranges {
+                for (q, &c) in s.q[off..off + en - st].iter_mut().zip(&col[st..en]) {
+                    let dlt = fq - c;
+                    *q += dlt * dlt;
+                }
+                off += en - st;
             }
         }
     }
     let mut qmin = f64::INFINITY;
-    for (&qu, &slot) in s.q[..total].iter().zip(&s.slots[..total]) {
-        if s.nearest.len() < kn || qu < s.nearest[kn - 1].0 {
-            push(&mut s.nearest, qu, slot);
+    // The kn-th smallest distance so far, once there are kn: a register compare per candidate.
+    // Blocks whose minimum cannot enter are skipped by a branch-free (vectorisable) minimum.
+    const BLOCK: usize = 16;
+    let mut admit = f64::INFINITY;
+    let mut off = 0;
+    for &(st, en) in &s.ranges {
+        let qs = &s.q[off..off + en - st];
+        off += en - st;
+        for (b, block) in qs.chunks(BLOCK).enumerate() {
+            let least = block
+                .iter()
+                .fold(f64::INFINITY, |m, &x| if x < m { x } else { m });
+            if least >= admit {
+                continue;
+            }
+            for (t, &qu) in block.iter().enumerate() {
+                if qu < admit {
+                    push(&mut s.nearest, qu, st + b * BLOCK + t);
+                    if s.nearest.len() == kn {
+                        admit = s.nearest[kn - 1].0;
+                    }
+                }
+            }
         }
     }
     // The state-space distance of the nearest candidate decides out-of-support; with features
@@ -587,6 +608,10 @@ fn query<const D: usize>(
     let mut mu = [0.0; MAX_DIM];
     let mut sigma = [0.0; MAX_DIM * MAX_DIM];
     let mf = &p.body.moments;
+    let rotation = match (mf.frame, p.body.pose) {
+        (ShiftFrame::Body, Some(pose)) => Some((pose, state[pose.heading].sin_cos())),
+        _ => None,
+    };
     for act in 0..a {
         let status = p.body.status[nearest_j * a + act];
         let q = match status {
@@ -614,14 +639,8 @@ fn query<const D: usize>(
                 for m in mu[..D].iter_mut().chain(sigma[..D * D].iter_mut()) {
                     *m /= sw;
                 }
-                if let (ShiftFrame::Body, Some(pose)) = (mf.frame, p.body.pose) {
-                    body_to_world(
-                        &mut mu[..D],
-                        &mut sigma[..D * D],
-                        D,
-                        pose,
-                        state[pose.heading],
-                    );
+                if let Some((pose, sin_cos)) = rotation {
+                    body_to_world_sin_cos(&mut mu[..D], &mut sigma[..D * D], D, pose, sin_cos);
                 }
                 if !rewards[act].is_finite() {
                     continue;

@@ -127,7 +127,7 @@ impl PreparedProblem {
                 act.params.len(),
             )?;
         }
-        if problem.support.is_empty() || problem.support.len() % d != 0 {
+        if problem.support.is_empty() || !problem.support.len().is_multiple_of(d) {
             return Err(PlanError::ShapeMismatch {
                 field: "support",
                 expected: d * (problem.support.len() / d).max(1),
