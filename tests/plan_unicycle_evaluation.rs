@@ -95,3 +95,56 @@ fn body_and_world_frame_moments_give_the_same_values() {
         );
     }
 }
+
+/// Policy iteration on the benchmark problem, whose collocated evaluations are known to leave
+/// the attainable range for policies whose speed jumps between neighbouring states: every such
+/// evaluation must be rejected, and the returned policy's values must be attainable (§4.4).
+#[test]
+fn unstable_evaluations_are_rejected_and_the_result_is_attainable() {
+    let (mut problem, mut settings) = grid_problem(512);
+    problem.initial_policy = None;
+    settings.max_iterations = 10;
+    let out =
+        PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    // Attainable values, independently of the planner: R ∈ [R_min, R_max] over the supporting
+    // states and actions (v ∈ [0, 4], w ∈ [−1, 1]), so V ∈ [R_min, R_max]/(1−γ).
+    let r_max = 0.0;
+    let r_min = problem
+        .support
+        .chunks_exact(3)
+        .map(|s| -(s[0] * s[0] + s[1] * s[1]) / 100.0 - 0.01 * 16.0 - 0.01)
+        .fold(f64::INFINITY, f64::min);
+    let (lo, hi) = (
+        r_min / (1.0 - settings.gamma),
+        r_max / (1.0 - settings.gamma),
+    );
+    let slack = causalnav::plan::BOUND_SLACK * (hi - lo);
+    let rejected = out.reports.iter().filter(|r| !r.in_bounds).count();
+    assert!(
+        rejected > 0,
+        "this problem is known to produce unstable evaluations"
+    );
+    for r in &out.reports {
+        let (a, b) = r.value_range;
+        assert_eq!(r.in_bounds, a >= lo - slack && b <= hi + slack, "{r:?}");
+        assert!(r.step > 0.0 && r.step <= 1.0);
+    }
+    // The first policy (stand still) evaluates within bounds, so every later rejected
+    // evaluation is followed by a smaller step from the last accepted policy.
+    assert!(out.reports[0].in_bounds, "{:?}", out.reports[0]);
+    for w in out.reports.windows(2) {
+        if !w[0].in_bounds {
+            assert_eq!(w[1].step, 0.5 * w[0].step, "{:?}", w[1]);
+        }
+    }
+    let values = out.policy.supporting_values();
+    let (vmin, vmax) = values
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
+    assert!(
+        vmin >= lo - slack && vmax <= hi + slack,
+        "returned policy's values [{vmin}, {vmax}] outside [{lo}, {hi}] ± {slack}"
+    );
+}

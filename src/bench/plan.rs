@@ -40,6 +40,11 @@ pub struct SizeFigures {
     pub iterations: usize,
     /// Actions changed by each iteration's improvement (a settling policy decreases to 0).
     pub changed_per_iteration: Vec<usize>,
+    /// (min, max) of the evaluated values at the supporting states, per iteration.
+    pub value_range_per_iteration: Vec<(f64, f64)>,
+    /// Share of the last accepted improvement each evaluated policy applied (1 = full step;
+    /// smaller after evaluations rejected as outside the attainable bounds).
+    pub step_per_iteration: Vec<f64>,
     /// How it ended.
     pub termination: Termination,
     /// Largest backward error of any solve.
@@ -226,6 +231,8 @@ pub fn bench_size(n: usize) -> Result<(SizeFigures, Policy), PlanError> {
         policy_iteration_s: total,
         iterations: out.reports.len(),
         changed_per_iteration: out.reports.iter().map(|r| r.changed).collect(),
+        value_range_per_iteration: out.reports.iter().map(|r| r.value_range).collect(),
+        step_per_iteration: out.reports.iter().map(|r| r.step).collect(),
         termination: out.termination,
         max_backward_error: out.reports.iter().map(|r| r.residual).fold(0.0, f64::max),
         lu_gflops: g,

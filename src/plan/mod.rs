@@ -19,7 +19,9 @@ pub use frames::body_to_world;
 pub use kernel::{ArdRbf, ValueDerivatives};
 pub use pessimism::PairStatus;
 pub use policy::{ActionAnswer, Policy};
-pub use policy_iteration::{IterationReport, PlanOutcome, PolicyIteration, Termination};
+pub use policy_iteration::{
+    IterationReport, PlanOutcome, PolicyIteration, Termination, ValueBounds, BOUND_SLACK, MIN_STEP,
+};
 pub use problem::PlanProblem;
 pub use reward::{GoalReward, RewardSpec};
 pub use settings::{Pessimism, PessimismKind, PlannerSettings, SupportLayout, SupportSpec};

@@ -7,7 +7,7 @@ use super::policy::{generator_score, Policy};
 use super::problem::{PlanProblem, PreparedProblem};
 use super::settings::PlannerSettings;
 use super::system::{DenseSystem, PhaseTimes, RowChoice};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Instant;
 
 /// Progress of one policy-iteration step (job progress, §4.4).
@@ -21,6 +21,14 @@ pub struct IterationReport {
     pub residual: f64,
     /// Rows pinned at V_halt because π(s_i) is unknown (§4.5), after the improvement.
     pub halted: usize,
+    /// Smallest and largest value of the evaluated policy at the supporting states.
+    pub value_range: (f64, f64),
+    /// Whether those values lie within the attainable bounds (see [`ValueBounds`]); when not,
+    /// the evaluation is unstable and this iteration's policy is rejected.
+    pub in_bounds: bool,
+    /// Fraction of the last accepted improvement's changes that the evaluated policy applied
+    /// (1 = a full policy-iteration step; halved after every rejected evaluation).
+    pub step: f64,
     /// Wall-clock split: `assembly_s` is the improvement fused with the next B's assembly.
     pub times: PhaseTimes,
 }
@@ -35,6 +43,64 @@ pub enum Termination {
     MaxIterations,
     /// The cancel flag was set; the policy is the last evaluated one (v = 0 if none).
     Cancelled,
+    /// Even a step of [`MIN_STEP`] of the last accepted improvement evaluated outside the
+    /// attainable value bounds; the policy is the last one that evaluated inside them.
+    UnstableEvaluation,
+}
+
+/// Values a policy can attain, from the rewards and the Dirichlet values (§4.4): every return
+/// is a convex combination of `R/(1−γ)` and pinned values, so
+/// `min(R_min/(1−γ), T_min) ≤ V ≤ max(R_max/(1−γ), T_max)`. An evaluation outside these bounds
+/// by more than [`BOUND_SLACK`] of their width is the collocation of §4.3 failing (it does for
+/// drift fields that jump between neighbouring supporting states), not a property of the policy.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ValueBounds {
+    /// Lower bound.
+    pub lo: f64,
+    /// Upper bound.
+    pub hi: f64,
+}
+
+/// Allowed overshoot of [`ValueBounds`], as a fraction of `hi − lo`: the kernel expansion's own
+/// approximation error near the edge of the support overshoots a little.
+pub const BOUND_SLACK: f64 = 0.25;
+
+/// The smallest fraction of an improvement's changes tried after rejected evaluations.
+pub const MIN_STEP: f64 = 1.0 / 64.0;
+
+impl ValueBounds {
+    /// From the finite rewards of available pairs and the Dirichlet values.
+    pub(crate) fn of(prep: &PreparedProblem) -> Self {
+        let (mut r_lo, mut r_hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for (r, st) in prep.reward.iter().zip(&prep.status) {
+            if *st != PairStatus::Unavailable && r.is_finite() {
+                r_lo = r_lo.min(*r);
+                r_hi = r_hi.max(*r);
+            }
+        }
+        let scale = 1.0 / (1.0 - prep.gamma);
+        let (mut lo, mut hi) = (r_lo * scale, r_hi * scale);
+        let pinned = prep
+            .terminal
+            .iter()
+            .flatten()
+            .copied()
+            .chain(prep.halt.map(|(_, v)| v));
+        for v in pinned {
+            lo = lo.min(v);
+            hi = hi.max(v);
+        }
+        Self { lo, hi }
+    }
+
+    /// Whether `range` lies within the bounds widened by [`BOUND_SLACK`].
+    pub fn admits(&self, range: (f64, f64)) -> bool {
+        if !(self.lo.is_finite() && self.hi.is_finite()) {
+            return true;
+        }
+        let slack = BOUND_SLACK * (self.hi - self.lo).max(f64::MIN_POSITIVE);
+        range.0 >= self.lo - slack && range.1 <= self.hi + slack
+    }
 }
 
 /// The result of [`PolicyIteration::run`].
@@ -60,6 +126,33 @@ pub struct PolicyIteration;
 /// (Q = score + γv). This is the standard policy-iteration safeguard against cycling between
 /// near-tied actions whose scores differ only by the solve's rounding and the kernel
 /// approximation's noise; with `tolerance = 0` a strictly better action always wins.
+/// The improvement score of action `act` at state i (§4.4, §4.5); None when unavailable.
+fn score(prep: &PreparedProblem, i: usize, act: usize, der: &ValueDerivatives) -> Option<f64> {
+    let (a, d) = (prep.a, prep.d);
+    let p = i * a + act;
+    match prep.status[p] {
+        PairStatus::Unavailable => None,
+        PairStatus::Unknown => {
+            let (kappa, v_halt) = prep.halt.unwrap_or((0.0, 0.0));
+            Some(unknown_score(
+                prep.reward[p],
+                kappa,
+                prep.gamma,
+                v_halt,
+                der.v,
+            ))
+        }
+        PairStatus::Known => Some(generator_score(
+            prep.reward[p],
+            &prep.mu_w[p * d..(p + 1) * d],
+            &prep.sigma_w[p * d * d..(p + 1) * d * d],
+            der,
+            d,
+            prep.gamma,
+        )),
+    }
+}
+
 fn choose(
     prep: &PreparedProblem,
     i: usize,
@@ -67,7 +160,7 @@ fn choose(
     initial: Option<&[usize]>,
     current: Option<(&[usize], f64)>,
 ) -> RowChoice {
-    let (a, d) = (prep.a, prep.d);
+    let a = prep.a;
     let zero = ValueDerivatives::ZERO;
     let der = der.unwrap_or(&zero);
     // Known actions dominate unknown ones (see `pessimism` module docs); `best[0]` is the best
@@ -77,20 +170,8 @@ fn choose(
     for act in 0..a {
         let p = i * a + act;
         let slot = usize::from(prep.status[p] == PairStatus::Unknown);
-        let score = match prep.status[p] {
-            PairStatus::Unavailable => continue,
-            PairStatus::Unknown => {
-                let (kappa, v_halt) = prep.halt.unwrap_or((0.0, 0.0));
-                unknown_score(prep.reward[p], kappa, prep.gamma, v_halt, der.v)
-            }
-            PairStatus::Known => generator_score(
-                prep.reward[p],
-                &prep.mu_w[p * d..(p + 1) * d],
-                &prep.sigma_w[p * d * d..(p + 1) * d * d],
-                der,
-                d,
-                prep.gamma,
-            ),
+        let Some(score) = score(prep, i, act, der) else {
+            continue;
         };
         if current.is_some_and(|(pi, _)| pi[i] == act) {
             current_score = Some((act, slot, score));
@@ -136,6 +217,37 @@ fn halted(prep: &PreparedProblem, choices: &[RowChoice]) -> usize {
         .count()
 }
 
+/// The last policy whose evaluation stayed within [`ValueBounds`], and its improvement.
+struct Accepted {
+    /// α of its evaluation.
+    alpha: Vec<f64>,
+    /// The policy.
+    from: Vec<usize>,
+    /// The greedy policy under its value.
+    proposed: Vec<usize>,
+    /// Score gain of `proposed` over `from` at each state (∞ when the class changes).
+    gains: Vec<f64>,
+}
+
+/// How much the improvement's choice `to` beats `from` at state i; ∞ when one of them is
+/// unavailable or their known/unknown classes differ (known actions dominate, §4.5).
+fn improvement_gain(
+    prep: &PreparedProblem,
+    i: usize,
+    der: &ValueDerivatives,
+    from: usize,
+    to: usize,
+) -> f64 {
+    if from == to {
+        return 0.0;
+    }
+    let class = |act: usize| prep.status[i * prep.a + act];
+    match (score(prep, i, to, der), score(prep, i, from, der)) {
+        (Some(new), Some(old)) if class(to) == class(from) => new - old,
+        _ => f64::INFINITY,
+    }
+}
+
 impl PolicyIteration {
     /// Plan: evaluate, improve, repeat until stable, `max_iterations`, or `cancel` (§4.4).
     /// `observer` sees every iteration's report as it completes.
@@ -159,6 +271,11 @@ impl PolicyIteration {
         sys.assemble(&prep, false, &|i, _| choose(&prep, i, None, initial, None));
         let initial_assembly_s = t0.elapsed().as_secs_f64();
         let mut pi: Vec<usize> = sys.choices().iter().map(RowChoice::action).collect();
+        let bounds = ValueBounds::of(&prep);
+        let mut accepted: Option<Accepted> = None;
+        let mut last_in_bounds = true;
+        let mut step = 1.0;
+        let mut last_take = usize::MAX;
         let mut reports = Vec::new();
         let mut termination = Termination::MaxIterations;
         for iteration in 1..=settings.max_iterations {
@@ -169,29 +286,101 @@ impl PolicyIteration {
             let mut times = PhaseTimes::default();
             let residual = sys.solve(iteration, settings.residual_tolerance, &mut times)?;
             let t = Instant::now();
+            let alpha = sys.alpha().to_vec();
+            let values: Vec<AtomicU64> = (0..prep.n).map(|_| AtomicU64::new(0)).collect();
+            let gains: Vec<AtomicU64> = (0..prep.n).map(|_| AtomicU64::new(0)).collect();
             let current = (pi.as_slice(), settings.improvement_tolerance);
             sys.assemble(&prep, true, &|i, der| {
-                choose(&prep, i, der, None, Some(current))
+                let choice = choose(&prep, i, der, None, Some(current));
+                if let Some(der) = der {
+                    let v = der.v + prep.lambda * alpha[i];
+                    values[i].store(v.to_bits(), Ordering::Relaxed);
+                    let gain = improvement_gain(&prep, i, der, pi[i], choice.action());
+                    gains[i].store(gain.to_bits(), Ordering::Relaxed);
+                }
+                choice
             });
             times.assembly_s = t.elapsed().as_secs_f64();
+            let values = values.into_iter().map(|x| f64::from_bits(x.into_inner()));
+            let value_range = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+                (lo.min(v), hi.max(v))
+            });
+            last_in_bounds = bounds.admits(value_range);
             let new_pi: Vec<usize> = sys.choices().iter().map(RowChoice::action).collect();
-            let changed = pi.iter().zip(&new_pi).filter(|(x, y)| x != y).count();
-            let report = IterationReport {
+            let mut report = IterationReport {
                 iteration,
-                changed,
+                changed: 0,
                 residual,
                 halted: halted(&prep, sys.choices()),
+                value_range,
+                in_bounds: last_in_bounds,
+                step,
                 times,
             };
+            // Until some evaluation has been within bounds there is nothing to fall back to,
+            // and the step is a plain policy-iteration step.
+            let fallback = if last_in_bounds {
+                None
+            } else {
+                accepted.as_ref()
+            };
+            let Some(acc) = fallback else {
+                let changed = pi.iter().zip(&new_pi).filter(|(x, y)| x != y).count();
+                report.changed = changed;
+                observer(&report);
+                reports.push(report);
+                if last_in_bounds {
+                    accepted = Some(Accepted {
+                        alpha,
+                        from: pi.clone(),
+                        proposed: new_pi.clone(),
+                        gains: gains
+                            .into_iter()
+                            .map(|x| f64::from_bits(x.into_inner()))
+                            .collect(),
+                    });
+                }
+                step = 1.0;
+                last_take = usize::MAX;
+                pi = new_pi;
+                if changed == 0 {
+                    termination = Termination::PolicyStable;
+                    break;
+                }
+                continue;
+            };
+            // The evaluation is unstable: go back to the last accepted policy and apply a
+            // smaller share of its improvement, the largest gains first. Changing any subset of
+            // states to greedy actions is still an improvement step (§4.4).
+            step *= 0.5;
+            let mut changes: Vec<usize> = (0..prep.n)
+                .filter(|&i| acc.from[i] != acc.proposed[i])
+                .collect();
+            changes.sort_by(|&x, &y| acc.gains[y].total_cmp(&acc.gains[x]));
+            let take = ((changes.len() as f64 * step).ceil() as usize).max(1);
+            report.changed = take.min(changes.len());
             observer(&report);
             reports.push(report);
-            pi = new_pi;
-            if changed == 0 {
-                termination = Termination::PolicyStable;
+            if step < MIN_STEP || take >= last_take {
+                termination = Termination::UnstableEvaluation;
                 break;
             }
+            last_take = take;
+            let mut trial = acc.from.clone();
+            for &i in changes.iter().take(take) {
+                trial[i] = acc.proposed[i];
+            }
+            sys.assemble(&prep, false, &|i, _| {
+                choose(&prep, i, None, Some(&trial), None)
+            });
+            pi = trial;
         }
-        let policy = Policy::from_plan(problem, settings, &prep, sys.alpha(), pi)?;
+        let policy = match (&accepted, last_in_bounds) {
+            (Some(acc), false) => {
+                Policy::from_plan(problem, settings, &prep, &acc.alpha, acc.proposed.clone())?
+            }
+            _ => Policy::from_plan(problem, settings, &prep, sys.alpha(), pi)?,
+        };
         Ok(PlanOutcome {
             policy,
             termination,
