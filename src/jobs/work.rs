@@ -121,6 +121,13 @@ impl PipelineWork {
             "termination": outcome.termination,
             "iterations": outcome.reports.len(),
             "changed_per_iteration": changed,
+            // Evaluations outside the attainable value bounds, rejected by the planner (§4.4).
+            "rejected_evaluations": outcome.reports.iter().filter(|r| !r.in_bounds).count(),
+            "value_range_per_iteration": outcome
+                .reports
+                .iter()
+                .map(|r| [r.value_range.0, r.value_range.1])
+                .collect::<Vec<_>>(),
             "final_residual": residual,
             "halted_states": outcome.reports.last().map(|r| r.halted),
             "transitions": data.len,
