@@ -47,6 +47,8 @@ pub struct SizeFigures {
     pub step_per_iteration: Vec<f64>,
     /// How it ended.
     pub termination: Termination,
+    /// One step's displacement over the lengthscale, per dimension, under the final policy.
+    pub step_over_lengthscale: crate::plan::StepScale,
     /// Largest backward error of any solve.
     pub max_backward_error: f64,
     /// `(2/3 N³) / lu_s / 1e9`.
@@ -233,6 +235,7 @@ pub fn bench_size(n: usize) -> Result<(SizeFigures, Policy), PlanError> {
         changed_per_iteration: out.reports.iter().map(|r| r.changed).collect(),
         value_range_per_iteration: out.reports.iter().map(|r| r.value_range).collect(),
         step_per_iteration: out.reports.iter().map(|r| r.step).collect(),
+        step_over_lengthscale: out.step_scale.clone(),
         termination: out.termination,
         max_backward_error: out.reports.iter().map(|r| r.residual).fold(0.0, f64::max),
         lu_gflops: g,

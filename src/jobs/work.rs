@@ -123,6 +123,8 @@ impl PipelineWork {
             "changed_per_iteration": changed,
             // Evaluations outside the attainable value bounds, rejected by the planner (§4.4).
             "rejected_evaluations": outcome.reports.iter().filter(|r| !r.in_bounds).count(),
+            // One step's displacement in lengthscales: the §4.3 expansion's premise (≪ 1).
+            "step_over_lengthscale": outcome.step_scale,
             "value_range_per_iteration": outcome
                 .reports
                 .iter()

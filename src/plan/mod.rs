@@ -20,7 +20,8 @@ pub use kernel::{ArdRbf, ValueDerivatives};
 pub use pessimism::PairStatus;
 pub use policy::{ActionAnswer, Policy};
 pub use policy_iteration::{
-    IterationReport, PlanOutcome, PolicyIteration, Termination, ValueBounds, BOUND_SLACK, MIN_STEP,
+    IterationReport, PlanOutcome, PolicyIteration, StepScale, Termination, ValueBounds,
+    BOUND_SLACK, MIN_STEP,
 };
 pub use problem::PlanProblem;
 pub use reward::{GoalReward, RewardSpec};

@@ -114,6 +114,47 @@ pub struct PlanOutcome {
     pub reports: Vec<IterationReport>,
     /// Seconds spent assembling the first B (before any solve).
     pub initial_assembly_s: f64,
+    /// How far one step moves, in lengthscales, under the returned policy (see [`StepScale`]).
+    pub step_scale: StepScale,
+}
+
+/// One step's displacement against the kernel's lengthscale, per state dimension, under a policy:
+/// `√σ_kk / l_k` at each generator row (σ the raw second moment, so the drift is included).
+/// The second-order expansion of §4.3 replaces `E v(s + Δ)` by its Taylor polynomial, which is
+/// only accurate while a step stays well inside one lengthscale; a ratio near or above 1 means the
+/// evaluation's premise fails on this problem, whatever the estimator.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct StepScale {
+    /// Root mean square over the generator rows, per dimension.
+    pub rms: Vec<f64>,
+    /// Largest over the generator rows, per dimension.
+    pub max: Vec<f64>,
+}
+
+impl StepScale {
+    /// Over the rows that are generator rows for the actions `pi`.
+    fn of(prep: &PreparedProblem, pi: &[usize]) -> Self {
+        let (d, a) = (prep.d, prep.a);
+        let l = prep.kernel.lengthscales();
+        let (mut sum, mut max, mut rows) = (vec![0.0; d], vec![0.0f64; d], 0usize);
+        for (i, &act) in pi.iter().enumerate() {
+            let p = i * a + act;
+            if prep.terminal[i].is_some() || prep.status[p] != PairStatus::Known {
+                continue;
+            }
+            rows += 1;
+            for k in 0..d {
+                let r2 = prep.sigma_w[p * d * d + k * d + k].max(0.0) / (l[k] * l[k]);
+                sum[k] += r2;
+                max[k] = max[k].max(r2.sqrt());
+            }
+        }
+        let rms = sum
+            .iter()
+            .map(|s| (s / rows.max(1) as f64).sqrt())
+            .collect();
+        Self { rms, max }
+    }
 }
 
 /// The kernel diffusion-MDP policy-iteration solver (§4.3–§4.5).
@@ -381,11 +422,13 @@ impl PolicyIteration {
             }
             _ => Policy::from_plan(problem, settings, &prep, sys.alpha(), pi)?,
         };
+        let step_scale = StepScale::of(&prep, policy.actions_at_support());
         Ok(PlanOutcome {
             policy,
             termination,
             reports,
             initial_assembly_s,
+            step_scale,
         })
     }
 }

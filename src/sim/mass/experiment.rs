@@ -383,10 +383,12 @@ pub struct PlanRecord {
     pub mass: f64,
     /// Method label (or `ground_truth`).
     pub method: String,
-    /// `PolicyStable`, `MaxIterations` or `Cancelled`.
+    /// `PolicyStable`, `MaxIterations`, `UnstableEvaluation` or `Cancelled`.
     pub termination: String,
     /// Iterations run.
     pub iterations: usize,
+    /// RMS of one step's displacement over the kernel lengthscale per dimension (d, ψ, v).
+    pub step_over_lengthscale: Vec<f64>,
 }
 
 /// The six model-based methods: (method, estimator, MOReL?).
@@ -514,5 +516,6 @@ fn plan_record(replicate: usize, mass: f64, method: &str, p: &Planned) -> PlanRe
         method: method.to_string(),
         termination: format!("{:?}", p.termination),
         iterations: p.iterations,
+        step_over_lengthscale: p.step_scale.rms.clone(),
     }
 }

@@ -123,6 +123,8 @@ pub struct Planned {
     pub termination: Termination,
     /// Policy-iteration steps run.
     pub iterations: usize,
+    /// One step's displacement against the lengthscales under the policy.
+    pub step_scale: crate::plan::StepScale,
 }
 
 /// Plan for one `mass` from `data` with estimator `kind`, with or without MOReL pessimism,
@@ -171,6 +173,7 @@ pub fn plan_for_mass(
     Ok(Planned {
         iterations: outcome.reports.len(),
         termination: outcome.termination,
+        step_scale: outcome.step_scale,
         policy: outcome.policy,
     })
 }

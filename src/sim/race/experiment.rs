@@ -293,6 +293,8 @@ pub struct PlanRecord {
     pub aggressive_at_support: f64,
     /// Seconds spent estimating and planning.
     pub seconds: f64,
+    /// RMS of one step's displacement over the lengthscale per state dimension (§4.3 premise).
+    pub step_over_lengthscale: Vec<f64>,
 }
 
 /// Everything the experiment produced.
@@ -385,6 +387,7 @@ pub fn plan_with(
             iterations: outcome.reports.len(),
             termination: format!("{:?}", outcome.termination),
             seconds: t0.elapsed().as_secs_f64(),
+            step_over_lengthscale: outcome.step_scale.rms.clone(),
         },
     );
     Ok(Planned {
@@ -401,6 +404,7 @@ struct PlanMeta {
     iterations: usize,
     termination: String,
     seconds: f64,
+    step_over_lengthscale: Vec<f64>,
 }
 
 fn plan_record(
@@ -471,6 +475,7 @@ fn plan_record(
         },
         aggressive_at_support: frac(aggr_states, on_states),
         seconds: meta.seconds,
+        step_over_lengthscale: meta.step_over_lengthscale,
     }
 }
 
@@ -502,12 +507,12 @@ fn plans_csv(plans: &[PlanRecord], true_yaw: f64) -> String {
     let mut s = String::from(
         "method,ice,replicate,transitions,iterations,termination,unavailable,\
          unavailable_aggressive_on_ice,aggressive_ice_yaw_rate,true_aggressive_ice_yaw_rate,\
-         aggressive_at_support,seconds\n",
+         aggressive_at_support,seconds,step_over_lengthscale_rms\n",
     );
     for p in plans {
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.2}",
+            "{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.2},{}",
             p.method.label(),
             p.ice,
             p.replicate,
@@ -519,7 +524,12 @@ fn plans_csv(plans: &[PlanRecord], true_yaw: f64) -> String {
             p.aggressive_ice_yaw_rate,
             true_yaw,
             p.aggressive_at_support,
-            p.seconds
+            p.seconds,
+            p.step_over_lengthscale
+                .iter()
+                .map(|r| format!("{r:.3}"))
+                .collect::<Vec<_>>()
+                .join(";")
         );
     }
     s
