@@ -160,13 +160,6 @@ impl StepScale {
 /// The kernel diffusion-MDP policy-iteration solver (§4.3–§4.5).
 pub struct PolicyIteration;
 
-/// The best action at state i under `der` (None = v ≡ 0) and the Dirichlet decision (§4.4, §4.5).
-///
-/// `current` is the policy being improved: its action at i is kept unless another action of the
-/// same class (known/unknown) beats it by more than `tolerance · max(|Q_best|, |Q_current|)`
-/// (Q = score + γv). This is the standard policy-iteration safeguard against cycling between
-/// near-tied actions whose scores differ only by the solve's rounding and the kernel
-/// approximation's noise; with `tolerance = 0` a strictly better action always wins.
 /// The improvement score of action `act` at state i (§4.4, §4.5); None when unavailable.
 fn score(prep: &PreparedProblem, i: usize, act: usize, der: &ValueDerivatives) -> Option<f64> {
     let (a, d) = (prep.a, prep.d);
@@ -194,6 +187,13 @@ fn score(prep: &PreparedProblem, i: usize, act: usize, der: &ValueDerivatives) -
     }
 }
 
+/// The best action at state i under `der` (None = v ≡ 0) and the Dirichlet decision (§4.4, §4.5).
+///
+/// `current` is the policy being improved: its action at i is kept unless another action of the
+/// same class (known/unknown) beats it by more than `tolerance · max(|Q_best|, |Q_current|)`
+/// (Q = score + γv). This is the standard policy-iteration safeguard against cycling between
+/// near-tied actions whose scores differ only by the solve's rounding and the kernel
+/// approximation's noise; with `tolerance = 0` a strictly better action always wins.
 fn choose(
     prep: &PreparedProblem,
     i: usize,
