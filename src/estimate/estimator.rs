@@ -23,8 +23,10 @@ const CHUNK: usize = 32;
 
 /// Most distinct neighbours per group of the DR cache: small enough that a group is tight
 /// next to the k_reg-neighbourhoods of its rows (so its shared candidates usually prove
-/// exact), large enough to share one candidate query among many rows.
-const GROUP: usize = 16;
+/// exact), large enough to share one candidate query among many rows. Measured on
+/// `bench estimate` (DR field, 2 threads): 16 → 3.64 s (1.3% of targets fall back to their own
+/// query), 32 → ~3.1 s, 64 → 2.9 s (10% fall back), 128 → 3.4 s (26%).
+const GROUP: usize = 64;
 
 /// Estimation failed.
 #[derive(Debug, Clone, PartialEq, Error)]
