@@ -17,40 +17,50 @@ pub fn wrap_angle(x: f64) -> f64 {
     }
 }
 
+/// 1.5 · 2^52: `(x + M) − M` rounds x to an integer (ties to even) for |x| < 2^51, and the low
+/// mantissa bits of `x + M` then hold that integer in two's complement.
+pub(crate) const ROUND_MAGIC: f64 = 6_755_399_441_055_744.0;
+/// ln 2 split for Cody–Waite reduction: `LN2_HI` has trailing zero bits, so `k·LN2_HI` is exact.
+pub(crate) const LN2_HI: f64 = 6.931_471_803_691_238_2e-1;
+/// The rest of ln 2.
+pub(crate) const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+/// Taylor coefficients of e^r from 1/12! down to 1, in Horner order: for |r| ≤ ln2/2 the
+/// remainder is below 2e-16 relative. Shared by the scalar and the vectorised exponential.
+pub(crate) const EXP_TAYLOR: [f64; 13] = [
+    1.0 / 479_001_600.0,
+    1.0 / 39_916_800.0,
+    1.0 / 3_628_800.0,
+    1.0 / 362_880.0,
+    1.0 / 40_320.0,
+    1.0 / 5_040.0,
+    1.0 / 720.0,
+    1.0 / 120.0,
+    1.0 / 24.0,
+    1.0 / 6.0,
+    0.5,
+    1.0,
+    1.0,
+];
+
 /// Round to nearest (ties to even) for |x| < 2^51 without a libm call, so loops vectorise.
 #[inline(always)]
 pub fn round_half_even(x: f64) -> f64 {
-    const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5 · 2^52
-    (x + MAGIC) - MAGIC
+    (x + ROUND_MAGIC) - ROUND_MAGIC
 }
 
 /// `exp(x)` for x ≤ 0 to about 2 ulp, branch-free; returns 0 below −708 (§4.2 kernel values).
 #[inline(always)]
 pub fn exp_nonpositive(x: f64) -> f64 {
-    const MAGIC: f64 = 6_755_399_441_055_744.0;
-    const LOG2E: f64 = std::f64::consts::LOG2_E;
-    const LN2_HI: f64 = 6.931_471_803_691_238_2e-1;
-    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
     let xc = x.max(-708.0);
-    let shifted = xc * LOG2E + MAGIC;
-    let kf = shifted - MAGIC;
+    let shifted = xc * std::f64::consts::LOG2_E + ROUND_MAGIC;
+    let kf = shifted - ROUND_MAGIC;
     let r = (xc - kf * LN2_HI) - kf * LN2_LO;
-    // Taylor series to r^12: |r| ≤ ln2/2 makes the remainder < 2e-16 relative.
-    let mut p = 1.0 / 479_001_600.0;
-    p = p * r + 1.0 / 39_916_800.0;
-    p = p * r + 1.0 / 3_628_800.0;
-    p = p * r + 1.0 / 362_880.0;
-    p = p * r + 1.0 / 40_320.0;
-    p = p * r + 1.0 / 5_040.0;
-    p = p * r + 1.0 / 720.0;
-    p = p * r + 1.0 / 120.0;
-    p = p * r + 1.0 / 24.0;
-    p = p * r + 1.0 / 6.0;
-    p = p * r + 0.5;
-    p = p * r + 1.0;
-    p = p * r + 1.0;
+    let mut p = EXP_TAYLOR[0];
+    for &c in &EXP_TAYLOR[1..] {
+        p = p * r + c;
+    }
     // The low mantissa bits of `shifted` hold k in two's complement; build 2^k directly.
-    let k = shifted.to_bits().wrapping_sub(MAGIC.to_bits());
+    let k = shifted.to_bits().wrapping_sub(ROUND_MAGIC.to_bits());
     let scale = f64::from_bits(k.wrapping_add(1023) << 52);
     let y = p * scale;
     if x < -708.0 {
@@ -330,13 +340,13 @@ pub(crate) fn fused_query_sum<const D: usize>(
     q_out: &mut [f64],
     acc: &mut ValueDerivatives,
 ) {
-    fused_query_sum_portable::<D>(zq, z_cols, alpha, geo, r2, q_out, acc, true)
+    fused_query_sum_with::<D>(zq, z_cols, alpha, geo, r2, q_out, acc, true)
 }
 
 /// [`fused_query_sum`] with the vectorised path allowed or not (tests compare the two).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn fused_query_sum_portable<const D: usize>(
+pub(crate) fn fused_query_sum_with<const D: usize>(
     zq: &[f64; D],
     z_cols: [&[f64]; D],
     alpha: &[f64],
@@ -531,7 +541,7 @@ mod tests {
         let zq = [x[0] / l[0], x[1] / l[1]];
         let mut q = vec![0.0; pts.len()];
         let mut acc = ValueDerivatives::ZERO;
-        fused_query_sum_portable::<2>(
+        fused_query_sum_with::<2>(
             &zq,
             [&cols[0], &cols[1]],
             alpha,

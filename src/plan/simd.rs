@@ -3,7 +3,7 @@
 //! bit-level 2^k step of the exponential defeats the auto-vectoriser), and a query's cost is
 //! this sum over every supporting state inside the truncation ball.
 
-use super::kernel::{Geometry, ValueDerivatives};
+use super::kernel::{Geometry, ValueDerivatives, EXP_TAYLOR, LN2_HI, LN2_LO, ROUND_MAGIC};
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -118,32 +118,15 @@ macro_rules! lane_query_sum {
         /// 0 below −708.
         #[inline(always)]
         unsafe fn exp_nonpositive(x: V) -> V {
-            const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5 · 2^52
-            const LN2_HI: f64 = 6.931_471_803_691_238_2e-1;
-            const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
-            const TAYLOR: [f64; 12] = [
-                1.0 / 39_916_800.0,
-                1.0 / 3_628_800.0,
-                1.0 / 362_880.0,
-                1.0 / 40_320.0,
-                1.0 / 5_040.0,
-                1.0 / 720.0,
-                1.0 / 120.0,
-                1.0 / 24.0,
-                1.0 / 6.0,
-                0.5,
-                1.0,
-                1.0,
-            ];
             let floor = splat(-708.0);
             let xc = max(x, floor);
-            let magic = splat(MAGIC);
+            let magic = splat(ROUND_MAGIC);
             let shifted = fmadd(xc, splat(std::f64::consts::LOG2_E), magic);
             let kf = sub(shifted, magic);
             let r = fnmadd(kf, splat(LN2_HI), xc);
             let r = fnmadd(kf, splat(LN2_LO), r);
-            let mut p = splat(1.0 / 479_001_600.0);
-            for c in TAYLOR {
+            let mut p = splat(EXP_TAYLOR[0]);
+            for &c in &EXP_TAYLOR[1..] {
                 p = fmadd(p, r, splat(c));
             }
             keep_le(mul(p, pow2_from_shifted(shifted, magic)), floor, x)
@@ -154,7 +137,7 @@ macro_rules! lane_query_sum {
 /// AVX2 + FMA: four lanes.
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod avx2 {
-    use super::{Geometry, ValueDerivatives};
+    use super::{Geometry, ValueDerivatives, EXP_TAYLOR, LN2_HI, LN2_LO, ROUND_MAGIC};
     use std::arch::x86_64::*;
 
     type V = __m256d;
@@ -229,7 +212,7 @@ pub(crate) mod avx2 {
 /// AVX-512F: eight lanes.
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod avx512 {
-    use super::{Geometry, ValueDerivatives};
+    use super::{Geometry, ValueDerivatives, EXP_TAYLOR, LN2_HI, LN2_LO, ROUND_MAGIC};
     use std::arch::x86_64::*;
 
     type V = __m512d;
