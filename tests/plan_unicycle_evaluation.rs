@@ -6,7 +6,7 @@
 use causalnav::bench::plan::synthetic_problem;
 use causalnav::estimate::{rotate_mu_to_world, rotate_sigma_to_world, ShiftFrame};
 use causalnav::plan::{
-    supporting_states, PlanProblem, PlannerSettings, PolicyIteration, SupportLayout,
+    supporting_states, PlanProblem, PlannerSettings, PolicyIteration, SupportLayout, Termination,
 };
 use std::sync::atomic::AtomicBool;
 
@@ -147,4 +147,37 @@ fn unstable_evaluations_are_rejected_and_the_result_is_attainable() {
         vmin >= lo - slack && vmax <= hi + slack,
         "returned policy's values [{vmin}, {vmax}] outside [{lo}, {hi}] ± {slack}"
     );
+}
+
+/// The same problem with a large ridge λ (README, "Known limitations"): λ penalises α in
+/// `V = (λI + K) α`, which damps the modes a switching drift excites, so policy iteration settles
+/// with every evaluation accepted; the price is accuracy, measured here on straight driving.
+#[test]
+fn a_large_ridge_settles_the_benchmark_problem_at_a_price_in_accuracy() {
+    let (mut problem, mut settings) = grid_problem(512);
+    problem.initial_policy = None;
+    settings.lambda = 10.0;
+    settings.max_iterations = 50;
+    let out =
+        PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    assert_eq!(
+        out.termination,
+        Termination::PolicyStable,
+        "{:?}",
+        out.reports
+    );
+    assert!(out.reports.iter().all(|r| r.in_bounds), "{:?}", out.reports);
+    // Straight driving, evaluated as in the first test: mean error 0.09 at λ = 1e-3, 1.7 here.
+    let (straight, mut s) = grid_problem(512);
+    s.lambda = 10.0;
+    let values = evaluate(&straight, &s);
+    let errors: Vec<f64> = straight
+        .support
+        .chunks_exact(3)
+        .zip(&values)
+        .filter(|(x, _)| x[0].abs().max(x[1].abs()) <= 12.0)
+        .map(|(x, v)| (v - exact(x[0], x[1], x[2], 2.0, s.gamma)).abs())
+        .collect();
+    let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+    assert!(mean > 0.5 && mean < 3.0, "mean error {mean}");
 }

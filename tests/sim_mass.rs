@@ -53,8 +53,9 @@ fn heavier_chassis_accelerates_more_slowly() {
             mass_kg: mass,
             ..VehicleParams::default()
         };
+        let steps = (1.0 / params.control_period).round() as usize;
         let mut car = Vehicle::new(params, 0.0, 0.0, 0.0, 0.0).unwrap();
-        for _ in 0..5 {
+        for _ in 0..steps {
             car.step(Command {
                 throttle: 1.0,
                 steer: 0.0,

@@ -37,6 +37,16 @@ fn quick_run_writes_every_output_and_a_full_table() {
         };
         // The normalisation is meaningful only if the ground-truth planner beats random driving.
         assert!(mean(GROUND_TRUTH) > mean(RANDOM), "{mass} kg: R* ≤ R^rand");
+        // ... and actually drives: R* once crept at 0.02–0.3 m/s, which made every score
+        // a ratio of near-zero progress (docs/experiments/mass.md).
+        let speeds: Vec<f64> = out
+            .records
+            .iter()
+            .filter(|r| r.mass == mass && r.method == GROUND_TRUTH)
+            .map(|r| r.mean_speed)
+            .collect();
+        let speed = speeds.iter().sum::<f64>() / speeds.len() as f64;
+        assert!(speed > 2.0, "{mass} kg: R* drives at {speed:.2} m/s");
     }
     let csv = std::fs::read_to_string(dir.path().join("trials.csv")).unwrap();
     assert_eq!(csv.lines().count(), out.records.len() + 1);

@@ -64,21 +64,28 @@ impl MassSettings {
     /// The full run: 50 trials per cell over 5 replicates.
     pub fn full(seed: u64) -> Self {
         let world = World::standard();
+        let planning = PlanningSettings::standard(&world.course, 1000);
         Self {
-            planning: PlanningSettings::standard(&world.course, 1000),
+            // γ^t shrinks the last backup's change by 0.975^1000 ≈ 1e-11, so the 1e-4 stop
+            // ends the iteration, not the cap (300 backups at γ = 0.975 were not enough).
+            fitted_q: FittedQSettings {
+                gamma: planning.gamma,
+                max_iterations: 1000,
+                ..FittedQSettings::default()
+            },
+            planning,
             masses: vec![15.0, 20.0, 25.0, 30.0],
             trials: 50,
             replicates: 5,
             log_episodes: 40,
-            log_steps: 150,
-            eval_steps: 150,
+            log_steps: 300,
+            eval_steps: 300,
             randomised_rows: 24_000,
             randomised_burst: 8,
             randomised_max_psi: 0.8,
             randomised_max_speed: 12.0,
             world,
             operator: OperatorSettings::default(),
-            fitted_q: FittedQSettings::default(),
             cloning: CloningSettings::default(),
             seed,
         }
@@ -92,8 +99,8 @@ impl MassSettings {
             trials: 4,
             replicates: 1,
             log_episodes: 10,
-            log_steps: 100,
-            eval_steps: 100,
+            log_steps: 200,
+            eval_steps: 200,
             randomised_rows: 4_000,
             ..full
         }
@@ -389,6 +396,8 @@ pub struct PlanRecord {
     pub iterations: usize,
     /// RMS of one step's displacement over the kernel lengthscale per dimension (d, ψ, v).
     pub step_over_lengthscale: Vec<f64>,
+    /// Share of the on-road supporting states that the policy halts at (MOReL, §4.5).
+    pub halted_share: f64,
 }
 
 /// The six model-based methods: (method, estimator, MOReL?).
@@ -517,5 +526,6 @@ fn plan_record(replicate: usize, mass: f64, method: &str, p: &Planned) -> PlanRe
         termination: format!("{:?}", p.termination),
         iterations: p.iterations,
         step_over_lengthscale: p.step_scale.rms.clone(),
+        halted_share: p.halted as f64 / p.on_road.max(1) as f64,
     }
 }

@@ -8,8 +8,8 @@ use super::course::RingCourse;
 use crate::estimate::{Dataset, EstimatorKind, EstimatorSettings};
 use crate::pipeline::{learn_and_plan, PipelineError, SupportFeature};
 use crate::plan::{
-    Pessimism, PessimismKind, PlannerSettings, Policy, RewardSpec, SupportLayout, SupportSpec,
-    Termination,
+    PairStatus, Pessimism, PessimismKind, PlannerSettings, Policy, RewardSpec, SupportLayout,
+    SupportSpec, Termination,
 };
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::AtomicBool;
@@ -42,7 +42,8 @@ pub struct PlanningSettings {
 impl PlanningSettings {
     /// Defaults for the ring course (documented in docs/experiments/mass.md).
     pub fn standard(course: &RingCourse, support_n: usize) -> Self {
-        let gamma = 0.95;
+        // 0.975 per 0.1 s control step: a 4 s horizon.
+        let gamma = 0.975;
         Self {
             support_n,
             bounds: vec![
@@ -50,9 +51,9 @@ impl PlanningSettings {
                 [-1.0, 1.0],
                 [0.0, 12.0],
             ],
-            lengthscale_per_spacing: 1.0,
+            lengthscale_per_spacing: 1.5,
             gamma,
-            lambda: 1e-6,
+            lambda: 3.0,
             max_iterations: 50,
             estimator: EstimatorSettings::default(),
             pessimism: Pessimism {
@@ -125,6 +126,11 @@ pub struct Planned {
     pub iterations: usize,
     /// One step's displacement against the lengthscales under the policy.
     pub step_scale: crate::plan::StepScale,
+    /// On-road supporting states where the policy's action is unknown under pessimism, so that
+    /// the state is a HALT row (§4.5); 0 without pessimism.
+    pub halted: usize,
+    /// On-road supporting states.
+    pub on_road: usize,
 }
 
 /// Plan for one `mass` from `data` with estimator `kind`, with or without MOReL pessimism,
@@ -155,10 +161,13 @@ pub fn plan_for_mass(
         ..PlannerSettings::default()
     };
     // The pipeline lays out the same grid from the same explicit bounds; mark its crash rows.
-    let terminal = settings
+    let terminal: Vec<Option<f64>> = settings
         .support()?
         .chunks(3)
         .map(|s| course.is_crash_state(s).then_some(course.crash_penalty))
+        .collect();
+    let on_road: Vec<usize> = (0..terminal.len())
+        .filter(|&i| terminal[i].is_none())
         .collect();
     let cancel = AtomicBool::new(false);
     let outcome = learn_and_plan(
@@ -170,7 +179,18 @@ pub fn plan_for_mass(
         &|_, _| {},
         &cancel,
     )?;
+    let (status, pi, a) = (
+        outcome.policy.pair_status(),
+        outcome.policy.actions_at_support(),
+        outcome.policy.actions().len(),
+    );
+    let halted = on_road
+        .iter()
+        .filter(|&&i| status.get(i * a + pi[i]) == Some(&PairStatus::Unknown))
+        .count();
     Ok(Planned {
+        halted,
+        on_road: on_road.len(),
         iterations: outcome.reports.len(),
         termination: outcome.termination,
         step_scale: outcome.step_scale,

@@ -66,7 +66,7 @@ impl Default for VehicleParams {
             rolling_resistance: 0.015,
             suspension_stiffness: 100.0,
             physics_dt: 1.0 / 60.0,
-            control_period: 0.2,
+            control_period: 0.1,
         }
     }
 }
