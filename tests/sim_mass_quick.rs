@@ -1,6 +1,6 @@
 //! `causalnav experiment mass --quick`, end to end (issue 6).
 use causalnav::sim::mass::experiment::{run, MassSettings, GROUND_TRUTH, RANDOM};
-use causalnav::sim::mass::Method;
+use causalnav::sim::mass::{Method, TrialRecord};
 
 #[test]
 fn quick_run_writes_every_output_and_a_full_table() {
@@ -26,26 +26,24 @@ fn quick_run_writes_every_output_and_a_full_table() {
             assert_eq!(cell.n, s.trials);
             assert!(cell.mean.is_finite());
         }
-        let mean = |m: &str| {
+        let mean = |m: &str, field: fn(&TrialRecord) -> f64| {
             let v: Vec<f64> = out
                 .records
                 .iter()
                 .filter(|r| r.mass == mass && r.method == m)
-                .map(|r| r.reward)
+                .map(field)
                 .collect();
             v.iter().sum::<f64>() / v.len() as f64
         };
+        let reward = |m: &str| mean(m, |r| r.reward);
         // The normalisation is meaningful only if the ground-truth planner beats random driving.
-        assert!(mean(GROUND_TRUTH) > mean(RANDOM), "{mass} kg: R* ≤ R^rand");
+        assert!(
+            reward(GROUND_TRUTH) > reward(RANDOM),
+            "{mass} kg: R* ≤ R^rand"
+        );
         // ... and actually drives: R* once crept at 0.02–0.3 m/s, which made every score
         // a ratio of near-zero progress (docs/experiments/mass.md).
-        let speeds: Vec<f64> = out
-            .records
-            .iter()
-            .filter(|r| r.mass == mass && r.method == GROUND_TRUTH)
-            .map(|r| r.mean_speed)
-            .collect();
-        let speed = speeds.iter().sum::<f64>() / speeds.len() as f64;
+        let speed = mean(GROUND_TRUTH, |r| r.mean_speed);
         assert!(speed > 2.0, "{mass} kg: R* drives at {speed:.2} m/s");
     }
     let csv = std::fs::read_to_string(dir.path().join("trials.csv")).unwrap();

@@ -387,8 +387,10 @@ mod tests {
 
     #[test]
     fn coasting_car_stays_upright_and_slows_down() {
-        let mut car = Vehicle::new(VehicleParams::default(), 0.0, 0.0, 0.3, 5.0).unwrap();
-        for _ in 0..10 {
+        let params = VehicleParams::default();
+        let steps = (2.0 / params.control_period).round() as usize;
+        let mut car = Vehicle::new(params, 0.0, 0.0, 0.3, 5.0).unwrap();
+        for _ in 0..steps {
             car.step(Command {
                 throttle: 0.0,
                 steer: 0.0,
@@ -404,8 +406,11 @@ mod tests {
 
     #[test]
     fn positive_steer_turns_left() {
-        let mut car = Vehicle::new(VehicleParams::default(), 0.0, 0.0, 0.0, 3.0).unwrap();
-        for _ in 0..5 {
+        let params = VehicleParams::default();
+        // One second of driving, whatever the control period.
+        let steps = (1.0 / params.control_period).round() as usize;
+        let mut car = Vehicle::new(params, 0.0, 0.0, 0.0, 3.0).unwrap();
+        for _ in 0..steps {
             car.step(Command {
                 throttle: 0.2,
                 steer: 0.2,
