@@ -42,24 +42,32 @@ fn evaluate(problem: &PlanProblem, settings: &PlannerSettings) -> Vec<f64> {
         .supporting_values()
 }
 
+/// `(|V − exact|, exact)` of straight driving at 2 m/s, at the supporting states away from the
+/// arena's edge (±20 m), where the kernel expansion has no support beyond.
+fn interior_straight_driving_errors(lambda: f64) -> Vec<(f64, f64)> {
+    let (problem, mut settings) = grid_problem(512);
+    assert_eq!(problem.actions[STRAIGHT].params, vec![2.0, 0.0]);
+    settings.lambda = lambda;
+    let values = evaluate(&problem, &settings);
+    problem
+        .support
+        .chunks_exact(3)
+        .zip(&values)
+        .filter(|(s, _)| s[0].abs().max(s[1].abs()) <= 12.0)
+        .map(|(s, v)| {
+            let want = exact(s[0], s[1], s[2], 2.0, settings.gamma);
+            ((v - want).abs(), want)
+        })
+        .collect()
+}
+
 #[test]
 fn straight_driving_matches_the_exact_discounted_sum_in_the_interior() {
-    let (problem, settings) = grid_problem(512);
-    assert_eq!(problem.actions[STRAIGHT].params, vec![2.0, 0.0]);
-    let values = evaluate(&problem, &settings);
-    let (mut sum, mut worst, mut count, mut range) = (0.0, 0.0f64, 0, 0.0f64);
-    for (i, s) in problem.support.chunks_exact(3).enumerate() {
-        // Away from the arena's edge (±20 m), where the kernel expansion has no support beyond.
-        if s[0].abs().max(s[1].abs()) > 12.0 {
-            continue;
-        }
-        let want = exact(s[0], s[1], s[2], 2.0, settings.gamma);
-        let err = (values[i] - want).abs();
-        sum += err;
-        worst = worst.max(err);
-        range = range.max(want.abs());
-        count += 1;
-    }
+    let errors = interior_straight_driving_errors(PlannerSettings::default().lambda);
+    let count = errors.len();
+    let sum: f64 = errors.iter().map(|e| e.0).sum();
+    let worst = errors.iter().map(|e| e.0).fold(0.0f64, f64::max);
+    let range = errors.iter().map(|e| e.1.abs()).fold(0.0f64, f64::max);
     assert!(count >= 100, "{count} interior states");
     // Measured: mean 0.09, worst 0.29, on values reaching 80.
     assert!(
@@ -168,16 +176,7 @@ fn a_large_ridge_settles_the_benchmark_problem_at_a_price_in_accuracy() {
     );
     assert!(out.reports.iter().all(|r| r.in_bounds), "{:?}", out.reports);
     // Straight driving, evaluated as in the first test: mean error 0.09 at λ = 1e-3, 1.7 here.
-    let (straight, mut s) = grid_problem(512);
-    s.lambda = 10.0;
-    let values = evaluate(&straight, &s);
-    let errors: Vec<f64> = straight
-        .support
-        .chunks_exact(3)
-        .zip(&values)
-        .filter(|(x, _)| x[0].abs().max(x[1].abs()) <= 12.0)
-        .map(|(x, v)| (v - exact(x[0], x[1], x[2], 2.0, s.gamma)).abs())
-        .collect();
-    let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+    let errors = interior_straight_driving_errors(10.0);
+    let mean = errors.iter().map(|e| e.0).sum::<f64>() / errors.len() as f64;
     assert!(mean > 0.5 && mean < 3.0, "mean error {mean}");
 }
