@@ -10,6 +10,7 @@ fn planning(c: &mut Criterion) {
     let mut g = c.benchmark_group("plan");
     g.sample_size(10);
     let (problem, settings) = synthetic_problem(1024).expect("synthetic problem");
+    let settings = settings.validate().expect("valid settings");
     g.bench_function("policy_iteration_n1024", |b| {
         b.iter(|| {
             PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false))

@@ -5,8 +5,8 @@ use crate::estimate::{
     Dataset, EstimateError, EstimatorSettings, MomentEstimator, MomentField, SettingsError,
 };
 use crate::plan::{
-    supporting_states, IterationReport, PlanError, PlanOutcome, PlanProblem, PlannerSettings,
-    PolicyIteration, RewardSpec,
+    data_supporting_states, supporting_states, IterationReport, PlanError, PlanOutcome,
+    PlanProblem, PlannerSettings, PolicyIteration, RewardSpec, SupportLayout,
 };
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::AtomicBool;
@@ -124,11 +124,17 @@ pub fn support_field(
     progress: &(dyn Fn(Stage, f64) + Sync),
     cancel: &AtomicBool,
 ) -> Result<SupportField, PipelineError> {
-    plan.validate()?;
+    plan.validate().map_err(PlanError::from)?;
     let schema = data.schema.clone();
     let valid = effective_estimator(est, plan).validate(&schema)?;
     let estimator = MomentEstimator::new(data.clone(), valid)?;
-    let support = supporting_states(&plan.support, &data_bounds(&data), &schema.angle_mask())?;
+    let bounds = data_bounds(&data);
+    let support = match plan.support.layout {
+        SupportLayout::Data => {
+            data_supporting_states(&plan.support, &bounds, &schema.angle_mask(), &data.state)?
+        }
+        _ => supporting_states(&plan.support, &bounds, &schema.angle_mask())?,
+    };
     let ds = schema.state_dim();
     let dc = schema.feature_dim();
     let n = support.len() / ds;
@@ -222,11 +228,17 @@ pub fn learn_and_plan(
     progress: &(dyn Fn(Stage, f64) + Sync),
     cancel: &AtomicBool,
 ) -> Result<PlanOutcome, PipelineError> {
+    let valid = plan.validate().map_err(PlanError::from)?;
     let field = support_field(data.clone(), est, plan, feature, progress, cancel)?;
     let problem = problem_for(&data, field, terminal);
     let max = plan.max_iterations.max(1) as f64;
     let mut observer = |r: &IterationReport| {
         progress(Stage::Planning, ((r.iteration as f64) / max).min(1.0));
     };
-    Ok(PolicyIteration::run(&problem, plan, &mut observer, cancel)?)
+    Ok(PolicyIteration::run(
+        &problem,
+        &valid,
+        &mut observer,
+        cancel,
+    )?)
 }

@@ -78,10 +78,11 @@ async fn cancel_a_queued_and_a_running_job() {
         .await;
     assert_eq!(s, StatusCode::OK, "{body}");
     assert_eq!(body["status"], "cancelled");
-    // A big job, cancelled once it runs.
-    let running = front
-        .submit(&plan_spec(&dataset, "big", 3600, "-(x*x + y*y)"))
-        .await;
+    // A big job, cancelled once it runs: the dense collocation at 3600 states takes seconds
+    // (a chain plan of that size can finish before the cancel lands).
+    let mut big = plan_spec(&dataset, "big", 3600, "-(x*x + y*y)");
+    big["planner"]["evaluation"] = json!("collocation");
+    let running = front.submit(&big).await;
     let dir = front.stop().await;
     let config = config_in(dir.path());
     let app = TestApp::start_in(dir, config).await;

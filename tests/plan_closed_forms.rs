@@ -1,7 +1,6 @@
 #![allow(clippy::needless_range_loop)]
 //! Closed-form identities of DESIGN §4.3 and the Dirichlet rows of §4.4.
-use causalnav::plan::{PlanError, PolicyIteration, Termination};
-use std::sync::atomic::AtomicBool;
+use causalnav::plan::{PlanError, Termination};
 
 #[path = "plan_common.rs"]
 mod common;
@@ -11,7 +10,7 @@ fn solve(
     problem: &causalnav::plan::PlanProblem,
     settings: &causalnav::plan::PlannerSettings,
 ) -> causalnav::plan::PlanOutcome {
-    PolicyIteration::run(problem, settings, &mut |_| {}, &AtomicBool::new(false)).unwrap()
+    plan(problem, settings).unwrap()
 }
 
 #[test]
@@ -111,8 +110,7 @@ fn duplicated_states_without_ridge_are_reported_singular_at_iteration_one() {
     let problem = drift_problem_1d(support, 0.0, 0.0);
     let mut settings = settings_1d("-(s*s)");
     settings.lambda = 0.0;
-    let err = PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false))
-        .unwrap_err();
+    let err = plan(&problem, &settings).unwrap_err();
     assert!(
         matches!(err, PlanError::SingularSystem { iteration: 1, .. }),
         "got {err:?}"
@@ -147,25 +145,4 @@ fn improvement_keeps_the_current_action_on_a_tie() {
     assert_eq!(out.reports.len(), 1);
     assert_eq!(out.reports[0].changed, 0);
     assert!(out.policy.actions_at_support().iter().all(|&a| a == 1));
-}
-
-#[test]
-fn improvement_tolerance_must_be_finite_and_non_negative() {
-    let problem = drift_problem_1d(grid_1d(-1.0, 1.0, 5), 0.0, 0.0);
-    let settings = causalnav::plan::PlannerSettings {
-        improvement_tolerance: -1.0,
-        ..settings_1d("-(s*s)")
-    };
-    let err = PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false))
-        .unwrap_err();
-    assert!(
-        matches!(
-            err,
-            PlanError::InvalidSetting {
-                field: "improvement_tolerance",
-                ..
-            }
-        ),
-        "{err:?}"
-    );
 }

@@ -2,7 +2,16 @@
 //! Shared builders for the planner's integration tests (included with `mod common`).
 #![allow(dead_code)]
 use causalnav::estimate::{ActionSpec, Diagnostics, MomentField, ShiftFrame};
-use causalnav::plan::{PlanProblem, PlannerSettings, RewardSpec};
+use causalnav::plan::{
+    Evaluation, PlanError, PlanOutcome, PlanProblem, PlannerSettings, PolicyIteration, RewardSpec,
+};
+use std::sync::atomic::AtomicBool;
+
+/// Validate `settings` and plan `problem` with them.
+pub fn plan(problem: &PlanProblem, settings: &PlannerSettings) -> Result<PlanOutcome, PlanError> {
+    let valid = settings.validate()?;
+    PolicyIteration::run(problem, &valid, &mut |_| {}, &AtomicBool::new(false))
+}
 
 /// Diagnostics of a well-supported, defined pair.
 pub fn known() -> Diagnostics {
@@ -55,9 +64,11 @@ pub fn drift_problem_1d(support: Vec<f64>, c: f64, sigma: f64) -> PlanProblem {
     }
 }
 
-/// The DESIGN §4.3 reference settings: l = 1, λ = 1e-6, γ = 0.9, expression reward.
+/// The collocation reference settings of docs/design.md §4.3: l = 1, λ = 1e-6, γ = 0.9,
+/// expression reward.
 pub fn settings_1d(expr: &str) -> PlannerSettings {
     PlannerSettings {
+        evaluation: Evaluation::Collocation,
         lengthscales: Some(vec![1.0]),
         lambda: 1e-6,
         gamma: 0.9,

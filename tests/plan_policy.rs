@@ -2,15 +2,15 @@
 //! The 2-D stochastic system against fine-grid value iteration, pessimism, queries and storage.
 use causalnav::estimate::{ActionSpec, MomentField, ShiftFrame};
 use causalnav::plan::{
-    ActionAnswer, PairStatus, Pessimism, PessimismKind, PlanProblem, PlannerSettings, Policy,
-    PolicyDecodeError, PolicyIteration, QueryError, RewardSpec, SupportLayout, SupportSpec,
+    ActionAnswer, Evaluation, PairStatus, Pessimism, PessimismKind, PlanProblem, PlannerSettings,
+    Policy, PolicyDecodeError, PolicyIteration, QueryError, RewardSpec, SupportLayout, SupportSpec,
     Termination,
 };
 use std::sync::atomic::AtomicBool;
 
 #[path = "plan_common.rs"]
 mod common;
-use common::known;
+use common::{known, plan};
 
 /// 2-D system: stay, ±x, ±y at speed C; raw σ = μμᵀ + NOISE·I (diagonal, so a central-difference
 /// Markov chain is a consistent discretisation of the same diffusion).
@@ -83,8 +83,12 @@ fn problem_2d(m_per_dim: usize, half: f64) -> PlanProblem {
     }
 }
 
-fn settings_2d() -> PlannerSettings {
+/// Both evaluations, each test runs on both.
+const EVALUATIONS: [Evaluation; 2] = [Evaluation::Chain, Evaluation::Collocation];
+
+fn settings_2d(evaluation: Evaluation) -> PlannerSettings {
     PlannerSettings {
+        evaluation,
         gamma: GAMMA,
         reward: RewardSpec::Expression {
             expr: REWARD.into(),
@@ -152,105 +156,97 @@ fn value_iteration(h: f64, half: f64) -> (usize, Vec<usize>) {
 }
 
 #[test]
-fn kernel_policy_agrees_with_fine_grid_value_iteration() {
+fn policy_agrees_with_fine_grid_value_iteration() {
     let (half, m_sup) = (3.0, 21); // spacing 0.3
     let problem = problem_2d(m_sup, half);
-    let out = PolicyIteration::run(
-        &problem,
-        &settings_2d(),
-        &mut |_| {},
-        &AtomicBool::new(false),
-    )
-    .unwrap();
-    assert_eq!(out.termination, Termination::PolicyStable);
     let h = 0.05;
     let (m, vi) = value_iteration(h, half);
-    let (mut agree, mut total) = (0, 0);
-    for (i, pt) in problem.support.chunks_exact(2).enumerate() {
-        if pt[0].abs() > 1.5 + 1e-9 || pt[1].abs() > 1.5 + 1e-9 {
-            continue;
+    for evaluation in EVALUATIONS {
+        let out = plan(&problem, &settings_2d(evaluation)).unwrap();
+        assert_eq!(out.termination, Termination::PolicyStable);
+        let (mut agree, mut total) = (0, 0);
+        for (i, pt) in problem.support.chunks_exact(2).enumerate() {
+            if pt[0].abs() > 1.5 + 1e-9 || pt[1].abs() > 1.5 + 1e-9 {
+                continue;
+            }
+            let gi = ((pt[0] + half) / h).round() as usize;
+            let gj = ((pt[1] + half) / h).round() as usize;
+            total += 1;
+            if out.policy.actions_at_support()[i] == vi[gi * m + gj] {
+                agree += 1;
+            }
         }
-        let gi = ((pt[0] + half) / h).round() as usize;
-        let gj = ((pt[1] + half) / h).round() as usize;
-        total += 1;
-        if out.policy.actions_at_support()[i] == vi[gi * m + gj] {
-            agree += 1;
-        }
+        let frac = agree as f64 / total as f64;
+        assert!(total >= 100);
+        assert!(
+            frac >= 0.9,
+            "{evaluation:?}: agreement {agree}/{total} = {frac}"
+        );
+        // The optimal policy is not trivial: several actions are used in the interior.
+        let used: std::collections::HashSet<_> = out.policy.actions_at_support().iter().collect();
+        assert!(used.len() >= 4);
     }
-    let frac = agree as f64 / total as f64;
-    assert!(total >= 100);
-    assert!(frac >= 0.9, "agreement {agree}/{total} = {frac}");
-    // The optimal policy is not trivial: several actions are used in the interior.
-    let used: std::collections::HashSet<_> = out.policy.actions_at_support().iter().collect();
-    assert!(used.len() >= 4);
 }
 
 #[test]
 fn action_at_a_supporting_state_is_its_planned_action() {
     let problem = problem_2d(15, 3.0);
-    let out = PolicyIteration::run(
-        &problem,
-        &settings_2d(),
-        &mut |_| {},
-        &AtomicBool::new(false),
-    )
-    .unwrap();
-    for (i, pt) in problem.support.chunks_exact(2).enumerate() {
-        let ans = out.policy.action(pt, &[]).unwrap();
-        assert_eq!(
-            ans.action,
-            out.policy.actions_at_support()[i],
-            "state {i} at {pt:?}"
-        );
-        assert!(!ans.out_of_support);
+    for evaluation in EVALUATIONS {
+        let out = plan(&problem, &settings_2d(evaluation)).unwrap();
+        for (i, pt) in problem.support.chunks_exact(2).enumerate() {
+            let ans = out.policy.action(pt, &[]).unwrap();
+            assert_eq!(
+                ans.action,
+                out.policy.actions_at_support()[i],
+                "state {i} at {pt:?}"
+            );
+            assert!(!ans.out_of_support);
+        }
+        // Far away the query says so.
+        assert!(out.policy.action(&[40.0, 0.0], &[]).unwrap().out_of_support);
     }
-    // Far away the query says so.
-    assert!(out.policy.action(&[40.0, 0.0], &[]).unwrap().out_of_support);
 }
 
 #[test]
 fn observer_sees_every_iteration_and_cancel_stops() {
     let problem = problem_2d(11, 3.0);
-    let mut seen = Vec::new();
-    let out = PolicyIteration::run(
-        &problem,
-        &settings_2d(),
-        &mut |r| seen.push((r.iteration, r.changed, r.residual)),
-        &AtomicBool::new(false),
-    )
-    .unwrap();
-    assert_eq!(seen.len(), out.reports.len());
-    assert!(seen
-        .iter()
-        .enumerate()
-        .all(|(k, r)| r.0 == k + 1 && r.2 < 1e-8));
-    assert_eq!(seen.last().map(|r| r.1), Some(0));
-    let cancelled = PolicyIteration::run(
-        &problem,
-        &settings_2d(),
-        &mut |_| {},
-        &AtomicBool::new(true),
-    )
-    .unwrap();
-    assert_eq!(cancelled.termination, Termination::Cancelled);
-    assert!(cancelled.reports.is_empty());
-    let mut capped = settings_2d();
-    capped.max_iterations = 1;
-    let one =
-        PolicyIteration::run(&problem, &capped, &mut |_| {}, &AtomicBool::new(false)).unwrap();
-    assert_eq!(one.reports.len(), 1);
-    assert_eq!(
-        one.termination,
-        if one.reports[0].changed == 0 {
-            Termination::PolicyStable
-        } else {
-            Termination::MaxIterations
-        }
-    );
+    for evaluation in EVALUATIONS {
+        let mut seen = Vec::new();
+        let valid = settings_2d(evaluation).validate().unwrap();
+        let out = PolicyIteration::run(
+            &problem,
+            &valid,
+            &mut |r| seen.push((r.iteration, r.changed, r.residual)),
+            &AtomicBool::new(false),
+        )
+        .unwrap();
+        assert_eq!(seen.len(), out.reports.len());
+        assert!(seen
+            .iter()
+            .enumerate()
+            .all(|(k, r)| r.0 == k + 1 && r.2 < 1e-8));
+        assert_eq!(seen.last().map(|r| r.1), Some(0));
+        let cancelled =
+            PolicyIteration::run(&problem, &valid, &mut |_| {}, &AtomicBool::new(true)).unwrap();
+        assert_eq!(cancelled.termination, Termination::Cancelled);
+        assert!(cancelled.reports.is_empty());
+        let mut capped = settings_2d(evaluation);
+        capped.max_iterations = 1;
+        let one = plan(&problem, &capped).unwrap();
+        assert_eq!(one.reports.len(), 1);
+        assert_eq!(
+            one.termination,
+            if one.reports[0].changed == 0 {
+                Termination::PolicyStable
+            } else {
+                Termination::MaxIterations
+            }
+        );
+    }
 }
 
 /// Mark the moves toward +x unknown on the right half of the plane.
-fn pessimistic_problem() -> (PlanProblem, PlannerSettings) {
+fn pessimistic_problem(evaluation: Evaluation) -> (PlanProblem, PlannerSettings) {
     let mut problem = problem_2d(15, 3.0);
     let a = problem.actions.len();
     for (i, pt) in problem.support.chunks_exact(2).enumerate() {
@@ -272,7 +268,7 @@ fn pessimistic_problem() -> (PlanProblem, PlannerSettings) {
             problem.moments.mu[(i * a + 2) * 2] = f64::NAN;
         }
     }
-    let mut settings = settings_2d();
+    let mut settings = settings_2d(evaluation);
     // κ well above the reward range (|R| <= 25), so HALT is worse than any reachable outcome even
     // at the support edge, where the kernel value is least accurate (MOReL's condition on κ).
     settings.pessimism = Some(Pessimism {
@@ -286,39 +282,50 @@ fn pessimistic_problem() -> (PlanProblem, PlannerSettings) {
 
 #[test]
 fn pessimism_never_picks_an_unknown_action_when_a_known_one_exists() {
-    let (problem, settings) = pessimistic_problem();
-    let out =
-        PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
-    let a = problem.actions.len();
-    let status = out.policy.pair_status();
-    let v = out.policy.supporting_values();
-    let v_halt = -100.0 / (1.0 - GAMMA);
-    let mut all_unknown = 0;
-    for (i, pt) in problem.support.chunks_exact(2).enumerate() {
-        let chosen = out.policy.actions_at_support()[i];
-        let any_known = (0..a).any(|k| status[i * a + k] == PairStatus::Known);
-        if any_known {
-            assert_eq!(
-                status[i * a + chosen],
-                PairStatus::Known,
-                "state {i} at {pt:?} chose unknown {chosen}"
-            );
-            let ans = out.policy.action(pt, &[]).unwrap();
-            assert_eq!(status[i * a + ans.action], PairStatus::Known);
-        } else {
-            all_unknown += 1;
-            assert!(
-                (v[i] - v_halt).abs() <= 1e-8 * v_halt.abs(),
-                "HALT row {i}: V={}",
-                v[i]
-            );
-            assert!(out.policy.action(pt, &[]).unwrap().out_of_support);
+    for evaluation in EVALUATIONS {
+        let (problem, settings) = pessimistic_problem(evaluation);
+        let out = plan(&problem, &settings).unwrap();
+        let a = problem.actions.len();
+        let status = out.policy.pair_status();
+        let v = out.policy.supporting_values();
+        let v_halt = -100.0 / (1.0 - GAMMA);
+        let mut all_unknown = 0;
+        for (i, pt) in problem.support.chunks_exact(2).enumerate() {
+            let chosen = out.policy.actions_at_support()[i];
+            let any_known = (0..a).any(|k| status[i * a + k] == PairStatus::Known);
+            if any_known {
+                assert_eq!(
+                    status[i * a + chosen],
+                    PairStatus::Known,
+                    "state {i} at {pt:?} chose unknown {chosen}"
+                );
+                let ans = out.policy.action(pt, &[]).unwrap();
+                assert_eq!(status[i * a + ans.action], PairStatus::Known);
+            } else {
+                all_unknown += 1;
+                // Collocation pins a HALT row at V_halt (§4.5); the chain's unknown pair moves to
+                // HALT after one step, so its row is the best R + γ V_halt (§4.8).
+                let want = match evaluation {
+                    Evaluation::Collocation => v_halt,
+                    Evaluation::Chain => (0..a)
+                        .map(|k| {
+                            reward(pt[0], pt[1], [0.0, 1.0, 1.0, 1.0, 1.0][k]) + GAMMA * v_halt
+                        })
+                        .fold(f64::NEG_INFINITY, f64::max),
+                };
+                assert!(
+                    (v[i] - want).abs() <= 1e-8 * want.abs(),
+                    "{evaluation:?}: HALT row {i}: V={} want {want}",
+                    v[i]
+                );
+                assert!(out.policy.action(pt, &[]).unwrap().out_of_support);
+            }
+            if pt[1] < -2.0 {
+                assert_eq!(status[i * a + 2], PairStatus::Unknown);
+            }
         }
-        if pt[1] < -2.0 {
-            assert_eq!(status[i * a + 2], PairStatus::Unknown);
-        }
+        assert!(all_unknown >= 1);
     }
-    assert!(all_unknown >= 1);
 }
 
 #[test]
@@ -328,17 +335,13 @@ fn undefined_moments_without_pessimism_are_never_chosen() {
     for i in 0..problem.support.len() / 2 {
         problem.moments.diagnostics[i * a + 3].defined = false;
     }
-    let out = PolicyIteration::run(
-        &problem,
-        &settings_2d(),
-        &mut |_| {},
-        &AtomicBool::new(false),
-    )
-    .unwrap();
-    assert!(out.policy.actions_at_support().iter().all(|&x| x != 3));
-    let ans = out.policy.action(&[0.1, -2.0], &[]).unwrap();
-    assert!(ans.q_values[3].is_nan());
-    assert_ne!(ans.action, 3);
+    for evaluation in EVALUATIONS {
+        let out = plan(&problem, &settings_2d(evaluation)).unwrap();
+        assert!(out.policy.actions_at_support().iter().all(|&x| x != 3));
+        let ans = out.policy.action(&[0.1, -2.0], &[]).unwrap();
+        assert!(ans.q_values[3].is_nan());
+        assert_ne!(ans.action, 3);
+    }
 }
 
 fn same_answer(x: &ActionAnswer, y: &ActionAnswer) -> bool {
@@ -353,53 +356,107 @@ fn same_answer(x: &ActionAnswer, y: &ActionAnswer) -> bool {
 
 #[test]
 fn serialise_round_trip_gives_identical_answers() {
-    let (problem, settings) = pessimistic_problem();
-    let out =
-        PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
-    let bytes = out.policy.to_bytes();
-    let back = Policy::from_bytes(&bytes).unwrap();
-    assert_eq!(back.to_bytes(), bytes);
-    for k in 0..200 {
-        let s = [
-            -3.5 + 7.0 * ((k * 37) % 200) as f64 / 200.0,
-            -3.5 + 7.0 * ((k * 91) % 200) as f64 / 200.0,
-        ];
-        assert!(
-            same_answer(
-                &out.policy.action(&s, &[]).unwrap(),
-                &back.action(&s, &[]).unwrap()
-            ),
-            "at {s:?}"
+    for evaluation in EVALUATIONS {
+        let (problem, settings) = pessimistic_problem(evaluation);
+        let out = plan(&problem, &settings).unwrap();
+        let bytes = out.policy.to_bytes();
+        let back = Policy::from_bytes(&bytes).unwrap();
+        assert_eq!(back.to_bytes(), bytes);
+        for k in 0..200 {
+            let s = [
+                -3.5 + 7.0 * ((k * 37) % 200) as f64 / 200.0,
+                -3.5 + 7.0 * ((k * 91) % 200) as f64 / 200.0,
+            ];
+            assert!(
+                same_answer(
+                    &out.policy.action(&s, &[]).unwrap(),
+                    &back.action(&s, &[]).unwrap()
+                ),
+                "at {s:?}"
+            );
+        }
+        assert_eq!(
+            Policy::from_bytes(b"nonsense").unwrap_err(),
+            PolicyDecodeError::BadMagic
+        );
+        let mut v2 = bytes.clone();
+        v2[8] = 9;
+        assert_eq!(
+            Policy::from_bytes(&v2).unwrap_err(),
+            PolicyDecodeError::UnsupportedVersion(9)
+        );
+        assert!(matches!(
+            Policy::from_bytes(&bytes[..bytes.len() / 2]).unwrap_err(),
+            PolicyDecodeError::Body(_)
+        ));
+        assert_eq!(
+            back.action(&[0.0], &[]).unwrap_err(),
+            QueryError::WrongStateDim {
+                expected: 2,
+                got: 1
+            }
+        );
+        assert_eq!(
+            back.action(&[0.0, f64::NAN], &[]).unwrap_err(),
+            QueryError::NonFinite {
+                field: "state",
+                index: 1
+            }
         );
     }
+}
+
+/// A policy stored in format 1 (before the chain) by the code of that time, with the answers it
+/// gave then: it is still read, as a collocation policy, and answers bit for bit the same.
+#[test]
+fn format_one_policies_are_still_served_as_collocation() {
+    let bytes = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/policy-v1.bin"
+    ))
+    .unwrap();
+    assert_eq!(u16::from_le_bytes([bytes[8], bytes[9]]), 1);
+    let policy = Policy::from_bytes(&bytes).unwrap();
+    assert_eq!(policy.evaluation(), Evaluation::Collocation);
+    assert_eq!(policy.settings().evaluation, Evaluation::Collocation);
+    let answers: Vec<serde_json::Value> = serde_json::from_str(
+        &std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/fixtures/policy-v1-answers.json"
+        ))
+        .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(answers.len(), 5);
+    for want in answers {
+        let state: Vec<f64> = serde_json::from_value(want["state"].clone()).unwrap();
+        let got = policy.action(&state, &[]).unwrap();
+        assert_eq!(got.action as u64, want["action"].as_u64().unwrap());
+        assert_eq!(
+            got.value.to_bits(),
+            want["value"].as_f64().unwrap().to_bits()
+        );
+        assert_eq!(
+            got.out_of_support,
+            want["out_of_support"].as_bool().unwrap()
+        );
+        let q: Vec<f64> = serde_json::from_value(want["q_values"].clone()).unwrap();
+        assert!(got
+            .q_values
+            .iter()
+            .zip(&q)
+            .all(|(a, b)| a.to_bits() == b.to_bits()));
+    }
+    // Re-encoded, it is a format-2 policy with the same answers.
+    let again = Policy::from_bytes(&policy.to_bytes()).unwrap();
     assert_eq!(
-        Policy::from_bytes(b"nonsense").unwrap_err(),
-        PolicyDecodeError::BadMagic
+        u16::from_le_bytes([again.to_bytes()[8], again.to_bytes()[9]]),
+        2
     );
-    let mut v2 = bytes.clone();
-    v2[8] = 9;
-    assert_eq!(
-        Policy::from_bytes(&v2).unwrap_err(),
-        PolicyDecodeError::UnsupportedVersion(9)
-    );
-    assert!(matches!(
-        Policy::from_bytes(&bytes[..bytes.len() / 2]).unwrap_err(),
-        PolicyDecodeError::Body(_)
+    assert!(same_answer(
+        &again.action(&[0.4, -0.2], &[]).unwrap(),
+        &policy.action(&[0.4, -0.2], &[]).unwrap()
     ));
-    assert_eq!(
-        back.action(&[0.0], &[]).unwrap_err(),
-        QueryError::WrongStateDim {
-            expected: 2,
-            got: 1
-        }
-    );
-    assert_eq!(
-        back.action(&[0.0, f64::NAN], &[]).unwrap_err(),
-        QueryError::NonFinite {
-            field: "state",
-            index: 1
-        }
-    );
 }
 
 #[test]
@@ -410,6 +467,7 @@ fn halton_support_and_derived_lengthscales_plan() {
             n: 300,
             bounds: Some(vec![[-3.0, 3.0], [-3.0, 3.0]]),
             margin: 0.25,
+            ..SupportSpec::default()
         },
         &[],
         &[false, false],
@@ -432,15 +490,20 @@ fn halton_support_and_derived_lengthscales_plan() {
     problem.support = support;
     problem.moments = m;
     problem.terminal = vec![None; n];
-    let out = PolicyIteration::run(
-        &problem,
-        &settings_2d(),
-        &mut |_| {},
-        &AtomicBool::new(false),
-    )
-    .unwrap();
-    assert_eq!(out.policy.lengthscales().len(), 2);
-    // Near the origin the optimal action is to stay; far right it is to move left (−x).
-    assert_eq!(out.policy.action(&[0.0, 0.0], &[]).unwrap().action, 0);
-    assert_eq!(out.policy.action(&[2.0, 0.1], &[]).unwrap().action, 2);
+    for evaluation in EVALUATIONS {
+        let out = plan(&problem, &settings_2d(evaluation)).unwrap();
+        assert_eq!(out.policy.lengthscales().len(), 2);
+
+        // Near the origin the optimal action is to stay; far right it is to move left (−x).
+        assert_eq!(
+            out.policy.action(&[0.0, 0.0], &[]).unwrap().action,
+            0,
+            "{evaluation:?}"
+        );
+        assert_eq!(
+            out.policy.action(&[2.0, 0.1], &[]).unwrap().action,
+            2,
+            "{evaluation:?}"
+        );
+    }
 }

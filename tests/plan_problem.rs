@@ -2,11 +2,10 @@
 //! Supporting states, settings and problem validation, rewards and body-frame moments.
 use causalnav::estimate::{ActionSpec, MomentField, PoseIndex, ShiftFrame};
 use causalnav::plan::{
-    body_to_world, supporting_states, GoalReward, PlanError, PlannerSettings, PolicyIteration,
-    RewardSpec, SupportLayout, SupportSpec,
+    body_to_world, supporting_states, ChainSettings, Evaluation, GoalReward, GoalShape, PlanError,
+    PlannerSettings, PlannerSettingsError, RewardSpec, SupportLayout, SupportSpec,
 };
 use std::f64::consts::PI;
-use std::sync::atomic::AtomicBool;
 
 #[path = "plan_common.rs"]
 mod common;
@@ -19,6 +18,7 @@ fn grid_support_uses_data_bounds_plus_margin_and_wraps_angles() {
         n: 125,
         bounds: None,
         margin: 0.25,
+        ..SupportSpec::default()
     };
     let s = supporting_states(
         &spec,
@@ -67,27 +67,16 @@ fn degenerate_bounds_and_bad_settings_are_typed_errors() {
     ));
     let mut s = settings_1d("s");
     s.gamma = 1.0;
-    assert!(matches!(
-        s.validate(),
-        Err(PlanError::InvalidSetting { field: "gamma", .. })
-    ));
+    assert_eq!(s.validate(), Err(PlannerSettingsError::Gamma(1.0)));
     let mut s = settings_1d("s");
     s.lambda = -1.0;
-    assert!(matches!(
-        s.validate(),
-        Err(PlanError::InvalidSetting {
-            field: "lambda",
-            ..
-        })
-    ));
+    assert_eq!(s.validate(), Err(PlannerSettingsError::Lambda(-1.0)));
 }
 
 #[test]
 fn problem_shape_and_reward_errors_name_the_field() {
     let problem = drift_problem_1d(grid_1d(-2.0, 2.0, 9), 0.1, 0.02);
-    let run = |p: &causalnav::plan::PlanProblem, s: &PlannerSettings| {
-        PolicyIteration::run(p, s, &mut |_| {}, &AtomicBool::new(false)).map(|_| ())
-    };
+    let run = |p: &causalnav::plan::PlanProblem, s: &PlannerSettings| plan(p, s).map(|_| ());
     let mut bad = problem.clone();
     bad.terminal.pop();
     assert_eq!(
@@ -136,20 +125,17 @@ fn problem_shape_and_reward_errors_name_the_field() {
 fn logged_and_expression_rewards_agree() {
     let support = grid_1d(-30.0, 30.0, 151);
     let mut problem = drift_problem_1d(support.clone(), 0.3, 0.09);
-    let expr = PolicyIteration::run(
-        &problem,
-        &settings_1d("-(s*s)"),
-        &mut |_| {},
-        &AtomicBool::new(false),
-    )
-    .unwrap();
+    let expr = plan(&problem, &settings_1d("-(s*s)")).unwrap();
     problem.logged_reward = Some(support.iter().map(|s| -s * s).collect());
     let logged = PlannerSettings {
         reward: RewardSpec::Logged,
         ..settings_1d("-(s*s)")
     };
-    let lg = PolicyIteration::run(&problem, &logged, &mut |_| {}, &AtomicBool::new(false)).unwrap();
-    assert_eq!(expr.policy.alpha(), lg.policy.alpha());
+    let lg = plan(&problem, &logged).unwrap();
+    assert_eq!(
+        expr.policy.supporting_values(),
+        lg.policy.supporting_values()
+    );
     // At a node the logged reward is reproduced exactly, between nodes it is interpolated.
     let node = support[76];
     let a = lg.policy.action(&[node], &[]).unwrap();
@@ -188,11 +174,11 @@ fn goal_reward_pins_the_region_and_drives_toward_it() {
             tolerance: vec![0.3],
             arrival: 10.0,
             step_cost: 1.0,
+            shape: GoalShape::Box,
         }),
         ..settings_1d("s")
     };
-    let out =
-        PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    let out = plan(&problem, &settings).unwrap();
     let v = out.policy.supporting_values();
     for (i, &s) in support.iter().enumerate() {
         if (s - 2.0).abs() <= 0.3 {
@@ -222,6 +208,7 @@ fn body_frame_moments_plan_like_their_world_frame_rotation() {
         n: 216,
         bounds: Some(vec![[-2.0, 2.0], [-2.0, 2.0], [-PI, PI]]),
         margin: 0.0,
+        ..SupportSpec::default()
     };
     let support = supporting_states(&spec, &[], &[false, false, true]).unwrap();
     let n = support.len() / 3;
@@ -275,29 +262,44 @@ fn body_frame_moments_plan_like_their_world_frame_rotation() {
         terminal: vec![None; n],
         initial_policy: None,
     };
-    let settings = PlannerSettings {
-        reward: RewardSpec::Expression {
-            expr: "-(x-1)*(x-1) - y*y".into(),
+    // Collocation, and a one-step chain (a longer hold rotates the body moments along its
+    // path, which a world-frame field cannot do, so those differ by design).
+    let chain_one_step = PlannerSettings {
+        chain: ChainSettings {
+            max_hold: 1,
+            ..ChainSettings::default()
         },
         ..PlannerSettings::default()
     };
-    let pb =
-        PolicyIteration::run(&mk(body), &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
-    let pw =
-        PolicyIteration::run(&mk(world), &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
-    assert_eq!(
-        pb.policy.actions_at_support(),
-        pw.policy.actions_at_support()
-    );
-    for (a, b) in pb.policy.alpha().iter().zip(pw.policy.alpha()) {
-        assert!((a - b).abs() <= 1e-9 * a.abs().max(1.0));
-    }
-    // Off the support, the body policy rotates the interpolated moments at the query heading.
-    for q in [[0.3, -0.4, 2.9], [-1.1, 0.7, -3.1], [0.0, 0.0, 0.2]] {
-        let (x, y) = (
-            pb.policy.action(&q, &[]).unwrap(),
-            pw.policy.action(&q, &[]).unwrap(),
+    let collocation = PlannerSettings {
+        evaluation: Evaluation::Collocation,
+        ..PlannerSettings::default()
+    };
+    for base in [collocation, chain_one_step] {
+        let settings = PlannerSettings {
+            reward: RewardSpec::Expression {
+                expr: "-(x-1)*(x-1) - y*y".into(),
+            },
+            ..base
+        };
+        let pb = plan(&mk(body.clone()), &settings).unwrap();
+        let pw = plan(&mk(world.clone()), &settings).unwrap();
+        assert_eq!(
+            pb.policy.actions_at_support(),
+            pw.policy.actions_at_support()
         );
-        assert!((x.value - y.value).abs() <= 1e-8 * x.value.abs().max(1.0));
+        let (vb, vw) = (pb.policy.supporting_values(), pw.policy.supporting_values());
+        for (a, b) in vb.iter().zip(&vw) {
+            assert!((a - b).abs() <= 1e-9 * a.abs().max(1.0), "{a} vs {b}");
+        }
+        // Off the support, the body policy rotates the interpolated moments at the query
+        // heading.
+        for q in [[0.3, -0.4, 2.9], [-1.1, 0.7, -3.1], [0.0, 0.0, 0.2]] {
+            let (x, y) = (
+                pb.policy.action(&q, &[]).unwrap(),
+                pw.policy.action(&q, &[]).unwrap(),
+            );
+            assert!((x.value - y.value).abs() <= 1e-8 * x.value.abs().max(1.0));
+        }
     }
 }

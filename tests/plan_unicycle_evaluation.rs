@@ -1,4 +1,4 @@
-//! Policy evaluation (DESIGN §4.3) of a 3-D unicycle against the exact discounted sum: the
+//! Collocated policy evaluation (docs/design.md §4.3) of a 3-D unicycle against the exact discounted sum: the
 //! benchmark problem's body-frame moments, the fixed policy "drive straight at 2 m/s", supporting
 //! states on the default grid. Driving straight is deterministic up to small noise, so
 //! V(x, y, θ) = Σ_t γ^t R(x + t v dt cos θ, y + t v dt sin θ), whose second-order (noise) part is
@@ -6,9 +6,12 @@
 use causalnav::bench::plan::synthetic_problem;
 use causalnav::estimate::{rotate_mu_to_world, rotate_sigma_to_world, ShiftFrame};
 use causalnav::plan::{
-    supporting_states, PlanProblem, PlannerSettings, PolicyIteration, SupportLayout, Termination,
+    supporting_states, Evaluation, PlanProblem, PlannerSettings, SupportLayout, Termination,
 };
-use std::sync::atomic::AtomicBool;
+
+#[path = "plan_common.rs"]
+mod common;
+use common::plan;
 
 const DT: f64 = 0.2;
 /// The action "v = 2, w = 0" of `unicycle_actions` (5 speeds × 5 turn rates).
@@ -27,6 +30,7 @@ fn exact(x: f64, y: f64, th: f64, v: f64, gamma: f64) -> f64 {
 
 fn grid_problem(n: usize) -> (PlanProblem, PlannerSettings) {
     let (mut problem, mut settings) = synthetic_problem(n).unwrap();
+    settings.evaluation = Evaluation::Collocation;
     settings.support.layout = SupportLayout::Grid;
     problem.support = supporting_states(&settings.support, &[], &problem.angle).unwrap();
     problem.initial_policy = Some(vec![STRAIGHT; n]);
@@ -36,10 +40,7 @@ fn grid_problem(n: usize) -> (PlanProblem, PlannerSettings) {
 
 /// The values of the initial (fixed) policy at the supporting states.
 fn evaluate(problem: &PlanProblem, settings: &PlannerSettings) -> Vec<f64> {
-    PolicyIteration::run(problem, settings, &mut |_| {}, &AtomicBool::new(false))
-        .unwrap()
-        .policy
-        .supporting_values()
+    plan(problem, settings).unwrap().policy.supporting_values()
 }
 
 /// `(|V − exact|, exact)` of straight driving at 2 m/s, at the supporting states away from the
@@ -112,8 +113,7 @@ fn unstable_evaluations_are_rejected_and_the_result_is_attainable() {
     let (mut problem, mut settings) = grid_problem(512);
     problem.initial_policy = None;
     settings.max_iterations = 10;
-    let out =
-        PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    let out = plan(&problem, &settings).unwrap();
     // Attainable values, independently of the planner: R ∈ [R_min, R_max] over the supporting
     // states and actions (v ∈ [0, 4], w ∈ [−1, 1]), so V ∈ [R_min, R_max]/(1−γ).
     let r_max = 0.0;
@@ -166,8 +166,7 @@ fn a_large_ridge_settles_the_benchmark_problem_at_a_price_in_accuracy() {
     problem.initial_policy = None;
     settings.lambda = 10.0;
     settings.max_iterations = 50;
-    let out =
-        PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    let out = plan(&problem, &settings).unwrap();
     assert_eq!(
         out.termination,
         Termination::PolicyStable,

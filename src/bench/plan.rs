@@ -125,6 +125,7 @@ pub fn synthetic_problem(n: usize) -> Result<(PlanProblem, PlannerSettings), Pla
         n,
         bounds: Some(vec![[-ARENA, ARENA], [-ARENA, ARENA], [-PI, PI]]),
         margin: 0.0,
+        ..SupportSpec::default()
     };
     let angle = [false, false, true];
     let support = supporting_states(&spec, &[], &angle)?;
@@ -216,7 +217,8 @@ pub fn plain_lu_seconds(n: usize, reps: usize) -> f64 {
 pub fn bench_size(n: usize) -> Result<(SizeFigures, Policy), PlanError> {
     let (problem, settings) = synthetic_problem(n)?;
     let t = Instant::now();
-    let out = PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false))?;
+    let valid = settings.validate()?;
+    let out = PolicyIteration::run(&problem, &valid, &mut |_| {}, &AtomicBool::new(false))?;
     let total = t.elapsed().as_secs_f64();
     let lu_s = median(out.reports.iter().map(|r| r.times.factor_s).collect());
     let asm = median(out.reports.iter().map(|r| r.times.assembly_s).collect());

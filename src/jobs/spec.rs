@@ -151,7 +151,7 @@ impl JobSpec {
                 (&p.estimator, &p.planner, &p.feature)
             }
         };
-        planner.validate()?;
+        planner.validate().map_err(PlanError::from)?;
         // The pessimism rule's ε and n_min reach the estimator, so check them together.
         effective_estimator(estimator, planner).validate(schema)?;
         if let SupportFeature::Constant { value: c } = feature {

@@ -4,14 +4,9 @@ use thiserror::Error;
 /// A plan that could not be built or solved (DESIGN §4).
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum PlanError {
-    /// A setting breaks a rule; `field` names it.
-    #[error("planner settings: `{field}` {reason}")]
-    InvalidSetting {
-        /// The offending setting, e.g. `gamma` or `support.n`.
-        field: &'static str,
-        /// What is wrong with it.
-        reason: String,
-    },
+    /// A setting breaks a rule (one variant per rule).
+    #[error(transparent)]
+    Settings(#[from] super::settings::PlannerSettingsError),
     /// The problem's arrays disagree in shape; `field` names the array.
     #[error("plan problem: `{field}` has length {got}, expected {expected}")]
     ShapeMismatch {
@@ -80,6 +75,15 @@ pub enum PlanError {
         /// Its value.
         value: f64,
     },
+    /// The supporting states cannot carry the chain's interpolation (e.g. a degenerate spacing).
+    #[error("supporting states: {0}")]
+    Support(String),
+    /// The data layout needs logged states and got none.
+    #[error("support layout `data` needs the logged states, and none were given")]
+    NoDataForSupport,
+    /// A planned policy could not be assembled into its stored form.
+    #[error("policy: {0}")]
+    PolicyBuild(String),
     /// The solve's normwise backward error `‖Bα − r‖∞ / (‖B‖∞‖α‖∞ + ‖r‖∞)` exceeds the tolerance.
     #[error("iteration {iteration}: solve inaccurate, backward error {backward_error:e} > {tolerance:e}")]
     InaccurateSolve {

@@ -99,11 +99,15 @@ impl ArdRbf {
                 got: lengthscales.len(),
             });
         }
-        if lengthscales.iter().any(|l| !(l.is_finite() && *l > 0.0)) {
-            return Err(PlanError::InvalidSetting {
-                field: "lengthscales",
-                reason: "every lengthscale must be finite and > 0".into(),
-            });
+        if let Some(index) = lengthscales
+            .iter()
+            .position(|l| !(l.is_finite() && *l > 0.0))
+        {
+            return Err(super::settings::PlannerSettingsError::Lengthscale {
+                index,
+                value: lengthscales[index],
+            }
+            .into());
         }
         Ok(Self {
             lengthscales: lengthscales.to_vec(),

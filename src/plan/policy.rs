@@ -9,15 +9,22 @@ use super::kernel::{
 use super::pessimism::{unknown_score, PairStatus};
 use super::problem::{PlanProblem, PreparedProblem};
 use super::reward::CompiledReward;
-use super::settings::PlannerSettings;
+use super::settings::{Evaluation, PlannerSettings, ValidPlannerSettings};
+use super::transition::Chain;
+use crate::estimate::neighbours::SpatialIndex;
 use crate::estimate::{ActionSpec, MomentField, PoseIndex, ShiftFrame};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::cell::RefCell;
 use std::f64::consts::PI;
 
+mod chain_query;
+
 const MAGIC: &[u8; 8] = b"CNPOLICY";
-const FORMAT_VERSION: u16 = 1;
+/// Format 2 (the chain evaluation) stores the evaluation's own data; format 1 (collocation
+/// only, before the chain) is still read and served as a collocation policy.
+const FORMAT_VERSION: u16 = 2;
+const FORMAT_V1: u16 = 1;
 
 /// The answer to `action(state, feature)` (§4.7).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -49,6 +56,41 @@ struct PolicyBody {
     feature_scales: Vec<f64>,
     support: Vec<f64>,
     support_feature: Vec<f64>,
+    moments: MomentField,
+    status: Vec<PairStatus>,
+    reward_at_support: Vec<f64>,
+    actions_at_support: Vec<usize>,
+    evaluation: EvaluationBody,
+}
+
+/// What each evaluation needs at query time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+enum EvaluationBody {
+    /// The kernel weights α of `v = Σ α_j k(·, s_j)` (§4.3).
+    Collocation { alpha: Vec<f64> },
+    /// The chain's values at the supporting states and what its transitions read (§4.8).
+    Chain {
+        values: Vec<f64>,
+        terminal: Vec<Option<f64>>,
+        spacing: Vec<f64>,
+        out_value: f64,
+    },
+}
+
+/// The format-1 body (collocation only), kept to read policies stored before the chain.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct PolicyBodyV1 {
+    state_names: Vec<String>,
+    angle: Vec<bool>,
+    pose: Option<PoseIndex>,
+    feature_names: Vec<String>,
+    actions: Vec<ActionSpec>,
+    action_params: Vec<String>,
+    settings_json: String,
+    lengthscales: Vec<f64>,
+    feature_scales: Vec<f64>,
+    support: Vec<f64>,
+    support_feature: Vec<f64>,
     alpha: Vec<f64>,
     moments: MomentField,
     status: Vec<PairStatus>,
@@ -56,11 +98,36 @@ struct PolicyBody {
     actions_at_support: Vec<usize>,
 }
 
-/// A planned policy: supporting states, α, the cached moment field, actions and settings (§4.7).
+impl PolicyBodyV1 {
+    /// The same policy in format 2; its settings say `evaluation: collocation`.
+    fn upgrade(self) -> Result<PolicyBody, String> {
+        let mut settings: PlannerSettings =
+            serde_json::from_str(&self.settings_json).map_err(|e| e.to_string())?;
+        settings.evaluation = Evaluation::Collocation;
+        Ok(PolicyBody {
+            state_names: self.state_names,
+            angle: self.angle,
+            pose: self.pose,
+            feature_names: self.feature_names,
+            actions: self.actions,
+            action_params: self.action_params,
+            settings_json: serde_json::to_string(&settings).map_err(|e| e.to_string())?,
+            lengthscales: self.lengthscales,
+            feature_scales: self.feature_scales,
+            support: self.support,
+            support_feature: self.support_feature,
+            moments: self.moments,
+            status: self.status,
+            reward_at_support: self.reward_at_support,
+            actions_at_support: self.actions_at_support,
+            evaluation: EvaluationBody::Collocation { alpha: self.alpha },
+        })
+    }
+}
+
+/// The collocation query's kernel, index and sorted copies (§4.7).
 #[derive(Debug, Clone)]
-pub struct Policy {
-    body: PolicyBody,
-    settings: PlannerSettings,
+struct CollocationEngine {
     kernel: ArdRbf,
     period: Vec<f64>,
     /// Scaled coordinates in index order, structure-of-arrays `d × N`.
@@ -69,13 +136,37 @@ pub struct Policy {
     /// Scaled features in index order, `dc × N`.
     c_sorted: Vec<f64>,
     index: SupportIndex,
+}
+
+/// The chain query's transitions and its u-space neighbour index (§4.8).
+#[derive(Debug)]
+pub(crate) struct ChainEngine {
+    pub chain: Chain,
+    /// Supporting states in u-space: state / spacing (angles periodic), feature / feature scale.
+    pub index: SpatialIndex,
+}
+
+#[derive(Debug)]
+enum Engine {
+    Collocation(CollocationEngine),
+    Chain(Box<ChainEngine>),
+}
+
+/// A planned policy: supporting states, the evaluation's values, the cached moment field,
+/// actions and settings (§4.7, §4.8).
+#[derive(Debug)]
+pub struct Policy {
+    body: PolicyBody,
+    settings: PlannerSettings,
     reward: CompiledReward,
     params: Vec<Vec<f64>>,
     halt: Option<(f64, f64)>,
+    engine: Engine,
 }
 
 #[derive(Default)]
 struct QueryScratch {
+    chain: chain_query::ChainQueryScratch,
     ranges: Vec<(usize, usize)>,
     q: Vec<f64>,
     nearest: Vec<(f64, usize)>,
@@ -123,48 +214,96 @@ fn feature_scales(
         .collect())
 }
 
+/// A state's u-space coordinates: each dimension over its spacing, angles wrapped first.
+pub(crate) fn uspace_state<'a>(
+    row: &'a [f64],
+    angle: &'a [bool],
+    spacing: &'a [f64],
+) -> impl Iterator<Item = f64> + 'a {
+    row.iter()
+        .zip(angle)
+        .zip(spacing)
+        .map(|((&x, &is_angle), h)| if is_angle { wrap_angle(x) / h } else { x / h })
+}
+
 impl Policy {
-    /// Assemble the policy from a finished plan.
-    pub(crate) fn from_plan(
+    /// The stored body of a finished plan, with the evaluation's own part.
+    fn body_for(
         problem: &PlanProblem,
         settings: &PlannerSettings,
         prep: &PreparedProblem,
-        alpha: &[f64],
         actions_at_support: Vec<usize>,
-    ) -> Result<Self, PlanError> {
-        let body = PolicyBody {
+        evaluation: EvaluationBody,
+    ) -> Result<PolicyBody, PlanError> {
+        Ok(PolicyBody {
             state_names: problem.state_names.clone(),
             angle: problem.angle.clone(),
             pose: problem.pose,
             feature_names: problem.feature_names.clone(),
             actions: problem.actions.clone(),
             action_params: problem.action_params.clone(),
-            settings_json: serde_json::to_string(settings).map_err(|e| {
-                PlanError::InvalidSetting {
-                    field: "settings",
-                    reason: e.to_string(),
-                }
-            })?,
+            settings_json: serde_json::to_string(settings)
+                .map_err(|e| PlanError::PolicyBuild(e.to_string()))?,
             lengthscales: prep.kernel.lengthscales().to_vec(),
             feature_scales: feature_scales(settings, &problem.support_feature, prep.dc)?,
             support: problem.support.clone(),
             support_feature: problem.support_feature.clone(),
-            alpha: alpha.to_vec(),
             moments: problem.moments.clone(),
             status: prep.status.clone(),
             reward_at_support: prep.reward.clone(),
             actions_at_support,
-        };
-        Self::rebuild(body).map_err(|reason| PlanError::InvalidSetting {
-            field: "policy",
-            reason,
+            evaluation,
         })
+    }
+
+    /// The policy of a finished collocation plan (§4.3).
+    pub(crate) fn from_collocation(
+        problem: &PlanProblem,
+        settings: &ValidPlannerSettings,
+        prep: &PreparedProblem,
+        alpha: &[f64],
+        actions_at_support: Vec<usize>,
+    ) -> Result<Self, PlanError> {
+        let body = Self::body_for(
+            problem,
+            settings,
+            prep,
+            actions_at_support,
+            EvaluationBody::Collocation {
+                alpha: alpha.to_vec(),
+            },
+        )?;
+        Self::rebuild(body).map_err(PlanError::PolicyBuild)
+    }
+
+    /// The policy of a finished chain plan (§4.8).
+    pub(crate) fn from_chain(
+        problem: &PlanProblem,
+        settings: &ValidPlannerSettings,
+        prep: &PreparedProblem,
+        chain: &Chain,
+        values: Vec<f64>,
+        actions_at_support: Vec<usize>,
+    ) -> Result<Self, PlanError> {
+        let body = Self::body_for(
+            problem,
+            settings,
+            prep,
+            actions_at_support,
+            EvaluationBody::Chain {
+                values,
+                terminal: prep.terminal.clone(),
+                spacing: chain.spacing.clone(),
+                out_value: chain.out_value,
+            },
+        )?;
+        Self::rebuild(body).map_err(PlanError::PolicyBuild)
     }
 
     fn rebuild(body: PolicyBody) -> Result<Self, String> {
         let settings: PlannerSettings =
             serde_json::from_str(&body.settings_json).map_err(|e| e.to_string())?;
-        settings.validate().map_err(|e| e.to_string())?;
+        let valid = settings.validate().map_err(|e| e.to_string())?;
         let d = body.angle.len();
         let dc = body.feature_names.len();
         let a = body.actions.len();
@@ -174,10 +313,25 @@ impl Policy {
             ));
         }
         let n = body.support.len() / d;
+        let evaluation_ok = match &body.evaluation {
+            EvaluationBody::Collocation { alpha } => alpha.len() == n,
+            EvaluationBody::Chain {
+                values,
+                terminal,
+                spacing,
+                out_value,
+            } => {
+                values.len() == n
+                    && terminal.len() == n
+                    && spacing.len() == d
+                    && out_value.is_finite()
+                    && values.iter().all(|v| v.is_finite())
+            }
+        };
         let ok = n > 0
+            && evaluation_ok
             && body.support.len() == n * d
             && body.support_feature.len() == n * dc
-            && body.alpha.len() == n
             && body.lengthscales.len() == d
             && body.feature_scales.len() == dc
             && body.moments.points == n
@@ -198,6 +352,52 @@ impl Policy {
         if !ok {
             return Err("array shapes disagree".into());
         }
+        let reward = CompiledReward::compile(
+            &settings.reward,
+            &body.state_names,
+            &body.feature_names,
+            &body.action_params,
+            &body.angle,
+        )
+        .map_err(|e| e.to_string())?;
+        let params: Vec<Vec<f64>> = body.actions.iter().map(|x| x.params.clone()).collect();
+        let halt = settings
+            .pessimism
+            .as_ref()
+            .map(|p| (p.kappa, p.v_halt(settings.gamma)));
+        let engine = match &body.evaluation {
+            EvaluationBody::Collocation { alpha } => {
+                Engine::Collocation(Self::collocation_engine(&body, alpha, &settings)?)
+            }
+            EvaluationBody::Chain {
+                spacing, out_value, ..
+            } => Engine::Chain(Box::new(Self::chain_engine(
+                &body,
+                &valid,
+                spacing,
+                *out_value,
+                reward.clone(),
+                params.clone(),
+            )?)),
+        };
+        Ok(Self {
+            body,
+            settings,
+            reward,
+            params,
+            halt,
+            engine,
+        })
+    }
+
+    fn collocation_engine(
+        body: &PolicyBody,
+        alpha: &[f64],
+        settings: &PlannerSettings,
+    ) -> Result<CollocationEngine, String> {
+        let d = body.angle.len();
+        let dc = body.feature_names.len();
+        let n = alpha.len();
         let kernel = ArdRbf::new(&body.lengthscales, &body.angle).map_err(|e| e.to_string())?;
         let period: Vec<f64> = (0..d)
             .map(|k| {
@@ -230,40 +430,67 @@ impl Policy {
             for k in 0..dc {
                 c_sorted[k * n + t] = body.support_feature[j * dc + k] / body.feature_scales[k];
             }
-            alpha_sorted[t] = body.alpha[j];
+            alpha_sorted[t] = alpha[j];
         }
-        let reward = CompiledReward::compile(
-            &settings.reward,
-            &body.state_names,
-            &body.feature_names,
-            &body.action_params,
-            &body.angle,
-        )
-        .map_err(|e| e.to_string())?;
-        let params = body.actions.iter().map(|x| x.params.clone()).collect();
-        let halt = settings
-            .pessimism
-            .as_ref()
-            .map(|p| (p.kappa, p.v_halt(settings.gamma)));
-        Ok(Self {
-            body,
-            settings,
+        Ok(CollocationEngine {
             kernel,
             period,
             z_sorted,
             alpha_sorted,
             c_sorted,
             index,
+        })
+    }
+
+    fn chain_engine(
+        body: &PolicyBody,
+        settings: &ValidPlannerSettings,
+        spacing: &[f64],
+        out_value: f64,
+        reward: CompiledReward,
+        params: Vec<Vec<f64>>,
+    ) -> Result<ChainEngine, String> {
+        let d = body.angle.len();
+        let dc = body.feature_names.len();
+        let (locator, spacing) =
+            super::locate::SupportLocator::new(&body.support, d, &body.angle, Some(spacing))?;
+        let mut coords = Vec::with_capacity(body.support.len() + body.support_feature.len());
+        for (i, row) in body.support.chunks_exact(d).enumerate() {
+            coords.extend(uspace_state(row, &body.angle, &spacing));
+            let feat = &body.support_feature[i * dc..(i + 1) * dc];
+            coords.extend(feat.iter().zip(&body.feature_scales).map(|(c, s)| c / s));
+        }
+        let period: Vec<f64> = (0..d + dc)
+            .map(|k| {
+                if k < d && body.angle[k] {
+                    2.0 * PI / spacing[k]
+                } else {
+                    f64::INFINITY
+                }
+            })
+            .collect();
+        let index = SpatialIndex::build(coords, d + dc, period).map_err(|e| e.to_string())?;
+        let chain = Chain {
+            d,
+            dc,
+            a: body.actions.len(),
+            angle: body.angle.clone(),
+            pose: body.pose,
+            frame: body.moments.frame,
+            gamma: settings.gamma,
+            max_hold: settings.chain.max_hold,
+            spacing,
+            locator,
             reward,
             params,
-            halt,
-        })
+            out_value,
+        };
+        Ok(ChainEngine { chain, index })
     }
 
     /// Serialise losslessly (f64 bit-exact): magic, format version, postcard body.
     pub fn to_bytes(&self) -> Vec<u8> {
-        let mut out =
-            Vec::with_capacity(16 + 8 * self.body.alpha.len() * (2 + self.body.actions.len()));
+        let mut out = Vec::with_capacity(16 + 8 * self.len() * (2 + self.body.actions.len()));
         out.extend_from_slice(MAGIC);
         out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
         // Infallible: the body holds only sized sequences, strings, numbers and plain enums,
@@ -279,11 +506,16 @@ impl Policy {
             return Err(PolicyDecodeError::BadMagic);
         }
         let version = u16::from_le_bytes([b[MAGIC.len()], b[MAGIC.len() + 1]]);
-        if version != FORMAT_VERSION {
-            return Err(PolicyDecodeError::UnsupportedVersion(version));
-        }
-        let body: PolicyBody = postcard::from_bytes(&b[MAGIC.len() + 2..])
-            .map_err(|e| PolicyDecodeError::Body(e.to_string()))?;
+        let rest = &b[MAGIC.len() + 2..];
+        let body_error = |e: postcard::Error| PolicyDecodeError::Body(e.to_string());
+        let body: PolicyBody = match version {
+            FORMAT_VERSION => postcard::from_bytes(rest).map_err(body_error)?,
+            FORMAT_V1 => postcard::from_bytes::<PolicyBodyV1>(rest)
+                .map_err(body_error)?
+                .upgrade()
+                .map_err(PolicyDecodeError::Invalid)?,
+            other => return Err(PolicyDecodeError::UnsupportedVersion(other)),
+        };
         Self::rebuild(body).map_err(PolicyDecodeError::Invalid)
     }
 
@@ -304,17 +536,36 @@ impl Policy {
 
     /// Number of supporting states.
     pub fn len(&self) -> usize {
-        self.body.alpha.len()
+        self.body.actions_at_support.len()
     }
 
     /// Whether there are no supporting states (never true for a built policy).
     pub fn is_empty(&self) -> bool {
-        self.body.alpha.is_empty()
+        self.body.actions_at_support.is_empty()
     }
 
-    /// The kernel weights α of `v = Σ α_j k(·, s_j)`.
-    pub fn alpha(&self) -> &[f64] {
-        &self.body.alpha
+    /// The evaluation the policy was planned with.
+    pub fn evaluation(&self) -> Evaluation {
+        match self.body.evaluation {
+            EvaluationBody::Collocation { .. } => Evaluation::Collocation,
+            EvaluationBody::Chain { .. } => Evaluation::Chain,
+        }
+    }
+
+    /// Collocation: the kernel weights α of `v = Σ α_j k(·, s_j)`; `None` for a chain policy.
+    pub fn alpha(&self) -> Option<&[f64]> {
+        match &self.body.evaluation {
+            EvaluationBody::Collocation { alpha } => Some(alpha),
+            EvaluationBody::Chain { .. } => None,
+        }
+    }
+
+    /// Chain: the value of the absorbing out column; `None` for a collocation policy.
+    pub fn out_value(&self) -> Option<f64> {
+        match &self.body.evaluation {
+            EvaluationBody::Chain { out_value, .. } => Some(*out_value),
+            EvaluationBody::Collocation { .. } => None,
+        }
     }
 
     /// The lengthscales used.
@@ -332,8 +583,14 @@ impl Policy {
         &self.body.status
     }
 
-    /// `V = (λI + K) α` at the supporting states, the quantity the linear system pins (§4.3).
+    /// V at the supporting states: the chain's solution (§4.8), or `(λI + K) α` for
+    /// collocation, the quantity its linear system pins (§4.3).
     pub fn supporting_values(&self) -> Vec<f64> {
+        let (alpha, col) = match (&self.body.evaluation, &self.engine) {
+            (EvaluationBody::Chain { values, .. }, _) => return values.clone(),
+            (EvaluationBody::Collocation { alpha }, Engine::Collocation(c)) => (alpha, c),
+            (EvaluationBody::Collocation { .. }, Engine::Chain(_)) => return Vec::new(),
+        };
         let d = self.body.angle.len();
         let s = &self.body.support;
         let lambda = self.settings.lambda;
@@ -342,9 +599,9 @@ impl Policy {
             .map(|i| {
                 let xi = &s[i * d..(i + 1) * d];
                 let kv: f64 = (0..self.len())
-                    .map(|j| self.body.alpha[j] * self.kernel.value(xi, &s[j * d..(j + 1) * d]))
+                    .map(|j| alpha[j] * col.kernel.value(xi, &s[j * d..(j + 1) * d]))
                     .sum();
-                kv + lambda * self.body.alpha[i]
+                kv + lambda * alpha[i]
             })
             .collect()
     }
@@ -401,7 +658,14 @@ impl Policy {
         }
         SCRATCH.with(|cell| {
             let mut scratch = cell.borrow_mut();
-            dispatch_dim!(d, query(self, state, feature, &mut scratch))
+            match &self.engine {
+                Engine::Collocation(col) => {
+                    dispatch_dim!(d, query(self, col, state, feature, &mut scratch))
+                }
+                Engine::Chain(engine) => {
+                    chain_query::query(self, engine, state, feature, &mut scratch.chain)
+                }
+            }
         })
     }
 }
@@ -428,6 +692,7 @@ pub(crate) fn generator_score(
 
 fn query<const D: usize>(
     p: &Policy,
+    col: &CollocationEngine,
     state: &[f64],
     feature: &[f64],
     s: &mut QueryScratch,
@@ -436,7 +701,7 @@ fn query<const D: usize>(
     let dc = p.body.feature_names.len();
     let a = p.body.actions.len();
     let gamma = p.settings.gamma;
-    let geo = Geometry::<D>::new(&p.period, &p.body.lengthscales);
+    let geo = Geometry::<D>::new(&col.period, &p.body.lengthscales);
     let mut zq = [0.0; D];
     for k in 0..D {
         let v = if p.body.angle[k] {
@@ -446,7 +711,7 @@ fn query<const D: usize>(
         };
         zq[k] = v / p.body.lengthscales[k];
     }
-    p.index.candidate_ranges(&zq, &mut s.ranges);
+    col.index.candidate_ranges(&zq, &mut s.ranges);
     let total: usize = s.ranges.iter().map(|(a, b)| b - a).sum();
     if s.q.len() < total {
         s.q.resize(total, 0.0);
@@ -456,11 +721,11 @@ fn query<const D: usize>(
     let r2 = p.settings.truncation * p.settings.truncation;
     for &(st, en) in &s.ranges {
         let m = en - st;
-        let cols: [&[f64]; D] = std::array::from_fn(|k| &p.z_sorted[k * n + st..k * n + en]);
+        let cols: [&[f64]; D] = std::array::from_fn(|k| &col.z_sorted[k * n + st..k * n + en]);
         fused_query_sum::<D>(
             &zq,
             cols,
-            &p.alpha_sorted[st..en],
+            &col.alpha_sorted[st..en],
             &geo,
             r2,
             &mut s.q[off..off + m],
@@ -468,7 +733,7 @@ fn query<const D: usize>(
         );
         off += m;
     }
-    finish_derivatives::<D>(&mut acc, p.kernel.inv_l2());
+    finish_derivatives::<D>(&mut acc, col.kernel.inv_l2());
 
     // k nearest supporting states in scaled u-space (state distance + scaled feature distance).
     let kn = p.settings.interpolation_neighbours.min(n);
@@ -489,7 +754,7 @@ fn query<const D: usize>(
         // state-only case below stays a plain compare-and-skip scan.
         for k in 0..dc {
             let fq = feature[k] / p.body.feature_scales[k];
-            let col = &p.c_sorted[k * n..(k + 1) * n];
+            let col = &col.c_sorted[k * n..(k + 1) * n];
             let mut off = 0;
             for &(st, en) in &s.ranges {
                 for (q, &c) in s.q[off..off + en - st].iter_mut().zip(&col[st..en]) {
@@ -531,7 +796,7 @@ fn query<const D: usize>(
     let state_q = |slot: usize| -> f64 {
         let mut q = 0.0;
         for k in 0..D {
-            let mut dl = zq[k] - p.z_sorted[k * n + slot];
+            let mut dl = zq[k] - col.z_sorted[k * n + slot];
             dl -= geo.period[k] * (dl * geo.inv_period[k]).round();
             q += dl * dl;
         }
@@ -547,7 +812,7 @@ fn query<const D: usize>(
     let feat_dist = |slot: usize| -> f64 {
         let mut f = 0.0;
         for k in 0..dc {
-            let dlt = feature[k] / p.body.feature_scales[k] - p.c_sorted[k * n + slot];
+            let dlt = feature[k] / p.body.feature_scales[k] - col.c_sorted[k * n + slot];
             f += dlt * dlt;
         }
         f
@@ -570,13 +835,13 @@ fn query<const D: usize>(
     let exact = s.nearest[0].0 < 1e-24;
     s.weights.clear();
     if exact {
-        s.weights.push((1.0, p.index.order[s.nearest[0].1]));
+        s.weights.push((1.0, col.index.order[s.nearest[0].1]));
     } else {
         // Inverse-squared-distance weights reproduce the cached values exactly at the nodes.
         s.weights.extend(
             s.nearest
                 .iter()
-                .map(|&(qu, slot)| (1.0 / qu, p.index.order[slot])),
+                .map(|&(qu, slot)| (1.0 / qu, col.index.order[slot])),
         );
     }
     let weights = &s.weights;

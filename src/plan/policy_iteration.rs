@@ -1,11 +1,13 @@
 //! Policy iteration (§4.4): one driver loop with an observer, a cancel flag and one termination
-//! enum; evaluation is the dense solve of §4.3, improvement is fused into the next assembly.
+//! enum, over a step per evaluation: the chain of §4.8 (`chain.rs`) or the collocation of §4.3
+//! (here: the dense solve, with the improvement fused into the next assembly).
+use super::chain::{ChainDiagnostics, ChainStep};
 use super::error::PlanError;
 use super::kernel::ValueDerivatives;
 use super::pessimism::{unknown_score, PairStatus};
 use super::policy::{generator_score, Policy};
 use super::problem::{PlanProblem, PreparedProblem};
-use super::settings::PlannerSettings;
+use super::settings::{Evaluation, ValidPlannerSettings};
 use super::system::{DenseSystem, PhaseTimes, RowChoice};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Instant;
@@ -27,9 +29,13 @@ pub struct IterationReport {
     /// the evaluation is unstable and this iteration's policy is rejected.
     pub in_bounds: bool,
     /// Fraction of the last accepted improvement's changes that the evaluated policy applied
-    /// (1 = a full policy-iteration step; halved after every rejected evaluation).
+    /// (1 = a full policy-iteration step; halved after every rejected collocation evaluation).
     pub step: f64,
-    /// Wall-clock split: `assembly_s` is the improvement fused with the next B's assembly.
+    /// Iterations of the chain's sparse solver (0 for the LUs).
+    pub solver_iterations: usize,
+    /// Stored entries per row of the evaluated system (N for the dense collocation).
+    pub nonzeros_per_row: f64,
+    /// Wall-clock split: `assembly_s` is the improvement (fused with the next assembly).
     pub times: PhaseTimes,
 }
 
@@ -37,15 +43,39 @@ pub struct IterationReport {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Termination {
-    /// The improvement changed no action.
+    /// The improvement changed no action, and that policy's evaluation was accepted.
     PolicyStable,
     /// `max_iterations` evaluations were done.
     MaxIterations,
     /// The cancel flag was set; the policy is the last evaluated one (v = 0 if none).
     Cancelled,
-    /// Even a step of [`MIN_STEP`] of the last accepted improvement evaluated outside the
-    /// attainable value bounds; the policy is the last one that evaluated inside them.
+    /// An evaluation left the attainable value bounds and could not be mended (collocation:
+    /// even a step of [`MIN_STEP`] of the last accepted improvement did, or the policy settled
+    /// on values outside them); the policy is the last one that evaluated inside them, if any.
     UnstableEvaluation,
+}
+
+impl Termination {
+    /// Whether policy iteration converged with accepted evaluations.
+    pub fn converged(self) -> bool {
+        self == Termination::PolicyStable
+    }
+
+    /// A sentence for a job's status detail.
+    pub fn detail(self, iterations: usize) -> String {
+        match self {
+            Termination::PolicyStable => {
+                format!("policy iteration converged in {iterations} iterations")
+            }
+            Termination::MaxIterations => format!(
+                "policy iteration did not converge: stopped at max_iterations ({iterations}); the policy is the greedy one under the last evaluation"
+            ),
+            Termination::Cancelled => "policy iteration was cancelled".into(),
+            Termination::UnstableEvaluation => format!(
+                "policy iteration did not converge: after {iterations} iterations the evaluation left the attainable values; the policy is the last one evaluated within them"
+            ),
+        }
+    }
 }
 
 /// Values a policy can attain, from the rewards and the Dirichlet values (§4.4): every return
@@ -104,7 +134,7 @@ impl ValueBounds {
 }
 
 /// The result of [`PolicyIteration::run`].
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct PlanOutcome {
     /// The policy: last α and the greedy actions under it.
     pub policy: Policy,
@@ -116,6 +146,8 @@ pub struct PlanOutcome {
     pub initial_assembly_s: f64,
     /// How far one step moves, in lengthscales, under the returned policy (see [`StepScale`]).
     pub step_scale: StepScale,
+    /// The chain's diagnostics under the returned policy (chain evaluation only).
+    pub chain: Option<ChainDiagnostics>,
 }
 
 /// One step's displacement against the kernel's lengthscale, per state dimension, under a policy:
@@ -133,7 +165,7 @@ pub struct StepScale {
 
 impl StepScale {
     /// Over the rows that are generator rows for the actions `pi`.
-    fn of(prep: &PreparedProblem, pi: &[usize]) -> Self {
+    pub(crate) fn of(prep: &PreparedProblem, pi: &[usize]) -> Self {
         let (d, a) = (prep.d, prep.a);
         let l = prep.kernel.lengthscales();
         let (mut sum, mut max, mut rows) = (vec![0.0; d], vec![0.0f64; d], 0usize);
@@ -289,146 +321,279 @@ fn improvement_gain(
     }
 }
 
-impl PolicyIteration {
-    /// Plan: evaluate, improve, repeat until stable, `max_iterations`, or `cancel` (§4.4).
-    /// `observer` sees every iteration's report as it completes.
-    pub fn run(
-        problem: &PlanProblem,
-        settings: &PlannerSettings,
-        observer: &mut dyn FnMut(&IterationReport),
-        cancel: &AtomicBool,
-    ) -> Result<PlanOutcome, PlanError> {
-        let prep = PreparedProblem::new(problem, settings)?;
-        for i in 0..prep.n {
-            let usable =
-                (0..prep.a).any(|x| prep.status[i * prep.a + x] != PairStatus::Unavailable);
-            if !usable && prep.terminal[i].is_none() {
-                return Err(PlanError::NoAvailableAction { state: i });
+/// What one step concluded about the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Verdict {
+    /// The policy changed; iterate again.
+    Improved,
+    /// The policy did not change and its evaluation was accepted.
+    Stable,
+    /// The evaluation left the attainable values and cannot be mended.
+    Unstable,
+}
+
+/// One evaluation-and-improvement step's report and verdict.
+pub(crate) struct StepReport {
+    pub report: IterationReport,
+    pub verdict: Verdict,
+}
+
+/// One policy-iteration step (evaluate the current policy, improve it); the driver loop owns
+/// cancellation, progress and termination.
+pub(crate) trait Step {
+    /// Evaluate and improve; `iteration` is 1-based.
+    fn step(&mut self, iteration: usize) -> Result<StepReport, PlanError>;
+    /// The policy to return after the loop ended with `termination`.
+    fn finish(self, termination: Termination) -> Result<PlanOutcome, PlanError>;
+}
+
+/// The driver loop: step until stable, unstable, `max_iterations` or `cancel`.
+fn drive<S: Step>(
+    mut step: S,
+    max_iterations: usize,
+    observer: &mut dyn FnMut(&IterationReport),
+    cancel: &AtomicBool,
+) -> Result<PlanOutcome, PlanError> {
+    let mut reports = Vec::new();
+    let mut termination = Termination::MaxIterations;
+    for iteration in 1..=max_iterations {
+        if cancel.load(Ordering::Relaxed) {
+            termination = Termination::Cancelled;
+            break;
+        }
+        let StepReport { report, verdict } = step.step(iteration)?;
+        observer(&report);
+        reports.push(report);
+        match verdict {
+            Verdict::Improved => {}
+            Verdict::Stable => {
+                termination = Termination::PolicyStable;
+                break;
+            }
+            Verdict::Unstable => {
+                termination = Termination::UnstableEvaluation;
+                break;
             }
         }
+    }
+    let mut outcome = step.finish(termination)?;
+    outcome.reports = reports;
+    Ok(outcome)
+}
+
+/// A rayon pool of `threads` workers (0 = one per core) for the planner's compute.
+fn compute_pool(threads: usize) -> Result<rayon::ThreadPool, PlanError> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .thread_name(|i| format!("causalnav-plan-{i}"))
+        .build()
+        .map_err(|e| PlanError::PolicyBuild(format!("compute pool: {e}")))
+}
+
+impl PolicyIteration {
+    /// Plan: evaluate, improve, repeat until stable, `max_iterations`, or `cancel` (§4.4), in a
+    /// compute pool of `settings.threads` workers. `observer` sees every iteration's report as it
+    /// completes.
+    pub fn run(
+        problem: &PlanProblem,
+        settings: &ValidPlannerSettings,
+        observer: &mut (dyn FnMut(&IterationReport) + Send),
+        cancel: &AtomicBool,
+    ) -> Result<PlanOutcome, PlanError> {
+        let pool = compute_pool(settings.threads)?;
+        pool.install(|| {
+            let prep = PreparedProblem::new(problem, settings)?;
+            for i in 0..prep.n {
+                let usable =
+                    (0..prep.a).any(|x| prep.status[i * prep.a + x] != PairStatus::Unavailable);
+                if !usable && prep.terminal[i].is_none() {
+                    return Err(PlanError::NoAvailableAction { state: i });
+                }
+            }
+            match settings.evaluation {
+                Evaluation::Chain => drive(
+                    ChainStep::new(problem, settings, prep)?,
+                    settings.max_iterations,
+                    observer,
+                    cancel,
+                ),
+                Evaluation::Collocation => drive(
+                    CollocationStep::new(problem, settings, prep),
+                    settings.max_iterations,
+                    observer,
+                    cancel,
+                ),
+            }
+        })
+    }
+}
+
+/// The collocation step (§4.3): the dense solve, the improvement fused into the next assembly,
+/// and the bounded-evaluation back-off of §4.4.
+struct CollocationStep<'p> {
+    problem: &'p PlanProblem,
+    settings: &'p ValidPlannerSettings,
+    prep: PreparedProblem,
+    sys: DenseSystem,
+    pi: Vec<usize>,
+    bounds: ValueBounds,
+    accepted: Option<Accepted>,
+    last_in_bounds: bool,
+    step: f64,
+    last_take: usize,
+    initial_assembly_s: f64,
+}
+
+impl<'p> CollocationStep<'p> {
+    fn new(
+        problem: &'p PlanProblem,
+        settings: &'p ValidPlannerSettings,
+        prep: PreparedProblem,
+    ) -> Self {
         let mut sys = DenseSystem::new(prep.n);
         let t0 = Instant::now();
         let initial = problem.initial_policy.as_deref();
         sys.assemble(&prep, false, &|i, _| choose(&prep, i, None, initial, None));
         let initial_assembly_s = t0.elapsed().as_secs_f64();
-        let mut pi: Vec<usize> = sys.choices().iter().map(RowChoice::action).collect();
+        let pi: Vec<usize> = sys.choices().iter().map(RowChoice::action).collect();
         let bounds = ValueBounds::of(&prep);
-        let mut accepted: Option<Accepted> = None;
-        let mut last_in_bounds = true;
-        let mut step = 1.0;
-        let mut last_take = usize::MAX;
-        let mut reports = Vec::new();
-        let mut termination = Termination::MaxIterations;
-        for iteration in 1..=settings.max_iterations {
-            if cancel.load(Ordering::Relaxed) {
-                termination = Termination::Cancelled;
-                break;
-            }
-            let mut times = PhaseTimes::default();
-            let residual = sys.solve(iteration, settings.residual_tolerance, &mut times)?;
-            let t = Instant::now();
-            let alpha = sys.alpha().to_vec();
-            let values: Vec<AtomicU64> = (0..prep.n).map(|_| AtomicU64::new(0)).collect();
-            let gains: Vec<AtomicU64> = (0..prep.n).map(|_| AtomicU64::new(0)).collect();
-            let current = (pi.as_slice(), settings.improvement_tolerance);
-            sys.assemble(&prep, true, &|i, der| {
-                let choice = choose(&prep, i, der, None, Some(current));
-                if let Some(der) = der {
-                    let v = der.v + prep.lambda * alpha[i];
-                    values[i].store(v.to_bits(), Ordering::Relaxed);
-                    let gain = improvement_gain(&prep, i, der, pi[i], choice.action());
-                    gains[i].store(gain.to_bits(), Ordering::Relaxed);
-                }
-                choice
-            });
-            times.assembly_s = t.elapsed().as_secs_f64();
-            let values = values.into_iter().map(|x| f64::from_bits(x.into_inner()));
-            let value_range = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
-                (lo.min(v), hi.max(v))
-            });
-            last_in_bounds = bounds.admits(value_range);
-            let new_pi: Vec<usize> = sys.choices().iter().map(RowChoice::action).collect();
-            let mut report = IterationReport {
-                iteration,
-                changed: 0,
-                residual,
-                halted: halted(&prep, sys.choices()),
-                value_range,
-                in_bounds: last_in_bounds,
-                step,
-                times,
-            };
-            // Until some evaluation has been within bounds there is nothing to fall back to,
-            // and the step is a plain policy-iteration step.
-            let fallback = if last_in_bounds {
-                None
-            } else {
-                accepted.as_ref()
-            };
-            let Some(acc) = fallback else {
-                let changed = pi.iter().zip(&new_pi).filter(|(x, y)| x != y).count();
-                report.changed = changed;
-                observer(&report);
-                reports.push(report);
-                if last_in_bounds {
-                    accepted = Some(Accepted {
-                        alpha,
-                        from: pi.clone(),
-                        proposed: new_pi.clone(),
-                        gains: gains
-                            .into_iter()
-                            .map(|x| f64::from_bits(x.into_inner()))
-                            .collect(),
-                    });
-                }
-                step = 1.0;
-                last_take = usize::MAX;
-                pi = new_pi;
-                if changed == 0 {
-                    termination = Termination::PolicyStable;
-                    break;
-                }
-                continue;
-            };
-            // The evaluation is unstable: go back to the last accepted policy and apply a
-            // smaller share of its improvement, the largest gains first. Changing any subset of
-            // states to greedy actions is still an improvement step (§4.4).
-            step *= 0.5;
-            let mut changes: Vec<usize> = (0..prep.n)
-                .filter(|&i| acc.from[i] != acc.proposed[i])
-                .collect();
-            changes.sort_by(|&x, &y| acc.gains[y].total_cmp(&acc.gains[x]));
-            let take = ((changes.len() as f64 * step).ceil() as usize).max(1);
-            report.changed = take.min(changes.len());
-            observer(&report);
-            reports.push(report);
-            if step < MIN_STEP || take >= last_take {
-                termination = Termination::UnstableEvaluation;
-                break;
-            }
-            last_take = take;
-            let mut trial = acc.from.clone();
-            for &i in changes.iter().take(take) {
-                trial[i] = acc.proposed[i];
-            }
-            sys.assemble(&prep, false, &|i, _| {
-                choose(&prep, i, None, Some(&trial), None)
-            });
-            pi = trial;
+        Self {
+            problem,
+            settings,
+            prep,
+            sys,
+            pi,
+            bounds,
+            accepted: None,
+            last_in_bounds: true,
+            step: 1.0,
+            last_take: usize::MAX,
+            initial_assembly_s,
         }
-        let policy = match (&accepted, last_in_bounds) {
-            (Some(acc), false) => {
-                Policy::from_plan(problem, settings, &prep, &acc.alpha, acc.proposed.clone())?
+    }
+}
+
+impl Step for CollocationStep<'_> {
+    fn step(&mut self, iteration: usize) -> Result<StepReport, PlanError> {
+        let prep = &self.prep;
+        let mut times = PhaseTimes::default();
+        let residual = self
+            .sys
+            .solve(iteration, self.settings.residual_tolerance, &mut times)?;
+        let t = Instant::now();
+        let alpha = self.sys.alpha().to_vec();
+        let values: Vec<AtomicU64> = (0..prep.n).map(|_| AtomicU64::new(0)).collect();
+        let gains: Vec<AtomicU64> = (0..prep.n).map(|_| AtomicU64::new(0)).collect();
+        let pi = &self.pi;
+        let current = (pi.as_slice(), self.settings.improvement_tolerance);
+        self.sys.assemble(prep, true, &|i, der| {
+            let choice = choose(prep, i, der, None, Some(current));
+            if let Some(der) = der {
+                let v = der.v + prep.lambda * alpha[i];
+                values[i].store(v.to_bits(), Ordering::Relaxed);
+                let gain = improvement_gain(prep, i, der, pi[i], choice.action());
+                gains[i].store(gain.to_bits(), Ordering::Relaxed);
             }
-            _ => Policy::from_plan(problem, settings, &prep, sys.alpha(), pi)?,
+            choice
+        });
+        times.assembly_s = t.elapsed().as_secs_f64();
+        let values = values.into_iter().map(|x| f64::from_bits(x.into_inner()));
+        let value_range = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+        self.last_in_bounds = self.bounds.admits(value_range);
+        let new_pi: Vec<usize> = self.sys.choices().iter().map(RowChoice::action).collect();
+        let mut report = IterationReport {
+            iteration,
+            changed: 0,
+            residual,
+            halted: halted(prep, self.sys.choices()),
+            value_range,
+            in_bounds: self.last_in_bounds,
+            step: self.step,
+            solver_iterations: 0,
+            nonzeros_per_row: prep.n as f64,
+            times,
         };
-        let step_scale = StepScale::of(&prep, policy.actions_at_support());
+        // Until some evaluation has been within bounds there is nothing to fall back to,
+        // and the step is a plain policy-iteration step.
+        let fallback = if self.last_in_bounds {
+            None
+        } else {
+            self.accepted.as_ref()
+        };
+        let Some(acc) = fallback else {
+            let changed = self.pi.iter().zip(&new_pi).filter(|(x, y)| x != y).count();
+            report.changed = changed;
+            if self.last_in_bounds {
+                self.accepted = Some(Accepted {
+                    alpha,
+                    from: self.pi.clone(),
+                    proposed: new_pi.clone(),
+                    gains: gains
+                        .into_iter()
+                        .map(|x| f64::from_bits(x.into_inner()))
+                        .collect(),
+                });
+            }
+            self.step = 1.0;
+            self.last_take = usize::MAX;
+            self.pi = new_pi;
+            // A policy that settles on values outside the attainable bounds has not converged.
+            let verdict = match (changed, self.last_in_bounds) {
+                (0, true) => Verdict::Stable,
+                (0, false) => Verdict::Unstable,
+                _ => Verdict::Improved,
+            };
+            return Ok(StepReport { report, verdict });
+        };
+        // The evaluation is unstable: go back to the last accepted policy and apply a
+        // smaller share of its improvement, the largest gains first. Changing any subset of
+        // states to greedy actions is still an improvement step (§4.4).
+        self.step *= 0.5;
+        let mut changes: Vec<usize> = (0..prep.n)
+            .filter(|&i| acc.from[i] != acc.proposed[i])
+            .collect();
+        changes.sort_by(|&x, &y| acc.gains[y].total_cmp(&acc.gains[x]));
+        let take = ((changes.len() as f64 * self.step).ceil() as usize).max(1);
+        report.changed = take.min(changes.len());
+        if self.step < MIN_STEP || take >= self.last_take {
+            return Ok(StepReport {
+                report,
+                verdict: Verdict::Unstable,
+            });
+        }
+        self.last_take = take;
+        let mut trial = acc.from.clone();
+        for &i in changes.iter().take(take) {
+            trial[i] = acc.proposed[i];
+        }
+        self.sys.assemble(prep, false, &|i, _| {
+            choose(prep, i, None, Some(&trial), None)
+        });
+        self.pi = trial;
+        Ok(StepReport {
+            report,
+            verdict: Verdict::Improved,
+        })
+    }
+
+    fn finish(self, termination: Termination) -> Result<PlanOutcome, PlanError> {
+        let (problem, settings, prep) = (self.problem, self.settings, &self.prep);
+        let policy = match (&self.accepted, self.last_in_bounds) {
+            (Some(acc), false) => {
+                Policy::from_collocation(problem, settings, prep, &acc.alpha, acc.proposed.clone())?
+            }
+            _ => Policy::from_collocation(problem, settings, prep, self.sys.alpha(), self.pi)?,
+        };
+        let step_scale = StepScale::of(prep, policy.actions_at_support());
         Ok(PlanOutcome {
             policy,
             termination,
-            reports,
-            initial_assembly_s,
+            reports: Vec::new(),
+            initial_assembly_s: self.initial_assembly_s,
             step_scale,
+            chain: None,
         })
     }
 }

@@ -4,7 +4,7 @@ use super::frames::body_to_world;
 use super::kernel::{wrap_angle, ArdRbf, MAX_DIM};
 use super::pessimism::{classify, PairStatus};
 use super::reward::CompiledReward;
-use super::settings::PlannerSettings;
+use super::settings::ValidPlannerSettings;
 use super::support::derive_lengthscales;
 use crate::estimate::{ActionSpec, MomentField, PoseIndex, ShiftFrame};
 use rayon::prelude::*;
@@ -101,8 +101,7 @@ fn check_finite(field: &'static str, v: &[f64]) -> Result<(), PlanError> {
 
 impl PreparedProblem {
     /// Validate `problem` against `settings` and precompute everything the loop reads.
-    pub fn new(problem: &PlanProblem, settings: &PlannerSettings) -> Result<Self, PlanError> {
-        settings.validate()?;
+    pub fn new(problem: &PlanProblem, settings: &ValidPlannerSettings) -> Result<Self, PlanError> {
         let d = problem.angle.len();
         if d == 0 || d > MAX_DIM {
             return Err(PlanError::UnsupportedDimension {

@@ -7,9 +7,21 @@ use evalexpr::{
 };
 use serde::{Deserialize, Serialize};
 
-/// A goal: an axis-aligned box `|s_d − center_d| ≤ tolerance_d` in the named dimensions (angle
-/// dimensions compare wrapped), `arrival` on reaching it (a Dirichlet row), `step_cost` elsewhere.
+/// The shape of a goal region.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum GoalShape {
+    /// `|s_d − center_d| ≤ tolerance_d` in every named dimension.
+    #[default]
+    Box,
+    /// `Σ_d ((s_d − center_d)/tolerance_d)² ≤ 1`: a disc or ellipsoid.
+    Ball,
+}
+
+/// A goal: a box or ball around `center` in the named dimensions (angle dimensions compare
+/// wrapped), `arrival` on reaching it (a Dirichlet row), `step_cost` elsewhere.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct GoalReward {
     /// Names of the state dimensions the region is defined in.
     pub dims: Vec<String>,
@@ -21,6 +33,9 @@ pub struct GoalReward {
     pub arrival: f64,
     /// Cost per step outside the goal; the reward there is `−step_cost`.
     pub step_cost: f64,
+    /// Box (default) or ball.
+    #[serde(default)]
+    pub shape: GoalShape,
 }
 
 /// The reward a job states (§4.6).
@@ -257,6 +272,8 @@ pub enum CompiledReward {
         arrival: f64,
         /// Per-step cost outside.
         step_cost: f64,
+        /// Box or ball.
+        shape: GoalShape,
     },
     /// The precompiled operator tree and the variable names it reads.
     Expression {
@@ -294,6 +311,7 @@ impl CompiledReward {
                     dims,
                     arrival: g.arrival,
                     step_cost: g.step_cost,
+                    shape: g.shape,
                 })
             }
             RewardSpec::Expression { expr } => {
@@ -334,11 +352,16 @@ impl CompiledReward {
     /// Whether `state` lies inside the goal region (always false for other kinds).
     pub fn in_goal(&self, state: &[f64]) -> bool {
         match self {
-            CompiledReward::Goal { dims, .. } => dims.iter().all(|&(i, c, tol, is_angle)| {
-                let d = state[i] - c;
-                let d = if is_angle { wrap_angle(d) } else { d };
-                d.abs() <= tol
-            }),
+            CompiledReward::Goal { dims, shape, .. } => {
+                let offset = |&(i, c, tol, is_angle): &(usize, f64, f64, bool)| {
+                    let d = state[i] - c;
+                    (if is_angle { wrap_angle(d) } else { d }) / tol
+                };
+                match shape {
+                    GoalShape::Box => dims.iter().all(|g| offset(g).abs() <= 1.0),
+                    GoalShape::Ball => dims.iter().map(|g| offset(g).powi(2)).sum::<f64>() <= 1.0,
+                }
+            }
             _ => false,
         }
     }
@@ -351,19 +374,25 @@ impl CompiledReward {
         }
     }
 
-    /// `R(s, a)` for every action into `out`; `Logged` leaves `out` untouched (the caller fills it).
-    pub fn evaluate(
+    /// The arrival value of a goal reward.
+    pub fn goal_value(&self) -> Option<f64> {
+        match self {
+            CompiledReward::Goal { arrival, .. } => Some(*arrival),
+            _ => None,
+        }
+    }
+
+    /// `R(s, a)` for one action with parameters `params`; `None` for `Logged` (the caller
+    /// interpolates the logged field).
+    pub fn evaluate_one(
         &self,
         state: &[f64],
         feature: &[f64],
-        action_params: &[Vec<f64>],
-        out: &mut [f64],
-    ) -> Result<(), (usize, String)> {
-        match self {
-            CompiledReward::Goal { step_cost, .. } => {
-                out.fill(-step_cost);
-                Ok(())
-            }
+        params: &[f64],
+    ) -> Result<Option<f64>, String> {
+        let v = match self {
+            CompiledReward::Logged => return Ok(None),
+            CompiledReward::Goal { step_cost, .. } => return Ok(Some(-step_cost)),
             CompiledReward::Expression {
                 program: Some(program),
                 names,
@@ -373,49 +402,45 @@ impl CompiledReward {
                 let base = state.len() + feature.len();
                 vars[..state.len()].copy_from_slice(state);
                 vars[state.len()..base].copy_from_slice(feature);
-                for (a, params) in action_params.iter().enumerate() {
-                    vars[base..base + params.len()].copy_from_slice(params);
-                    let v = program.eval(&vars[..names.len()]);
-                    if !v.is_finite() {
-                        return Err((a, format!("expression evaluated to {v}")));
-                    }
-                    out[a] = v;
-                }
-                Ok(())
+                vars[base..base + params.len()].copy_from_slice(params);
+                program.eval(&vars[..names.len()])
             }
             CompiledReward::Expression { tree, names, .. } => {
-                let mut vars = Variables {
+                let vars = Variables {
                     names,
                     values: state
                         .iter()
                         .chain(feature)
+                        .chain(params)
                         .map(|&v| Value::Float(v))
-                        .chain(
-                            action_params
-                                .first()
-                                .into_iter()
-                                .flatten()
-                                .map(|&v| Value::Float(v)),
-                        )
                         .collect(),
                 };
-                let base = state.len() + feature.len();
-                for (a, params) in action_params.iter().enumerate() {
-                    for (k, &p) in params.iter().enumerate() {
-                        vars.values[base + k] = Value::Float(p);
-                    }
-                    let v = tree
-                        .eval_number_with_context(&vars)
-                        .map_err(|e| (a, format!("expression: {e}")))?;
-                    if !v.is_finite() {
-                        return Err((a, format!("expression evaluated to {v}")));
-                    }
-                    out[a] = v;
-                }
-                Ok(())
+                tree.eval_number_with_context(&vars)
+                    .map_err(|e| format!("expression: {e}"))?
             }
-            CompiledReward::Logged => Ok(()),
+        };
+        if !v.is_finite() {
+            return Err(format!("expression evaluated to {v}"));
         }
+        Ok(Some(v))
+    }
+
+    /// `R(s, a)` for every action into `out`; `Logged` leaves `out` untouched (the caller fills it).
+    pub fn evaluate(
+        &self,
+        state: &[f64],
+        feature: &[f64],
+        action_params: &[Vec<f64>],
+        out: &mut [f64],
+    ) -> Result<(), (usize, String)> {
+        for (a, params) in action_params.iter().enumerate() {
+            match self.evaluate_one(state, feature, params) {
+                Ok(Some(v)) => out[a] = v,
+                Ok(None) => return Ok(()),
+                Err(reason) => return Err((a, reason)),
+            }
+        }
+        Ok(())
     }
 }
 

@@ -1,32 +1,41 @@
-//! Planner settings with the defaults of DESIGN §4, and their validation.
-use super::error::PlanError;
+//! Planner settings with the defaults of docs/design.md §4, validated linfa-style:
+//! `PlannerSettings::validate` turns the unchecked, deserialisable form into
+//! [`ValidPlannerSettings`], the only form the planner accepts. One error variant per rule.
 use super::kernel::{tail_radius, KERNEL_TAIL};
 use super::reward::RewardSpec;
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
 
-/// How supporting states are laid out inside the bounds (§4.1).
+/// How supporting states are laid out (§4.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum SupportLayout {
-    /// A tensor grid with ⌊n^{1/d}⌋ points per dimension (so at most `n` points).
+    /// A tensor grid inside the bounds: `shape` points per dimension, or ⌊n^{1/d}⌋ each.
     #[default]
     Grid,
     /// The first `n` points of the Halton sequence (bases 2, 3, 5, …).
     Halton,
+    /// The cells of a grid that hold logged states, dilated by `data_margin` cells: supporting
+    /// states where the robot drives (§4.1), at most `n` of them.
+    Data,
 }
 
 /// Where and how many supporting states (§4.1).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct SupportSpec {
-    /// Grid or Halton.
+    /// Grid, Halton or data.
     pub layout: SupportLayout,
-    /// Target number of supporting states (DESIGN §7 reference scale: 4096).
+    /// Target number of supporting states (reference scale: 4096).
     pub n: usize,
+    /// Grid and data layouts: points per dimension of the grid (overrides `n`).
+    pub shape: Option<Vec<usize>>,
     /// Explicit bounds per state dimension; `None` = data bounds widened by `margin`.
     pub bounds: Option<Vec<[f64; 2]>>,
     /// Fraction of the data range added on each side (default 0.25, §4.1).
     pub margin: f64,
+    /// Data layout only: cells added around every occupied cell, per side (default 2).
+    pub data_margin: usize,
 }
 
 impl Default for SupportSpec {
@@ -34,8 +43,10 @@ impl Default for SupportSpec {
         Self {
             layout: SupportLayout::Grid,
             n: 4096,
+            shape: None,
             bounds: None,
             margin: 0.25,
+            data_margin: 2,
         }
     }
 }
@@ -53,6 +64,7 @@ pub enum PessimismKind {
 /// estimator (its `unknown_epsilon`/`unknown_n_min`); the planner reads the resulting
 /// `Diagnostics::unknown` flags and uses `kappa`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Pessimism {
     /// Always `morel`.
     #[serde(default)]
@@ -72,51 +84,116 @@ impl Pessimism {
     }
 }
 
+/// How a policy is evaluated (§4.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Evaluation {
+    /// The monotone moment-matched semi-Lagrangian Markov chain (§4.8): every evaluation lies
+    /// within the attainable values and policy iteration terminates.
+    #[default]
+    Chain,
+    /// The paper's kernel collocation (§4.3): accurate for smooth fixed policies, no maximum
+    /// principle.
+    Collocation,
+}
+
+/// The sparse solver of the chain's `(I − γ^k P_π) V = b` (§4.8).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ChainSolver {
+    /// BiCGSTAB preconditioned with ILU(0), warm-started from the last evaluation.
+    #[default]
+    Bicgstab,
+    /// Gauss–Seidel sweeps, warm-started.
+    GaussSeidel,
+    /// faer's sparse LU (exact up to rounding; refactored every evaluation).
+    SparseLu,
+}
+
+/// Settings of the chain evaluation (§4.8).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ChainSettings {
+    /// Largest number of control steps an action is held for in one transition (k_max).
+    pub max_hold: usize,
+    /// Value of the absorbing "out" column a transition leaving the support goes to;
+    /// `None` = the lowest attainable value, so that leaving is never a free exit.
+    pub out_value: Option<f64>,
+    /// Support spacing per state dimension (the unit of the hold rule and of scattered
+    /// interpolation); `None` = the lattice spacing, or the box rule for scattered states.
+    pub spacing: Option<Vec<f64>>,
+    /// The sparse solver.
+    pub solver: ChainSolver,
+    /// Relative residual at which the iterative solvers stop.
+    pub solver_tolerance: f64,
+    /// Iteration cap of the iterative solvers.
+    pub solver_max_iterations: usize,
+}
+
+impl Default for ChainSettings {
+    fn default() -> Self {
+        Self {
+            max_hold: 8,
+            out_value: None,
+            spacing: None,
+            solver: ChainSolver::default(),
+            solver_tolerance: 1e-12,
+            solver_max_iterations: 2000,
+        }
+    }
+}
+
 /// Everything the planner needs besides the problem itself (§4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct PlannerSettings {
+    /// Chain (default) or collocation (§4.3, §4.8).
+    pub evaluation: Evaluation,
+    /// Settings of the chain evaluation.
+    pub chain: ChainSettings,
     /// Supporting-state layout (§4.1).
     pub support: SupportSpec,
-    /// ARD lengthscales per state dimension; `None` = `LENGTHSCALE_PER_SPACING` × the mean
-    /// spacing of the supporting states per dimension (see `support::derive_lengthscales`).
+    /// Collocation: ARD lengthscales per state dimension; `None` = `LENGTHSCALE_PER_SPACING` ×
+    /// the mean spacing of the supporting states per dimension (see `support::derive_lengthscales`).
     pub lengthscales: Option<Vec<f64>>,
-    /// Ridge λ of `λI + K` (§4.3). Default 1e-3: at the default lengthscale (2.5 spacings) the
-    /// Gram matrix is so ill-conditioned in 2-D and 3-D that λ = 1e-6 lets policy iteration
-    /// oscillate on estimated moments (see tests/pipeline.rs); 1e-3 keeps it stable.
+    /// Collocation: ridge λ of `λI + K` (§4.3). Default 1e-3: at the default lengthscale (2.5
+    /// spacings) the Gram matrix is so ill-conditioned in 2-D and 3-D that λ = 1e-6 lets policy
+    /// iteration oscillate on estimated moments; 1e-3 keeps it stable.
     pub lambda: f64,
-    /// Discount γ in (0, 1).
+    /// Discount γ in (0, 1), per control step.
     pub gamma: f64,
     /// Policy-iteration cap (default 50, §4.4).
     pub max_iterations: usize,
     /// Relative improvement tolerance of policy iteration (§4.4): a state keeps its current
     /// action unless another one raises Q by more than this fraction of |Q|. Guards against
-    /// cycling between actions tied up to rounding; 0 = switch on any strict gain. Default
-    /// 1e-12: larger values (1e-6) freeze genuine but tiny gains far from a goal (see
-    /// tests/plan_problem.rs) and did not stop the bench problem cycling.
+    /// cycling between actions tied up to rounding; 0 = switch on any strict gain.
     pub improvement_tolerance: f64,
     /// The reward (§4.6).
     pub reward: RewardSpec,
     /// Optional MOReL pessimism (§4.5).
     pub pessimism: Option<Pessimism>,
-    /// Kernel sums for ∇v, ∇²v are truncated at this many lengthscales (§4.7), in planning and
-    /// in queries alike so that `action(s_i) = π(s_i)`. Default `tail_radius(KERNEL_TAIL)`
-    /// ≈ 6.07: the dropped terms are below 1e-8 of the kernel's peak.
+    /// Collocation: kernel sums for ∇v, ∇²v are truncated at this many lengthscales (§4.7).
+    /// Default `tail_radius(KERNEL_TAIL)` ≈ 6.07: the dropped terms are below 1e-8 of the peak.
     pub truncation: f64,
-    /// Number of nearest supporting states the query interpolates moments from (§4.7).
+    /// Number of nearest supporting states a query interpolates moments from (§4.7).
     pub interpolation_neighbours: usize,
-    /// A query farther than this many lengthscales from every supporting state is out of support.
+    /// Collocation: a query farther than this many lengthscales from every supporting state is
+    /// out of support.
     pub out_of_support_radius: f64,
     /// Feature scales for the u-space distance of the interpolation; `None` = the standard
     /// deviation of the supporting states' features (1 where constant).
     pub feature_scales: Option<Vec<f64>>,
-    /// Largest accepted normwise backward error of each solve (§4.3 check).
+    /// Largest accepted normwise backward error of each solve.
     pub residual_tolerance: f64,
+    /// Threads of the planner's compute pool; 0 = one per core.
+    pub threads: usize,
 }
 
 impl Default for PlannerSettings {
     fn default() -> Self {
         Self {
+            evaluation: Evaluation::default(),
+            chain: ChainSettings::default(),
             support: SupportSpec::default(),
             lengthscales: None,
             lambda: 1e-3,
@@ -130,77 +207,254 @@ impl Default for PlannerSettings {
             out_of_support_radius: 3.0,
             feature_scales: None,
             residual_tolerance: 1e-8,
+            threads: 0,
         }
     }
 }
 
-fn invalid(field: &'static str, reason: impl Into<String>) -> PlanError {
-    PlanError::InvalidSetting {
-        field,
-        reason: reason.into(),
+/// Largest accepted `support.n` (and product of `support.shape`).
+pub const MAX_SUPPORT: usize = 1 << 20;
+
+/// Largest accepted `chain.max_hold`.
+pub const MAX_HOLD: usize = 256;
+
+/// A planner setting that breaks a rule; one variant per rule.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum PlannerSettingsError {
+    /// `support.n` must lie in 1..=MAX_SUPPORT.
+    #[error("planner settings: `support.n` must lie in 1..={max}, got {got}")]
+    SupportCount {
+        /// The value given.
+        got: usize,
+        /// The cap.
+        max: usize,
+    },
+    /// `support.shape` entries must be at least 2 and their product at most MAX_SUPPORT.
+    #[error("planner settings: `support.shape` needs every entry >= 2 and a product <= {max}, got {got:?}")]
+    SupportShape {
+        /// The shape given.
+        got: Vec<usize>,
+        /// The cap on the product.
+        max: usize,
+    },
+    /// `support.shape` is for the grid and data layouts only.
+    #[error("planner settings: `support.shape` applies to `layout: grid` or `data` only")]
+    ShapeWithHalton,
+    /// `support.margin` must be finite and ≥ 0.
+    #[error("planner settings: `support.margin` must be finite and >= 0, got {0}")]
+    SupportMargin(f64),
+    /// `support.data_margin` must be at most 16 cells.
+    #[error("planner settings: `support.data_margin` must be at most 16 cells, got {0}")]
+    DataMargin(usize),
+    /// A lengthscale is not finite and > 0.
+    #[error("planner settings: `lengthscales[{index}]` must be finite and > 0, got {value}")]
+    Lengthscale {
+        /// Position in the list.
+        index: usize,
+        /// The value given.
+        value: f64,
+    },
+    /// `lambda` must be finite and ≥ 0.
+    #[error("planner settings: `lambda` must be finite and >= 0, got {0}")]
+    Lambda(f64),
+    /// `gamma` must lie in (0, 1).
+    #[error("planner settings: `gamma` must lie in (0, 1), got {0}")]
+    Gamma(f64),
+    /// `improvement_tolerance` must be finite and ≥ 0.
+    #[error("planner settings: `improvement_tolerance` must be finite and >= 0, got {0}")]
+    ImprovementTolerance(f64),
+    /// `max_iterations` must be at least 1.
+    #[error("planner settings: `max_iterations` must be at least 1")]
+    MaxIterationsZero,
+    /// `truncation` must be finite and > 0.
+    #[error("planner settings: `truncation` must be finite and > 0, got {0}")]
+    Truncation(f64),
+    /// `interpolation_neighbours` must be at least 1.
+    #[error("planner settings: `interpolation_neighbours` must be at least 1")]
+    InterpolationNeighboursZero,
+    /// `out_of_support_radius` must be finite and > 0.
+    #[error("planner settings: `out_of_support_radius` must be finite and > 0, got {0}")]
+    OutOfSupportRadius(f64),
+    /// A feature scale is not finite and > 0.
+    #[error("planner settings: `feature_scales[{index}]` must be finite and > 0, got {value}")]
+    FeatureScale {
+        /// Position in the list.
+        index: usize,
+        /// The value given.
+        value: f64,
+    },
+    /// `residual_tolerance` must be finite and > 0.
+    #[error("planner settings: `residual_tolerance` must be finite and > 0, got {0}")]
+    ResidualTolerance(f64),
+    /// `pessimism.epsilon` must be finite and > 0.
+    #[error("planner settings: `pessimism.epsilon` must be finite and > 0, got {0}")]
+    PessimismEpsilon(f64),
+    /// `pessimism.n_min` must be at least 1.
+    #[error("planner settings: `pessimism.n_min` must be at least 1")]
+    PessimismCountZero,
+    /// `pessimism.kappa` must be finite.
+    #[error("planner settings: `pessimism.kappa` must be finite, got {0}")]
+    PessimismKappa(f64),
+    /// `chain.max_hold` must lie in 1..=MAX_HOLD.
+    #[error("planner settings: `chain.max_hold` must lie in 1..={max}, got {got}")]
+    MaxHold {
+        /// The value given.
+        got: usize,
+        /// The cap.
+        max: usize,
+    },
+    /// `chain.out_value` must be finite.
+    #[error("planner settings: `chain.out_value` must be finite, got {0}")]
+    OutValue(f64),
+    /// A chain spacing is not finite and > 0.
+    #[error("planner settings: `chain.spacing[{index}]` must be finite and > 0, got {value}")]
+    Spacing {
+        /// Position in the list.
+        index: usize,
+        /// The value given.
+        value: f64,
+    },
+    /// `chain.solver_tolerance` must lie in (0, 1).
+    #[error("planner settings: `chain.solver_tolerance` must lie in (0, 1), got {0}")]
+    SolverTolerance(f64),
+    /// `chain.solver_max_iterations` must be at least 1.
+    #[error("planner settings: `chain.solver_max_iterations` must be at least 1")]
+    SolverIterationsZero,
+    /// The reward spec is invalid on its own.
+    #[error("planner settings: reward: {0}")]
+    Reward(String),
+}
+
+/// Settings that passed every rule; the only form [`super::PolicyIteration`] accepts.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ValidPlannerSettings {
+    raw: PlannerSettings,
+}
+
+impl std::ops::Deref for ValidPlannerSettings {
+    type Target = PlannerSettings;
+    fn deref(&self) -> &PlannerSettings {
+        &self.raw
     }
+}
+
+impl ValidPlannerSettings {
+    /// The settings as given.
+    pub fn settings(&self) -> &PlannerSettings {
+        &self.raw
+    }
+}
+
+fn positive_list(
+    list: &Option<Vec<f64>>,
+    err: impl Fn(usize, f64) -> PlannerSettingsError,
+) -> Result<(), PlannerSettingsError> {
+    for (index, &value) in list.iter().flatten().enumerate() {
+        if !(value.is_finite() && value > 0.0) {
+            return Err(err(index, value));
+        }
+    }
+    Ok(())
 }
 
 impl PlannerSettings {
     /// Check every rule a setting alone can break; shapes against a problem are checked there.
-    pub fn validate(&self) -> Result<(), PlanError> {
-        if self.support.n == 0 {
-            return Err(invalid("support.n", "must be at least 1"));
+    pub fn validate(&self) -> Result<ValidPlannerSettings, PlannerSettingsError> {
+        use PlannerSettingsError as E;
+        let s = &self.support;
+        if s.n == 0 || s.n > MAX_SUPPORT {
+            return Err(E::SupportCount {
+                got: s.n,
+                max: MAX_SUPPORT,
+            });
         }
-        if !(self.support.margin.is_finite() && self.support.margin >= 0.0) {
-            return Err(invalid("support.margin", "must be finite and >= 0"));
-        }
-        if let Some(l) = &self.lengthscales {
-            if l.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
-                return Err(invalid(
-                    "lengthscales",
-                    "every lengthscale must be finite and > 0",
-                ));
+        if let Some(shape) = &s.shape {
+            if s.layout == SupportLayout::Halton {
+                return Err(E::ShapeWithHalton);
+            }
+            let product = shape
+                .iter()
+                .try_fold(1usize, |p, &m| p.checked_mul(m))
+                .unwrap_or(usize::MAX);
+            if shape.is_empty() || shape.iter().any(|&m| m < 2) || product > MAX_SUPPORT {
+                return Err(E::SupportShape {
+                    got: shape.clone(),
+                    max: MAX_SUPPORT,
+                });
             }
         }
+        if !(s.margin.is_finite() && s.margin >= 0.0) {
+            return Err(E::SupportMargin(s.margin));
+        }
+        if s.data_margin > 16 {
+            return Err(E::DataMargin(s.data_margin));
+        }
+        positive_list(&self.lengthscales, |index, value| E::Lengthscale {
+            index,
+            value,
+        })?;
         if !(self.lambda.is_finite() && self.lambda >= 0.0) {
-            return Err(invalid("lambda", "must be finite and >= 0"));
+            return Err(E::Lambda(self.lambda));
         }
         if !(self.gamma > 0.0 && self.gamma < 1.0) {
-            return Err(invalid("gamma", "must lie in (0, 1)"));
+            return Err(E::Gamma(self.gamma));
         }
         if !(self.improvement_tolerance.is_finite() && self.improvement_tolerance >= 0.0) {
-            return Err(invalid("improvement_tolerance", "must be finite and >= 0"));
+            return Err(E::ImprovementTolerance(self.improvement_tolerance));
         }
         if self.max_iterations == 0 {
-            return Err(invalid("max_iterations", "must be at least 1"));
+            return Err(E::MaxIterationsZero);
         }
         if !(self.truncation.is_finite() && self.truncation > 0.0) {
-            return Err(invalid("truncation", "must be finite and > 0"));
+            return Err(E::Truncation(self.truncation));
         }
         if self.interpolation_neighbours == 0 {
-            return Err(invalid("interpolation_neighbours", "must be at least 1"));
+            return Err(E::InterpolationNeighboursZero);
         }
         if !(self.out_of_support_radius.is_finite() && self.out_of_support_radius > 0.0) {
-            return Err(invalid("out_of_support_radius", "must be finite and > 0"));
+            return Err(E::OutOfSupportRadius(self.out_of_support_radius));
         }
-        if let Some(s) = &self.feature_scales {
-            if s.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
-                return Err(invalid(
-                    "feature_scales",
-                    "every scale must be finite and > 0",
-                ));
-            }
-        }
-        if !(self.residual_tolerance > 0.0) {
-            return Err(invalid("residual_tolerance", "must be > 0"));
+        positive_list(&self.feature_scales, |index, value| E::FeatureScale {
+            index,
+            value,
+        })?;
+        if !(self.residual_tolerance.is_finite() && self.residual_tolerance > 0.0) {
+            return Err(E::ResidualTolerance(self.residual_tolerance));
         }
         if let Some(p) = &self.pessimism {
             if !(p.epsilon.is_finite() && p.epsilon > 0.0) {
-                return Err(invalid("pessimism.epsilon", "must be finite and > 0"));
+                return Err(E::PessimismEpsilon(p.epsilon));
             }
             if p.n_min == 0 {
-                return Err(invalid("pessimism.n_min", "must be at least 1"));
+                return Err(E::PessimismCountZero);
             }
             if !p.kappa.is_finite() {
-                return Err(invalid("pessimism.kappa", "must be finite"));
+                return Err(E::PessimismKappa(p.kappa));
             }
         }
-        self.reward.validate()
+        let c = &self.chain;
+        if c.max_hold == 0 || c.max_hold > MAX_HOLD {
+            return Err(E::MaxHold {
+                got: c.max_hold,
+                max: MAX_HOLD,
+            });
+        }
+        if let Some(v) = c.out_value {
+            if !v.is_finite() {
+                return Err(E::OutValue(v));
+            }
+        }
+        positive_list(&c.spacing, |index, value| E::Spacing { index, value })?;
+        if !(c.solver_tolerance > 0.0 && c.solver_tolerance < 1.0) {
+            return Err(E::SolverTolerance(c.solver_tolerance));
+        }
+        if c.solver_max_iterations == 0 {
+            return Err(E::SolverIterationsZero);
+        }
+        self.reward.validate().map_err(|e| match e {
+            super::error::PlanError::Reward(reason) => E::Reward(reason),
+            other => E::Reward(other.to_string()),
+        })?;
+        Ok(ValidPlannerSettings { raw: self.clone() })
     }
 }

@@ -1,6 +1,6 @@
 //! Supporting states on a grid or Halton sequence (§4.1) and the default lengthscale rule.
 use super::error::PlanError;
-use super::settings::{SupportLayout, SupportSpec};
+use super::settings::{PlannerSettingsError, SupportLayout, SupportSpec, MAX_SUPPORT};
 use std::f64::consts::PI;
 
 /// Default lengthscale in units of the mean support spacing: the ratio of DESIGN §4.3's
@@ -106,10 +106,45 @@ fn first_primes(count: usize) -> Vec<usize> {
     p
 }
 
+/// The node coordinate `k` of an axis with `m` nodes on the interval (periodic: cell centres of
+/// an even split of the circle, so no endpoint is duplicated).
+fn axis_node(v: &Interval, k: usize, m: usize) -> f64 {
+    if v.periodic {
+        -PI + (k as f64 + 0.5) * 2.0 * PI / m as f64
+    } else {
+        v.lo + k as f64 * (v.hi - v.lo) / (m - 1) as f64
+    }
+}
+
+/// Points per dimension of a grid: `spec.shape`, or ⌊n^{1/d}⌋ in every dimension.
+fn grid_shape(spec: &SupportSpec, d: usize) -> Result<Vec<usize>, PlanError> {
+    if let Some(shape) = &spec.shape {
+        if shape.len() != d {
+            return Err(PlanError::ShapeMismatch {
+                field: "support.shape",
+                expected: d,
+                got: shape.len(),
+            });
+        }
+        return Ok(shape.clone());
+    }
+    // The tiny epsilon keeps exact powers (e.g. 4096 = 16³) from rounding down.
+    let m = ((spec.n as f64).powf(1.0 / d as f64) + 1e-9).floor() as usize;
+    if m < 2 {
+        return Err(PlannerSettingsError::SupportCount {
+            got: spec.n,
+            max: MAX_SUPPORT,
+        }
+        .into());
+    }
+    Ok(vec![m; d])
+}
+
 /// Supporting states, row-major `n' × d` (§4.1). Bounds are `spec.bounds` if given, else
 /// `data_bounds` widened by `spec.margin` of the range per side. An angle dimension whose range
 /// reaches a full turn is sampled periodically over (−π, π] without a duplicated endpoint.
-/// `Grid` gives ⌊n^{1/d}⌋ points per dimension; `Halton` gives exactly `n` points.
+/// `Grid` gives `shape` (or ⌊n^{1/d}⌋ per dimension) points; `Halton` gives exactly `n` points.
+/// `Data` needs the logged states: see [`data_supporting_states`].
 pub fn supporting_states(
     spec: &SupportSpec,
     data_bounds: &[[f64; 2]],
@@ -123,47 +158,27 @@ pub fn supporting_states(
         });
     }
     if spec.n == 0 {
-        return Err(PlanError::InvalidSetting {
-            field: "support.n",
-            reason: "must be at least 1".into(),
-        });
+        return Err(PlannerSettingsError::SupportCount {
+            got: 0,
+            max: MAX_SUPPORT,
+        }
+        .into());
     }
     let iv = resolve_bounds(spec, data_bounds, angle)?;
     match spec.layout {
         SupportLayout::Grid => {
-            // The tiny epsilon keeps exact powers (e.g. 4096 = 16³) from rounding down.
-            let m = ((spec.n as f64).powf(1.0 / d as f64) + 1e-9).floor() as usize;
-            if m < 2 {
-                return Err(PlanError::InvalidSetting {
-                    field: "support.n",
-                    reason: format!("a grid needs at least 2^{d} points in {d} dimensions"),
-                });
-            }
-            let axes: Vec<Vec<f64>> = iv
-                .iter()
-                .map(|v| {
-                    (0..m)
-                        .map(|k| {
-                            if v.periodic {
-                                -PI + (k as f64 + 0.5) * 2.0 * PI / m as f64
-                            } else {
-                                v.lo + k as f64 * (v.hi - v.lo) / (m - 1) as f64
-                            }
-                        })
-                        .collect()
-                })
-                .collect();
-            let total = m.pow(d as u32);
+            let shape = grid_shape(spec, d)?;
+            let total: usize = shape.iter().product();
             let mut out = Vec::with_capacity(total * d);
             let mut idx = vec![0usize; d];
             for _ in 0..total {
                 for (k, &i) in idx.iter().enumerate() {
-                    out.push(axes[k][i]);
+                    out.push(axis_node(&iv[k], i, shape[k]));
                 }
                 // Odometer, last dimension fastest.
                 for k in (0..d).rev() {
                     idx[k] += 1;
-                    if idx[k] < m {
+                    if idx[k] < shape[k] {
                         break;
                     }
                     idx[k] = 0;
@@ -186,7 +201,133 @@ pub fn supporting_states(
             }
             Ok(out)
         }
+        SupportLayout::Data => Err(PlanError::NoDataForSupport),
     }
+}
+
+/// The lattice keys (last dimension fastest) of the nodes of a `shape` grid over `iv` nearest
+/// to some row of `states`, dilated by `margin` nodes per side (wrapping on periodic axes).
+fn occupied_nodes(states: &[f64], iv: &[Interval], shape: &[usize], margin: usize) -> Vec<u64> {
+    let d = iv.len();
+    let mut seen = std::collections::HashSet::new();
+    for row in states.chunks_exact(d) {
+        let mut cell = [0i64; super::kernel::MAX_DIM];
+        for k in 0..d {
+            let m = shape[k] as i64;
+            let v = &iv[k];
+            cell[k] = if v.periodic {
+                let t = (super::kernel::wrap_angle(row[k]) + PI) / (2.0 * PI) * m as f64 - 0.5;
+                (t.round() as i64).rem_euclid(m)
+            } else {
+                let t = (row[k] - v.lo) / (v.hi - v.lo) * (m - 1) as f64;
+                (t.round() as i64).clamp(0, m - 1)
+            };
+        }
+        seen.insert(cell);
+    }
+    let r = margin as i64;
+    let span = (2 * r + 1) as usize;
+    let offsets = span.pow(d as u32);
+    let mut out = std::collections::HashSet::new();
+    for cell in &seen {
+        'offset: for o in 0..offsets {
+            let mut rest = o;
+            let mut key = 0u64;
+            for k in 0..d {
+                let m = shape[k] as i64;
+                let step = (rest % span) as i64 - r;
+                rest /= span;
+                let mut c = cell[k] + step;
+                if iv[k].periodic {
+                    c = c.rem_euclid(m);
+                } else if c < 0 || c >= m {
+                    continue 'offset;
+                }
+                key = key * shape[k] as u64 + c as u64;
+            }
+            out.insert(key);
+        }
+    }
+    let mut keys: Vec<u64> = out.into_iter().collect();
+    keys.sort_unstable();
+    keys
+}
+
+/// The `data` layout (§4.1): the nodes of a grid over the (widened) bounds that lie nearest to a
+/// logged state, plus `data_margin` nodes around each, so that supporting states sit where the
+/// robot drives. With `shape` the grid is fixed; otherwise the finest grid with the same number
+/// of points per dimension whose occupied set holds at most `n` states is used.
+pub fn data_supporting_states(
+    spec: &SupportSpec,
+    data_bounds: &[[f64; 2]],
+    angle: &[bool],
+    states: &[f64],
+) -> Result<Vec<f64>, PlanError> {
+    let d = angle.len();
+    if d == 0 || d > super::kernel::MAX_DIM {
+        return Err(PlanError::UnsupportedDimension {
+            max: super::kernel::MAX_DIM,
+            got: d,
+        });
+    }
+    if states.len() < d {
+        return Err(PlanError::NoDataForSupport);
+    }
+    let iv = resolve_bounds(spec, data_bounds, angle)?;
+    let (shape, keys) = match &spec.shape {
+        Some(_) => {
+            let shape = grid_shape(spec, d)?;
+            let keys = occupied_nodes(states, &iv, &shape, spec.data_margin);
+            (shape, keys)
+        }
+        None => {
+            // Occupied counts grow with the resolution; bisect for the finest that fits.
+            let count = |m: usize| occupied_nodes(states, &iv, &vec![m; d], spec.data_margin);
+            let (mut lo, mut hi) = (2usize, 2usize);
+            let mut best = count(2);
+            if best.len() > spec.n {
+                return Err(PlannerSettingsError::SupportCount {
+                    got: spec.n,
+                    max: MAX_SUPPORT,
+                }
+                .into());
+            }
+            loop {
+                let next = hi * 2;
+                let keys = count(next);
+                if keys.len() > spec.n || next > MAX_SUPPORT {
+                    hi = next;
+                    break;
+                }
+                lo = next;
+                hi = next;
+                best = keys;
+            }
+            while hi - lo > 1 {
+                let mid = (lo + hi) / 2;
+                let keys = count(mid);
+                if keys.len() <= spec.n {
+                    lo = mid;
+                    best = keys;
+                } else {
+                    hi = mid;
+                }
+            }
+            (vec![lo; d], best)
+        }
+    };
+    let mut out = Vec::with_capacity(keys.len() * d);
+    let mut coord = vec![0.0; d];
+    for key in keys {
+        let mut rest = key;
+        for k in (0..d).rev() {
+            let i = (rest % shape[k] as u64) as usize;
+            rest /= shape[k] as u64;
+            coord[k] = axis_node(&iv[k], i, shape[k]);
+        }
+        out.extend_from_slice(&coord);
+    }
+    Ok(out)
 }
 
 /// The default lengthscales: `LENGTHSCALE_PER_SPACING × range_d / (n^{1/d} − 1)`, with

@@ -174,7 +174,7 @@ fn assemble_row<const D: usize>(
 impl DenseSystem {
     /// Allocate every workspace for N supporting states (≈ 2·8·N² bytes).
     pub fn new(n: usize) -> Self {
-        let par = Par::rayon(0);
+        let par = Par::rayon(rayon::current_num_threads());
         let req = StackReq::any_of(&[
             factor::lu_in_place_scratch::<usize, f64>(n, n, par, Default::default()),
             solve::solve_transpose_in_place_scratch::<usize, f64>(n, 1, par),

@@ -31,6 +31,8 @@ pub struct PlanningSettings {
     pub lambda: f64,
     /// Policy-iteration cap.
     pub max_iterations: usize,
+    /// The planner's evaluation (docs/design.md §4.3, §4.8).
+    pub evaluation: crate::plan::Evaluation,
     /// Estimator settings except the estimator kind (DESIGN §3 defaults).
     pub estimator: EstimatorSettings,
     /// The MOReL variant (§4.5); its ε and n_min go to the estimator's unknown test.
@@ -55,6 +57,7 @@ impl PlanningSettings {
             gamma,
             lambda: 3.0,
             max_iterations: 50,
+            evaluation: crate::plan::Evaluation::Collocation,
             estimator: EstimatorSettings::default(),
             pessimism: Pessimism {
                 kind: PessimismKind::Morel,
@@ -89,6 +92,7 @@ impl PlanningSettings {
             n: self.support_n,
             bounds: Some(self.bounds.clone()),
             margin: 0.0,
+            ..SupportSpec::default()
         }
     }
 
@@ -149,6 +153,7 @@ pub fn plan_for_mass(
         ..settings.estimator.clone()
     };
     let planner = PlannerSettings {
+        evaluation: settings.evaluation,
         support: settings.support_spec(),
         lengthscales: Some(settings.lengthscales()),
         lambda: settings.lambda,

@@ -157,6 +157,8 @@ pub struct RaceSettings {
     pub lambda: f64,
     /// Policy-iteration cap.
     pub max_iterations: usize,
+    /// The planner's evaluation (docs/design.md §4.3, §4.8).
+    pub evaluation: crate::plan::Evaluation,
     /// Show an indicatif progress bar on stderr.
     pub show_progress: bool,
 }
@@ -198,6 +200,7 @@ impl RaceSettings {
             gamma: 0.7,
             lambda: 1e-6,
             max_iterations: 30,
+            evaluation: crate::plan::Evaluation::Collocation,
             show_progress: true,
         }
     }
@@ -361,6 +364,7 @@ pub fn plan_with(
         .collect();
     let problem = problem_for(est.dataset(), field, Some(terminal));
     let plan_settings = PlannerSettings {
+        evaluation: settings.evaluation,
         lengthscales: Some(support.lengthscales.clone()),
         lambda: settings.lambda,
         gamma: settings.gamma,
@@ -371,7 +375,10 @@ pub fn plan_with(
         ..PlannerSettings::default()
     };
     let cancel = AtomicBool::new(false);
-    let outcome = PolicyIteration::run(&problem, &plan_settings, &mut |_| {}, &cancel)?;
+    let valid = plan_settings
+        .validate()
+        .map_err(crate::plan::PlanError::from)?;
+    let outcome = PolicyIteration::run(&problem, &valid, &mut |_| {}, &cancel)?;
     let record = plan_record(
         settings,
         env,
