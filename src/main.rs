@@ -133,7 +133,7 @@ struct EstimateArgs {
 
 #[derive(Debug, clap::Args)]
 struct PlanBenchArgs {
-    /// Supporting-state counts to plan at.
+    /// Supporting-state counts to plan at with the dense collocation.
     #[arg(
         long,
         env = "CAUSALNAV_BENCH_SIZES",
@@ -141,9 +141,38 @@ struct PlanBenchArgs {
         default_value = "1024,2048,4096"
     )]
     sizes: Vec<usize>,
-    /// Single queries timed at the largest size (the batch uses 5× as many).
+    /// Supporting-state counts to plan at with the chain.
+    #[arg(
+        long,
+        env = "CAUSALNAV_BENCH_CHAIN_SIZES",
+        value_delimiter = ',',
+        default_value = "1024,4096,16384,65536"
+    )]
+    chain_sizes: Vec<usize>,
+    /// Discounts per 0.2 s step; every size runs at each.
+    #[arg(
+        long,
+        env = "CAUSALNAV_BENCH_GAMMAS",
+        value_delimiter = ',',
+        default_value = "0.9,0.99"
+    )]
+    gammas: Vec<f64>,
+    /// Supporting-state layout: grid (16 headings, square x-y grid) or halton.
+    #[arg(long, env = "CAUSALNAV_BENCH_LAYOUT", default_value = "grid")]
+    layout: LayoutArg,
+    /// Size at which the chain's solvers are compared (0 = skip).
+    #[arg(long, env = "CAUSALNAV_BENCH_SOLVER_N", default_value_t = 16384)]
+    solver_comparison: usize,
+    /// Single queries timed per evaluation at its largest size (the batch uses 5× as many).
     #[arg(long, env = "CAUSALNAV_BENCH_QUERIES", default_value_t = 20_000)]
     queries: usize,
+}
+
+/// A supporting-state layout of the benchmark problem.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum LayoutArg {
+    Grid,
+    Halton,
 }
 
 /// Print a report as pretty JSON, or the error, and turn it into an exit code.
@@ -237,7 +266,17 @@ fn main() -> ExitCode {
             which: BenchCommand::Plan(a),
         } => print_json(
             "bench plan",
-            causalnav::bench::plan::run(&a.sizes, a.queries),
+            causalnav::bench::plan::run(&causalnav::bench::plan::PlanBenchOptions {
+                collocation_sizes: a.sizes,
+                chain_sizes: a.chain_sizes,
+                gammas: a.gammas,
+                layout: match a.layout {
+                    LayoutArg::Grid => causalnav::plan::SupportLayout::Grid,
+                    LayoutArg::Halton => causalnav::plan::SupportLayout::Halton,
+                },
+                solver_comparison_n: a.solver_comparison,
+                queries: a.queries,
+            }),
         ),
         Command::Bench {
             which: BenchCommand::Upload(a),

@@ -403,3 +403,23 @@ fn leaving_the_support_is_never_a_free_exit() {
         "with a free exit the robot should leave on the left, ended {end:?}"
     );
 }
+
+#[test]
+fn the_benchmark_problem_settles_within_ten_iterations() {
+    use causalnav::bench::plan::benchmark_problem;
+    use causalnav::plan::Evaluation;
+    for gamma in [0.9, 0.99] {
+        let (problem, settings) =
+            benchmark_problem(4096, SupportLayout::Grid, Evaluation::Chain, gamma).unwrap();
+        assert_eq!(problem.support.len() / 3, 4096);
+        let out = plan(&problem, &settings).unwrap();
+        let changed: Vec<usize> = out.reports.iter().map(|r| r.changed).collect();
+        assert_eq!(
+            out.termination,
+            Termination::PolicyStable,
+            "γ={gamma}: {changed:?}"
+        );
+        assert!(out.reports.len() <= 10, "γ={gamma}: {changed:?}");
+        assert!(out.reports.iter().all(|r| r.in_bounds));
+    }
+}

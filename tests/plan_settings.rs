@@ -183,8 +183,10 @@ fn pessimism(epsilon: f64, n_min: usize, kappa: f64) -> causalnav::plan::Pessimi
 
 #[test]
 fn empty_reward_expression() {
-    let mut s = PlannerSettings::default();
-    s.reward = RewardSpec::Expression { expr: "  ".into() };
+    let s = PlannerSettings {
+        reward: RewardSpec::Expression { expr: "  ".into() },
+        ..PlannerSettings::default()
+    };
     assert!(matches!(s.validate(), Err(E::Reward(m)) if m.contains("empty")));
 }
 

@@ -1,9 +1,11 @@
-//! `causalnav bench plan`: assembly, LU, policy iteration and query figures at the DESIGN §7
-//! reference scale (3-D pose state, 25 actions, N up to 4096), as JSON.
+//! `causalnav bench plan`: both evaluations side by side on the benchmark problem at the
+//! docs/design.md §7 reference scale (3-D pose state, 25 actions): iterations to settle,
+//! termination, time per iteration and in total, nonzeros per row, peak memory, the chain's
+//! solvers compared, and query latency and throughput; as JSON.
 use crate::estimate::{ActionSpec, Diagnostics, MomentField, PoseIndex, ShiftFrame};
 use crate::plan::{
-    supporting_states, PlanError, PlanProblem, PlannerSettings, Policy, PolicyIteration,
-    RewardSpec, SupportLayout, SupportSpec, Termination,
+    supporting_states, ChainSolver, Evaluation, PlanError, PlanProblem, PlannerSettings, Policy,
+    PolicyIteration, RewardSpec, SupportLayout, SupportSpec, Termination,
 };
 use faer::Mat;
 use rand::{Rng, SeedableRng};
@@ -19,38 +21,11 @@ const ARENA: f64 = 20.0;
 /// Policy-iteration cap of the bench problem.
 const BENCH_MAX_ITERATIONS: usize = 12;
 
-/// Figures at one support size.
+/// Collocation-only figures of one size: the dense LU against plain faer in the same run.
 #[derive(Debug, Clone, Serialize)]
-pub struct SizeFigures {
-    /// Supporting states.
-    pub n: usize,
-    /// Actions.
-    pub actions: usize,
-    /// First B assembly (no improvement), seconds.
-    pub initial_assembly_s: f64,
-    /// Median over iterations of the improvement fused with the next B's assembly, seconds.
-    pub assembly_plus_improvement_s: f64,
+pub struct DenseFigures {
     /// Median LU factorisation time, seconds.
     pub lu_s: f64,
-    /// Median triangular solve + pivot and residual checks, seconds.
-    pub solve_check_s: f64,
-    /// Whole policy iteration (prepare, assemble, all iterations, policy build), seconds.
-    pub policy_iteration_s: f64,
-    /// Iterations run.
-    pub iterations: usize,
-    /// Actions changed by each iteration's improvement (a settling policy decreases to 0).
-    pub changed_per_iteration: Vec<usize>,
-    /// (min, max) of the evaluated values at the supporting states, per iteration.
-    pub value_range_per_iteration: Vec<(f64, f64)>,
-    /// Share of the last accepted improvement each evaluated policy applied (1 = full step;
-    /// smaller after evaluations rejected as outside the attainable bounds).
-    pub step_per_iteration: Vec<f64>,
-    /// How it ended.
-    pub termination: Termination,
-    /// One step's displacement over the lengthscale, per dimension, under the final policy.
-    pub step_over_lengthscale: crate::plan::StepScale,
-    /// Largest backward error of any solve.
-    pub max_backward_error: f64,
     /// `(2/3 N³) / lu_s / 1e9`.
     pub lu_gflops: f64,
     /// Plain `faer::Mat::partial_piv_lu` of a random N×N matrix, median seconds, same run.
@@ -59,31 +34,82 @@ pub struct SizeFigures {
     pub plain_lu_gflops: f64,
     /// `lu_gflops / plain_lu_gflops`.
     pub lu_efficiency: f64,
-    /// `assembly_plus_improvement_s / lu_s`.
+    /// Median improvement-plus-assembly time over the LU time.
     pub assembly_over_lu: f64,
+    /// One step's displacement over the lengthscale, per dimension, under the final policy.
+    pub step_over_lengthscale: crate::plan::StepScale,
 }
 
-/// Query figures at the largest size.
+/// Figures of one plan of the benchmark problem.
+#[derive(Debug, Clone, Serialize)]
+pub struct SizeFigures {
+    /// Chain or collocation.
+    pub evaluation: Evaluation,
+    /// The chain's sparse solver (chain only).
+    pub solver: Option<ChainSolver>,
+    /// Grid or Halton.
+    pub layout: SupportLayout,
+    /// Discount per control step.
+    pub gamma: f64,
+    /// Supporting states.
+    pub n: usize,
+    /// Actions.
+    pub actions: usize,
+    /// How policy iteration ended.
+    pub termination: Termination,
+    /// Iterations run (a settled plan's last one changes no action).
+    pub iterations: usize,
+    /// Actions changed by each iteration's improvement.
+    pub changed_per_iteration: Vec<usize>,
+    /// (min, max) of the evaluated values at the supporting states, per iteration.
+    pub value_range_per_iteration: Vec<(f64, f64)>,
+    /// Evaluations outside the attainable values (collocation rejects them; the chain has none).
+    pub rejected_evaluations: usize,
+    /// The first assembly (collocation) or the first improvement pass (chain), seconds.
+    pub initial_assembly_s: f64,
+    /// Mean seconds per iteration (evaluation plus improvement).
+    pub per_iteration_s: f64,
+    /// Median evaluation (factorisation and solve) seconds.
+    pub evaluation_s: f64,
+    /// Median improvement seconds (fused with the next assembly).
+    pub improvement_s: f64,
+    /// The whole plan: preparation, every iteration and the policy build, seconds.
+    pub total_s: f64,
+    /// Stored entries per row of the evaluated system.
+    pub nonzeros_per_row: f64,
+    /// Iterations of the sparse solver per evaluation (chain; 0 for the LUs).
+    pub solver_iterations: Vec<usize>,
+    /// Largest backward error of any solve.
+    pub max_backward_error: f64,
+    /// Peak resident set of the process during this plan (problem included), MiB.
+    pub peak_rss_mib: Option<f64>,
+    /// The chain's diagnostics under the final policy.
+    pub chain: Option<crate::plan::ChainDiagnostics>,
+    /// The dense figures (collocation).
+    pub dense: Option<DenseFigures>,
+}
+
+/// Query figures of one policy.
 #[derive(Debug, Clone, Serialize)]
 pub struct QueryFigures {
+    /// The policy's evaluation.
+    pub evaluation: Evaluation,
     /// Supporting states of the queried policy.
     pub n: usize,
     /// Single-thread `action()` latency percentiles, microseconds.
     pub p50_us: f64,
     /// 99th percentile, microseconds.
     pub p99_us: f64,
-    /// Mean supporting states within the truncation radius per query.
-    pub mean_candidates: f64,
     /// Batch throughput over all rayon threads, queries per second.
     pub batch_qps: f64,
     /// The same batch answered on one thread, queries per second.
     pub one_thread_qps: f64,
-    /// Instruction set of the query's kernel sum (`plan::simd::query_isa`).
-    pub isa: String,
-    /// p50 of the same single queries with the portable (scalar) kernel sum, microseconds.
-    pub portable_p50_us: f64,
-    /// `portable_p50_us / p50_us`: the vectorised sum's speed-up, measured in the same run.
-    pub vectorised_speedup: f64,
+    /// Collocation: instruction set of the query's kernel sum (`plan::simd::query_isa`).
+    pub isa: Option<String>,
+    /// Collocation: p50 with the portable (scalar) kernel sum, microseconds.
+    pub portable_p50_us: Option<f64>,
+    /// Collocation: `portable_p50_us / p50_us`, measured in the same run.
+    pub vectorised_speedup: Option<f64>,
     /// Threads in the rayon pool.
     pub threads: usize,
     /// Queries timed.
@@ -93,14 +119,42 @@ pub struct QueryFigures {
 /// The whole `bench plan` report.
 #[derive(Debug, Clone, Serialize)]
 pub struct PlanBenchReport {
-    /// Per support size.
-    pub sizes: Vec<SizeFigures>,
-    /// Query latency and throughput.
-    pub query: Option<QueryFigures>,
-    /// Lengthscales used at the largest size (derived by the default rule).
-    pub lengthscales: Vec<f64>,
-    /// Kernel truncation radius in lengthscales.
-    pub truncation: f64,
+    /// Every plan, both evaluations side by side.
+    pub plans: Vec<SizeFigures>,
+    /// The chain's solvers on one problem, in the same run (the default was chosen by this).
+    pub solvers: Vec<SizeFigures>,
+    /// Query latency and throughput per evaluation, at its largest size.
+    pub queries: Vec<QueryFigures>,
+}
+
+/// What `bench plan` runs.
+#[derive(Debug, Clone)]
+pub struct PlanBenchOptions {
+    /// Collocation sizes (the dense LU; at most a few thousand).
+    pub collocation_sizes: Vec<usize>,
+    /// Chain sizes.
+    pub chain_sizes: Vec<usize>,
+    /// Discounts per control step; every size runs at each.
+    pub gammas: Vec<f64>,
+    /// Supporting-state layout of the benchmark problem.
+    pub layout: SupportLayout,
+    /// Size at which the chain's solvers are compared (0 = skip).
+    pub solver_comparison_n: usize,
+    /// Single queries timed per policy (the batch uses 5× as many).
+    pub queries: usize,
+}
+
+impl Default for PlanBenchOptions {
+    fn default() -> Self {
+        Self {
+            collocation_sizes: vec![1024, 2048, 4096],
+            chain_sizes: vec![1024, 4096, 16384, 65536],
+            gammas: vec![0.9, 0.99],
+            layout: SupportLayout::Grid,
+            solver_comparison_n: 16384,
+            queries: 20_000,
+        }
+    }
 }
 
 /// The 5 × 5 unicycle action set `(v, ω)`.
@@ -117,18 +171,44 @@ pub fn unicycle_actions() -> Vec<ActionSpec> {
     out
 }
 
+/// The grid shape of the benchmark problem at `n` states: 16 headings and a square (x, y)
+/// grid when n/16 is a square (4096 = 16·16·16, 65536 = 64·64·16), else ⌊n^{1/3}⌋ per dimension.
+pub fn grid_shape(n: usize) -> Vec<usize> {
+    let xy = ((n / 16) as f64).sqrt().round() as usize;
+    if xy >= 2 && xy * xy * 16 == n {
+        vec![xy, xy, 16]
+    } else {
+        let m = ((n as f64).powf(1.0 / 3.0) + 1e-9).floor() as usize;
+        vec![m.max(2); 3]
+    }
+}
+
 /// A synthetic 3-D (x, y, heading) problem with body-frame unicycle moments and `n` Halton
 /// supporting states; the reward keeps the robot near the origin at moderate speed.
 pub fn synthetic_problem(n: usize) -> Result<(PlanProblem, PlannerSettings), PlanError> {
+    benchmark_problem(n, SupportLayout::Halton, Evaluation::Collocation, 0.9)
+}
+
+/// The benchmark problem (docs/design.md §7 scale: 3-D pose state, 25 actions): body-frame
+/// unicycle moments at `n` supporting states laid out by `layout` over the ±20 m arena, the
+/// reward `−(x² + y²)/100 − 0.01v² − 0.01w²`, discount `gamma` per 0.2 s step.
+pub fn benchmark_problem(
+    n: usize,
+    layout: SupportLayout,
+    evaluation: Evaluation,
+    gamma: f64,
+) -> Result<(PlanProblem, PlannerSettings), PlanError> {
     let spec = SupportSpec {
-        layout: SupportLayout::Halton,
+        layout,
         n,
+        shape: (layout == SupportLayout::Grid).then(|| grid_shape(n)),
         bounds: Some(vec![[-ARENA, ARENA], [-ARENA, ARENA], [-PI, PI]]),
         margin: 0.0,
         ..SupportSpec::default()
     };
     let angle = [false, false, true];
     let support = supporting_states(&spec, &[], &angle)?;
+    let n = support.len() / 3;
     let actions = unicycle_actions();
     let a = actions.len();
     let mut m = MomentField::new(n, a, 3, ShiftFrame::Body);
@@ -177,10 +257,15 @@ pub fn synthetic_problem(n: usize) -> Result<(PlanProblem, PlannerSettings), Pla
         initial_policy: None,
     };
     let settings = PlannerSettings {
+        evaluation,
         support: spec,
-        // The bench reports per-iteration medians; this problem does not settle (see
-        // `changed_per_iteration`), so a lower cap than the default 50 keeps N = 4096 in minutes.
-        max_iterations: BENCH_MAX_ITERATIONS,
+        gamma,
+        // Collocation does not settle on this problem (see `changed_per_iteration`), so its cap
+        // is lower than the default 50 to keep N = 4096 in minutes.
+        max_iterations: match evaluation {
+            Evaluation::Chain => 50,
+            Evaluation::Collocation => BENCH_MAX_ITERATIONS,
+        },
         reward: RewardSpec::Expression {
             expr: "-(x*x + y*y)/100 - 0.01*v*v - 0.01*w*w".into(),
         },
@@ -213,38 +298,67 @@ pub fn plain_lu_seconds(n: usize, reps: usize) -> f64 {
     median(times)
 }
 
-/// Plan the synthetic problem at `n` and measure each phase.
-pub fn bench_size(n: usize) -> Result<(SizeFigures, Policy), PlanError> {
-    let (problem, settings) = synthetic_problem(n)?;
-    let t = Instant::now();
+/// Plan the benchmark problem once and measure each phase.
+pub fn bench_plan(
+    n: usize,
+    layout: SupportLayout,
+    evaluation: Evaluation,
+    gamma: f64,
+    solver: ChainSolver,
+) -> Result<(SizeFigures, Policy), PlanError> {
+    super::reset_peak_rss();
+    let (problem, mut settings) = benchmark_problem(n, layout, evaluation, gamma)?;
+    settings.chain.solver = solver;
     let valid = settings.validate()?;
+    let t = Instant::now();
     let out = PolicyIteration::run(&problem, &valid, &mut |_| {}, &AtomicBool::new(false))?;
-    let total = t.elapsed().as_secs_f64();
-    let lu_s = median(out.reports.iter().map(|r| r.times.factor_s).collect());
-    let asm = median(out.reports.iter().map(|r| r.times.assembly_s).collect());
-    let plain = plain_lu_seconds(n, 3);
-    let flops = 2.0 / 3.0 * (n as f64).powi(3);
-    let (g, pg) = (flops / lu_s / 1e9, flops / plain / 1e9);
+    let total_s = t.elapsed().as_secs_f64();
+    let peak_rss_mib = super::peak_rss_mib();
+    let n = problem.support.len() / 3;
+    let reports = &out.reports;
+    let per = |f: fn(&crate::plan::IterationReport) -> f64| median(reports.iter().map(f).collect());
+    let iteration_s: f64 = reports
+        .iter()
+        .map(|r| r.times.assembly_s + r.times.factor_s + r.times.solve_s)
+        .sum();
+    let dense = (evaluation == Evaluation::Collocation).then(|| {
+        let lu_s = per(|r| r.times.factor_s);
+        let plain = plain_lu_seconds(n, 3);
+        let flops = 2.0 / 3.0 * (n as f64).powi(3);
+        let (g, pg) = (flops / lu_s / 1e9, flops / plain / 1e9);
+        DenseFigures {
+            lu_s,
+            lu_gflops: g,
+            plain_lu_s: plain,
+            plain_lu_gflops: pg,
+            lu_efficiency: g / pg,
+            assembly_over_lu: per(|r| r.times.assembly_s) / lu_s,
+            step_over_lengthscale: out.step_scale.clone(),
+        }
+    });
     let fig = SizeFigures {
+        evaluation,
+        solver: (evaluation == Evaluation::Chain).then_some(solver),
+        layout,
+        gamma,
         n,
         actions: problem.actions.len(),
-        initial_assembly_s: out.initial_assembly_s,
-        assembly_plus_improvement_s: asm,
-        lu_s,
-        solve_check_s: median(out.reports.iter().map(|r| r.times.solve_s).collect()),
-        policy_iteration_s: total,
-        iterations: out.reports.len(),
-        changed_per_iteration: out.reports.iter().map(|r| r.changed).collect(),
-        value_range_per_iteration: out.reports.iter().map(|r| r.value_range).collect(),
-        step_per_iteration: out.reports.iter().map(|r| r.step).collect(),
-        step_over_lengthscale: out.step_scale.clone(),
         termination: out.termination,
-        max_backward_error: out.reports.iter().map(|r| r.residual).fold(0.0, f64::max),
-        lu_gflops: g,
-        plain_lu_s: plain,
-        plain_lu_gflops: pg,
-        lu_efficiency: g / pg,
-        assembly_over_lu: asm / lu_s,
+        iterations: reports.len(),
+        changed_per_iteration: reports.iter().map(|r| r.changed).collect(),
+        value_range_per_iteration: reports.iter().map(|r| r.value_range).collect(),
+        rejected_evaluations: reports.iter().filter(|r| !r.in_bounds).count(),
+        initial_assembly_s: out.initial_assembly_s,
+        per_iteration_s: iteration_s / reports.len().max(1) as f64,
+        evaluation_s: per(|r| r.times.factor_s + r.times.solve_s),
+        improvement_s: per(|r| r.times.assembly_s),
+        total_s,
+        nonzeros_per_row: reports.last().map_or(0.0, |r| r.nonzeros_per_row),
+        solver_iterations: reports.iter().map(|r| r.solver_iterations).collect(),
+        max_backward_error: reports.iter().map(|r| r.residual).fold(0.0, f64::max),
+        peak_rss_mib,
+        chain: out.chain.clone(),
+        dense,
     };
     Ok((fig, out.policy))
 }
@@ -266,22 +380,6 @@ pub fn query_states(count: usize, seed: u64) -> Vec<f64> {
 /// Latency percentiles (one thread) and batch throughput (all threads) of `action()`.
 pub fn bench_queries(policy: &Policy, queries: usize) -> QueryFigures {
     let states = query_states(queries, 99);
-    let r2 = policy.settings().truncation.powi(2);
-    let mut candidates = 0usize;
-    for s in states.chunks_exact(3).take(200) {
-        let l = policy.lengthscales();
-        candidates += policy
-            .support()
-            .chunks_exact(3)
-            .filter(|p| {
-                let dh = crate::plan::kernel::wrap_angle(s[2] - p[2]);
-                ((s[0] - p[0]) / l[0]).powi(2)
-                    + ((s[1] - p[1]) / l[1]).powi(2)
-                    + (dh / l[2]).powi(2)
-                    <= r2
-            })
-            .count();
-    }
     let latency = |states: &[f64]| {
         // Infallible: 3 significant figures is within hdrhistogram's valid range (0..=5).
         let mut hist = hdrhistogram::Histogram::<u64>::new(3).expect("sigfig 3 is valid");
@@ -294,11 +392,21 @@ pub fn bench_queries(policy: &Policy, queries: usize) -> QueryFigures {
         }
         hist
     };
-    let isa = crate::plan::simd::query_isa();
+    let evaluation = policy.evaluation();
     let hist = latency(&states);
-    crate::plan::simd::force_portable_query(true);
-    let portable = latency(&states[..3 * (queries / 4).max(1)]);
-    crate::plan::simd::force_portable_query(false);
+    let p50_us = hist.value_at_quantile(0.5) as f64 / 1e3;
+    let (isa, portable_p50_us) = if evaluation == Evaluation::Collocation {
+        let isa = crate::plan::simd::query_isa();
+        crate::plan::simd::force_portable_query(true);
+        let portable = latency(&states[..3 * (queries / 4).max(1)]);
+        crate::plan::simd::force_portable_query(false);
+        (
+            Some(format!("{isa:?}")),
+            Some(portable.value_at_quantile(0.5) as f64 / 1e3),
+        )
+    } else {
+        (None, None)
+    };
     let batch = query_states(queries * 5, 7);
     let t = Instant::now();
     let answers = policy.actions_batch(&batch, &[]);
@@ -309,40 +417,71 @@ pub fn bench_queries(policy: &Policy, queries: usize) -> QueryFigures {
         std::hint::black_box(&policy.action(s, &[]));
     }
     let dt_one = t.elapsed().as_secs_f64();
-    let p50_us = hist.value_at_quantile(0.5) as f64 / 1e3;
-    let portable_p50_us = portable.value_at_quantile(0.5) as f64 / 1e3;
     QueryFigures {
+        evaluation,
         n: policy.len(),
         p50_us,
         p99_us: hist.value_at_quantile(0.99) as f64 / 1e3,
-        mean_candidates: candidates as f64 / 200.0,
         batch_qps: answers.len() as f64 / dt,
         one_thread_qps: answers.len() as f64 / dt_one,
-        isa: format!("{isa:?}"),
+        isa,
         portable_p50_us,
-        vectorised_speedup: portable_p50_us / p50_us,
+        vectorised_speedup: portable_p50_us.map(|p| p / p50_us),
         threads: rayon::current_num_threads(),
         queries,
     }
 }
 
-/// Run the whole benchmark; queries are measured on the largest size.
-pub fn run(sizes: &[usize], queries: usize) -> Result<PlanBenchReport, PlanError> {
-    let mut figs = Vec::new();
-    let mut last: Option<Policy> = None;
-    for &n in sizes {
-        let (f, p) = bench_size(n)?;
-        figs.push(f);
-        last = Some(p);
+/// Run the whole benchmark: both evaluations at their sizes and discounts, the chain's solvers
+/// compared on one size, and queries of each evaluation's largest policy.
+pub fn run(opts: &PlanBenchOptions) -> Result<PlanBenchReport, PlanError> {
+    let mut plans = Vec::new();
+    let mut queries = Vec::new();
+    let runs = [
+        (Evaluation::Collocation, &opts.collocation_sizes),
+        (Evaluation::Chain, &opts.chain_sizes),
+    ];
+    for (evaluation, sizes) in runs {
+        let mut largest: Option<Policy> = None;
+        for &n in sizes.iter() {
+            for &gamma in &opts.gammas {
+                let (fig, policy) =
+                    bench_plan(n, opts.layout, evaluation, gamma, ChainSolver::default())?;
+                eprintln!(
+                    "bench plan: {evaluation:?} n={} γ={gamma}: {:?} after {} iterations, {:.2} s",
+                    fig.n, fig.termination, fig.iterations, fig.total_s
+                );
+                plans.push(fig);
+                if largest.as_ref().is_none_or(|p| p.len() <= policy.len()) {
+                    largest = Some(policy);
+                }
+            }
+        }
+        if let Some(p) = largest {
+            queries.push(bench_queries(&p, opts.queries));
+        }
     }
-    let query = last.as_ref().map(|p| bench_queries(p, queries));
+    let mut solvers = Vec::new();
+    if opts.solver_comparison_n > 0 {
+        let gamma = opts.gammas.iter().copied().fold(0.0, f64::max);
+        for solver in [
+            ChainSolver::Bicgstab,
+            ChainSolver::GaussSeidel,
+            ChainSolver::SparseLu,
+        ] {
+            let (fig, _) = bench_plan(
+                opts.solver_comparison_n,
+                opts.layout,
+                Evaluation::Chain,
+                gamma,
+                solver,
+            )?;
+            solvers.push(fig);
+        }
+    }
     Ok(PlanBenchReport {
-        sizes: figs,
-        query,
-        lengthscales: last
-            .as_ref()
-            .map(|p| p.lengthscales().to_vec())
-            .unwrap_or_default(),
-        truncation: last.as_ref().map_or(0.0, |p| p.settings().truncation),
+        plans,
+        solvers,
+        queries,
     })
 }

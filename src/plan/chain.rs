@@ -141,13 +141,14 @@ impl<'p> ChainStep<'p> {
         self.halted = imp.halted;
     }
 
-    /// The row of action `act` at supporting state `i` (entries into `scratch.entries`); `None`
-    /// when the pair is unavailable.
+    /// The row of action `act` at supporting state `i` (entries into `scratch.entries`, merged
+    /// when `merge`); `None` when the pair is unavailable.
     fn row(
         &self,
         nodes: &Nodes<'_>,
         i: usize,
         act: usize,
+        merge: bool,
         scratch: &mut TransitionScratch,
     ) -> Result<Option<Summary>, PlanError> {
         let (d, a) = (self.prep.d, self.prep.a);
@@ -176,12 +177,13 @@ impl<'p> ChainStep<'p> {
             return Ok(Some(row));
         }
         let state = &nodes.support[i * d..(i + 1) * d];
-        let Some(mix) = self
+        let mut mix = scratch.start;
+        if !self
             .chain
-            .mixture(nodes, std::iter::once((i, 1.0)), act, state)
-        else {
+            .mixture(nodes, std::iter::once((i, 1.0)), act, state, &mut mix)
+        {
             return Ok(None);
-        };
+        }
         let start = Start {
             state,
             mu: &mix.mu[..d],
@@ -189,7 +191,7 @@ impl<'p> ChainStep<'p> {
             reward: nodes.reward[p],
         };
         self.chain
-            .transition(nodes, &start, act, scratch)
+            .transition(nodes, &start, act, merge, scratch)
             .map(Some)
             .map_err(|reason| PlanError::RewardValue {
                 state: i,
@@ -237,7 +239,7 @@ impl<'p> ChainStep<'p> {
                     let mut best: [Option<(usize, f64)>; 2] = [None, None];
                     let mut cur: Option<(usize, f64)> = None;
                     for act in 0..a {
-                        let Some(sum) = self.row(&nodes, i, act, scratch)? else {
+                        let Some(sum) = self.row(&nodes, i, act, false, scratch)? else {
                             continue;
                         };
                         out.reward_range.0 = out.reward_range.0.min(sum.reward_range.0);
@@ -273,7 +275,7 @@ impl<'p> ChainStep<'p> {
                         }
                     }
                     let sum = self
-                        .row(&nodes, i, action, scratch)?
+                        .row(&nodes, i, action, true, scratch)?
                         .ok_or(PlanError::NoAvailableAction { state: i })?;
                     if self.prep.terminal[i].is_none()
                         && status[i * a + action] == PairStatus::Unknown

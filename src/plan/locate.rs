@@ -14,7 +14,7 @@
 //!   those states (Rajan 1994: the lower hull of the points lifted onto the paraboloid). It is
 //!   the global Delaunay simplex unless a farther state lies in its circumsphere; either way
 //!   the weights are monotone and reproduce affine functions, which is what the chain needs.
-use super::kernel::{wrap_angle, MAX_DIM};
+use super::kernel::{dispatch_dim, wrap_angle, MAX_DIM};
 use crate::estimate::neighbours::{Neighbour, QueryScratch as IndexScratch, SpatialIndex};
 use std::collections::HashMap;
 use std::f64::consts::PI;
@@ -28,7 +28,8 @@ pub struct Foot {
 }
 
 impl Foot {
-    fn empty() -> Self {
+    /// No weights yet.
+    pub fn empty() -> Self {
         Self {
             len: 0,
             node: [0; MAX_DIM + 1],
@@ -76,6 +77,7 @@ impl Foot {
 struct Axis {
     origin: f64,
     spacing: f64,
+    inv_spacing: f64,
     count: usize,
     periodic: bool,
 }
@@ -92,11 +94,27 @@ const ABSENT: u32 = u32::MAX;
 /// Largest lattice stored as a dense table (4 bytes per lattice point).
 const DENSE_LATTICE: usize = 1 << 26;
 
+/// One axis as the hot loop reads it (precomputed, in a fixed array).
+#[derive(Debug, Clone, Copy, Default)]
+struct FastAxis {
+    origin: f64,
+    inv_spacing: f64,
+    count: f64,
+    /// The largest base index a cell can have (count − 1 periodic, count − 2 otherwise).
+    last_base: usize,
+    stride: u64,
+    /// Key change of a step past the last node of a periodic axis: back to node 0.
+    wrap_back: u64,
+    periodic: bool,
+    angle: bool,
+}
+
 /// A box grid or a subset of one (§4.8): Kuhn simplex interpolation.
 #[derive(Debug, Clone)]
 pub struct Lattice {
     axes: Vec<Axis>,
     stride: Vec<u64>,
+    fast: [FastAxis; MAX_DIM],
     nodes: NodeMap,
 }
 
@@ -158,6 +176,7 @@ impl Lattice {
             axes.push(Axis {
                 origin: lo,
                 spacing,
+                inv_spacing: 1.0 / spacing,
                 count,
                 periodic,
             });
@@ -188,9 +207,28 @@ impl Lattice {
             }
             *slot = j as u32;
         }
+        let mut fast = [FastAxis::default(); MAX_DIM];
+        for k in 0..d {
+            let ax = &axes[k];
+            fast[k] = FastAxis {
+                origin: ax.origin,
+                inv_spacing: ax.inv_spacing,
+                count: ax.count as f64,
+                last_base: if ax.periodic {
+                    ax.count - 1
+                } else {
+                    ax.count - 2
+                },
+                stride: stride[k],
+                wrap_back: (ax.count as u64 - 1) * stride[k],
+                periodic: ax.periodic,
+                angle: angle[k],
+            };
+        }
         let lattice = Self {
             axes,
             stride,
+            fast,
             nodes,
         };
         // Points that merely share a fine rational lattice (a Halton set's coordinates are
@@ -244,74 +282,99 @@ impl Lattice {
     }
 
     /// Kuhn–Freudenthal weights of `x` (angles in radians, any branch); `None` outside.
-    pub fn locate(&self, x: &[f64], angle: &[bool]) -> Option<Foot> {
-        let d = self.axes.len();
-        let mut base = [0usize; MAX_DIM];
-        let mut frac = [0.0f64; MAX_DIM];
-        for k in 0..d {
-            let ax = &self.axes[k];
-            let xk = if angle[k] { wrap_angle(x[k]) } else { x[k] };
-            let mut t = (xk - ax.origin) / ax.spacing;
-            let m = ax.count as f64;
-            if ax.periodic {
-                t = t.rem_euclid(m);
-                let b = (t.floor() as usize).min(ax.count - 1);
-                base[k] = b;
-                frac[k] = (t - b as f64).clamp(0.0, 1.0);
-            } else {
-                const EDGE: f64 = 1e-9;
-                if !(t >= -EDGE && t <= m - 1.0 + EDGE) {
-                    return None;
-                }
-                let t = t.clamp(0.0, m - 1.0);
-                let b = (t.floor() as usize).min(ax.count - 2);
-                base[k] = b;
-                frac[k] = t - b as f64;
-            }
-        }
-        // Dimensions by decreasing fractional part (ties by index, so the result is determined).
-        let mut order = [0usize; MAX_DIM];
-        for (k, o) in order.iter_mut().enumerate().take(d) {
-            *o = k;
-        }
-        order[..d].sort_by(|&a, &b| frac[b].total_cmp(&frac[a]).then(a.cmp(&b)));
+    pub fn locate(&self, x: &[f64], _angle: &[bool]) -> Option<Foot> {
         let mut foot = Foot::empty();
-        let mut idx = base;
-        let mut prev = 1.0;
-        for r in 0..=d {
-            let next = if r < d { frac[order[r]] } else { 0.0 };
-            let w = prev - next;
-            if w > 0.0 {
-                let mut key = 0u64;
-                for k in 0..d {
-                    key += idx[k] as u64 * self.stride[k];
-                }
-                let node = self.node(key);
-                if node == ABSENT {
-                    return None;
-                }
-                foot.push(node, w);
-            }
-            if r < d {
-                let k = order[r];
-                idx[k] += 1;
-                if self.axes[k].periodic && idx[k] == self.axes[k].count {
-                    idx[k] = 0;
-                }
-            }
-            prev = next;
-        }
-        Some(foot)
+        dispatch_dim!(self.axes.len(), locate_lattice(self, x, &mut foot)).then_some(foot)
     }
 }
 
-/// Scattered supporting states (§4.8): Delaunay barycentric weights by a small LP.
+/// [`Lattice::locate`] for `D` dimensions (fixed, so the small loops unroll), into `foot`;
+/// false outside.
+fn locate_lattice<const D: usize>(l: &Lattice, x: &[f64], foot: &mut Foot) -> bool {
+    let x: [f64; D] = std::array::from_fn(|k| x[k]);
+    let mut base = [0usize; D];
+    let mut frac = [0.0f64; D];
+    let mut key = 0u64;
+    for k in 0..D {
+        let ax = &l.fast[k];
+        // Path and sigma points leave (−π, π] by less than a turn: one step back usually does.
+        let xk = match x[k] {
+            v if !ax.angle || (v > -PI && v <= PI) => v,
+            v if v > PI && v <= 3.0 * PI => v - 2.0 * PI,
+            v if v <= -PI && v > -3.0 * PI => v + 2.0 * PI,
+            v => wrap_angle(v),
+        };
+        let mut t = (xk - ax.origin) * ax.inv_spacing;
+        // t ≥ 0 below, so truncation is the floor (and needs no libm call).
+        if ax.periodic {
+            // A wrapped angle is within one period of the origin: no fmod needed.
+            if t < 0.0 {
+                t += ax.count;
+            } else if t >= ax.count {
+                t -= ax.count;
+            }
+            let b = (t as usize).min(ax.last_base);
+            base[k] = b;
+            frac[k] = (t - b as f64).clamp(0.0, 1.0);
+        } else {
+            const EDGE: f64 = 1e-9;
+            if !(t >= -EDGE && t <= ax.count - 1.0 + EDGE) {
+                return false;
+            }
+            let t = t.clamp(0.0, ax.count - 1.0);
+            let b = (t as usize).min(ax.last_base);
+            base[k] = b;
+            frac[k] = t - b as f64;
+        }
+        key += base[k] as u64 * ax.stride;
+    }
+    // Dimensions by decreasing fractional part (ties by index, so the result is determined):
+    // an insertion sort, for at most MAX_DIM entries.
+    let mut order = [0usize; D];
+    for k in 0..D {
+        let mut at = k;
+        while at > 0 && frac[order[at - 1]] < frac[k] {
+            order[at] = order[at - 1];
+            at -= 1;
+        }
+        order[at] = k;
+    }
+    foot.len = 0;
+    let mut prev = 1.0;
+    for r in 0..=D {
+        let next = if r < D { frac[order[r]] } else { 0.0 };
+        let w = prev - next;
+        if w > 0.0 {
+            let node = l.node(key);
+            if node == ABSENT {
+                return false;
+            }
+            foot.push(node, w);
+        }
+        if r < D {
+            // The next vertex: one step along the dimension with the next largest fraction.
+            let ax = &l.fast[order[r]];
+            if ax.periodic && base[order[r]] == ax.last_base {
+                key -= ax.wrap_back;
+            } else {
+                key += ax.stride;
+            }
+        }
+        prev = next;
+    }
+    true
+}
+
+/// Scattered supporting states (§4.8): Delaunay barycentric weights by a small LP, with the
+/// simplices the LP finds cached on an auxiliary grid so that most points are located by a
+/// few barycentric tests instead of a neighbour search and an LP.
 #[derive(Debug)]
 pub struct Scattered {
     d: usize,
     inv_h: Vec<f64>,
     period: Vec<f64>,
     index: SpatialIndex,
+    cache: SimplexCache,
 }
 
 /// Neighbours the LP first looks among, per state dimension plus one (Delaunay vertex degrees
@@ -328,8 +391,92 @@ pub struct LocateScratch {
     lp: Simplex,
 }
 
+/// Side of an auxiliary cell, in support spacings.
+const CELL: f64 = 0.5;
+/// A point farther than this many cells (per dimension) from every supporting state is
+/// outside the support without an LP: 3 cells = 1.5 spacings.
+const REACH: i64 = 3;
+
+/// One cached simplex: vertices, the first vertex in scaled coordinates, and the inverse of
+/// `[v_1 − v_0, …, v_d − v_0]` (row-major), so barycentric coordinates are one mat-vec.
+#[derive(Debug, Clone)]
+struct CachedSimplex {
+    vertices: [u32; MAX_DIM + 1],
+    origin: [f64; MAX_DIM],
+    inverse: [f64; MAX_DIM * MAX_DIM],
+}
+
+/// The auxiliary grid: per occupied cell, the cached simplices overlapping it.
+#[derive(Debug, Default)]
+struct SimplexCache {
+    origin: [f64; MAX_DIM],
+    /// Cell side per dimension (CELL, or the period over a whole number of cells).
+    size: [f64; MAX_DIM],
+    count: [i64; MAX_DIM],
+    periodic: [bool; MAX_DIM],
+    /// Occupied cell key → range of `candidates` (`(0, 0)` for an unoccupied cell).
+    cells: CellTable,
+    candidates: Vec<u32>,
+    simplices: Vec<CachedSimplex>,
+    /// Cells some of whose samples lie outside the support: there a point no cached simplex
+    /// contains is outside, without an LP.
+    boundary: std::collections::HashSet<u64>,
+}
+
+/// Cell key → candidate range: a dense table for grids of up to `DENSE_CELLS` cells.
+#[derive(Debug)]
+enum CellTable {
+    Dense(Vec<(u32, u32)>),
+    Sparse(HashMap<u64, (u32, u32)>),
+}
+
+impl Default for CellTable {
+    fn default() -> Self {
+        CellTable::Sparse(HashMap::new())
+    }
+}
+
+const DENSE_CELLS: u64 = 1 << 23;
+
+impl CellTable {
+    fn get(&self, key: u64) -> Option<(u32, u32)> {
+        match self {
+            CellTable::Dense(v) => v.get(key as usize).copied().filter(|r| r.1 > r.0),
+            CellTable::Sparse(h) => h.get(&key).copied(),
+        }
+    }
+}
+
+impl SimplexCache {
+    fn cell_coord(&self, k: usize, q: f64) -> i64 {
+        let c = ((q - self.origin[k]) / self.size[k]).floor() as i64;
+        if self.periodic[k] {
+            c.rem_euclid(self.count[k])
+        } else {
+            c
+        }
+    }
+
+    /// The key of a cell given per-dimension coordinates (wrapped or in range), if in the grid.
+    fn key(&self, cell: &[i64]) -> Option<u64> {
+        let mut key = 0u64;
+        for (k, &c) in cell.iter().enumerate() {
+            let c = if self.periodic[k] {
+                c.rem_euclid(self.count[k])
+            } else if c < 0 || c >= self.count[k] {
+                return None;
+            } else {
+                c
+            };
+            key = key * self.count[k] as u64 + c as u64;
+        }
+        Some(key)
+    }
+}
+
 impl Scattered {
-    /// Index `support` scaled by `spacing` (angles wrapped and periodic).
+    /// Index `support` scaled by `spacing` (angles wrapped and periodic), and cache the simplices
+    /// the LP finds around the supporting states.
     pub fn new(support: &[f64], d: usize, angle: &[bool], spacing: &[f64]) -> Result<Self, String> {
         let inv_h: Vec<f64> = spacing.iter().map(|h| 1.0 / h).collect();
         let period: Vec<f64> = (0..d)
@@ -352,17 +499,351 @@ impl Scattered {
             }
         }
         let index = SpatialIndex::build(coords, d, period.clone()).map_err(|e| e.to_string())?;
-        Ok(Self {
+        let mut located = Self {
             d,
             inv_h,
             period,
             index,
-        })
+            cache: SimplexCache::default(),
+        };
+        located.cache = located.build_cache(angle);
+        Ok(located)
     }
 
-    /// Delaunay weights of `x`; `None` when x lies outside the hull of its neighbours (outside
-    /// the support).
+    /// Sample the LP at the centre and corners of every cell near a supporting state, keep the
+    /// full simplices it returns, and list each in the cells its bounding box overlaps.
+    fn build_cache(&self, angle: &[bool]) -> SimplexCache {
+        use rayon::prelude::*;
+        let d = self.d;
+        let n = self.index.len();
+        let mut cache = SimplexCache::default();
+        for k in 0..d {
+            if self.period[k].is_finite() {
+                // Cells tile the circle exactly.
+                let count = (self.period[k] / CELL).round().max(1.0) as i64;
+                cache.periodic[k] = true;
+                cache.count[k] = count;
+                cache.origin[k] = -0.5 * self.period[k];
+            } else {
+                let (lo, hi) = (0..n)
+                    .map(|j| self.index.point(j as u32)[k])
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+                        (a.min(x), b.max(x))
+                    });
+                let margin = (REACH + 1) as f64 * CELL;
+                cache.origin[k] = lo - margin;
+                cache.count[k] = ((hi - lo + 2.0 * margin) / CELL).ceil() as i64 + 1;
+            }
+        }
+        // The same cell size in every dimension is assumed below; periodic axes round it.
+        let cell_size: Vec<f64> = (0..d)
+            .map(|k| {
+                if cache.periodic[k] {
+                    self.period[k] / cache.count[k] as f64
+                } else {
+                    CELL
+                }
+            })
+            .collect();
+        cache.size[..d].copy_from_slice(&cell_size);
+        let cell_of = |k: usize, q: f64| cache.cell_coord(k, q);
+        // Occupied cells: within REACH cells of some supporting state.
+        let span = (2 * REACH + 1) as usize;
+        let mut occupied = std::collections::HashSet::new();
+        for j in 0..n {
+            let p = self.index.point(j as u32);
+            let home: Vec<i64> = (0..d).map(|k| cell_of(k, p[k])).collect();
+            for o in 0..span.pow(d as u32) {
+                let mut rest = o;
+                let mut cell = [0i64; MAX_DIM];
+                for k in 0..d {
+                    cell[k] = home[k] + (rest % span) as i64 - REACH;
+                    rest /= span;
+                }
+                if let Some(key) = cache.key(&cell[..d]) {
+                    occupied.insert(key);
+                }
+            }
+        }
+        let decode = |key: u64| -> [i64; MAX_DIM] {
+            let mut cell = [0i64; MAX_DIM];
+            let mut rest = key;
+            for k in (0..d).rev() {
+                cell[k] = (rest % cache.count[k] as u64) as i64;
+                rest /= cache.count[k] as u64;
+            }
+            cell
+        };
+        // Samples: each occupied cell's centre and its lowest corner (the corners of a cell are
+        // its neighbours' lowest corners).
+        let mut samples: Vec<[f64; MAX_DIM]> = Vec::with_capacity(2 * occupied.len());
+        let mut keys: Vec<u64> = occupied.iter().copied().collect();
+        keys.sort_unstable();
+        for &key in &keys {
+            let cell = decode(key);
+            // The centre, the lowest corner, and the midpoints of the d edges from that corner.
+            for which in 0..d + 2 {
+                let mut q = [0.0; MAX_DIM];
+                for k in 0..d {
+                    let offset = match which {
+                        0 => 0.5,
+                        1 => 0.0,
+                        e => {
+                            if k == e - 2 {
+                                0.5
+                            } else {
+                                0.0
+                            }
+                        }
+                    };
+                    q[k] = cache.origin[k] + (cell[k] as f64 + offset) * cell_size[k];
+                }
+                samples.push(q);
+            }
+        }
+        let found: Vec<Option<Foot>> = samples
+            .par_iter()
+            .map_init(LocateScratch::default, |scratch, q| {
+                let x: Vec<f64> = (0..d).map(|k| q[k] / self.inv_h[k]).collect();
+                self.locate_lp(&x, angle, scratch)
+            })
+            .collect();
+        // A cell none of whose samples lies inside the support is outside as a whole (the
+        // boundary of the support is resolved to a cell there, and located without an LP).
+        let per_cell = d + 2;
+        let inside = |c: usize| {
+            found[c * per_cell..(c + 1) * per_cell]
+                .iter()
+                .filter(|f| f.is_some())
+                .count()
+        };
+        let mut boundary = std::collections::HashSet::new();
+        let keys: Vec<u64> = keys
+            .into_iter()
+            .enumerate()
+            .filter(|&(c, key)| {
+                let count = inside(c);
+                if count < per_cell {
+                    boundary.insert(key);
+                }
+                count > 0
+            })
+            .map(|(_, key)| key)
+            .collect();
+        let occupied: std::collections::HashSet<u64> = keys.iter().copied().collect();
+        let mut seen = HashMap::new();
+        for foot in found.into_iter().flatten().filter(|f| f.len == d + 1) {
+            let mut v: Vec<u32> = foot.iter().map(|(j, _)| j as u32).collect();
+            v.sort_unstable();
+            if seen.contains_key(&v) {
+                continue;
+            }
+            if let Some(simplex) = self.cached_simplex(&v) {
+                seen.insert(v, cache.simplices.len());
+                cache.simplices.push(simplex);
+            } else {
+                seen.insert(v, usize::MAX);
+            }
+        }
+        // List every simplex in the occupied cells its bounding box overlaps.
+        let mut lists: HashMap<u64, Vec<u32>> = HashMap::new();
+        for (sid, simplex) in cache.simplices.iter().enumerate() {
+            let (mut lo, mut hi) = ([f64::INFINITY; MAX_DIM], [f64::NEG_INFINITY; MAX_DIM]);
+            for &v in &simplex.vertices[..=d] {
+                let p = self.index.point(v);
+                for k in 0..d {
+                    let mut dl = p[k] - simplex.origin[k];
+                    if self.period[k].is_finite() {
+                        dl -= self.period[k] * (dl / self.period[k]).round();
+                    }
+                    lo[k] = lo[k].min(simplex.origin[k] + dl);
+                    hi[k] = hi[k].max(simplex.origin[k] + dl);
+                }
+            }
+            let first: Vec<i64> = (0..d)
+                .map(|k| ((lo[k] - cache.origin[k]) / cell_size[k]).floor() as i64)
+                .collect();
+            let last: Vec<i64> = (0..d)
+                .map(|k| ((hi[k] - cache.origin[k]) / cell_size[k]).floor() as i64)
+                .collect();
+            let mut cell = first.clone();
+            'cells: loop {
+                if let Some(key) = cache.key(&cell) {
+                    if occupied.contains(&key) {
+                        lists.entry(key).or_default().push(sid as u32);
+                    }
+                }
+                for k in (0..d).rev() {
+                    cell[k] += 1;
+                    if cell[k] <= last[k] {
+                        continue 'cells;
+                    }
+                    cell[k] = first[k];
+                }
+                break;
+            }
+        }
+        let total: u64 = cache.count[..d].iter().map(|&c| c as u64).product();
+        let mut table = if total <= DENSE_CELLS {
+            CellTable::Dense(vec![(0, 0); total as usize])
+        } else {
+            CellTable::Sparse(HashMap::with_capacity(keys.len()))
+        };
+        for key in keys {
+            let mut list = lists.remove(&key).unwrap_or_default();
+            // Simplices whose centroid is nearest the cell's centre are tried first.
+            let cell = decode(key);
+            let distance = |sid: u32| -> f64 {
+                let simplex = &cache.simplices[sid as usize];
+                let mut dist = 0.0;
+                for k in 0..d {
+                    let centre = cache.origin[k] + (cell[k] as f64 + 0.5) * cell_size[k];
+                    let mut mean = 0.0;
+                    for &v in &simplex.vertices[..=d] {
+                        let mut dl = self.index.point(v)[k] - centre;
+                        if self.period[k].is_finite() {
+                            dl -= self.period[k] * (dl / self.period[k]).round();
+                        }
+                        mean += dl;
+                    }
+                    dist += (mean / (d + 1) as f64).powi(2);
+                }
+                dist
+            };
+            list.sort_by(|&x, &y| distance(x).total_cmp(&distance(y)).then(x.cmp(&y)));
+            let start = cache.candidates.len() as u32;
+            cache.candidates.extend(list);
+            let range = (start, cache.candidates.len() as u32);
+            if boundary.contains(&key) {
+                cache.boundary.insert(key);
+            }
+            match &mut table {
+                CellTable::Dense(v) => v[key as usize] = range,
+                CellTable::Sparse(h) => {
+                    h.insert(key, range);
+                }
+            }
+        }
+        cache.cells = table;
+        cache
+    }
+
+    /// The cached form of the simplex with these vertices; `None` when it is degenerate.
+    fn cached_simplex(&self, vertices: &[u32]) -> Option<CachedSimplex> {
+        let d = self.d;
+        let origin_p = self.index.point(vertices[0]);
+        let mut t = nalgebra::DMatrix::<f64>::zeros(d, d);
+        for (c, &v) in vertices[1..].iter().enumerate() {
+            let p = self.index.point(v);
+            for k in 0..d {
+                let mut dl = p[k] - origin_p[k];
+                if self.period[k].is_finite() {
+                    dl -= self.period[k] * (dl / self.period[k]).round();
+                }
+                t[(k, c)] = dl;
+            }
+        }
+        if t.determinant().abs() < 1e-9 {
+            return None;
+        }
+        let inv = t.try_inverse()?;
+        let mut out = CachedSimplex {
+            vertices: [0; MAX_DIM + 1],
+            origin: [0.0; MAX_DIM],
+            inverse: [0.0; MAX_DIM * MAX_DIM],
+        };
+        out.vertices[..=d].copy_from_slice(vertices);
+        out.origin[..d].copy_from_slice(origin_p);
+        for r in 0..d {
+            for c in 0..d {
+                out.inverse[r * d + c] = inv[(r, c)];
+            }
+        }
+        Some(out)
+    }
+
+    /// Weights of the scaled, wrapped point `q` from a cached simplex containing it:
+    /// `Some(None)` when the cell is outside, `None` when no cached simplex decides.
+    fn locate_cached<const D: usize>(&self, q: &[f64]) -> Option<Option<Foot>> {
+        let c = &self.cache;
+        let q: [f64; D] = std::array::from_fn(|k| q[k]);
+        let mut cell = [0i64; D];
+        for k in 0..D {
+            cell[k] = c.cell_coord(k, q[k]);
+        }
+        let Some(key) = c.key(&cell) else {
+            return Some(None);
+        };
+        let Some((start, end)) = c.cells.get(key) else {
+            return Some(None);
+        };
+        let half: [f64; D] = std::array::from_fn(|k| 0.5 * self.period[k]);
+        for &sid in &c.candidates[start as usize..end as usize] {
+            let s = &c.simplices[sid as usize];
+            // Both q and the origin lie in one period: a conditional shift wraps the difference.
+            let dx: [f64; D] = std::array::from_fn(|k| {
+                let dl = q[k] - s.origin[k];
+                if dl > half[k] {
+                    dl - self.period[k]
+                } else if dl < -half[k] {
+                    dl + self.period[k]
+                } else {
+                    dl
+                }
+            });
+            let mut lambda = [0.0; MAX_DIM + 1];
+            let mut rest = 1.0;
+            let mut inside = true;
+            for r in 0..D {
+                let mut l = 0.0;
+                for k in 0..D {
+                    l += s.inverse[r * D + k] * dx[k];
+                }
+                inside &= l >= -1e-12;
+                lambda[r + 1] = l.max(0.0);
+                rest -= lambda[r + 1];
+            }
+            if !inside || rest < -1e-12 {
+                continue;
+            }
+            lambda[0] = rest.max(0.0);
+            let total: f64 = lambda[..=D].iter().sum();
+            let mut foot = Foot::empty();
+            for (t, &v) in s.vertices[..=D].iter().enumerate() {
+                if lambda[t] > 0.0 {
+                    foot.push(v, lambda[t] / total);
+                }
+            }
+            return Some(Some(foot));
+        }
+        if c.boundary.contains(&key) {
+            return Some(None);
+        }
+        None
+    }
+
+    /// Delaunay weights of `x`; `None` when x lies outside the support: farther than
+    /// `REACH · CELL` spacings (per dimension) from every supporting state, in a boundary cell
+    /// (one whose samples are not all inside) but in none of its cached simplices, or outside
+    /// the hull of its nearest states.
     pub fn locate(&self, x: &[f64], angle: &[bool], s: &mut LocateScratch) -> Option<Foot> {
+        let d = self.d;
+        s.q.clear();
+        for k in 0..d {
+            s.q.push(if angle[k] {
+                wrap_angle(x[k]) * self.inv_h[k]
+            } else {
+                x[k] * self.inv_h[k]
+            });
+        }
+        if let Some(found) = dispatch_dim!(d, locate_cached_of(self, &s.q)) {
+            return found;
+        }
+        self.locate_lp(x, angle, s)
+    }
+
+    /// The LP path of [`Scattered::locate`] (no cache).
+    fn locate_lp(&self, x: &[f64], angle: &[bool], s: &mut LocateScratch) -> Option<Foot> {
         let d = self.d;
         s.q.clear();
         for k in 0..d {
@@ -414,6 +895,10 @@ impl Scattered {
         }
         None
     }
+}
+
+fn locate_cached_of<const D: usize>(s: &Scattered, q: &[f64]) -> Option<Option<Foot>> {
+    s.locate_cached::<D>(q)
 }
 
 /// A dense two-phase simplex for `min cᵀw, A w = b, w ≥ 0` with b = e₀ and at most
@@ -618,6 +1103,27 @@ impl SupportLocator {
         }
     }
 
+    /// [`SupportLocator::locate`] with the dimension known at compile time, into `foot`;
+    /// false outside.
+    pub(crate) fn locate_d<const D: usize>(
+        &self,
+        x: &[f64],
+        angle: &[bool],
+        scratch: &mut LocateScratch,
+        foot: &mut Foot,
+    ) -> bool {
+        match self {
+            SupportLocator::Lattice(l) => locate_lattice::<D>(l, x, foot),
+            SupportLocator::Scattered(s) => match s.locate(x, angle, scratch) {
+                Some(f) => {
+                    *foot = f;
+                    true
+                }
+                None => false,
+            },
+        }
+    }
+
     /// Whether the support is a lattice.
     pub fn is_lattice(&self) -> bool {
         matches!(self, SupportLocator::Lattice(_))
@@ -778,7 +1284,10 @@ mod tests {
                 rng.random_range(-4.0..4.0),
                 rng.random_range(-4.0..4.0),
             ];
-            let foot = loc.locate(&x, &angle, &mut s).expect("interior point");
+            // The cached path and the LP path: both monotone and affine.
+            let cached = loc.locate(&x, &angle, &mut s).expect("interior point");
+            check_affine(&cached, &support, d, &x, &angle);
+            let foot = loc.locate_lp(&x, &angle, &mut s).expect("interior point");
             assert!(foot.len <= d + 1);
             check_affine(&foot, &support, d, &x, &angle);
             // Delaunay among the neighbours the LP saw: none of them lies strictly inside the

@@ -148,7 +148,7 @@ pub(crate) struct ChainEngine {
 
 #[derive(Debug)]
 enum Engine {
-    Collocation(CollocationEngine),
+    Collocation(Box<CollocationEngine>),
     Chain(Box<ChainEngine>),
 }
 
@@ -367,7 +367,7 @@ impl Policy {
             .map(|p| (p.kappa, p.v_halt(settings.gamma)));
         let engine = match &body.evaluation {
             EvaluationBody::Collocation { alpha } => {
-                Engine::Collocation(Self::collocation_engine(&body, alpha, &settings)?)
+                Engine::Collocation(Box::new(Self::collocation_engine(&body, alpha, &settings)?))
             }
             EvaluationBody::Chain {
                 spacing, out_value, ..

@@ -135,21 +135,46 @@ impl Context for Variables<'_> {
     }
 }
 
-/// One instruction of an [`ArithmeticProgram`] (postfix, on a value stack).
+/// A binary arithmetic operator.
 #[derive(Debug, Clone, Copy, PartialEq)]
-enum Instruction {
-    Const(f64),
-    Var(usize),
+enum BinOp {
     Add,
     Sub,
     Mul,
     Div,
     Rem,
     Pow,
+}
+
+impl BinOp {
+    #[inline(always)]
+    fn apply(self, x: f64, y: f64) -> f64 {
+        match self {
+            BinOp::Add => x + y,
+            BinOp::Sub => x - y,
+            BinOp::Mul => x * y,
+            BinOp::Div => x / y,
+            BinOp::Rem => x % y,
+            BinOp::Pow => x.powf(y),
+        }
+    }
+}
+
+/// One instruction of an [`ArithmeticProgram`] (postfix, on a value stack). A binary operator
+/// whose right operand is a constant or a variable takes it as an immediate, which halves the
+/// stack traffic of the usual `a*x + b*y` rewards.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Instruction {
+    Const(f64),
+    Var(usize),
     Neg,
+    Bin(BinOp),
+    BinConst(BinOp, f64),
+    BinVar(BinOp, usize),
 }
 
 /// Deepest value stack an [`ArithmeticProgram`] may use; deeper trees keep evalexpr's evaluator.
+/// A power of two, so that `top & (PROGRAM_STACK - 1)` indexes without a bounds check.
 const PROGRAM_STACK: usize = 32;
 
 /// The arithmetic subset of an evalexpr tree (`+ − × / % ^`, negation, variables, constants)
@@ -171,8 +196,8 @@ impl ArithmeticProgram {
         for ins in &code {
             match ins {
                 Instruction::Const(_) | Instruction::Var(_) => depth += 1,
-                Instruction::Neg => {}
-                _ => depth -= 1,
+                Instruction::Neg | Instruction::BinConst(..) | Instruction::BinVar(..) => {}
+                Instruction::Bin(_) => depth = depth.checked_sub(1)?,
             }
             deepest = deepest.max(depth);
         }
@@ -197,13 +222,26 @@ impl ArithmeticProgram {
             return Some(());
         }
         let ch = node.children();
-        let binary = |op: Instruction, code: &mut Vec<Instruction>| -> Option<()> {
+        let binary = |op: BinOp, code: &mut Vec<Instruction>| -> Option<()> {
             if ch.len() != 2 {
                 return None;
             }
             Self::emit(&ch[0], names, code)?;
+            let before = code.len();
             Self::emit(&ch[1], names, code)?;
-            code.push(op);
+            // A right operand that is a single constant or variable becomes an immediate.
+            let fused = match code[before..] {
+                [Instruction::Const(c)] => Some(Instruction::BinConst(op, c)),
+                [Instruction::Var(i)] => Some(Instruction::BinVar(op, i)),
+                _ => None,
+            };
+            match fused {
+                Some(f) => {
+                    code.truncate(before);
+                    code.push(f);
+                }
+                None => code.push(Instruction::Bin(op)),
+            }
             Some(())
         };
         match node.operator() {
@@ -218,42 +256,39 @@ impl ArithmeticProgram {
                 code.push(Instruction::Neg);
                 Some(())
             }
-            Operator::Add => binary(Instruction::Add, code),
-            Operator::Sub => binary(Instruction::Sub, code),
-            Operator::Mul => binary(Instruction::Mul, code),
-            Operator::Div => binary(Instruction::Div, code),
-            Operator::Mod => binary(Instruction::Rem, code),
-            Operator::Exp => binary(Instruction::Pow, code),
+            Operator::Add => binary(BinOp::Add, code),
+            Operator::Sub => binary(BinOp::Sub, code),
+            Operator::Mul => binary(BinOp::Mul, code),
+            Operator::Div => binary(BinOp::Div, code),
+            Operator::Mod => binary(BinOp::Rem, code),
+            Operator::Exp => binary(BinOp::Pow, code),
             _ => None,
         }
     }
 
     /// Evaluate with `vars[i]` the value of the i-th name.
     fn eval(&self, vars: &[f64]) -> f64 {
+        const MASK: usize = PROGRAM_STACK - 1;
         let mut stack = [0.0; PROGRAM_STACK];
-        let mut top = 0usize;
+        // `top` indexes the top value; `lower` proved the depth stays in 1..=PROGRAM_STACK.
+        let mut top = MASK;
         for ins in &self.code {
             match *ins {
                 Instruction::Const(c) => {
+                    top = (top + 1) & MASK;
                     stack[top] = c;
-                    top += 1;
                 }
                 Instruction::Var(i) => {
+                    top = (top + 1) & MASK;
                     stack[top] = vars[i];
-                    top += 1;
                 }
-                Instruction::Neg => stack[top - 1] = -stack[top - 1],
-                op => {
-                    top -= 1;
-                    let (x, y) = (stack[top - 1], stack[top]);
-                    stack[top - 1] = match op {
-                        Instruction::Add => x + y,
-                        Instruction::Sub => x - y,
-                        Instruction::Mul => x * y,
-                        Instruction::Div => x / y,
-                        Instruction::Rem => x % y,
-                        _ => x.powf(y),
-                    };
+                Instruction::Neg => stack[top] = -stack[top],
+                Instruction::BinConst(op, c) => stack[top] = op.apply(stack[top], c),
+                Instruction::BinVar(op, i) => stack[top] = op.apply(stack[top], vars[i]),
+                Instruction::Bin(op) => {
+                    let y = stack[top];
+                    top = top.wrapping_sub(1) & MASK;
+                    stack[top] = op.apply(stack[top], y);
                 }
             }
         }

@@ -3,7 +3,7 @@
 //! spread each sigma point onto the supporting states with the monotone interpolation of
 //! [`super::locate`]. The result is one sparse, sub-stochastic row of P_a plus the mass that
 //! leaves for an absorbing column (goal, out) with a fixed value.
-use super::kernel::{wrap_angle, MAX_DIM};
+use super::kernel::{dispatch_dim, wrap_angle, MAX_DIM};
 use super::locate::{Foot, LocateScratch, SupportLocator};
 use super::pessimism::PairStatus;
 use super::reward::CompiledReward;
@@ -85,11 +85,15 @@ impl Summary {
 pub(crate) struct TransitionScratch {
     pub locate: LocateScratch,
     pub entries: Vec<(u32, f64)>,
+    /// The moments of the current path step.
+    pub moments: Moments,
+    /// The start's moment mixture (filled by the caller).
+    pub start: Moments,
     feature: Vec<f64>,
-    point: Vec<f64>,
 }
 
 /// A moment mixture: `(μ, σ)` in world frame, symmetrised.
+#[derive(Debug, Clone, Copy)]
 pub(crate) struct Moments {
     pub mu: [f64; MAX_DIM],
     pub sigma: [f64; MAX_DIM * MAX_DIM],
@@ -98,6 +102,15 @@ pub(crate) struct Moments {
 /// Rotate (μ, σ) from body to world frame at `heading` (docs/design.md §3.1).
 fn rotate(m: &mut Moments, d: usize, pose: PoseIndex, heading: f64) {
     super::frames::body_to_world(&mut m.mu[..d], &mut m.sigma[..d * d], d, pose, heading);
+}
+
+impl Default for Moments {
+    fn default() -> Self {
+        Self {
+            mu: [0.0; MAX_DIM],
+            sigma: [0.0; MAX_DIM * MAX_DIM],
+        }
+    }
 }
 
 impl Chain {
@@ -163,42 +176,12 @@ impl Chain {
         weights: impl Iterator<Item = (usize, f64)>,
         act: usize,
         heading_state: &[f64],
-    ) -> Option<Moments> {
-        let (d, a) = (self.d, self.a);
-        let mut m = Moments {
-            mu: [0.0; MAX_DIM],
-            sigma: [0.0; MAX_DIM * MAX_DIM],
-        };
-        let mut sw = 0.0;
-        for (j, w) in weights {
-            if nodes.status[j * a + act] != PairStatus::Known {
-                continue;
-            }
-            sw += w;
-            for (x, v) in m.mu[..d].iter_mut().zip(nodes.moments.mu(j, act)) {
-                *x += w * v;
-            }
-            for (x, v) in m.sigma[..d * d].iter_mut().zip(nodes.moments.sigma(j, act)) {
-                *x += w * v;
-            }
-        }
-        if !(sw > 0.0) {
-            return None;
-        }
-        for x in m.mu[..d].iter_mut().chain(m.sigma[..d * d].iter_mut()) {
-            *x /= sw;
-        }
-        if let (ShiftFrame::Body, Some(pose)) = (self.frame, self.pose) {
-            rotate(&mut m, d, pose, heading_state[pose.heading]);
-        }
-        for r in 0..d {
-            for c in r + 1..d {
-                let s = 0.5 * (m.sigma[r * d + c] + m.sigma[c * d + r]);
-                m.sigma[r * d + c] = s;
-                m.sigma[c * d + r] = s;
-            }
-        }
-        Some(m)
+        m: &mut Moments,
+    ) -> bool {
+        dispatch_dim!(
+            self.d,
+            mixture_d(self, nodes, weights, act, heading_state, m)
+        )
     }
 
     /// Interpolation weights of `x`; `None` outside the support.
@@ -220,160 +203,226 @@ impl Chain {
         }
     }
 
-    /// The transition of action `act` from `start`: node entries into `scratch.entries`
-    /// (sorted by node, merged), the rest returned. `Err` names a reward that failed.
+    /// The transition of action `act` from `start`: node entries into `scratch.entries`, the
+    /// rest returned. With `merge` the entries are sorted by node and repeated nodes added up
+    /// (a stored row); without, they are only good for `Summary::q`. `Err` names a reward that
+    /// failed.
     pub fn transition(
         &self,
         nodes: &Nodes<'_>,
         start: &Start<'_>,
         act: usize,
+        merge: bool,
         scratch: &mut TransitionScratch,
     ) -> Result<Summary, String> {
-        let d = self.d;
-        let mut m = [0.0; MAX_DIM];
-        m[..d].copy_from_slice(start.state);
-        let mut mu = [0.0; MAX_DIM];
-        mu[..d].copy_from_slice(start.mu);
-        let mut sg = [0.0; MAX_DIM * MAX_DIM];
-        sg[..d * d].copy_from_slice(start.sigma);
-        let mut cov = [[0.0f64; MAX_DIM]; MAX_DIM];
-        let k = self.hold(&mu[..d]);
-        let mut reward_sum = 0.0;
-        let mut discount = 1.0;
-        let mut reward = start.reward;
-        let mut held = 0u32;
-        let mut reward_range = (f64::INFINITY, f64::NEG_INFINITY);
-        let body = self.frame == ShiftFrame::Body && self.pose.is_some();
-        for j in 0..k {
-            if j > 0 {
-                // Moments, feature and reward at the mean m_j, interpolated from the nodes;
-                // the path stops at a terminal set (goal, outside, a terminal node).
-                if self.reward.in_goal(&m[..d]) {
-                    break;
+        dispatch_dim!(
+            self.d,
+            transition_d(self, nodes, start, act, merge, scratch)
+        )
+    }
+}
+
+/// [`Chain::mixture`] for `D` state dimensions.
+#[inline]
+fn mixture_d<const D: usize>(
+    c: &Chain,
+    nodes: &Nodes<'_>,
+    weights: impl Iterator<Item = (usize, f64)>,
+    act: usize,
+    heading_state: &[f64],
+    m: &mut Moments,
+) -> bool {
+    let (d, a) = (D, c.a);
+    let (mut mu, mut sigma) = ([0.0; D], [[0.0; D]; D]);
+    let mut sw = 0.0;
+    for (j, w) in weights {
+        if nodes.status[j * a + act] != PairStatus::Known {
+            continue;
+        }
+        sw += w;
+        let (nm, ns) = (nodes.moments.mu(j, act), nodes.moments.sigma(j, act));
+        for r in 0..D {
+            mu[r] += w * nm[r];
+            for k in 0..D {
+                sigma[r][k] += w * ns[r * D + k];
+            }
+        }
+    }
+    if !(sw > 0.0) {
+        return false;
+    }
+    let inv = 1.0 / sw;
+    for r in 0..D {
+        m.mu[r] = mu[r] * inv;
+        for k in 0..D {
+            m.sigma[r * D + k] = sigma[r][k] * inv;
+        }
+    }
+    if let (ShiftFrame::Body, Some(pose)) = (c.frame, c.pose) {
+        rotate(m, d, pose, heading_state[pose.heading]);
+    }
+    for r in 0..D {
+        for k in r + 1..D {
+            let s = 0.5 * (m.sigma[r * D + k] + m.sigma[k * D + r]);
+            m.sigma[r * D + k] = s;
+            m.sigma[k * D + r] = s;
+        }
+    }
+    true
+}
+
+/// [`Chain::transition`] for `D` state dimensions (fixed, so the small loops unroll).
+fn transition_d<const D: usize>(
+    c: &Chain,
+    nodes: &Nodes<'_>,
+    start: &Start<'_>,
+    act: usize,
+    merge: bool,
+    scratch: &mut TransitionScratch,
+) -> Result<Summary, String> {
+    let d = D;
+    let mut m = [0.0; MAX_DIM];
+    m[..d].copy_from_slice(start.state);
+    let mix = &mut scratch.moments;
+    mix.mu[..d].copy_from_slice(start.mu);
+    mix.sigma[..d * d].copy_from_slice(start.sigma);
+    let mut cov = [[0.0f64; MAX_DIM]; MAX_DIM];
+    let k = c.hold(&mix.mu[..d]);
+    let mut reward_sum = 0.0;
+    let mut discount = 1.0;
+    let mut reward = start.reward;
+    let mut held = 0u32;
+    let mut reward_range = (f64::INFINITY, f64::NEG_INFINITY);
+    let body = c.frame == ShiftFrame::Body && c.pose.is_some();
+    for j in 0..k {
+        if j > 0 {
+            // Moments, feature and reward at the mean m_j, interpolated from the nodes;
+            // the path stops at a terminal set (goal, outside, a terminal node).
+            if c.reward.in_goal(&m[..d]) {
+                break;
+            }
+            let mut foot = Foot::empty();
+            if !c
+                .locator
+                .locate_d::<D>(&m[..d], &c.angle, &mut scratch.locate, &mut foot)
+            {
+                break;
+            }
+            if nodes.terminal[foot.dominant()].is_some() {
+                break;
+            }
+            if !mixture_d::<D>(c, nodes, foot.iter(), act, &m[..d], mix) {
+                break;
+            }
+            scratch.feature.clear();
+            scratch.feature.resize(c.dc, 0.0);
+            for (n, w) in foot.iter() {
+                for (f, v) in scratch
+                    .feature
+                    .iter_mut()
+                    .zip(&nodes.feature[n * c.dc..(n + 1) * c.dc])
+                {
+                    *f += w * v;
                 }
-                let Some(foot) = self.locate(&m[..d], &mut scratch.locate) else {
-                    break;
-                };
-                if nodes.terminal[foot.dominant()].is_some() {
-                    break;
-                }
-                let Some(mix) = self.mixture(nodes, foot.iter(), act, &m[..d]) else {
-                    break;
-                };
-                mu = mix.mu;
-                sg = mix.sigma;
-                scratch.feature.clear();
-                scratch.feature.resize(self.dc, 0.0);
-                for (n, w) in foot.iter() {
-                    for (f, v) in scratch
-                        .feature
-                        .iter_mut()
-                        .zip(&nodes.feature[n * self.dc..(n + 1) * self.dc])
-                    {
-                        *f += w * v;
-                    }
-                }
-                reward =
-                    match self
-                        .reward
-                        .evaluate_one(&m[..d], &scratch.feature, &self.params[act])?
-                    {
-                        Some(r) => r,
-                        None => {
-                            let (mut sw, mut sr) = (0.0, 0.0);
-                            for (n, w) in foot.iter() {
-                                let r = nodes.reward[n * self.a + act];
-                                if r.is_finite() {
-                                    sw += w;
-                                    sr += w * r;
-                                }
-                            }
-                            if !(sw > 0.0) {
-                                break;
-                            }
-                            sr / sw
+            }
+            reward = match c
+                .reward
+                .evaluate_one(&m[..d], &scratch.feature, &c.params[act])?
+            {
+                Some(r) => r,
+                None => {
+                    let (mut sw, mut sr) = (0.0, 0.0);
+                    for (n, w) in foot.iter() {
+                        let r = nodes.reward[n * c.a + act];
+                        if r.is_finite() {
+                            sw += w;
+                            sr += w * r;
                         }
-                    };
-            }
-            reward_sum += discount * reward;
-            reward_range = (reward_range.0.min(reward), reward_range.1.max(reward));
-            // C ← F C Fᵀ + (σ − μμᵀ): F = I, plus the heading column of the rotation's
-            // derivative for body-frame moments (∂μ_w/∂θ = (−μ_y, μ_x) in the x, y rows).
-            if let (true, Some(p)) = (body, self.pose) {
-                // F = I + u e_hᵀ, u = (−μ_y, μ_x) in the x, y rows, so with g = C e_h:
-                // F C Fᵀ = C + u gᵀ + g uᵀ + c_hh u uᵀ.
-                let mut u = [0.0; MAX_DIM];
-                u[p.x] = -mu[p.y];
-                u[p.y] = mu[p.x];
-                let g: [f64; MAX_DIM] = std::array::from_fn(|r| cov[r][p.heading]);
-                let chh = cov[p.heading][p.heading];
-                for r in 0..d {
-                    for c in 0..d {
-                        cov[r][c] += u[r] * g[c] + g[r] * u[c] + chh * u[r] * u[c];
                     }
+                    if !(sw > 0.0) {
+                        break;
+                    }
+                    sr / sw
                 }
-            }
+            };
+        }
+        reward_sum += discount * reward;
+        reward_range = (reward_range.0.min(reward), reward_range.1.max(reward));
+        // C ← F C Fᵀ + (σ − μμᵀ): F = I, plus the heading column of the rotation's
+        // derivative for body-frame moments (∂μ_w/∂θ = (−μ_y, μ_x) in the x, y rows).
+        if let (true, Some(p)) = (body, c.pose) {
+            // F = I + u e_hᵀ, u = (−μ_y, μ_x) in the x, y rows, so with g = C e_h:
+            // F C Fᵀ = C + u gᵀ + g uᵀ + c_hh u uᵀ.
+            let mut u = [0.0; MAX_DIM];
+            u[p.x] = -mix.mu[p.y];
+            u[p.y] = mix.mu[p.x];
+            let g: [f64; MAX_DIM] = std::array::from_fn(|r| cov[r][p.heading]);
+            let chh = cov[p.heading][p.heading];
             for r in 0..d {
                 for c in 0..d {
-                    cov[r][c] += sg[r * d + c] - mu[r] * mu[c];
-                }
-            }
-            for r in 0..d {
-                m[r] += mu[r];
-                if self.angle[r] {
-                    m[r] = wrap_angle(m[r]);
-                }
-            }
-            discount *= self.gamma;
-            held += 1;
-        }
-        // Sigma points m ± √d L e_c, weight 1/(2d): they reproduce the mean and covariance.
-        let l = psd_sqrt(&cov, d);
-        let mut fixed = 0.0;
-        let mut out_mass = 0.0;
-        scratch.entries.clear();
-        let spread = (0..d).any(|c| (0..d).any(|r| l[r][c] != 0.0));
-        let count = if spread { 2 * d } else { 1 };
-        let weight = 1.0 / count as f64;
-        let scale = (d as f64).sqrt();
-        for s in 0..count {
-            scratch.point.clear();
-            scratch.point.extend_from_slice(&m[..d]);
-            if spread {
-                let (c, sign) = (s / 2, if s % 2 == 0 { 1.0 } else { -1.0 });
-                for r in 0..d {
-                    scratch.point[r] += sign * scale * l[r][c];
-                }
-            }
-            if self.reward.in_goal(&scratch.point) {
-                fixed += weight * self.reward.goal_value().unwrap_or(0.0);
-                continue;
-            }
-            match self
-                .locator
-                .locate(&scratch.point, &self.angle, &mut scratch.locate)
-            {
-                Some(foot) => {
-                    for (n, w) in foot.iter() {
-                        scratch.entries.push((n as u32, weight * w));
-                    }
-                }
-                None => {
-                    fixed += weight * self.out_value;
-                    out_mass += weight;
+                    cov[r][c] += u[r] * g[c] + g[r] * u[c] + chh * u[r] * u[c];
                 }
             }
         }
-        merge_entries(&mut scratch.entries);
-        Ok(Summary {
-            reward: reward_sum,
-            discount,
-            fixed,
-            out_mass,
-            hold: held,
-            reward_range,
-        })
+        for r in 0..d {
+            for c in 0..d {
+                cov[r][c] += mix.sigma[r * d + c] - mix.mu[r] * mix.mu[c];
+            }
+        }
+        for r in 0..d {
+            m[r] += mix.mu[r];
+            if c.angle[r] {
+                m[r] = wrap_angle(m[r]);
+            }
+        }
+        discount *= c.gamma;
+        held += 1;
     }
+    // Sigma points m ± √d L e_c, weight 1/(2d): they reproduce the mean and covariance.
+    let l = psd_sqrt(&cov, d);
+    let mut fixed = 0.0;
+    let mut out_mass = 0.0;
+    scratch.entries.clear();
+    let spread = (0..d).any(|c| (0..d).any(|r| l[r][c] != 0.0));
+    let count = if spread { 2 * d } else { 1 };
+    let weight = 1.0 / count as f64;
+    let scale = (d as f64).sqrt();
+    for s in 0..count {
+        let mut point = [0.0; D];
+        point.copy_from_slice(&m[..D]);
+        if spread {
+            let (col, sign) = (s / 2, if s % 2 == 0 { 1.0 } else { -1.0 });
+            for r in 0..D {
+                point[r] += sign * scale * l[r][col];
+            }
+        }
+        if c.reward.in_goal(&point) {
+            fixed += weight * c.reward.goal_value().unwrap_or(0.0);
+            continue;
+        }
+        let mut foot = Foot::empty();
+        if c.locator
+            .locate_d::<D>(&point, &c.angle, &mut scratch.locate, &mut foot)
+        {
+            for (n, w) in foot.iter() {
+                scratch.entries.push((n as u32, weight * w));
+            }
+        } else {
+            fixed += weight * c.out_value;
+            out_mass += weight;
+        }
+    }
+    if merge {
+        merge_entries(&mut scratch.entries);
+    }
+    Ok(Summary {
+        reward: reward_sum,
+        discount,
+        fixed,
+        out_mass,
+        hold: held,
+        reward_range,
+    })
 }
 
 /// Sort by node and add up the weights of repeated nodes.

@@ -38,28 +38,41 @@ pub(super) fn query(
     let chain = &e.chain;
     let (d, a) = (chain.d, chain.a);
     let body = &p.body;
-    s.q.clear();
-    s.q.extend(super::uspace_state(state, &body.angle, &chain.spacing));
-    s.q.extend(feature.iter().zip(&body.feature_scales).map(|(c, k)| c / k));
-    let kn = p.settings.interpolation_neighbours.min(p.len());
-    e.index.knn(&s.q, kn, &mut s.index, &mut s.neighbours);
-    let nearest = s
-        .neighbours
-        .first()
-        .copied()
-        .ok_or(QueryError::NoAvailableAction)?;
+    let located = chain.locate(state, &mut s.transition.locate);
     s.weights.clear();
-    if nearest.dist2 < 1e-24 {
-        s.weights.push((nearest.item as usize, 1.0));
-    } else {
-        // Inverse-squared-distance weights reproduce the nodes' moments exactly at the nodes.
-        s.weights.extend(
-            s.neighbours
-                .iter()
-                .map(|n| (n.item as usize, 1.0 / n.dist2)),
-        );
-    }
-    let nearest = nearest.item as usize;
+    let nearest = match located {
+        // Without features, the start's moments are the monotone interpolant of the nodes'
+        // (the rule of every later path step); it is the node itself at a node.
+        Some(foot) if chain.dc == 0 => {
+            s.weights.extend(foot.iter());
+            foot.dominant()
+        }
+        // With features (or outside the support), the nearest states in u-space, as a
+        // collocation query interpolates them.
+        _ => {
+            s.q.clear();
+            s.q.extend(super::uspace_state(state, &body.angle, &chain.spacing));
+            s.q.extend(feature.iter().zip(&body.feature_scales).map(|(c, k)| c / k));
+            let kn = p.settings.interpolation_neighbours.min(p.len());
+            e.index.knn(&s.q, kn, &mut s.index, &mut s.neighbours);
+            let nearest = s
+                .neighbours
+                .first()
+                .copied()
+                .ok_or(QueryError::NoAvailableAction)?;
+            if nearest.dist2 < 1e-24 {
+                s.weights.push((nearest.item as usize, 1.0));
+            } else {
+                // Inverse-squared-distance weights reproduce the nodes' moments at the nodes.
+                s.weights.extend(
+                    s.neighbours
+                        .iter()
+                        .map(|n| (n.item as usize, 1.0 / n.dist2)),
+                );
+            }
+            nearest.item as usize
+        }
+    };
     s.rewards.clear();
     s.rewards.resize(a, f64::NAN);
     match &p.reward {
@@ -107,9 +120,10 @@ pub(super) fn query(
                 if !s.rewards[act].is_finite() {
                     continue;
                 }
-                let Some(mix) = chain.mixture(&nodes, s.weights.iter().copied(), act, state) else {
+                let mut mix = s.transition.start;
+                if !chain.mixture(&nodes, s.weights.iter().copied(), act, state, &mut mix) {
                     continue;
-                };
+                }
                 let start = Start {
                     state,
                     mu: &mix.mu[..d],
@@ -117,7 +131,7 @@ pub(super) fn query(
                     reward: s.rewards[act],
                 };
                 let sum = chain
-                    .transition(&nodes, &start, act, &mut s.transition)
+                    .transition(&nodes, &start, act, false, &mut s.transition)
                     .map_err(|reason| QueryError::Reward {
                         action: act,
                         reason,
@@ -132,7 +146,6 @@ pub(super) fn query(
         }
     }
     let (action, _) = best[0].or(best[1]).ok_or(QueryError::NoAvailableAction)?;
-    let located = chain.locate(state, &mut s.transition.locate);
     let value = located.map_or(chain.out_value, |f| f.apply(values));
     let out_of_support =
         located.is_none() || body.status[nearest * a + action] == PairStatus::Unknown;
