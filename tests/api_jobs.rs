@@ -54,6 +54,17 @@ async fn lifecycle_queued_running_succeeded_with_rising_progress() {
     assert!(last["started_at"].is_string() && last["finished_at"].is_string());
     assert_eq!(last["artifact"]["name"], "life");
     assert_eq!(last["artifact"]["version"], 1);
+    // The chain is the default evaluation, and the job says how policy iteration ended.
+    assert_eq!(last["result"]["evaluation"], "chain");
+    let converged = last["result"]["converged"].as_bool().unwrap();
+    assert_eq!(converged, last["result"]["termination"] == "policy_stable");
+    assert_eq!(last["detail"], last["result"]["detail"]);
+    assert!(
+        last["result"]["chain"]["nonzeros_per_row"]
+            .as_f64()
+            .unwrap()
+            > 1.0
+    );
     // The published policy is listed with its settings.
     let (s, pol) = worker.get("/v1/policies/life", Some(ADMIN)).await;
     assert_eq!(s, StatusCode::OK, "{pol}");
@@ -114,6 +125,25 @@ async fn cancel_a_queued_and_a_running_job() {
     let (_, b) = app.get(&format!("/v1/jobs/{queued}"), Some(ADMIN)).await;
     assert_eq!(b["status"], "cancelled");
     assert_eq!(b["attempts"], 0);
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn a_plan_that_did_not_converge_says_so() {
+    let app = TestApp::start().await;
+    let dataset = app.dataset_with(400, 24).await;
+    let mut spec = plan_spec(&dataset, "capped", 400, "-(x*x + y*y)");
+    spec["planner"]["max_iterations"] = json!(1);
+    let job = app.submit(&spec).await;
+    let seen = app.wait_job(&job, Duration::from_secs(300)).await;
+    let last = seen.last().unwrap();
+    // The policy is still published (it is the greedy one under the last evaluation), but the
+    // job does not claim convergence.
+    assert_eq!(last["status"], "succeeded", "{last}");
+    assert_eq!(last["result"]["termination"], "max_iterations", "{last}");
+    assert_eq!(last["result"]["converged"], false);
+    let detail = last["detail"].as_str().unwrap();
+    assert!(detail.contains("did not converge"), "{detail}");
     app.stop().await;
 }
 

@@ -163,6 +163,9 @@ pub struct JobView {
     pub elapsed_seconds: Option<f64>,
     /// The error of a failed job.
     pub error: Option<String>,
+    /// For a finished plan job, whether policy iteration converged, in a sentence (e.g. "policy
+    /// iteration did not converge: stopped at max_iterations (20); …").
+    pub detail: Option<String>,
     /// The result summary of a succeeded job.
     #[schema(value_type = Option<Object>)]
     pub result: Option<Value>,
@@ -194,6 +197,12 @@ impl From<JobRecord> for JobView {
             finished_at: j.finished_ms.map(rfc3339),
             elapsed_seconds,
             error: j.error,
+            detail: j
+                .result
+                .as_ref()
+                .and_then(|r| r.get("detail"))
+                .and_then(|d| d.as_str())
+                .map(str::to_owned),
             result: j.result,
             artifact: j.artifact.and_then(|a| serde_json::to_value(a).ok()),
             cancel_requested: j.cancel_requested,

@@ -117,9 +117,15 @@ impl PipelineWork {
         }
         let changed: Vec<usize> = outcome.reports.iter().map(|r| r.changed).collect();
         let residual = outcome.reports.last().map(|r| r.residual);
+        let iterations = outcome.reports.len();
         let result = serde_json::json!({
+            "evaluation": outcome.policy.evaluation(),
             "termination": outcome.termination,
-            "iterations": outcome.reports.len(),
+            // Converged with accepted evaluations (docs/design.md §4.10); a plan that did not
+            // still publishes its policy, and says so here and in `detail`.
+            "converged": outcome.termination.converged(),
+            "detail": outcome.termination.detail(iterations),
+            "iterations": iterations,
             "changed_per_iteration": changed,
             // Evaluations outside the attainable value bounds, rejected by the planner (§4.4).
             "rejected_evaluations": outcome.reports.iter().filter(|r| !r.in_bounds).count(),
@@ -132,6 +138,13 @@ impl PipelineWork {
                 .collect::<Vec<_>>(),
             "final_residual": residual,
             "halted_states": outcome.reports.last().map(|r| r.halted),
+            "solver_iterations_per_evaluation": outcome
+                .reports
+                .iter()
+                .map(|r| r.solver_iterations)
+                .collect::<Vec<_>>(),
+            // The chain's hold, out-of-support mass, sparsity and value bounds (§4.8).
+            "chain": outcome.chain,
             "transitions": data.len,
         });
         let settings = serde_json::json!({
