@@ -6,7 +6,7 @@ use crate::estimate::{
 };
 use crate::plan::{
     data_supporting_states, supporting_states, IterationReport, PlanError, PlanOutcome,
-    PlanProblem, PlannerSettings, PolicyIteration, RewardSpec, SupportLayout,
+    PlanProblem, PlannerSettings, PolicyIteration, RewardSpec, SupportLayout, SupportSpec,
 };
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::AtomicBool;
@@ -104,6 +104,17 @@ pub fn data_bounds(data: &Dataset) -> Vec<[f64; 2]> {
     b
 }
 
+/// The supporting states of `spec` for `data` (docs/design.md §4.1): a grid or Halton set over
+/// the data bounds, or the `data` layout over the logged states.
+pub fn support_states(data: &Dataset, spec: &SupportSpec) -> Result<Vec<f64>, PlanError> {
+    let bounds = data_bounds(data);
+    let angle = data.schema.angle_mask();
+    match spec.layout {
+        SupportLayout::Data => data_supporting_states(spec, &bounds, &angle, &data.state),
+        _ => supporting_states(spec, &bounds, &angle),
+    }
+}
+
 /// Estimator settings with the pessimism rule's ε and n_min copied in, so the `unknown` flags
 /// the planner reads are the ones its pessimism names (§4.5).
 pub fn effective_estimator(est: &EstimatorSettings, plan: &PlannerSettings) -> EstimatorSettings {
@@ -128,13 +139,7 @@ pub fn support_field(
     let schema = data.schema.clone();
     let valid = effective_estimator(est, plan).validate(&schema)?;
     let estimator = MomentEstimator::new(data.clone(), valid)?;
-    let bounds = data_bounds(&data);
-    let support = match plan.support.layout {
-        SupportLayout::Data => {
-            data_supporting_states(&plan.support, &bounds, &schema.angle_mask(), &data.state)?
-        }
-        _ => supporting_states(&plan.support, &bounds, &schema.angle_mask())?,
-    };
+    let support = support_states(&data, &plan.support)?;
     let ds = schema.state_dim();
     let dc = schema.feature_dim();
     let n = support.len() / ds;
