@@ -19,7 +19,7 @@ pub mod plan;
 pub mod sim;
 pub mod store;
 
-/// Generated gRPC code for `proto/causalnav.proto` (DESIGN §5.2).
+/// Generated gRPC code for `proto/causalnav.proto` (docs/design.md §5.2).
 pub mod proto {
     #![allow(missing_docs, clippy::all)]
     tonic::include_proto!("causalnav.v1");

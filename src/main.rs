@@ -1,4 +1,4 @@
-//! The `causalnav` command line: `serve`, `query`, `loadtest` (DESIGN §5) and `bench` (§7).
+//! The `causalnav` command line: `serve`, `query`, `loadtest` (docs/design.md §5) and `bench` (§7).
 use causalnav::api::client::{run_loadtest, run_query, LoadtestArgs, QueryArgs};
 use causalnav::api::serve::{self, ServeConfig};
 use causalnav::bench::estimate::{run as run_estimate_bench, EstimateBenchOptions};
@@ -24,12 +24,12 @@ enum Command {
     Query(QueryArgs),
     /// Drive GetAction, GetActions or StreamActions at a fixed concurrency; print JSON figures.
     Loadtest(LoadtestArgs),
-    /// Machine-readable benchmarks (JSON on stdout, DESIGN §7).
+    /// Machine-readable benchmarks (JSON on stdout, docs/design.md §7).
     Bench {
         #[command(subcommand)]
         which: BenchCommand,
     },
-    /// Run one of the paper's experiments in-process (DESIGN §6).
+    /// Run one of the paper's experiments in-process (docs/design.md §6).
     Experiment {
         #[command(subcommand)]
         which: ExperimentCommand,

@@ -1,4 +1,4 @@
-//! The glue from a dataset to a policy (DESIGN §3–§4): supporting states → their features →
+//! The glue from a dataset to a policy (docs/design.md §3–§4): supporting states → their features →
 //! the moment field at `(s_i, c_i)` → policy iteration. Jobs, the REST moments endpoint and the
 //! experiments all call this, so that every path plans the same way.
 use crate::estimate::{
@@ -13,7 +13,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use thiserror::Error;
 
-/// Where the feature at each supporting state comes from (DESIGN §4.1).
+/// Where the feature at each supporting state comes from (docs/design.md §4.1).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum SupportFeature {
@@ -91,7 +91,7 @@ pub struct SupportField {
     pub logged_reward: Option<Vec<f64>>,
 }
 
-/// Per state dimension `[min, max]` over the dataset's states (DESIGN §4.1 data bounds).
+/// Per state dimension `[min, max]` over the dataset's states (docs/design.md §4.1 data bounds).
 pub fn data_bounds(data: &Dataset) -> Vec<[f64; 2]> {
     let d = data.state_dim();
     let mut b = vec![[f64::INFINITY, f64::NEG_INFINITY]; d];
@@ -223,7 +223,7 @@ pub fn problem_for(
     }
 }
 
-/// Learn the moment field from `data` and plan a policy on it (DESIGN §3–§4).
+/// Learn the moment field from `data` and plan a policy on it (docs/design.md §3–§4).
 pub fn learn_and_plan(
     data: Arc<Dataset>,
     est: &EstimatorSettings,

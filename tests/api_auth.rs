@@ -1,4 +1,4 @@
-//! Bearer-token auth on both protocols (DESIGN §5.3): 401/UNAUTHENTICATED for missing or wrong
+//! Bearer-token auth on both protocols (docs/design.md §5.3): 401/UNAUTHENTICATED for missing or wrong
 //! tokens, 403/PERMISSION_DENIED for an under-scoped one; operational routes stay open.
 mod common;
 

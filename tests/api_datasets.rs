@@ -1,4 +1,4 @@
-//! Datasets and uploads over real HTTP (DESIGN §5.1): three formats, atomic rejection with row and
+//! Datasets and uploads over real HTTP (docs/design.md §5.1): three formats, atomic rejection with row and
 //! column, idempotent retry, the size limit.
 mod common;
 

@@ -1,4 +1,4 @@
-//! The job lifecycle over REST (DESIGN §5.1, §5.4): queued → running → succeeded with rising
+//! The job lifecycle over REST (docs/design.md §5.1, §5.4): queued → running → succeeded with rising
 //! progress and a published policy; cancellation; a failure with a clear error.
 mod common;
 

@@ -1,4 +1,4 @@
-//! Two `causalnav serve` processes on one PostgreSQL database (DESIGN §5): every job runs exactly
+//! Two `causalnav serve` processes on one PostgreSQL database (docs/design.md §5): every job runs exactly
 //! once, and both replicas answer queries for the published policies.
 //! Needs `TEST_DATABASE_URL` (`.ci/run` sets it); otherwise prints a skip line.
 mod common;

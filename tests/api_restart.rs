@@ -1,4 +1,4 @@
-//! Durability (DESIGN §5.4): a graceful restart on the same SQLite file gives the same answers,
+//! Durability (docs/design.md §5.4): a graceful restart on the same SQLite file gives the same answers,
 //! and a SIGKILLed server's running plan job completes after a restart with a short lease, with
 //! nothing acknowledged before the kill lost.
 mod common;

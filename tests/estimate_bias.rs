@@ -1,5 +1,5 @@
 #![allow(clippy::needless_range_loop)]
-//! Estimators against known truth on synthetic logs (DESIGN §3.4, issue 2): randomised logging
+//! Estimators against known truth on synthetic logs (docs/design.md §3.4, issue 2): randomised logging
 //! (all agree with the truth within the noise) and confounded logging (IPW and DR less biased
 //! than Regression against the subpopulation truth).
 use causalnav::estimate::synthetic::{Logging, SyntheticModel, SyntheticSpec};

@@ -1,5 +1,5 @@
 //! The batch estimator's optimised paths (the grouped DR outcome cache, the shared ε-ball
-//! query) against a straightforward brute-force computation of DESIGN §3.2–§3.4 on a small
+//! query) against a straightforward brute-force computation of docs/design.md §3.2–§3.4 on a small
 //! confounded dataset with a periodic heading.
 use causalnav::estimate::frames::dataset_shifts;
 use causalnav::estimate::metric::wrapped_dist2;

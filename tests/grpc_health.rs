@@ -1,4 +1,4 @@
-//! The standard gRPC health service and server reflection answer (DESIGN §5.2), without a token.
+//! The standard gRPC health service and server reflection answer (docs/design.md §5.2), without a token.
 mod common;
 
 use common::*;

@@ -1,4 +1,4 @@
-//! Graceful shutdown (DESIGN §5): an open `StreamActions` stream ends cleanly (status OK) when the
+//! Graceful shutdown (docs/design.md §5): an open `StreamActions` stream ends cleanly (status OK) when the
 //! server stops, instead of holding shutdown open or failing the robot's stream.
 mod common;
 

@@ -1,4 +1,4 @@
-//! Leases in the store (DESIGN §5.4): expiry and reclaim, exactly-once claiming under
+//! Leases in the store (docs/design.md §5.4): expiry and reclaim, exactly-once claiming under
 //! concurrent claimers, hand-back, progress and cancellation flags, and publication that only
 //! the lease holder can make. SQLite and (with TEST_DATABASE_URL) PostgreSQL.
 mod store_support;

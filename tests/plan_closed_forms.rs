@@ -1,5 +1,5 @@
 #![allow(clippy::needless_range_loop)]
-//! Closed-form identities of DESIGN §4.3 and the Dirichlet rows of §4.4.
+//! Closed-form identities of docs/design.md §4.3 and the Dirichlet rows of §4.4.
 use causalnav::plan::{PlanError, Termination};
 
 #[path = "plan_common.rs"]
@@ -34,7 +34,7 @@ fn zero_moments_give_reward_over_one_minus_gamma() {
 
 #[test]
 fn constant_drift_quadratic_reward_matches_closed_form() {
-    // DESIGN §4.3: support [−30, 30], l = 1, λ = 1e-6, N = 151, γ = 0.9, c = 0.3, σ = c² raw.
+    // docs/design.md §4.3: support [−30, 30], l = 1, λ = 1e-6, N = 151, γ = 0.9, c = 0.3, σ = c² raw.
     let (g, c) = (0.9_f64, 0.3_f64);
     let support = grid_1d(-30.0, 30.0, 151);
     let problem = drift_problem_1d(support.clone(), c, c * c);
@@ -69,7 +69,7 @@ fn constant_drift_quadratic_reward_matches_closed_form() {
 
 #[test]
 fn constant_drift_linear_reward_matches_closed_form() {
-    // v = s/(1−γ) + γc/(1−γ)² (DESIGN §4.3 / issue 3).
+    // v = s/(1−γ) + γc/(1−γ)² (docs/design.md §4.3 / issue 3).
     let (g, c) = (0.9_f64, 0.3_f64);
     let support = grid_1d(-30.0, 30.0, 151);
     let problem = drift_problem_1d(support.clone(), c, c * c);

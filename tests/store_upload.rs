@@ -1,4 +1,4 @@
-//! Streaming uploads into the store (DESIGN §5.1): round trips in all three formats, malformed
+//! Streaming uploads into the store (docs/design.md §5.1): round trips in all three formats, malformed
 //! rows rejected atomically with row and column, idempotent retries and the size limit. Every
 //! test runs on SQLite and, with TEST_DATABASE_URL, on PostgreSQL.
 mod store_support;

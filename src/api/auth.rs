@@ -1,4 +1,4 @@
-//! Bearer-token authentication with `admin` and `robot` scopes on both protocols (DESIGN §5.3).
+//! Bearer-token authentication with `admin` and `robot` scopes on both protocols (docs/design.md §5.3).
 //!
 //! Tokens come from configuration. A presented token is compared with every configured token in
 //! constant time (`subtle`), and the comparison's duration depends only on the configured tokens,

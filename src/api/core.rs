@@ -1,4 +1,4 @@
-//! `AppCore`: the one cloneable core both front ends translate onto (DESIGN §5).
+//! `AppCore`: the one cloneable core both front ends translate onto (docs/design.md §5).
 //!
 //! It holds the store, the policy cache, the metrics and the limits. REST handlers and RPCs parse,
 //! call a method here and map the result; the logic lives here.
@@ -293,7 +293,7 @@ impl AppCore {
         }
     }
 
-    /// Readiness (DESIGN §5, "readiness is not liveness"): the store answers and every required
+    /// Readiness (docs/design.md §5, "readiness is not liveness"): the store answers and every required
     /// policy is in the cache. `Err` names what is missing.
     pub async fn ready(&self) -> Result<(), ApiError> {
         if self.inner.shutdown.is_cancelled() {

@@ -1,4 +1,4 @@
-//! The one domain error of the service front ends, mapped once to HTTP and once to gRPC (DESIGN §5.1).
+//! The one domain error of the service front ends, mapped once to HTTP and once to gRPC (docs/design.md §5.1).
 //!
 //! Both mappings are a single exhaustive `match`, so a new variant is a compile error in both places
 //! and nothing falls through as an anonymous 500.
@@ -38,7 +38,7 @@ pub enum ApiError {
         /// What is wrong with it.
         reason: String,
     },
-    /// The dataset schema breaks a rule of DESIGN §2.
+    /// The dataset schema breaks a rule of docs/design.md §2.
     #[error(transparent)]
     InvalidSchema(#[from] SchemaError),
     /// One uploaded row is invalid; the whole upload was rejected (§5.1).
@@ -229,7 +229,7 @@ impl ApiError {
         m
     }
 
-    /// The `{"error": {"code", "message", ...details}}` body of DESIGN §5.1.
+    /// The `{"error": {"code", "message", ...details}}` body of docs/design.md §5.1.
     pub fn body(&self) -> Value {
         let mut inner = self.details();
         inner.insert("code".into(), json!(self.code()));

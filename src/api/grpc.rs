@@ -1,4 +1,4 @@
-//! The gRPC `causalnav.v1.Planner` service (DESIGN §5.2): a thin translation onto [`AppCore`].
+//! The gRPC `causalnav.v1.Planner` service (docs/design.md §5.2): a thin translation onto [`AppCore`].
 use std::pin::Pin;
 use std::sync::Arc;
 use std::time::Instant;

@@ -1,4 +1,4 @@
-//! REST and gRPC front ends over one core (DESIGN §5), auth and error mapping.
+//! REST and gRPC front ends over one core (docs/design.md §5), auth and error mapping.
 //!
 //! `core` holds the state and the logic; `rest` and `grpc` are thin translations onto it;
 //! `error` is the one domain error with its two mappings; `auth` checks bearer tokens on both

@@ -1,5 +1,5 @@
 //! `POST /v1/datasets/{id}/moments`: synchronous moment estimation for a bounded batch of points
-//! (DESIGN §5.1), with every §3.4 diagnostic per point and action.
+//! (docs/design.md §5.1), with every §3.4 diagnostic per point and action.
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 
@@ -19,7 +19,7 @@ use crate::estimate::{
 /// Body of the moments request.
 #[derive(Debug, Deserialize, ToSchema)]
 pub struct MomentsRequest {
-    /// Estimator settings (DESIGN §3); defaults apply to missing fields.
+    /// Estimator settings (docs/design.md §3); defaults apply to missing fields.
     #[serde(default)]
     #[schema(value_type = Object)]
     pub estimator: EstimatorSettings,

@@ -5,7 +5,7 @@ use utoipa::{Modify, OpenApi};
 
 use super::rest;
 
-/// Adds the bearer-token security scheme the handlers refer to (DESIGN §5.3).
+/// Adds the bearer-token security scheme the handlers refer to (docs/design.md §5.3).
 struct BearerScheme;
 
 impl Modify for BearerScheme {
@@ -21,7 +21,7 @@ impl Modify for BearerScheme {
 /// The API description: every REST route with its bodies, replies and scopes.
 #[derive(OpenApi)]
 #[openapi(
-    info(title = "causalnav", description = "De-biased motion models and diffusion-MDP policies as a service (DESIGN §5)."),
+    info(title = "causalnav", description = "De-biased motion models and diffusion-MDP policies as a service (docs/design.md §5)."),
     paths(
         rest::create_dataset, rest::list_datasets, rest::get_dataset,
         crate::api::upload::upload_transitions,

@@ -1,4 +1,4 @@
-//! The REST front end, JSON under `/v1` (DESIGN §5.1): thin axum handlers over [`AppCore`].
+//! The REST front end, JSON under `/v1` (docs/design.md §5.1): thin axum handlers over [`AppCore`].
 use std::collections::BTreeMap;
 
 use axum::extract::rejection::{JsonRejection, QueryRejection};
@@ -24,7 +24,7 @@ use crate::estimate::Schema;
 use crate::jobs::JobSpec;
 use crate::store::{DatasetInfo, JobRecord, JobStatus, PolicyVersionInfo};
 
-/// Body of `POST /v1/datasets`: a name and the schema of DESIGN §5.1a.
+/// Body of `POST /v1/datasets`: a name and the schema of docs/design.md §5.1a.
 #[derive(Debug, Deserialize, ToSchema)]
 pub struct CreateDataset {
     /// A human name, e.g. `track-logs`.
@@ -114,7 +114,7 @@ impl From<DatasetInfo> for DatasetView {
     }
 }
 
-/// Body of `POST /v1/jobs` (DESIGN §5.1), for the OpenAPI document; the handler parses it as
+/// Body of `POST /v1/jobs` (docs/design.md §5.1), for the OpenAPI document; the handler parses it as
 /// `jobs::JobSpec`, which rejects unknown fields.
 #[derive(Debug, Deserialize, ToSchema)]
 pub struct CreateJob {
@@ -123,10 +123,10 @@ pub struct CreateJob {
     pub kind: String,
     /// The dataset id.
     pub dataset: String,
-    /// Estimator settings (DESIGN §3); defaults apply to missing fields.
+    /// Estimator settings (docs/design.md §3); defaults apply to missing fields.
     #[schema(value_type = Object)]
     pub estimator: Option<Value>,
-    /// Planner settings (DESIGN §4); defaults apply to missing fields.
+    /// Planner settings (docs/design.md §4); defaults apply to missing fields.
     #[schema(value_type = Object)]
     pub planner: Option<Value>,
     /// The policy name a plan job publishes under (`[A-Za-z0-9._-]`, at most 128 bytes).

@@ -1,5 +1,5 @@
 //! `causalnav serve`: configuration, logging, the two listeners over one core, and graceful
-//! shutdown on SIGINT and SIGTERM (DESIGN §5).
+//! shutdown on SIGINT and SIGTERM (docs/design.md §5).
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
@@ -235,7 +235,7 @@ pub async fn start(config: ServeConfig) -> Result<RunningServer, ServeError> {
     start_with_work(config, production_work()).await
 }
 
-/// The job work `serve` runs: estimation and planning through the pipeline (DESIGN §5.4).
+/// The job work `serve` runs: estimation and planning through the pipeline (docs/design.md §5.4).
 fn production_work() -> Option<Arc<dyn JobWork>> {
     Some(PipelineWork::shared())
 }

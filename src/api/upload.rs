@@ -1,4 +1,4 @@
-//! Streaming transition uploads (DESIGN §5.1, wire formats §5.1a): NDJSON, CSV with a header row,
+//! Streaming transition uploads (docs/design.md §5.1, wire formats §5.1a): NDJSON, CSV with a header row,
 //! and JSON arrays, parsed from the body stream record by record into `CHUNK_ROWS`-row chunks that
 //! stream into one store transaction. Memory is bounded by one chunk plus one record, whatever
 //! the upload's size; any invalid row rolls the whole request back.
@@ -66,7 +66,7 @@ pub enum RowReason {
         /// What was found.
         detail: String,
     },
-    /// A number is NaN or infinite (DESIGN §2: every value must be finite).
+    /// A number is NaN or infinite (docs/design.md §2: every value must be finite).
     #[error("value is not finite ({value})")]
     NonFinite {
         /// The value as given.
@@ -347,7 +347,7 @@ where
         ("id" = String, Path, description = "Dataset id"),
         ("Idempotency-Key" = Option<String>, Header, description = "Replays the stored reply of an earlier request with the same key"),
     ),
-    request_body(content = String, description = "NDJSON (application/x-ndjson), CSV with a header row (text/csv) or a JSON array (application/json) of transitions (DESIGN §5.1a)"),
+    request_body(content = String, description = "NDJSON (application/x-ndjson), CSV with a header row (text/csv) or a JSON array (application/json) of transitions (docs/design.md §5.1a)"),
     responses(
         (status = 201, description = "All rows stored", body = IngestReport),
         (status = 200, description = "Idempotent replay of an earlier request", body = IngestReport),
@@ -1172,7 +1172,7 @@ impl CsvLayout {
             if !slots.contains(&slot) {
                 return Err(IngestError::Header {
                     column: name,
-                    reason: "required column is missing (DESIGN §5.1a)".into(),
+                    reason: "required column is missing (docs/design.md §5.1a)".into(),
                 });
             }
         }

@@ -1,5 +1,5 @@
 //! `causalnav bench estimate`: wall time and peak memory of full moment fields per estimator
-//! on synthetic confounded logs at the reference scale (DESIGN §7, issue 2).
+//! on synthetic confounded logs at the reference scale (docs/design.md §7, issue 2).
 use crate::bench::{peak_rss_mib, reset_peak_rss};
 use crate::estimate::synthetic::SyntheticSpec;
 use crate::estimate::{

@@ -1,4 +1,4 @@
-//! `causalnav bench ...`: machine-readable benchmarks at the reference scale (DESIGN §7).
+//! `causalnav bench ...`: machine-readable benchmarks at the reference scale (docs/design.md §7).
 
 pub mod estimate;
 pub mod plan;

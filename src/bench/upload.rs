@@ -1,5 +1,5 @@
 //! `causalnav bench upload`: NDJSON ingest into a fresh SQLite file through the same streaming
-//! path as `POST /v1/datasets/{id}/transitions` (DESIGN §5.1), with peak memory.
+//! path as `POST /v1/datasets/{id}/transitions` (docs/design.md §5.1), with peak memory.
 use crate::api::upload::ingest;
 use crate::estimate::{ActionSpec, DimKind, FeatureDim, Pose, Schema, StateDim};
 use crate::store;
@@ -47,7 +47,7 @@ pub struct UploadReport {
     pub database_mib: f64,
 }
 
-/// The reference schema of DESIGN §7: (x, y, heading) plus one feature, 25 actions.
+/// The reference schema of docs/design.md §7: (x, y, heading) plus one feature, 25 actions.
 pub fn reference_schema() -> Schema {
     let dim = |name: &str, kind| StateDim {
         name: name.into(),

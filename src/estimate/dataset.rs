@@ -1,9 +1,9 @@
-//! The in-memory, columnar, validated dataset of transitions (DESIGN §2).
+//! The in-memory, columnar, validated dataset of transitions (docs/design.md §2).
 use super::schema::{Schema, SchemaError};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-/// One logged transition `(episode, t, s, c, a, s_next)` with optional `b` and `r` (DESIGN §2).
+/// One logged transition `(episode, t, s, c, a, s_next)` with optional `b` and `r` (docs/design.md §2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Transition {
     /// Episode identifier.
@@ -24,7 +24,7 @@ pub struct Transition {
     pub reward: Option<f64>,
 }
 
-/// A transition that breaks a rule of DESIGN §2. Rows are 1-based data rows.
+/// A transition that breaks a rule of docs/design.md §2. Rows are 1-based data rows.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum DataError {
     /// The schema itself is invalid.

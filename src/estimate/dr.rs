@@ -1,4 +1,4 @@
-//! The doubly robust (AIPW) estimator over a neighbourhood (DESIGN §3.4).
+//! The doubly robust (AIPW) estimator over a neighbourhood (docs/design.md §3.4).
 use super::ipw::WeightStats;
 use super::settings::Normalization;
 

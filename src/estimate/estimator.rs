@@ -1,4 +1,4 @@
-//! The batch moment estimator: a whole field of points × actions in parallel (DESIGN §3).
+//! The batch moment estimator: a whole field of points × actions in parallel (docs/design.md §3).
 use super::dataset::Dataset;
 use super::dr::dr_estimate;
 use super::field::{Diagnostics, MomentField, ShiftFrame};
@@ -142,7 +142,7 @@ impl CpuClock {
     }
 }
 
-/// Moments of the state shift for many points × all actions, with diagnostics (DESIGN §3).
+/// Moments of the state shift for many points × all actions, with diagnostics (docs/design.md §3).
 pub struct MomentEstimator {
     data: Arc<Dataset>,
     settings: ValidEstimatorSettings,
@@ -498,7 +498,7 @@ impl MomentEstimator {
     }
 
     /// Kernel-weighted mean feature of the `k` data nearest to each state, by the state part of
-    /// the metric (DESIGN §4.1 `from_data`): `states.len()/state_dim × feature_dim`.
+    /// the metric (docs/design.md §4.1 `from_data`): `states.len()/state_dim × feature_dim`.
     ///
     /// Weights are `exp(−½ (d² − d²_min)/h²)`: the Gaussian kernel of bandwidth h, shifted by the
     /// nearest distance so that a state far from all data still gets its nearest data's feature

@@ -1,7 +1,7 @@
-//! The estimated moment field: μ, σ and diagnostics for many points × all actions (DESIGN §3.4).
+//! The estimated moment field: μ, σ and diagnostics for many points × all actions (docs/design.md §3.4).
 use serde::{Deserialize, Serialize};
 
-/// The frame a shift is expressed in (DESIGN §3.1).
+/// The frame a shift is expressed in (docs/design.md §3.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum ShiftFrame {
@@ -12,7 +12,7 @@ pub enum ShiftFrame {
     Body,
 }
 
-/// Per-(point, action) diagnostics of DESIGN §3.4 and the `unknown` flag of §4.5.
+/// Per-(point, action) diagnostics of docs/design.md §3.4 and the `unknown` flag of §4.5.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 pub struct Diagnostics {
     /// Count of action a in N(u).

@@ -1,10 +1,10 @@
-//! State shifts in world or body frame, and the rotations between them (DESIGN §3.1).
+//! State shifts in world or body frame, and the rotations between them (docs/design.md §3.1).
 use super::dataset::Dataset;
 use super::field::ShiftFrame;
 use super::schema::PoseIndex;
 use std::f64::consts::PI;
 
-/// Wrap an angle to (-π, π] (DESIGN §2).
+/// Wrap an angle to (-π, π] (docs/design.md §2).
 pub fn wrap_angle(x: f64) -> f64 {
     let two_pi = 2.0 * PI;
     let mut y = x % two_pi;

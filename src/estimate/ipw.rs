@@ -1,4 +1,4 @@
-//! Inverse propensity weighting over a neighbourhood (DESIGN §3.4).
+//! Inverse propensity weighting over a neighbourhood (docs/design.md §3.4).
 use super::settings::Normalization;
 
 /// The IPW weights `w_i = 1[a_i=a]/ê_i` of one (point, action), summarised for the estimators

@@ -4,7 +4,7 @@ use super::frames::wrap_angle;
 use super::settings::ValidEstimatorSettings;
 use std::f64::consts::PI;
 
-/// Euclidean distance in scaled u = (s, c) space with wrapped angle dimensions (DESIGN §3.2).
+/// Euclidean distance in scaled u = (s, c) space with wrapped angle dimensions (docs/design.md §3.2).
 ///
 /// Excluded dimensions (scale = ∞) are dropped, so the metric's own coordinates are the
 /// included dimensions only, each divided by its scale.

@@ -1,4 +1,4 @@
-//! Moment estimation (DESIGN §2–§3): dataset, shifts, neighbourhoods, propensity, estimators.
+//! Moment estimation (docs/design.md §2–§3): dataset, shifts, neighbourhoods, propensity, estimators.
 
 pub mod dataset;
 pub mod dr;

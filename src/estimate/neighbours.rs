@@ -1,4 +1,4 @@
-//! The spatial index for neighbourhoods in scaled u-space (DESIGN §3.2).
+//! The spatial index for neighbourhoods in scaled u-space (docs/design.md §3.2).
 //!
 //! A kiddo k-d tree per dimension count (1..=8, dispatched by an enum). Angle coordinates are
 //! periodic: a query whose k-th distance reaches past a wrap boundary is repeated at the shifted

@@ -1,4 +1,4 @@
-//! Propensity ê within a neighbourhood: Nadaraya–Watson, or the logged b_i (DESIGN §3.3).
+//! Propensity ê within a neighbourhood: Nadaraya–Watson, or the logged b_i (docs/design.md §3.3).
 use super::metric::wrapped_dist2;
 
 /// Nadaraya–Watson propensity of each neighbour's own action within N(u) (§3.3):

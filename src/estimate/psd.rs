@@ -1,4 +1,4 @@
-//! Projection of a symmetric matrix onto the PSD cone by eigenvalue clipping (DESIGN §3.4).
+//! Projection of a symmetric matrix onto the PSD cone by eigenvalue clipping (docs/design.md §3.4).
 use nalgebra::{DMatrix, SymmetricEigen};
 
 /// Relative eigenvalue tolerance: a matrix whose smallest eigenvalue is above `−TOL·trace` is

@@ -1,5 +1,5 @@
 //! The regression outcome model: the mean outcome over the k_reg nearest transitions with the
-//! action, in the whole dataset (DESIGN §3.4, the paper's "RG").
+//! action, in the whole dataset (docs/design.md §3.4, the paper's "RG").
 use super::metric::wrapped_dist2;
 use super::neighbours::{IndexError, Neighbour, QueryScratch, SpatialIndex};
 

@@ -1,4 +1,4 @@
-//! Dataset schema: state and feature dimensions, the action set and the optional pose (DESIGN §2).
+//! Dataset schema: state and feature dimensions, the action set and the optional pose (docs/design.md §2).
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -48,7 +48,7 @@ pub struct Pose {
     pub heading: String,
 }
 
-/// A dataset's schema (DESIGN §2, wire form in §5.1a).
+/// A dataset's schema (docs/design.md §2, wire form in §5.1a).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Schema {
     /// State dimensions in order.
@@ -77,7 +77,7 @@ pub struct PoseIndex {
     pub heading: usize,
 }
 
-/// A schema that breaks a rule of DESIGN §2.
+/// A schema that breaks a rule of docs/design.md §2.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum SchemaError {
     /// No state dimensions were given.
@@ -172,7 +172,7 @@ impl Schema {
         })
     }
 
-    /// Check every rule of DESIGN §2 that a schema alone can break.
+    /// Check every rule of docs/design.md §2 that a schema alone can break.
     pub fn validate(&self) -> Result<(), SchemaError> {
         if self.state.is_empty() {
             return Err(SchemaError::NoStateDims);

@@ -1,11 +1,11 @@
-//! Estimator settings (DESIGN §3), validated linfa-style: `EstimatorSettings::validate` turns the
+//! Estimator settings (docs/design.md §3), validated linfa-style: `EstimatorSettings::validate` turns the
 //! unchecked, deserialisable form into `ValidEstimatorSettings`, the only form an estimator accepts.
 use super::field::ShiftFrame;
 use super::schema::Schema;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-/// Which moment estimator to run (DESIGN §3.4).
+/// Which moment estimator to run (docs/design.md §3.4).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum EstimatorKind {
@@ -18,7 +18,7 @@ pub enum EstimatorKind {
     Dr,
 }
 
-/// How IPW and DR normalise their weighted sums (DESIGN §3.4).
+/// How IPW and DR normalise their weighted sums (docs/design.md §3.4).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum Normalization {
@@ -29,7 +29,7 @@ pub enum Normalization {
     HorvitzThompson,
 }
 
-/// Where the propensity ê comes from (DESIGN §3.3).
+/// Where the propensity ê comes from (docs/design.md §3.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum PropensitySource {
@@ -40,7 +40,7 @@ pub enum PropensitySource {
     Logged,
 }
 
-/// The propensity covariates z (DESIGN §3.3).
+/// The propensity covariates z (docs/design.md §3.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum PropensityOn {
@@ -51,7 +51,7 @@ pub enum PropensityOn {
     StateFeature,
 }
 
-/// Unchecked estimator settings as a job states them; defaults per DESIGN §3.
+/// Unchecked estimator settings as a job states them; defaults per docs/design.md §3.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EstimatorSettings {
@@ -77,7 +77,7 @@ pub struct EstimatorSettings {
     pub scale: Option<Vec<f64>>,
     /// u-dimensions (by name) left out of the metric, i.e. scale = ∞ (§3.2).
     pub exclude: Vec<String>,
-    /// Radius ε of the §4.5 ball, in scaled units. DESIGN leaves the default open; 0.5 is ours.
+    /// Radius ε of the §4.5 ball, in scaled units (default 0.5, our choice; docs/design.md §4.5).
     pub unknown_epsilon: f64,
     /// `unknown` when fewer than this many transitions of the action lie in the ε-ball (§4.5).
     pub unknown_n_min: usize,

@@ -5,7 +5,7 @@
 //! (less forward progress, outward skid, understeer) and get noisier. So `E[Δs | u, a]` is known
 //! in closed form and heading-invariant in the body frame. The behaviour policy is either
 //! uniform (randomised logging) or confounded: fast and sharp actions mostly on high friction,
-//! which is what makes plain regression optimistic about fast actions on ice (DESIGN §1).
+//! which is what makes plain regression optimistic about fast actions on ice (docs/design.md §1).
 use super::dataset::{DataError, Dataset, DatasetBuilder, Transition};
 use super::frames::wrap_angle;
 use super::schema::{ActionSpec, DimKind, FeatureDim, Pose, Schema, StateDim};
@@ -49,7 +49,7 @@ pub struct SyntheticSpec {
 }
 
 impl SyntheticSpec {
-    /// The reference scale of DESIGN §7 and issue 2: 200k transitions, 25 actions
+    /// The reference scale of docs/design.md §7 and issue 2: 200k transitions, 25 actions
     /// (5 speeds × 5 turn rates), confounded logging.
     pub fn reference(seed: u64) -> Self {
         Self {

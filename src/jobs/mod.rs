@@ -1,4 +1,4 @@
-//! Background jobs (DESIGN §5.4): specs, submission, the leased runner and the work it calls.
+//! Background jobs (docs/design.md §5.4): specs, submission, the leased runner and the work it calls.
 //!
 //! `submit` validates a spec against its dataset and enqueues it; `Runner::start` claims jobs
 //! with a renewable lease, runs their `JobWork` off the async runtime and writes progress,

@@ -1,4 +1,4 @@
-//! The job runner (DESIGN §5.4): workers claim jobs with a lease, a heartbeat renews it and
+//! The job runner (docs/design.md §5.4): workers claim jobs with a lease, a heartbeat renews it and
 //! writes progress, the numerical work runs on a blocking thread with a cancel flag, and on
 //! shutdown running jobs are handed back to the queue.
 use super::spec::JobSpec;

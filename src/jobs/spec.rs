@@ -1,4 +1,4 @@
-//! Job specs, the body of `POST /jobs` (DESIGN §5.1): `{kind, dataset, estimator, planner,
+//! Job specs, the body of `POST /jobs` (docs/design.md §5.1): `{kind, dataset, estimator, planner,
 //! publish_as, ...}`, validated against the dataset's schema before a job is enqueued.
 use crate::estimate::{EstimatorSettings, Schema, SettingsError};
 use crate::pipeline::{effective_estimator, SupportFeature};
@@ -27,7 +27,7 @@ pub enum JobSpec {
 pub struct EstimateJob {
     /// The dataset to learn from.
     pub dataset: Uuid,
-    /// Estimator settings; defaults per DESIGN §3.
+    /// Estimator settings; defaults per docs/design.md §3.
     #[serde(default)]
     pub estimator: EstimatorSettings,
     /// Query points `(s, c)`, one row each; when absent, the planner's supporting states.
@@ -47,10 +47,10 @@ pub struct EstimateJob {
 pub struct PlanJob {
     /// The dataset to learn from.
     pub dataset: Uuid,
-    /// Estimator settings; defaults per DESIGN §3.
+    /// Estimator settings; defaults per docs/design.md §3.
     #[serde(default)]
     pub estimator: EstimatorSettings,
-    /// Planner settings; defaults per DESIGN §4.
+    /// Planner settings; defaults per docs/design.md §4.
     #[serde(default)]
     pub planner: PlannerSettings,
     /// The policy name the new version is published under.
@@ -101,10 +101,10 @@ pub enum SpecError {
         /// feature_dim.
         expected: usize,
     },
-    /// The estimator settings break a rule for this schema (DESIGN §3).
+    /// The estimator settings break a rule for this schema (docs/design.md §3).
     #[error("estimator: {0}")]
     Estimator(#[from] SettingsError),
-    /// The planner settings break a rule (DESIGN §4).
+    /// The planner settings break a rule (docs/design.md §4).
     #[error("planner: {0}")]
     Planner(#[from] PlanError),
 }

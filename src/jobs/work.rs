@@ -77,7 +77,7 @@ pub trait JobWork: Send + Sync + 'static {
 /// at N supporting states and the N×N solves take comparable time at the reference scale (§7).
 const ESTIMATION_SHARE: f64 = 0.5;
 
-/// The production work: estimation and planning through `pipeline` (DESIGN §3–§4), the same
+/// The production work: estimation and planning through `pipeline` (docs/design.md §3–§4), the same
 /// path the REST moments endpoint and the experiments use.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct PipelineWork;

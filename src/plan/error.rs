@@ -1,7 +1,7 @@
 //! Typed failures of the planner: building a plan, querying a policy, decoding a stored policy.
 use thiserror::Error;
 
-/// A plan that could not be built or solved (DESIGN §4).
+/// A plan that could not be built or solved (docs/design.md §4).
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum PlanError {
     /// A setting breaks a rule (one variant per rule).

@@ -3,7 +3,7 @@ use super::error::PlanError;
 use super::settings::{PlannerSettingsError, SupportLayout, SupportSpec, MAX_SUPPORT};
 use std::f64::consts::PI;
 
-/// Default lengthscale in units of the mean support spacing: the ratio of DESIGN §4.3's
+/// Default lengthscale in units of the mean support spacing: the ratio of docs/design.md §4.3's
 /// reference 1-D setting (l = 1 at spacing 60/150 = 0.4).
 pub const LENGTHSCALE_PER_SPACING: f64 = 2.5;
 

@@ -1,4 +1,4 @@
-//! The `Store` trait: everything the service keeps durably (DESIGN §5.4), one implementation
+//! The `Store` trait: everything the service keeps durably (docs/design.md §5.4), one implementation
 //! per engine.
 use super::chunk::{ChunkStats, TransitionChunk};
 use super::error::StoreError;

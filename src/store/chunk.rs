@@ -24,7 +24,7 @@ pub struct TransitionChunk {
     feature: Vec<f64>,
     action: Vec<u32>,
     next_state: Vec<f64>,
-    /// NaN marks a row without a propensity (a real one is never NaN, DESIGN §2).
+    /// NaN marks a row without a propensity (a real one is never NaN, docs/design.md §2).
     propensity: Vec<f64>,
     /// NaN marks a row without a reward.
     reward: Vec<f64>,
@@ -459,7 +459,7 @@ impl DatasetAssembler {
                 return Ok(());
             }
         };
-        // DatasetBuilder keeps an optional column only when every row has it (DESIGN §2).
+        // DatasetBuilder keeps an optional column only when every row has it (docs/design.md §2).
         if values.iter().any(|v| v.is_nan()) {
             *complete = false;
             *col = None;

@@ -1,4 +1,4 @@
-//! Durable store (DESIGN §5.4): one `Store` trait with SQLite (WAL, the default) and PostgreSQL
+//! Durable store (docs/design.md §5.4): one `Store` trait with SQLite (WAL, the default) and PostgreSQL
 //! implementations, picked by the URL scheme in `connect`.
 //!
 //! Transitions are stored packed by column, one database row per chunk of up to `CHUNK_ROWS`

@@ -1,4 +1,4 @@
-//! The PostgreSQL store: several `serve` replicas may share one database (DESIGN §5).
+//! The PostgreSQL store: several `serve` replicas may share one database (docs/design.md §5).
 use sqlx::postgres::{PgConnectOptions, PgPoolOptions};
 use std::str::FromStr;
 

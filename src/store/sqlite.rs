@@ -1,4 +1,4 @@
-//! The SQLite store: one file in WAL mode, the default engine (DESIGN §5).
+//! The SQLite store: one file in WAL mode, the default engine (docs/design.md §5).
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 use std::str::FromStr;
 

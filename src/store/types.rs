@@ -31,7 +31,7 @@ pub struct Bounds {
     pub feature: Vec<[f64; 2]>,
 }
 
-/// A dataset as listed: schema, counts per action, bounds and stored size (DESIGN §5.1).
+/// A dataset as listed: schema, counts per action, bounds and stored size (docs/design.md §5.1).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DatasetInfo {
     /// The dataset's id.
@@ -56,7 +56,7 @@ pub struct DatasetInfo {
     pub size_bytes: u64,
 }
 
-/// The state of a job (DESIGN §5.1).
+/// The state of a job (docs/design.md §5.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum JobStatus {
@@ -163,7 +163,7 @@ pub enum ArtifactRef {
     },
 }
 
-/// A job row (DESIGN §5.4).
+/// A job row (docs/design.md §5.4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct JobRecord {
     /// The job's id.
