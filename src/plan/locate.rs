@@ -827,32 +827,34 @@ impl Scattered {
     /// (one whose samples are not all inside) but in none of its cached simplices, or outside
     /// the hull of its nearest states.
     pub fn locate(&self, x: &[f64], angle: &[bool], s: &mut LocateScratch) -> Option<Foot> {
-        let d = self.d;
-        s.q.clear();
-        for k in 0..d {
-            s.q.push(if angle[k] {
+        self.scale_into(x, angle, &mut s.q);
+        if let Some(found) = dispatch_dim!(self.d, locate_cached_of(self, &s.q)) {
+            return found;
+        }
+        self.lp_at_scaled(s)
+    }
+
+    /// `x` in spacing units, angles wrapped first, into `q`.
+    fn scale_into(&self, x: &[f64], angle: &[bool], q: &mut Vec<f64>) {
+        q.clear();
+        q.extend((0..self.d).map(|k| {
+            if angle[k] {
                 wrap_angle(x[k]) * self.inv_h[k]
             } else {
                 x[k] * self.inv_h[k]
-            });
-        }
-        if let Some(found) = dispatch_dim!(d, locate_cached_of(self, &s.q)) {
-            return found;
-        }
-        self.locate_lp(x, angle, s)
+            }
+        }));
     }
 
     /// The LP path of [`Scattered::locate`] (no cache).
     fn locate_lp(&self, x: &[f64], angle: &[bool], s: &mut LocateScratch) -> Option<Foot> {
+        self.scale_into(x, angle, &mut s.q);
+        self.lp_at_scaled(s)
+    }
+
+    /// The LP at the scaled point already in `s.q`.
+    fn lp_at_scaled(&self, s: &mut LocateScratch) -> Option<Foot> {
         let d = self.d;
-        s.q.clear();
-        for k in 0..d {
-            s.q.push(if angle[k] {
-                wrap_angle(x[k]) * self.inv_h[k]
-            } else {
-                x[k] * self.inv_h[k]
-            });
-        }
         let mut k = LP_NEIGHBOURS_PER_DIM * (d + 1);
         for _ in 0..2 {
             self.index.knn(&s.q, k, &mut s.index, &mut s.neighbours);

@@ -195,6 +195,17 @@ pub struct SolverWorkspace {
     check: Vec<f64>,
 }
 
+impl SolverWorkspace {
+    /// Restart BiCGSTAB from the residual in `r`: shadow residual r₀ = r, p = v = 0, and the
+    /// scalars (ρ, α, ω) = 1.
+    fn restart_bicgstab(&mut self) -> (f64, f64, f64) {
+        self.r0.copy_from_slice(&self.r);
+        self.p.fill(0.0);
+        self.v.fill(0.0);
+        (1.0, 1.0, 1.0)
+    }
+}
+
 /// How a solve went.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SolveReport {
@@ -258,10 +269,7 @@ fn bicgstab(
         let rho_new = dot(&ws.r0, &ws.r);
         if rho_new == 0.0 || !rho_new.is_finite() {
             // Breakdown: restart from the current residual.
-            ws.r0.copy_from_slice(&ws.r);
-            ws.p.fill(0.0);
-            ws.v.fill(0.0);
-            (rho, alpha, omega) = (1.0, 1.0, 1.0);
+            (rho, alpha, omega) = ws.restart_bicgstab();
             continue;
         }
         let beta = (rho_new / rho) * (alpha / omega);
@@ -273,10 +281,7 @@ fn bicgstab(
         a.matvec(&ws.ph, &mut ws.v);
         let r0v = dot(&ws.r0, &ws.v);
         if r0v == 0.0 || !r0v.is_finite() {
-            ws.r0.copy_from_slice(&ws.r);
-            (rho, alpha, omega) = (1.0, 1.0, 1.0);
-            ws.p.fill(0.0);
-            ws.v.fill(0.0);
+            (rho, alpha, omega) = ws.restart_bicgstab();
             continue;
         }
         alpha = rho / r0v;
@@ -308,10 +313,7 @@ fn bicgstab(
             for i in 0..n {
                 ws.r[i] = b[i] - ws.r[i];
             }
-            ws.r0.copy_from_slice(&ws.r);
-            (rho, alpha, omega) = (1.0, 1.0, 1.0);
-            ws.p.fill(0.0);
-            ws.v.fill(0.0);
+            (rho, alpha, omega) = ws.restart_bicgstab();
         }
     }
     SolveReport {
