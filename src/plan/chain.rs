@@ -12,7 +12,7 @@ use super::problem::{PlanProblem, PreparedProblem};
 use super::settings::ValidPlannerSettings;
 use super::sparse::{solve, Csr, SolverWorkspace};
 use super::system::PhaseTimes;
-use super::transition::{Chain, Nodes, Start, Summary, TransitionScratch};
+use super::transition::{Chain, Moments, Nodes, Start, Summary, TransitionScratch};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::time::Instant;
@@ -177,7 +177,7 @@ impl<'p> ChainStep<'p> {
             return Ok(Some(row));
         }
         let state = &nodes.support[i * d..(i + 1) * d];
-        let mut mix = scratch.start;
+        let mut mix = Moments::default();
         if !self
             .chain
             .mixture(nodes, std::iter::once((i, 1.0)), act, state, &mut mix)

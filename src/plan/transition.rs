@@ -87,8 +87,6 @@ pub(crate) struct TransitionScratch {
     pub entries: Vec<(u32, f64)>,
     /// The moments of the current path step.
     pub moments: Moments,
-    /// The start's moment mixture (filled by the caller).
-    pub start: Moments,
     feature: Vec<f64>,
 }
 

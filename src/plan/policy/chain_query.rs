@@ -9,7 +9,7 @@ use crate::estimate::neighbours::{Neighbour, QueryScratch as IndexScratch};
 use crate::plan::error::QueryError;
 use crate::plan::pessimism::PairStatus;
 use crate::plan::reward::CompiledReward;
-use crate::plan::transition::{Nodes, Start, TransitionScratch};
+use crate::plan::transition::{Moments, Nodes, Start, TransitionScratch};
 
 /// Per-thread buffers of a chain query.
 #[derive(Debug, Default)]
@@ -120,7 +120,7 @@ pub(super) fn query(
                 if !s.rewards[act].is_finite() {
                     continue;
                 }
-                let mut mix = s.transition.start;
+                let mut mix = Moments::default();
                 if !chain.mixture(&nodes, s.weights.iter().copied(), act, state, &mut mix) {
                     continue;
                 }
