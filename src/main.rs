@@ -49,6 +49,10 @@ enum ExperimentCommand {
         /// Output directory for the CSV, SVG and table files.
         #[arg(long, default_value = "results/race-track")]
         out: PathBuf,
+        /// The planner's evaluation; each has its own discount (chain 0.97, collocation 0.7,
+        /// docs/experiments/race-track.md).
+        #[arg(long, value_enum, default_value = "chain")]
+        evaluation: EvaluationArg,
     },
     /// The physics-engine table (paper Table I): chassis mass as the feature, eight methods.
     Mass(MassArgs),
@@ -68,9 +72,30 @@ struct MassArgs {
     /// Override the planners' discount γ (sensitivity studies; the default is documented).
     #[arg(long)]
     gamma: Option<f64>,
-    /// Override the planners' ridge λ.
+    /// Override the planners' ridge λ (collocation only).
     #[arg(long)]
     lambda: Option<f64>,
+    /// The planners' evaluation (docs/experiments/mass.md).
+    #[arg(long, value_enum, default_value = "chain")]
+    evaluation: EvaluationArg,
+}
+
+/// The planner's evaluation (docs/design.md §4.3, §4.8).
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum EvaluationArg {
+    /// The monotone moment-matched Markov chain (the planner's default).
+    Chain,
+    /// The paper's kernel collocation (the published experiment tables before the chain).
+    Collocation,
+}
+
+impl From<EvaluationArg> for causalnav::plan::Evaluation {
+    fn from(e: EvaluationArg) -> Self {
+        match e {
+            EvaluationArg::Chain => Self::Chain,
+            EvaluationArg::Collocation => Self::Collocation,
+        }
+    }
 }
 
 #[derive(Debug, Subcommand)]
@@ -290,8 +315,14 @@ fn main() -> ExitCode {
             print_json("bench upload", r)
         }
         Command::Experiment {
-            which: ExperimentCommand::RaceTrack { quick, seed, out },
-        } => match causalnav::sim::race::race_track_command(quick, seed, &out) {
+            which:
+                ExperimentCommand::RaceTrack {
+                    quick,
+                    seed,
+                    out,
+                    evaluation,
+                },
+        } => match causalnav::sim::race::race_track_command(quick, seed, &out, evaluation.into()) {
             Ok(_) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("experiment race-track failed: {e}");
@@ -304,9 +335,9 @@ fn main() -> ExitCode {
 fn run_mass(a: &MassArgs) -> ExitCode {
     use causalnav::sim::mass::experiment::{run, MassSettings};
     let mut settings = if a.quick {
-        MassSettings::quick(a.seed)
+        MassSettings::quick_with(a.seed, a.evaluation.into())
     } else {
-        MassSettings::full(a.seed)
+        MassSettings::full_with(a.seed, a.evaluation.into())
     };
     if let Some(gamma) = a.gamma {
         settings.planning.set_gamma(gamma);

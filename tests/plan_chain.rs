@@ -112,6 +112,50 @@ fn holding_keeps_small_steps_from_diffusing() {
     );
 }
 
+#[test]
+fn a_clamped_face_keeps_its_mass_and_an_absorbing_face_loses_it() {
+    // Drift −0.5 per step toward the face at s = 0 with noise sd 0.2, reward 1 per step,
+    // out column at 0. A clamped face (a speed at rest) keeps every sigma point on the support,
+    // so V = 1/(1−γ) = 10 at every node exactly; an absorbing face loses mass near s = 0.
+    let (g, c, sd) = (0.9_f64, -0.5_f64, 0.2_f64);
+    let support = grid_1d(0.0, 10.0, 51);
+    let problem = drift_problem_1d(support.clone(), c, c * c + sd * sd);
+    let run = |clamp: Vec<bool>| {
+        let settings = PlannerSettings {
+            gamma: g,
+            chain: ChainSettings {
+                clamp,
+                out_value: Some(0.0),
+                ..ChainSettings::default()
+            },
+            reward: RewardSpec::Expression { expr: "1".into() },
+            ..PlannerSettings::default()
+        };
+        plan(&problem, &settings).unwrap()
+    };
+    let clamped = run(vec![true]);
+    let v = clamped.policy.supporting_values();
+    let worst = v.iter().map(|x| (x - 10.0).abs()).fold(0.0, f64::max);
+    assert!(worst < 1e-9, "clamped: worst |V − 10| = {worst}");
+    assert_eq!(clamped.chain.as_ref().unwrap().mean_out_mass, 0.0);
+    let absorbed = run(vec![]);
+    let diag = absorbed.chain.as_ref().unwrap();
+    assert!(diag.mean_out_mass > 0.0, "{diag:?}");
+    let v0 = absorbed.policy.supporting_values()[0];
+    assert!(v0 < 9.0, "absorbing face: V(0) = {v0}");
+    // The wrong length names the field.
+    let settings = PlannerSettings {
+        chain: ChainSettings {
+            clamp: vec![true, false],
+            ..ChainSettings::default()
+        },
+        reward: RewardSpec::Expression { expr: "1".into() },
+        ..PlannerSettings::default()
+    };
+    let err = plan(&problem, &settings).unwrap_err().to_string();
+    assert!(err.contains("chain.clamp"), "{err}");
+}
+
 /// 5 speeds × 5 turn rates.
 fn unicycle_actions() -> Vec<ActionSpec> {
     let mut out = Vec::new();

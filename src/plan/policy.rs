@@ -484,6 +484,7 @@ impl Policy {
             reward,
             params,
             out_value,
+            clamp: super::transition::clamp_bounds(&body.support, d, &settings.chain.clamp),
         };
         Ok(ChainEngine { chain, index })
     }

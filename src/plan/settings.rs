@@ -122,6 +122,11 @@ pub struct ChainSettings {
     /// Support spacing per state dimension (the unit of the hold rule and of scattered
     /// interpolation); `None` = the lattice spacing, or the box rule for scattered states.
     pub spacing: Option<Vec<f64>>,
+    /// Per state dimension: whether a point beyond the support's bounding box on that
+    /// dimension is projected back onto the box (a reflecting face, docs/design.md §4.8) instead
+    /// of leaving to the out column. For faces the system cannot cross, such as a speed at
+    /// rest; empty = every face absorbs.
+    pub clamp: Vec<bool>,
     /// The sparse solver.
     pub solver: ChainSolver,
     /// Relative residual at which the iterative solvers stop.
@@ -136,6 +141,7 @@ impl Default for ChainSettings {
             max_hold: 8,
             out_value: None,
             spacing: None,
+            clamp: Vec::new(),
             solver: ChainSolver::default(),
             solver_tolerance: 1e-12,
             solver_max_iterations: 2000,

@@ -44,6 +44,22 @@ pub(crate) struct Chain {
     pub params: Vec<Vec<f64>>,
     /// Value of the absorbing "out" column.
     pub out_value: f64,
+    /// Per dimension, the support's bounds a point is projected onto (`chain.clamp`); an
+    /// unclamped dimension has (−∞, ∞).
+    pub clamp: [[f64; 2]; MAX_DIM],
+}
+
+/// The support's bounds on each dimension flagged in `flags` (`chain.clamp`), (−∞, ∞) on the
+/// others.
+pub(crate) fn clamp_bounds(support: &[f64], d: usize, flags: &[bool]) -> [[f64; 2]; MAX_DIM] {
+    let mut bounds = [[f64::NEG_INFINITY, f64::INFINITY]; MAX_DIM];
+    for (k, _) in flags.iter().enumerate().filter(|(_, &c)| c) {
+        let column = support.iter().skip(k).step_by(d.max(1));
+        bounds[k] = column.fold([f64::INFINITY, f64::NEG_INFINITY], |b, &x| {
+            [b[0].min(x), b[1].max(x)]
+        });
+    }
+    bounds
 }
 
 /// Start of a transition: the state, world-frame moments and the reward there (the start's
@@ -129,6 +145,13 @@ impl Chain {
                 });
             }
         }
+        if !settings.chain.clamp.is_empty() && settings.chain.clamp.len() != d {
+            return Err(super::error::PlanError::ShapeMismatch {
+                field: "chain.clamp",
+                expected: d,
+                got: settings.chain.clamp.len(),
+            });
+        }
         let (locator, spacing) = SupportLocator::new(
             &problem.support,
             d,
@@ -161,7 +184,15 @@ impl Chain {
             reward: prep.compiled_reward.clone(),
             params: problem.actions.iter().map(|x| x.params.clone()).collect(),
             out_value,
+            clamp: clamp_bounds(&problem.support, d, &settings.chain.clamp),
         })
+    }
+
+    /// Project `x` onto the clamped faces of the support's box (`chain.clamp`).
+    fn clamp_point(&self, x: &mut [f64]) {
+        for (v, b) in x.iter_mut().zip(&self.clamp) {
+            *v = v.clamp(b[0], b[1]);
+        }
     }
 
     /// The weighted mixture of the nodes' moments of action `act` over the known pairs among
@@ -373,6 +404,7 @@ fn transition_d<const D: usize>(
                 m[r] = wrap_angle(m[r]);
             }
         }
+        c.clamp_point(&mut m[..d]);
         discount *= c.gamma;
         held += 1;
     }
@@ -394,6 +426,7 @@ fn transition_d<const D: usize>(
                 point[r] += sign * scale * l[r][col];
             }
         }
+        c.clamp_point(&mut point);
         if c.reward.in_goal(&point) {
             fixed += weight * c.reward.goal_value().unwrap_or(0.0);
             continue;

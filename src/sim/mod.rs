@@ -1,4 +1,4 @@
-//! Simulators and experiments (DESIGN §6).
+//! Simulators and experiments (docs/design.md §6).
 
 pub mod mass;
 pub mod race;

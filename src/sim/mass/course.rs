@@ -1,4 +1,4 @@
-//! The task: lap a ring road fast without leaving it (DESIGN §6, `mass`).
+//! The task: lap a ring road fast without leaving it (docs/design.md §6, `mass`).
 //!
 //! The course is a circular road (centre-line radius `radius`, half-width `half_width`) driven
 //! counter-clockwise. The dynamics are the same at every point of a ring, so the state is the

@@ -1,4 +1,4 @@
-//! `causalnav experiment mass`: the paper's Table I in a rapier3d car (DESIGN §6).
+//! `causalnav experiment mass`: the paper's Table I in a rapier3d car (docs/design.md §6).
 //!
 //! Per replicate: pooled operator logs at the four masses; per mass: the six planners
 //! (Regression/IPW/DR × plain/MOReL, sharing supporting states and kernel), fitted Q iteration,
@@ -16,6 +16,7 @@ use super::course::TrackState;
 use super::planning::{plan_for_mass, Planned, PlanningError, PlanningSettings};
 use super::report::{write_csv, Method, ScoreTable, TrialRecord};
 use crate::estimate::EstimatorKind;
+use crate::plan::Evaluation;
 use rand::Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -61,10 +62,21 @@ pub struct MassSettings {
 }
 
 impl MassSettings {
-    /// The full run: 50 trials per cell over 5 replicates.
+    /// The full run on the chain evaluation: 50 trials per cell over 5 replicates.
     pub fn full(seed: u64) -> Self {
+        Self::full_with(seed, Evaluation::Chain)
+    }
+
+    /// The full run on `evaluation`, each with its own support (chain: 16³ supporting states,
+    /// the resolution at which its R* drives; collocation: the published 10³,
+    /// docs/experiments/mass.md).
+    pub fn full_with(seed: u64, evaluation: Evaluation) -> Self {
         let world = World::standard();
-        let planning = PlanningSettings::standard(&world.course, 1000);
+        let support_n = match evaluation {
+            Evaluation::Chain => 4096,
+            Evaluation::Collocation => 1000,
+        };
+        let planning = PlanningSettings::standard(&world.course, support_n, evaluation);
         Self {
             // γ^t shrinks the last backup's change by 0.975^1000 ≈ 1e-11, so the 1e-4 stop
             // ends the iteration, not the cap (300 backups at γ = 0.975 were not enough).
@@ -91,17 +103,28 @@ impl MassSettings {
         }
     }
 
-    /// A CI-sized run: one replicate, few trials, small datasets.
+    /// A CI-sized run on the chain evaluation: one replicate, few trials, small datasets.
     pub fn quick(seed: u64) -> Self {
-        let full = Self::full(seed);
+        Self::quick_with(seed, Evaluation::Chain)
+    }
+
+    /// A CI-sized run on `evaluation`. The chain keeps the full run's 16³ support and needs
+    /// 12 000 randomised rows for R* to drive at every mass; collocation keeps the published
+    /// 7³ support and 4 000 rows.
+    pub fn quick_with(seed: u64, evaluation: Evaluation) -> Self {
+        let full = Self::full_with(seed, evaluation);
+        let (support_n, randomised_rows) = match evaluation {
+            Evaluation::Chain => (4096, 12_000),
+            Evaluation::Collocation => (343, 4_000),
+        };
         Self {
-            planning: PlanningSettings::standard(&full.world.course, 343),
+            planning: PlanningSettings::standard(&full.world.course, support_n, evaluation),
             trials: 4,
             replicates: 1,
             log_episodes: 10,
             log_steps: 200,
             eval_steps: 200,
-            randomised_rows: 4_000,
+            randomised_rows,
             ..full
         }
     }
@@ -398,6 +421,36 @@ pub struct PlanRecord {
     pub step_over_lengthscale: Vec<f64>,
     /// Share of the on-road supporting states that the policy halts at (MOReL, §4.5).
     pub halted_share: f64,
+    /// The chain's diagnostics under the policy; absent under collocation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub chain: Option<ChainRecord>,
+}
+
+/// The chain's diagnostics kept in `plans.json` (from [`crate::plan::ChainDiagnostics`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChainRecord {
+    /// Mean control steps an action is held per transition.
+    pub mean_hold: f64,
+    /// Largest hold.
+    pub max_hold: u32,
+    /// Mean transition mass that leaves the support (absorbed at `out_value`).
+    pub mean_out_mass: f64,
+    /// Stored entries per row of the evaluated matrix.
+    pub nonzeros_per_row: f64,
+    /// Value of the out column.
+    pub out_value: f64,
+}
+
+impl From<&crate::plan::ChainDiagnostics> for ChainRecord {
+    fn from(c: &crate::plan::ChainDiagnostics) -> Self {
+        Self {
+            mean_hold: c.mean_hold,
+            max_hold: c.max_hold,
+            mean_out_mass: c.mean_out_mass,
+            nonzeros_per_row: c.nonzeros_per_row,
+            out_value: c.out_value,
+        }
+    }
 }
 
 /// The six model-based methods: (method, estimator, MOReL?).
@@ -527,5 +580,6 @@ fn plan_record(replicate: usize, mass: f64, method: &str, p: &Planned) -> PlanRe
         iterations: p.iterations,
         step_over_lengthscale: p.step_scale.rms.clone(),
         halted_share: p.halted as f64 / p.on_road.max(1) as f64,
+        chain: p.chain.as_ref().map(ChainRecord::from),
     }
 }

@@ -1,5 +1,5 @@
 //! The physics-engine experiment (the paper's Table I): a rapier3d car whose chassis mass is the
-//! feature, biased operator logs, eight offline methods and the normalised score (DESIGN §6).
+//! feature, biased operator logs, eight offline methods and the normalised score (docs/design.md §6).
 
 pub mod baselines;
 pub mod behaviour;

@@ -1,9 +1,11 @@
 //! The six model-based methods and the ground-truth-model planner: moments from a dataset
-//! (DESIGN §3), diffusion-MDP policy iteration (§4), optionally with MOReL pessimism (§4.5).
+//! (docs/design.md §3), diffusion-MDP policy iteration (§4), optionally with MOReL pessimism (§4.5).
 //!
 //! All planners of one experiment share the supporting states (a grid over explicit bounds, so
-//! that they do not depend on which dataset is used) and the kernel (explicit lengthscales).
-//! Supporting states off the road are Dirichlet rows at the crash penalty, as in the simulator.
+//! that they do not depend on which dataset is used) and the evaluation: the chain (default,
+//! docs/design.md §4.8) on the grid's own lattice spacing, or the collocation kernel (explicit
+//! lengthscales, ridge λ). Supporting states off the road are terminal rows at the crash penalty,
+//! as in the simulator.
 use super::course::RingCourse;
 use crate::estimate::{Dataset, EstimatorKind, EstimatorSettings};
 use crate::pipeline::{learn_and_plan, PipelineError, SupportFeature};
@@ -19,21 +21,29 @@ use thiserror::Error;
 /// Planner and estimator settings shared by every model-based method.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PlanningSettings {
-    /// Grid points of the supporting set (⌊n^{1/3}⌋ per dimension).
+    /// Grid points of the supporting set (⌊n^{1/3}⌋ per dimension, unless `support_shape`).
     pub support_n: usize,
+    /// Grid points per dimension (d, ψ, v); `None` = ⌊n^{1/3}⌋ each.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub support_shape: Option<Vec<usize>>,
     /// Bounds of (d, psi, v); d reaches past the road edge so that crashes are represented.
     pub bounds: Vec<[f64; 2]>,
-    /// Kernel lengthscale per grid spacing (the same rule for every planner).
+    /// Kernel lengthscale per grid spacing (the same rule for every planner; collocation only,
+    /// but also the unit of the `step_over_lengthscale` diagnostic).
     pub lengthscale_per_spacing: f64,
     /// Discount γ.
     pub gamma: f64,
-    /// Ridge λ.
+    /// Ridge λ (collocation only; the chain has none).
     pub lambda: f64,
     /// Policy-iteration cap.
     pub max_iterations: usize,
     /// The planner's evaluation (docs/design.md §4.3, §4.8).
     pub evaluation: crate::plan::Evaluation,
-    /// Estimator settings except the estimator kind (DESIGN §3 defaults).
+    /// The chain evaluation's settings (defaults: the grid's own lattice spacing, out column at
+    /// the lowest attainable value, which is the crash penalty here).
+    #[serde(default)]
+    pub chain: crate::plan::ChainSettings,
+    /// Estimator settings except the estimator kind (docs/design.md §3 defaults).
     pub estimator: EstimatorSettings,
     /// The MOReL variant (§4.5); its ε and n_min go to the estimator's unknown test.
     pub pessimism: Pessimism,
@@ -43,11 +53,16 @@ pub struct PlanningSettings {
 
 impl PlanningSettings {
     /// Defaults for the ring course (documented in docs/experiments/mass.md).
-    pub fn standard(course: &RingCourse, support_n: usize) -> Self {
+    pub fn standard(
+        course: &RingCourse,
+        support_n: usize,
+        evaluation: crate::plan::Evaluation,
+    ) -> Self {
         // 0.975 per 0.1 s control step: a 4 s horizon.
         let gamma = 0.975;
         Self {
             support_n,
+            support_shape: None,
             bounds: vec![
                 [-(course.half_width + 0.5), course.half_width + 0.5],
                 [-1.0, 1.0],
@@ -57,7 +72,13 @@ impl PlanningSettings {
             gamma,
             lambda: 3.0,
             max_iterations: 50,
-            evaluation: crate::plan::Evaluation::Collocation,
+            evaluation,
+            // ψ and v faces are not exits: v ≥ 0 is physical, and a heading error past ±1 rad
+            // is modelled as that bound; only the d faces (past the road edge) are crashes.
+            chain: crate::plan::ChainSettings {
+                clamp: vec![false, true, true],
+                ..crate::plan::ChainSettings::default()
+            },
             estimator: EstimatorSettings::default(),
             pessimism: Pessimism {
                 kind: PessimismKind::Morel,
@@ -90,6 +111,7 @@ impl PlanningSettings {
         SupportSpec {
             layout: SupportLayout::Grid,
             n: self.support_n,
+            shape: self.support_shape.clone(),
             bounds: Some(self.bounds.clone()),
             margin: 0.0,
             ..SupportSpec::default()
@@ -103,7 +125,15 @@ impl PlanningSettings {
             .max(2.0);
         self.bounds
             .iter()
-            .map(|b| self.lengthscale_per_spacing * (b[1] - b[0]) / (m - 1.0))
+            .enumerate()
+            .map(|(k, b)| {
+                let points = self
+                    .support_shape
+                    .as_ref()
+                    .and_then(|s| s.get(k))
+                    .map_or(m, |&p| p as f64);
+                self.lengthscale_per_spacing * (b[1] - b[0]) / (points - 1.0)
+            })
             .collect()
     }
 }
@@ -135,6 +165,8 @@ pub struct Planned {
     pub halted: usize,
     /// On-road supporting states.
     pub on_road: usize,
+    /// The chain's diagnostics under the policy (chain evaluation only).
+    pub chain: Option<crate::plan::ChainDiagnostics>,
 }
 
 /// Plan for one `mass` from `data` with estimator `kind`, with or without MOReL pessimism,
@@ -154,6 +186,7 @@ pub fn plan_for_mass(
     };
     let planner = PlannerSettings {
         evaluation: settings.evaluation,
+        chain: settings.chain.clone(),
         support: settings.support_spec(),
         lengthscales: Some(settings.lengthscales()),
         lambda: settings.lambda,
@@ -199,6 +232,7 @@ pub fn plan_for_mass(
         iterations: outcome.reports.len(),
         termination: outcome.termination,
         step_scale: outcome.step_scale,
+        chain: outcome.chain,
         policy: outcome.policy,
     })
 }

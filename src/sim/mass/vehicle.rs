@@ -1,4 +1,4 @@
-//! A rigid-body car in rapier3d: a ray-cast vehicle on a flat ground plane (DESIGN §6, `mass`).
+//! A rigid-body car in rapier3d: a ray-cast vehicle on a flat ground plane (docs/design.md §6, `mass`).
 //!
 //! The chassis mass is the experiment's feature. The drive force, the brake force, the tyres' peak
 //! force and the steering limit are the same for every mass, so a heavier chassis accelerates and

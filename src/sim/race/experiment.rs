@@ -1,5 +1,5 @@
 //! The race-track experiment driver: environments, logging, planning with each estimator, trials
-//! and metrics (paper §V "Proof-of-Concept"; DESIGN §6).
+//! and metrics (paper §V "Proof-of-Concept"; docs/design.md §6).
 //!
 //! Per ice level and replicate:
 //! 1. lay out the terrain (seeded), log a **randomised** dataset (uniform actions);
@@ -23,7 +23,10 @@ use super::vehicle::VehicleParams;
 use super::{ActionGrid, RaceError};
 use crate::estimate::{Dataset, EstimatorKind, EstimatorSettings, MomentEstimator};
 use crate::pipeline::{estimator_points, problem_for, SupportField};
-use crate::plan::{PairStatus, PlanProblem, PlannerSettings, Policy, PolicyIteration, RewardSpec};
+use crate::plan::{
+    ChainDiagnostics, ChainSettings, Evaluation, PairStatus, PlanProblem, PlannerSettings, Policy,
+    PolicyIteration, RewardSpec,
+};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::rngs::StdRng;
 use rand::SeedableRng;
@@ -53,15 +56,21 @@ pub struct TrackSupport {
     pub lengthscale_per_spacing: f64,
 }
 
-/// The built support: states N × 3, the terminal flags and the kernel lengthscales.
+/// The built support: states N × 3, the terminal flags, the kernel lengthscales and the
+/// support spacing.
 #[derive(Debug, Clone)]
 pub struct SupportGrid {
     /// Supporting states (x, y, heading), row-major.
     pub states: Vec<f64>,
     /// Whether each state lies off the track.
     pub off_track: Vec<bool>,
-    /// ARD lengthscales (x, y, heading).
+    /// ARD lengthscales (x, y, heading), for the collocation evaluation.
     pub lengthscales: Vec<f64>,
+    /// Support spacing per world dimension (x, y: the larger of the arc and lateral spacing;
+    /// heading: the heading spacing), for the chain evaluation (`chain.spacing`). The grid is
+    /// track-aligned, so in world (x, y, heading) it is scattered, and the chain's box rule
+    /// (range / (N^{1/3} − 1)) would describe a box around the ring, not the grid.
+    pub spacing: Vec<f64>,
 }
 
 impl TrackSupport {
@@ -105,11 +114,16 @@ impl TrackSupport {
         } else {
             2.0 * self.heading_span / (self.headings - 1) as f64
         };
-        let l_pos = self.lengthscale_per_spacing * arc_spacing.max(delta);
+        let pos_spacing = arc_spacing.max(delta);
+        let spacing = vec![pos_spacing, pos_spacing, heading_spacing];
         SupportGrid {
             states,
             off_track,
-            lengthscales: vec![l_pos, l_pos, self.lengthscale_per_spacing * heading_spacing],
+            lengthscales: spacing
+                .iter()
+                .map(|h| self.lengthscale_per_spacing * h)
+                .collect(),
+            spacing,
         }
     }
 }
@@ -151,20 +165,31 @@ pub struct RaceSettings {
     pub safety: SafetyController,
     /// Supporting states.
     pub support: TrackSupport,
-    /// Discount per step.
+    /// Discount per step (set with the evaluation, see [`RaceSettings::with_evaluation`]).
     pub gamma: f64,
-    /// Ridge λ.
+    /// Ridge λ (collocation only; the chain has none).
     pub lambda: f64,
     /// Policy-iteration cap.
     pub max_iterations: usize,
     /// The planner's evaluation (docs/design.md §4.3, §4.8).
-    pub evaluation: crate::plan::Evaluation,
+    pub evaluation: Evaluation,
+    /// Largest hold of the chain evaluation (`chain.max_hold`; unused by collocation).
+    pub chain_max_hold: usize,
     /// Show an indicatif progress bar on stderr.
     pub show_progress: bool,
 }
 
+/// The discount per 0.1 s step under the chain evaluation: a horizon 1/(1−γ) of 33 steps
+/// (3.3 s, about 30 m at the top speed of 10 m/s, a whole end bend of the ellipse).
+pub const CHAIN_GAMMA: f64 = 0.97;
+
+/// The discount per 0.1 s step under the collocation evaluation (docs/experiments/race-track.md,
+/// "Why γ = 0.7"): the largest at which collocation settled, a ≈ 0.3 s horizon.
+pub const COLLOCATION_GAMMA: f64 = 0.7;
+
 impl RaceSettings {
-    /// The paper's run: one environment per ice level, 50 trials × 20000 steps in each.
+    /// The paper's run: one environment per ice level, 50 trials × 20000 steps in each, on the
+    /// chain evaluation (the planner's default).
     pub fn full(seed: u64) -> Self {
         Self {
             seed,
@@ -197,11 +222,27 @@ impl RaceSettings {
                 heading_span: 0.6,
                 lengthscale_per_spacing: 1.0,
             },
-            gamma: 0.7,
+            gamma: CHAIN_GAMMA,
             lambda: 1e-6,
             max_iterations: 30,
-            evaluation: crate::plan::Evaluation::Collocation,
+            evaluation: Evaluation::Chain,
+            chain_max_hold: crate::plan::ChainSettings::default().max_hold,
             show_progress: true,
+        }
+    }
+
+    /// The same run on another evaluation, with that evaluation's discount (chain:
+    /// [`CHAIN_GAMMA`]; collocation: [`COLLOCATION_GAMMA`], which reproduces the published
+    /// collocation tables).
+    pub fn with_evaluation(self, evaluation: Evaluation) -> Self {
+        let gamma = match evaluation {
+            Evaluation::Chain => CHAIN_GAMMA,
+            Evaluation::Collocation => COLLOCATION_GAMMA,
+        };
+        Self {
+            evaluation,
+            gamma,
+            ..self
         }
     }
 
@@ -296,8 +337,13 @@ pub struct PlanRecord {
     pub aggressive_at_support: f64,
     /// Seconds spent estimating and planning.
     pub seconds: f64,
-    /// RMS of one step's displacement over the lengthscale per state dimension (§4.3 premise).
+    /// RMS of one step's displacement over the lengthscale per state dimension (§4.3 premise;
+    /// a collocation diagnostic, here the lengthscale is one support spacing).
     pub step_over_lengthscale: Vec<f64>,
+    /// The evaluation that ran.
+    pub evaluation: Evaluation,
+    /// The chain's diagnostics under the returned policy (chain only).
+    pub chain: Option<ChainDiagnostics>,
 }
 
 /// Everything the experiment produced.
@@ -365,6 +411,15 @@ pub fn plan_with(
     let problem = problem_for(est.dataset(), field, Some(terminal));
     let plan_settings = PlannerSettings {
         evaluation: settings.evaluation,
+        chain: ChainSettings {
+            max_hold: settings.chain_max_hold,
+            // The track-aligned grid is scattered in world coordinates: give its spacing.
+            spacing: Some(support.spacing.clone()),
+            // The out column keeps its default, the lowest attainable value (= a crash here):
+            // mass leaving the support crosses the off-track rings or turns more than
+            // heading_span from the track direction (docs/experiments/race-track.md).
+            ..ChainSettings::default()
+        },
         lengthscales: Some(support.lengthscales.clone()),
         lambda: settings.lambda,
         gamma: settings.gamma,
@@ -395,6 +450,8 @@ pub fn plan_with(
             termination: format!("{:?}", outcome.termination),
             seconds: t0.elapsed().as_secs_f64(),
             step_over_lengthscale: outcome.step_scale.rms.clone(),
+            evaluation: settings.evaluation,
+            chain: outcome.chain.clone(),
         },
     );
     Ok(Planned {
@@ -412,6 +469,8 @@ struct PlanMeta {
     termination: String,
     seconds: f64,
     step_over_lengthscale: Vec<f64>,
+    evaluation: Evaluation,
+    chain: Option<ChainDiagnostics>,
 }
 
 fn plan_record(
@@ -483,6 +542,8 @@ fn plan_record(
         aggressive_at_support: frac(aggr_states, on_states),
         seconds: meta.seconds,
         step_over_lengthscale: meta.step_over_lengthscale,
+        evaluation: meta.evaluation,
+        chain: meta.chain,
     }
 }
 
@@ -514,12 +575,26 @@ fn plans_csv(plans: &[PlanRecord], true_yaw: f64) -> String {
     let mut s = String::from(
         "method,ice,replicate,transitions,iterations,termination,unavailable,\
          unavailable_aggressive_on_ice,aggressive_ice_yaw_rate,true_aggressive_ice_yaw_rate,\
-         aggressive_at_support,seconds,step_over_lengthscale_rms\n",
+         aggressive_at_support,seconds,step_over_lengthscale_rms,evaluation,chain_mean_hold,\
+         chain_max_hold,chain_out_mass,chain_nonzeros_per_row\n",
     );
     for p in plans {
+        let chain = p.chain.as_ref().map_or_else(
+            || ",,,".to_string(),
+            |c| {
+                format!(
+                    "{:.3},{},{:.5},{:.2}",
+                    c.mean_hold, c.max_hold, c.mean_out_mass, c.nonzeros_per_row
+                )
+            },
+        );
+        let evaluation = match p.evaluation {
+            Evaluation::Chain => "chain",
+            Evaluation::Collocation => "collocation",
+        };
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.2},{}",
+            "{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.2},{},{evaluation},{chain}",
             p.method.label(),
             p.ice,
             p.replicate,
@@ -766,6 +841,31 @@ mod tests {
         let lat = 2.0 * track.half_width() / sup.lateral_in_track as f64;
         assert!((g.lengthscales[0] - arc.max(lat)).abs() < 1e-12);
         assert!((g.lengthscales[2] - 0.6).abs() < 1e-12);
+        // The chain's spacing is the same rule at one spacing per unit.
+        assert_eq!(g.spacing.len(), 3);
+        assert!((g.spacing[0] - arc.max(lat)).abs() < 1e-12);
+        assert_eq!(g.spacing[0], g.spacing[1]);
+        assert!((g.spacing[2] - 0.6).abs() < 1e-12);
+    }
+
+    #[test]
+    fn each_evaluation_keeps_its_own_discount() {
+        let chain = RaceSettings::full(1);
+        assert_eq!(chain.evaluation, Evaluation::Chain);
+        assert_eq!(chain.gamma, CHAIN_GAMMA);
+        let colloc = RaceSettings::full(1).with_evaluation(Evaluation::Collocation);
+        assert_eq!(colloc.gamma, COLLOCATION_GAMMA);
+        // Everything else is the published collocation run's.
+        assert_eq!(
+            colloc.with_evaluation(Evaluation::Chain),
+            RaceSettings::full(1)
+        );
+        assert_eq!(
+            RaceSettings::quick(1)
+                .with_evaluation(Evaluation::Collocation)
+                .gamma,
+            COLLOCATION_GAMMA
+        );
     }
 
     #[test]

@@ -1,4 +1,4 @@
-//! The race-track experiment (paper §V "Proof-of-Concept"; DESIGN §6): an elliptical track with
+//! The race-track experiment (paper §V "Proof-of-Concept"; docs/design.md §6): an elliptical track with
 //! ice, pebble and concrete patches, a friction-limited vehicle, safety-biased logging, and the
 //! comparison of Regression, IPW, DR and the randomised-data planner.
 
@@ -59,18 +59,21 @@ pub enum RaceError {
     },
 }
 
-/// `causalnav experiment race-track [--quick] [--seed S] [--out DIR]`: run, print the table and
-/// the written files.
+/// `causalnav experiment race-track [--quick] [--seed S] [--out DIR] [--evaluation E]`: run,
+/// print the table and the written files. `evaluation` picks the planner's evaluation and its
+/// discount ([`experiment::RaceSettings::with_evaluation`]).
 pub fn race_track_command(
     quick: bool,
     seed: u64,
     out: &Path,
+    evaluation: crate::plan::Evaluation,
 ) -> Result<experiment::RaceOutcome, RaceError> {
     let settings = if quick {
         experiment::RaceSettings::quick(seed)
     } else {
         experiment::RaceSettings::full(seed)
-    };
+    }
+    .with_evaluation(evaluation);
     let outcome = experiment::run(&settings, out)?;
     println!("{}", outcome.table);
     for f in &outcome.files {

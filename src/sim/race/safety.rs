@@ -1,4 +1,4 @@
-//! The safety controller used while logging the observational data (paper §V; DESIGN §6).
+//! The safety controller used while logging the observational data (paper §V; docs/design.md §6).
 //!
 //! On low friction (`μ < friction_threshold`, i.e. ice) it vetoes an aggressive command unless
 //! the car has room for the worst case: a straight slide at the commanded speed for

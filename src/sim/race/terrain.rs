@@ -110,7 +110,7 @@ impl Terrain {
         self.cells[2 * k + lane]
     }
 
-    /// The friction under a projected point: the feature `c` (DESIGN §6).
+    /// The friction under a projected point: the feature `c` (docs/design.md §6).
     pub fn friction_at(&self, p: &TrackPoint) -> f64 {
         self.surface_at(p).friction()
     }
