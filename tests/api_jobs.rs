@@ -201,3 +201,48 @@ async fn invalid_job_specs_are_400_before_enqueueing() {
     assert_eq!(list.as_array().unwrap().len(), 0);
     app.stop().await;
 }
+
+#[tokio::test]
+async fn queries_beyond_the_limit_are_400_and_states_without_an_answer_422() {
+    // The reward is finite on the support (|x| ≤ 2) and overflows far from it.
+    let app = TestApp::start().await;
+    let dataset = app.dataset_with(400, 23).await;
+    let job = app
+        .submit(&plan_spec(
+            &dataset,
+            "edge",
+            256,
+            "-(x*x + y*y) - math::exp(x) * 1e-300",
+        ))
+        .await;
+    let seen = app.wait_job(&job, Duration::from_secs(300)).await;
+    assert_eq!(seen.last().unwrap()["status"], "succeeded");
+    let ask = |state: [f64; 2]| json!({"state": state, "feature": [0.5]});
+    let (s, b) = app
+        .post("/v1/policies/edge/action", Some(ROBOT), &ask([0.1, 0.2]))
+        .await;
+    assert_eq!(s, StatusCode::OK, "{b}");
+    // A finite state beyond ±1e12 (it once overflowed into a 500) is the caller's mistake.
+    let (s, b) = app
+        .post("/v1/policies/edge/action", Some(ROBOT), &ask([1e155, 0.0]))
+        .await;
+    assert_eq!(s, StatusCode::BAD_REQUEST, "{b}");
+    assert_eq!(b["error"]["code"], "invalid_query");
+    let message = b["error"]["message"].as_str().unwrap();
+    assert!(
+        message.contains("beyond the query limit of ±1e12"),
+        "{message}"
+    );
+    // A legal state where the reward overflows has no answer: 422, naming why, not a 500.
+    let (s, b) = app
+        .post("/v1/policies/edge/action", Some(ROBOT), &ask([1000.0, 0.0]))
+        .await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{b}");
+    assert_eq!(b["error"]["code"], "unanswerable");
+    let message = b["error"]["message"].as_str().unwrap();
+    assert!(
+        message.contains("not finite") || message.contains("evaluated to"),
+        "{message}"
+    );
+    app.stop().await;
+}

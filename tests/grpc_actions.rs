@@ -121,6 +121,19 @@ async fn all_three_rpcs_equal_the_in_process_policy() {
         .unwrap_err();
     assert_eq!(err.code(), tonic::Code::InvalidArgument);
     assert!(err.message().contains("state"), "{}", err.message());
+    // A finite but absurd state (it once overflowed into a 500 / INTERNAL) is a typed
+    // INVALID_ARGUMENT naming the value and the limit.
+    let err = client
+        .get_action(with_token(request("unit", &[1e155, 0.0], 0), ROBOT))
+        .await
+        .unwrap_err();
+    assert_eq!(err.code(), tonic::Code::InvalidArgument);
+    assert!(
+        err.message()
+            .contains("state[0] = 1e155 is beyond the query limit of ±1e12"),
+        "{}",
+        err.message()
+    );
     let err = client
         .get_action(with_token(request("unit@9", &states[0], 0), ROBOT))
         .await

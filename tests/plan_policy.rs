@@ -4,7 +4,7 @@ use causalnav::estimate::{ActionSpec, MomentField, ShiftFrame};
 use causalnav::plan::{
     ActionAnswer, Evaluation, PairStatus, Pessimism, PessimismKind, PlanProblem, PlannerSettings,
     Policy, PolicyDecodeError, PolicyIteration, QueryError, RewardSpec, SupportLayout, SupportSpec,
-    Termination,
+    Termination, MAX_QUERY_MAGNITUDE,
 };
 use std::sync::atomic::AtomicBool;
 
@@ -403,11 +403,25 @@ fn serialise_round_trip_gives_identical_answers() {
                 index: 1
             }
         );
+        // Finite but beyond the documented magnitude: typed, naming the value; at the limit it
+        // is a query like any other (outside the support).
+        assert_eq!(
+            back.action(&[1e155, 0.0], &[]).unwrap_err(),
+            QueryError::TooLarge {
+                field: "state",
+                index: 0,
+                value: 1e155
+            }
+        );
+        assert!(back.action(&[0.0, -MAX_QUERY_MAGNITUDE], &[]).is_ok());
     }
 }
 
 /// A policy stored in format 1 (before the chain) by the code of that time, with the answers it
-/// gave then: it is still read, as a collocation policy, and answers bit for bit the same.
+/// gave then: it is still read, as a collocation policy, and answers the same. The same action and
+/// support flag exactly; values and Q to 1e-12 relative, not bit for bit, because the kernel sum's
+/// order follows the SIMD width chosen at run time (the fixture was written on an AVX-512 machine;
+/// an AVX2 one differs in the last ~10 bits).
 #[test]
 fn format_one_policies_are_still_served_as_collocation() {
     let bytes = std::fs::read(concat!(
@@ -432,20 +446,20 @@ fn format_one_policies_are_still_served_as_collocation() {
         let state: Vec<f64> = serde_json::from_value(want["state"].clone()).unwrap();
         let got = policy.action(&state, &[]).unwrap();
         assert_eq!(got.action as u64, want["action"].as_u64().unwrap());
-        assert_eq!(
-            got.value.to_bits(),
-            want["value"].as_f64().unwrap().to_bits()
-        );
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1.0);
+        let value = want["value"].as_f64().unwrap();
+        assert!(close(got.value, value), "{} against {value}", got.value);
         assert_eq!(
             got.out_of_support,
             want["out_of_support"].as_bool().unwrap()
         );
         let q: Vec<f64> = serde_json::from_value(want["q_values"].clone()).unwrap();
+        assert_eq!(got.q_values.len(), q.len());
         assert!(got
             .q_values
             .iter()
             .zip(&q)
-            .all(|(a, b)| a.to_bits() == b.to_bits()));
+            .all(|(a, b)| close(*a, *b) || (a.is_nan() && b.is_nan())));
     }
     // Re-encoded, it is a format-2 policy with the same answers.
     let again = Policy::from_bytes(&policy.to_bytes()).unwrap();

@@ -91,6 +91,13 @@ pub enum ApiError {
         /// What is wrong with the query.
         reason: String,
     },
+    /// The policy has no finite answer at a well-formed query point (the reward or the value
+    /// evaluates to NaN or ±∞ there): a property of the point, not a fault of the service.
+    #[error("no answer at this state: {reason}")]
+    Unanswerable {
+        /// What could not be evaluated.
+        reason: String,
+    },
     /// The estimator rejected the request's settings or points.
     #[error("estimation failed: {reason}")]
     Estimation {
@@ -128,6 +135,7 @@ impl ApiError {
             ApiError::Conflict { .. } => "conflict",
             ApiError::TooManyItems { .. } => "too_many_items",
             ApiError::InvalidQuery { .. } => "invalid_query",
+            ApiError::Unanswerable { .. } => "unanswerable",
             ApiError::Estimation { .. } => "estimation_failed",
             ApiError::Unavailable { .. } => "unavailable",
             ApiError::Internal { .. } => "internal",
@@ -144,7 +152,9 @@ impl ApiError {
             | ApiError::InvalidSchema(_)
             | ApiError::InvalidRow { .. }
             | ApiError::InvalidQuery { .. } => StatusCode::BAD_REQUEST,
-            ApiError::Estimation { .. } => StatusCode::UNPROCESSABLE_ENTITY,
+            ApiError::Estimation { .. } | ApiError::Unanswerable { .. } => {
+                StatusCode::UNPROCESSABLE_ENTITY
+            }
             ApiError::PayloadTooLarge { .. } | ApiError::TooManyItems { .. } => {
                 StatusCode::PAYLOAD_TOO_LARGE
             }
@@ -168,7 +178,9 @@ impl ApiError {
             | ApiError::InvalidRow { .. }
             | ApiError::InvalidQuery { .. }
             | ApiError::UnsupportedMediaType { .. } => tonic::Code::InvalidArgument,
-            ApiError::Estimation { .. } => tonic::Code::FailedPrecondition,
+            ApiError::Estimation { .. } | ApiError::Unanswerable { .. } => {
+                tonic::Code::FailedPrecondition
+            }
             ApiError::PayloadTooLarge { .. } | ApiError::TooManyItems { .. } => {
                 tonic::Code::ResourceExhausted
             }
@@ -222,6 +234,7 @@ impl ApiError {
             | ApiError::InvalidSchema(_)
             | ApiError::Conflict { .. }
             | ApiError::InvalidQuery { .. }
+            | ApiError::Unanswerable { .. }
             | ApiError::Estimation { .. }
             | ApiError::Unavailable { .. }
             | ApiError::Internal { .. } => {}

@@ -18,11 +18,16 @@ impl From<QueryError> for ApiError {
         match e {
             QueryError::WrongStateDim { .. }
             | QueryError::WrongFeatureDim { .. }
-            | QueryError::NonFinite { .. } => ApiError::InvalidQuery { reason },
+            | QueryError::NonFinite { .. }
+            | QueryError::TooLarge { .. } => ApiError::InvalidQuery { reason },
             // The policy has no usable action at this point: a property of the query point.
             QueryError::NoAvailableAction => ApiError::InvalidQuery { reason },
-            // The stored reward formula failed to evaluate: a fault of the policy, not the caller.
-            QueryError::Reward { .. } => ApiError::Internal { reason },
+            // A published policy's reward compiled and evaluated at every supporting state when
+            // it was planned, so failing here is a property of this state (a root of a
+            // negative, an overflow), and the evaluator's text names it: 422, not a 500.
+            QueryError::Reward { .. } | QueryError::NonFiniteAnswer { .. } => {
+                ApiError::Unanswerable { reason }
+            }
         }
     }
 }

@@ -469,8 +469,10 @@ pub async fn get_policy(
 #[utoipa::path(post, path = "/v1/policies/{name}/action", tag = "policies",
     params(("name" = String, Path, description = "policy name, or name@version")),
     request_body = ActionQuery,
-    responses((status = 200, body = ActionOutcome), (status = 400, description = "invalid query"),
-              (status = 404, description = "no such policy")),
+    responses((status = 200, body = ActionOutcome),
+              (status = 400, description = "invalid query: wrong dimension, non-finite or beyond ±1e12"),
+              (status = 404, description = "no such policy"),
+              (status = 422, description = "no finite answer at this state")),
     security(("bearer" = ["robot"])))]
 pub async fn policy_action(
     State(core): State<AppCore>,

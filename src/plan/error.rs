@@ -96,6 +96,10 @@ pub enum PlanError {
     },
 }
 
+/// The largest |value| a query's state or feature may hold (docs/design.md §4.7): far beyond any
+/// coordinate in metres or radians (UTM northings are below 10⁷), far below where squares overflow.
+pub const MAX_QUERY_MAGNITUDE: f64 = 1e12;
+
 /// A query `Policy::action(state, feature)` that cannot be answered (§4.7).
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum QueryError {
@@ -123,9 +127,26 @@ pub enum QueryError {
         /// Index of the value.
         index: usize,
     },
+    /// A state or feature value is finite but beyond [`MAX_QUERY_MAGNITUDE`] (docs/design.md
+    /// §4.7): no robot state is that large, and squaring it would overflow.
+    #[error("{field}[{index}] = {value:e} is beyond the query limit of ±{limit:e}", limit = MAX_QUERY_MAGNITUDE)]
+    TooLarge {
+        /// `state` or `feature`.
+        field: &'static str,
+        /// Index of the value.
+        index: usize,
+        /// The value given.
+        value: f64,
+    },
     /// No action is available at this state (no defined moments nearby, pessimism off).
     #[error("no action has defined moments near this state")]
     NoAvailableAction,
+    /// The answer at this state came out NaN or infinite (docs/design.md §4.7).
+    #[error("the {what} at this state is not finite")]
+    NonFiniteAnswer {
+        /// `value` or `q_value`.
+        what: &'static str,
+    },
     /// The reward expression failed at this state.
     #[error("reward for action {action}: {reason}")]
     Reward {

@@ -20,7 +20,7 @@ pub mod system;
 mod transition;
 
 pub use chain::ChainDiagnostics;
-pub use error::{PlanError, PolicyDecodeError, QueryError};
+pub use error::{PlanError, PolicyDecodeError, QueryError, MAX_QUERY_MAGNITUDE};
 pub use frames::body_to_world;
 pub use kernel::{ArdRbf, ValueDerivatives};
 pub use pessimism::PairStatus;

@@ -657,7 +657,19 @@ impl Policy {
                 index,
             });
         }
-        SCRATCH.with(|cell| {
+        for (field, values) in [("state", state), ("feature", feature)] {
+            if let Some(index) = values
+                .iter()
+                .position(|v| v.abs() > super::error::MAX_QUERY_MAGNITUDE)
+            {
+                return Err(QueryError::TooLarge {
+                    field,
+                    index,
+                    value: values[index],
+                });
+            }
+        }
+        let answer = SCRATCH.with(|cell| {
             let mut scratch = cell.borrow_mut();
             match &self.engine {
                 Engine::Collocation(col) => {
@@ -667,7 +679,19 @@ impl Policy {
                     chain_query::query(self, engine, state, feature, &mut scratch.chain)
                 }
             }
-        })
+        })?;
+        // Undefined actions carry NaN in `q_values` by contract; the chosen one never may.
+        if !answer.value.is_finite() {
+            return Err(QueryError::NonFiniteAnswer { what: "value" });
+        }
+        if !answer
+            .q_values
+            .get(answer.action)
+            .is_some_and(|q| q.is_finite())
+        {
+            return Err(QueryError::NonFiniteAnswer { what: "q_value" });
+        }
+        Ok(answer)
     }
 }
 
