@@ -151,17 +151,19 @@ async fn a_plan_that_did_not_converge_says_so() {
 async fn a_failing_job_reports_a_clear_error() {
     let app = TestApp::start().await;
     let dataset = app.dataset_with(200, 23).await;
-    // The reward names a variable the schema does not have: a run-time planner error.
+    // The reward compiles, but is NaN wherever x < 0: a run-time planner error that names the
+    // first supporting state and action where it failed (a misspelt name is a 400 instead, see
+    // `invalid_job_specs_are_400_before_enqueueing`).
     let job = app
-        .submit(&plan_spec(&dataset, "broken", 64, "-(x*x + zeta*zeta)"))
+        .submit(&plan_spec(&dataset, "broken", 64, "-(x*x) + math::ln(x)"))
         .await;
     let seen = app.wait_job(&job, Duration::from_secs(120)).await;
     let last = seen.last().unwrap();
     assert_eq!(last["status"], "failed", "{last}");
     let error = last["error"].as_str().unwrap();
     assert!(
-        error.contains("zeta"),
-        "error does not name the variable: {error}"
+        error.contains("evaluated to NaN"),
+        "error does not say what went wrong: {error}"
     );
     let (s, _) = app.get("/v1/policies/broken", Some(ADMIN)).await;
     assert_eq!(s, StatusCode::NOT_FOUND);
@@ -183,11 +185,22 @@ async fn invalid_job_specs_are_400_before_enqueueing() {
             json!({"kind": "plan", "dataset": dataset, "publish_as": "p", "feature": {"kind": "constant", "value": [1.0, 2.0]}}),
             "feature",
         ),
+        // A reward naming a variable the dataset does not have, or one that does not parse,
+        // is refused at submission, not when the job runs.
+        (
+            plan_spec(&dataset, "p", 64, "-(x*x + z*z)"),
+            "planner.reward",
+        ),
+        (plan_spec(&dataset, "p", 64, "-(x*x +"), "planner.reward"),
     ];
     for (spec, field) in cases {
         let (s, b) = app.post("/v1/jobs", Some(ADMIN), &spec).await;
         assert_eq!(s, StatusCode::BAD_REQUEST, "{spec}: {b}");
         assert_eq!(b["error"]["field"], field, "{spec}: {b}");
+        if field == "planner.reward" && spec["planner"]["reward"]["expr"] == "-(x*x + z*z)" {
+            let reason = b["error"]["reason"].as_str().unwrap();
+            assert!(reason.contains("unknown variable `z`"), "{reason}");
+        }
     }
     let (s, _) = app
         .post(

@@ -91,6 +91,7 @@ impl From<SpecError> for ApiError {
             SpecError::ConstantFeature { .. } => "feature",
             SpecError::Estimator(_) => "estimator",
             SpecError::Planner(_) => "planner",
+            SpecError::Reward(_) => "planner.reward",
         };
         ApiError::BadRequest {
             field: field.to_owned(),

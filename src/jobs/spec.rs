@@ -107,6 +107,9 @@ pub enum SpecError {
     /// The planner settings break a rule (docs/design.md §4).
     #[error("planner: {0}")]
     Planner(#[from] PlanError),
+    /// The reward does not compile against the dataset's names (docs/design.md §4.6).
+    #[error("planner.reward: {0}")]
+    Reward(PlanError),
 }
 
 impl JobSpec {
@@ -152,6 +155,24 @@ impl JobSpec {
             }
         };
         planner.validate().map_err(PlanError::from)?;
+        // Compiled here, against the dataset's names, so that a typo is a 400 at submission
+        // rather than a job that fails when it runs.
+        crate::plan::reward::CompiledReward::compile(
+            &planner.reward,
+            &schema
+                .state
+                .iter()
+                .map(|d| d.name.clone())
+                .collect::<Vec<_>>(),
+            &schema
+                .features
+                .iter()
+                .map(|f| f.name.clone())
+                .collect::<Vec<_>>(),
+            &schema.action_params,
+            &schema.angle_mask(),
+        )
+        .map_err(SpecError::Reward)?;
         // The pessimism rule's ε and n_min reach the estimator, so check them together.
         effective_estimator(estimator, planner).validate(schema)?;
         if let SupportFeature::Constant { value: c } = feature {
