@@ -164,6 +164,53 @@ async fn idempotent_retry_stores_once() {
     assert_eq!(app.count(&id).await, 30);
     assert_eq!(b1["inserted"], b2["inserted"]);
     assert_eq!(b1["total"], b2["total"]);
+    // The same key with other bytes is a conflict, not a silent replay, and stores nothing.
+    let other = ndjson(&transitions(30, 5));
+    let (s3, b3) = app
+        .upload(&id, "application/x-ndjson", other, Some("batch-0001"))
+        .await;
+    assert_eq!(s3, StatusCode::CONFLICT, "{b3}");
+    assert_eq!(b3["error"]["code"], "idempotency_conflict");
+    assert_eq!(b3["error"]["idempotency_key"], "batch-0001");
+    assert_eq!(app.count(&id).await, 30);
+    // A body longer than one stored chunk (4096 rows) is replayed before it has all arrived:
+    // the rest is still read and compared, so a change in its tail is caught too.
+    let mut long = transitions(5000, 6);
+    for r in &mut long {
+        let e = format!("long-{}", r["episode"].as_str().unwrap());
+        r["episode"] = json!(e);
+    }
+    let (s4, b4) = app
+        .upload(
+            &id,
+            "application/x-ndjson",
+            ndjson(&long),
+            Some("batch-0002"),
+        )
+        .await;
+    assert_eq!(s4, StatusCode::CREATED, "{b4}");
+    let (s5, b5) = app
+        .upload(
+            &id,
+            "application/x-ndjson",
+            ndjson(&long),
+            Some("batch-0002"),
+        )
+        .await;
+    assert_eq!(s5, StatusCode::OK, "{b5}");
+    assert_eq!(b5["idempotent_replay"], true);
+    let mut tail_changed = long.clone();
+    tail_changed[4999]["next_state"][0] = json!(1.5);
+    let (s6, b6) = app
+        .upload(
+            &id,
+            "application/x-ndjson",
+            ndjson(&tail_changed),
+            Some("batch-0002"),
+        )
+        .await;
+    assert_eq!(s6, StatusCode::CONFLICT, "{b6}");
+    assert_eq!(app.count(&id).await, 5030);
     app.stop().await;
 }
 

@@ -12,6 +12,7 @@ use bytes::Bytes;
 use futures::{Stream, StreamExt};
 use serde::de::{self, DeserializeSeed, IgnoredAny, MapAccess, SeqAccess, Visitor};
 use serde::{Deserialize, Deserializer, Serialize};
+use sha2::{Digest, Sha256};
 use std::cell::Cell;
 use std::fmt;
 use thiserror::Error;
@@ -222,9 +223,31 @@ pub enum IngestError {
     /// Reading the request body failed (the client went away) (400).
     #[error("reading the request body failed: {0}")]
     Body(String),
+    /// The `Idempotency-Key` was used before for a body with other bytes (409).
+    #[error("idempotency key `{key}` was already used for a different request")]
+    IdempotencyConflict {
+        /// The key given.
+        key: String,
+    },
     /// The store failed or the dataset does not exist.
     #[error(transparent)]
     Store(#[from] StoreError),
+}
+
+/// What is kept under an idempotency key: the reply, and the SHA-256 of the body that produced
+/// it, so that the key reused with other bytes is a conflict rather than a silent replay.
+/// Replies stored before the digest have none and are replayed as before.
+#[derive(Debug, Serialize, Deserialize)]
+struct StoredReply {
+    #[serde(flatten)]
+    report: IngestReport,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    body_sha256: Option<String>,
+}
+
+/// Lower-case hex of a finished SHA-256.
+fn hex_digest(h: Sha256) -> String {
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// What an accepted upload stored.
@@ -272,6 +295,8 @@ where
     // uploads hold SQLite's write lock for milliseconds and a client that stalls early holds
     // nothing.
     let mut tx: Option<Box<dyn UploadTx>> = None;
+    // Only keyed uploads are hashed: the digest is what a replay is checked against.
+    let mut digest = idempotency_key.map(|_| Sha256::new());
     let mut ended = false;
     let mut finished = false;
     while !finished {
@@ -288,6 +313,9 @@ where
                         if received > limit {
                             return Err(IngestError::TooLarge { limit });
                         }
+                        if let Some(h) = digest.as_mut() {
+                            h.update(&bytes);
+                        }
                         parser.feed(&bytes);
                     }
                     Some(Err(e)) => return Err(IngestError::Body(e.to_string())),
@@ -302,11 +330,37 @@ where
             Some(t) => t,
             None => match store.begin_upload(dataset, idempotency_key).await? {
                 UploadBegin::Replay(stored) => {
-                    let mut report: IngestReport =
+                    let stored: StoredReply =
                         serde_json::from_str(&stored).map_err(|e| StoreError::Corrupt {
                             what: "idempotent response",
                             reason: e.to_string(),
                         })?;
+                    // The rest of the body is read (not parsed) so that the whole of it is
+                    // compared, within the same size limit.
+                    while !ended {
+                        match body.next().await {
+                            Some(Ok(bytes)) => {
+                                received += bytes.len() as u64;
+                                if received > limit {
+                                    return Err(IngestError::TooLarge { limit });
+                                }
+                                if let Some(h) = digest.as_mut() {
+                                    h.update(&bytes);
+                                }
+                            }
+                            Some(Err(e)) => return Err(IngestError::Body(e.to_string())),
+                            None => ended = true,
+                        }
+                    }
+                    let ours = digest.take().map(hex_digest);
+                    if let (Some(theirs), Some(ours)) = (&stored.body_sha256, &ours) {
+                        if theirs != ours {
+                            return Err(IngestError::IdempotencyConflict {
+                                key: idempotency_key.unwrap_or_default().to_string(),
+                            });
+                        }
+                    }
+                    let mut report = stored.report;
                     report.idempotent_replay = true;
                     return Ok(report);
                 }
@@ -330,7 +384,11 @@ where
         inserted_per_action: stats.action_counts.clone(),
         idempotent_replay: false,
     };
-    let stored = serde_json::to_string(&report).map_err(|e| StoreError::Corrupt {
+    let stored = StoredReply {
+        report: report.clone(),
+        body_sha256: digest.map(hex_digest),
+    };
+    let stored = serde_json::to_string(&stored).map_err(|e| StoreError::Corrupt {
         what: "idempotent response",
         reason: e.to_string(),
     })?;
@@ -416,6 +474,7 @@ impl From<IngestError> for ApiError {
                 field: "body".into(),
                 reason,
             },
+            IngestError::IdempotencyConflict { key } => ApiError::IdempotencyConflict { key },
             IngestError::Store(s) => ApiError::from(s),
         }
     }
