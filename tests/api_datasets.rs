@@ -43,6 +43,24 @@ async fn invalid_schema_is_rejected_with_the_rule() {
     assert_eq!(status, StatusCode::BAD_REQUEST);
     assert_eq!(body["error"]["code"], "invalid_schema");
     assert!(body["error"]["message"].as_str().unwrap().contains("stay"));
+    // A misspelt key (`feature` for `features`) once made a dataset without features; unknown
+    // keys are errors at the top and inside every dimension and action, and nothing is created.
+    let mut typo = schema_body();
+    let features = typo.as_object_mut().unwrap().remove("features").unwrap();
+    typo["feature"] = features;
+    let mut nested = schema_body();
+    nested["state"][0]["knd"] = json!("angle");
+    for (body, key) in [(typo, "feature"), (nested, "knd")] {
+        let (status, reply) = app.post("/v1/datasets", Some(ADMIN), &body).await;
+        assert_eq!(status, StatusCode::BAD_REQUEST, "{reply}");
+        let message = reply["error"]["message"].as_str().unwrap();
+        assert!(
+            message.contains(&format!("unknown field `{key}`")),
+            "{message}"
+        );
+    }
+    let (_, list) = app.get("/v1/datasets", Some(ADMIN)).await;
+    assert_eq!(list.as_array().unwrap().len(), 0);
     // A body that is not JSON at all still gets the §5.1 error body.
     let resp = app
         .http
@@ -113,6 +131,10 @@ async fn malformed_uploads_name_row_and_column_and_change_nothing() {
     let mut unknown_action = rows.clone();
     unknown_action[1]["action"] = json!("fly");
     cases.push(("unknown action", ndjson(&unknown_action), 2, "action"));
+    // A misspelt optional field would otherwise drop the propensity silently.
+    let mut unknown_field = rows.clone();
+    unknown_field[2]["propensty"] = json!(0.5);
+    cases.push(("unknown field", ndjson(&unknown_field), 3, "propensty"));
     let half = text[4].len() / 2;
     text[4].truncate(half);
     cases.push(("truncated line", text.join("\n"), 5, ""));

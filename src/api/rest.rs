@@ -26,13 +26,29 @@ use crate::store::{DatasetInfo, JobRecord, JobStatus, PolicyVersionInfo};
 
 /// Body of `POST /v1/datasets`: a name and the schema of docs/design.md §5.1a.
 #[derive(Debug, Deserialize, ToSchema)]
+#[serde(try_from = "serde_json::Map<String, serde_json::Value>")]
 pub struct CreateDataset {
     /// A human name, e.g. `track-logs`.
     pub name: String,
     /// State dimensions, features, action parameters, actions and the optional pose.
-    #[serde(flatten)]
     #[schema(value_type = Object)]
     pub schema: Schema,
+}
+
+/// The name is taken out and the rest read as a `Schema`, whose unknown fields are errors
+/// (`#[serde(flatten)]` would accept any, so a misspelt `feature` made a feature-less dataset).
+impl TryFrom<serde_json::Map<String, serde_json::Value>> for CreateDataset {
+    type Error = String;
+    fn try_from(mut body: serde_json::Map<String, serde_json::Value>) -> Result<Self, String> {
+        let name = match body.remove("name") {
+            Some(serde_json::Value::String(n)) => n,
+            Some(_) => return Err("`name` must be a string".into()),
+            None => return Err("missing field `name`".into()),
+        };
+        let schema =
+            serde_json::from_value(serde_json::Value::Object(body)).map_err(|e| e.to_string())?;
+        Ok(Self { name, schema })
+    }
 }
 
 /// One action's transition count.

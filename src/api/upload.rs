@@ -109,6 +109,9 @@ pub enum RowReason {
     /// A required field is absent.
     #[error("missing required field")]
     Missing,
+    /// A JSON transition has a field the wire format does not define (docs/design.md §5.1a).
+    #[error("unknown field (a transition has episode, t, state, feature, action, next_state, propensity and reward)")]
+    UnknownField,
     /// A CSV row has more fields than the header.
     #[error("row has {got} fields, the header has {expected}")]
     ExtraFields {
@@ -811,29 +814,39 @@ impl JsonField {
     }
 }
 
-impl<'de> Deserialize<'de> for JsonField {
-    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        struct V;
-        impl Visitor<'_> for V {
-            type Value = JsonField;
-            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
-                f.write_str("a field name")
+/// Decodes a field name; an unknown one is an error, and its name is left in `unknown` so that
+/// the row error can name it (serde's own error would lose which column it was).
+struct FieldSeed<'c> {
+    unknown: &'c Cell<Option<String>>,
+}
+
+impl<'de> DeserializeSeed<'de> for FieldSeed<'_> {
+    type Value = JsonField;
+    fn deserialize<D: Deserializer<'de>>(self, d: D) -> Result<JsonField, D::Error> {
+        d.deserialize_identifier(self)
+    }
+}
+
+impl Visitor<'_> for FieldSeed<'_> {
+    type Value = JsonField;
+    fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+        f.write_str("a field name")
+    }
+    fn visit_str<E: de::Error>(self, s: &str) -> Result<JsonField, E> {
+        Ok(match s {
+            "episode" => JsonField::Episode,
+            "t" => JsonField::T,
+            "state" => JsonField::State,
+            "feature" => JsonField::Feature,
+            "action" => JsonField::Action,
+            "next_state" => JsonField::NextState,
+            "propensity" => JsonField::Propensity,
+            "reward" => JsonField::Reward,
+            _ => {
+                self.unknown.set(Some(s.to_owned()));
+                return Err(E::custom(format_args!("unknown field `{s}`")));
             }
-            fn visit_str<E: de::Error>(self, s: &str) -> Result<JsonField, E> {
-                Ok(match s {
-                    "episode" => JsonField::Episode,
-                    "t" => JsonField::T,
-                    "state" => JsonField::State,
-                    "feature" => JsonField::Feature,
-                    "action" => JsonField::Action,
-                    "next_state" => JsonField::NextState,
-                    "propensity" => JsonField::Propensity,
-                    "reward" => JsonField::Reward,
-                    _ => JsonField::Other,
-                })
-            }
-        }
-        d.deserialize_identifier(V)
+        })
     }
 }
 
@@ -977,6 +990,7 @@ struct JsonRow {
 /// Decodes one JSON object, recording in `current` which field it is inside.
 struct JsonRowSeed<'c> {
     current: &'c Cell<JsonField>,
+    unknown: &'c Cell<Option<String>>,
 }
 
 impl<'de> DeserializeSeed<'de> for JsonRowSeed<'_> {
@@ -993,7 +1007,9 @@ impl<'de> Visitor<'de> for JsonRowSeed<'_> {
     }
     fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<JsonRow, A::Error> {
         let mut row = JsonRow::default();
-        while let Some(field) = map.next_key::<JsonField>()? {
+        while let Some(field) = map.next_key_seed(FieldSeed {
+            unknown: self.unknown,
+        })? {
             self.current.set(field);
             match field {
                 JsonField::Episode => row.episode = Some(map.next_value::<EpisodeId>()?.0),
@@ -1006,6 +1022,7 @@ impl<'de> Visitor<'de> for JsonRowSeed<'_> {
                     row.propensity = map.next_value::<Option<Num>>()?.map(|n| n.0)
                 }
                 JsonField::Reward => row.reward = map.next_value::<Option<Num>>()?.map(|n| n.0),
+                // Never produced by `FieldSeed`: an unknown name is an error there.
                 JsonField::Other => {
                     map.next_value::<IgnoredAny>()?;
                 }
@@ -1019,13 +1036,22 @@ impl<'de> Visitor<'de> for JsonRowSeed<'_> {
 /// Decode one JSON transition object (an NDJSON line or an array element).
 fn decode_json(schema: &Schema, row: usize, record: &[u8]) -> Result<Transition, RowError> {
     let current = Cell::new(JsonField::Other);
+    let unknown = Cell::new(None);
     let mut de = serde_json::Deserializer::from_slice(record);
-    let parsed = JsonRowSeed { current: &current }
-        .deserialize(&mut de)
-        .and_then(|r| de.end().map(|()| r));
+    let parsed = JsonRowSeed {
+        current: &current,
+        unknown: &unknown,
+    }
+    .deserialize(&mut de)
+    .and_then(|r| de.end().map(|()| r));
     let r = match parsed {
         Ok(r) => r,
-        Err(e) => return Err(json_error(row, record, current.get(), &e)),
+        Err(e) => {
+            return Err(match unknown.take() {
+                Some(name) => RowError::new(row, name, RowReason::UnknownField),
+                None => json_error(row, record, current.get(), &e),
+            })
+        }
     };
     let missing = |f: JsonField| RowError::new(row, f.name(), RowReason::Missing);
     let action = match r.action.ok_or_else(|| missing(JsonField::Action))? {
@@ -1456,7 +1482,7 @@ mod tests {
     }
 
     const LINE1: &str = r#"{"episode":"e1","t":0,"state":[0.0,0.5],"feature":[0.9],"action":"fast","next_state":[1.0,0.6],"propensity":0.5}"#;
-    const LINE2: &str = r#"{"episode":7,"t":1,"state":[1.0,0.6],"feature":[0.9],"action":0,"next_state":[1.5,0.7],"propensity":0.25,"extra":{"a":[1,2]}}"#;
+    const LINE2: &str = r#"{"episode":7,"t":1,"state":[1.0,0.6],"feature":[0.9],"action":0,"next_state":[1.5,0.7],"propensity":0.25}"#;
 
     #[test]
     fn ndjson_rows_parse_the_same_whatever_the_framing() {
@@ -1493,6 +1519,20 @@ mod tests {
         assert!(parse_all(UploadFormat::JsonArray, "[ ]", 1)
             .unwrap()
             .is_empty());
+    }
+
+    #[test]
+    fn an_unknown_field_is_named_even_when_its_value_is_nested() {
+        let extra = LINE2.replace('}', r#","extra":{"a":[1,2]}}"#);
+        for step in [1, 5, 10_000] {
+            let e = row_err(parse_all(
+                UploadFormat::Ndjson,
+                &format!("{LINE1}\n{extra}\n"),
+                step,
+            ));
+            assert_eq!((e.row, e.column.as_str()), (2, "extra"), "step {step}");
+            assert_eq!(e.reason, RowReason::UnknownField);
+        }
     }
 
     #[test]

@@ -14,6 +14,7 @@ pub enum DimKind {
 
 /// One state dimension.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct StateDim {
     /// The dimension's name, used in CSV headers and expressions.
     pub name: String,
@@ -23,6 +24,7 @@ pub struct StateDim {
 
 /// One feature (context) dimension such as friction or mass.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct FeatureDim {
     /// The feature's name.
     pub name: String,
@@ -30,6 +32,7 @@ pub struct FeatureDim {
 
 /// One discrete action with its numeric parameters, e.g. `(v, ω)`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ActionSpec {
     /// The action's name.
     pub name: String,
@@ -39,6 +42,7 @@ pub struct ActionSpec {
 
 /// Which state dimensions are the planar pose (x, y, heading), by name.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Pose {
     /// Name of the x dimension.
     pub x: String,
@@ -50,6 +54,7 @@ pub struct Pose {
 
 /// A dataset's schema (docs/design.md §2, wire form in §5.1a).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Schema {
     /// State dimensions in order.
     pub state: Vec<StateDim>,
