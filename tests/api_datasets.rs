@@ -61,6 +61,18 @@ async fn invalid_schema_is_rejected_with_the_rule() {
     }
     let (_, list) = app.get("/v1/datasets", Some(ADMIN)).await;
     assert_eq!(list.as_array().unwrap().len(), 0);
+    // A known route with the wrong method: 405 with the §5.1 body, not an empty one.
+    let resp = app
+        .http
+        .delete(format!("{}/v1/datasets", app.rest))
+        .bearer_auth(ADMIN)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(resp.status(), StatusCode::METHOD_NOT_ALLOWED);
+    let body: Value = resp.json().await.unwrap();
+    assert_eq!(body["error"]["code"], "method_not_allowed");
+    assert_eq!(body["error"]["method"], "DELETE");
     // A body that is not JSON at all still gets the §5.1 error body.
     let resp = app
         .http

@@ -30,6 +30,12 @@ pub enum ApiError {
         /// The identifier given.
         id: String,
     },
+    /// The route exists but not for this HTTP method.
+    #[error("method {method} is not allowed on this route")]
+    MethodNotAllowed {
+        /// The method used.
+        method: String,
+    },
     /// A request field is malformed or out of range.
     #[error("invalid `{field}`: {reason}")]
     BadRequest {
@@ -126,6 +132,7 @@ impl ApiError {
             ApiError::Unauthenticated => "unauthenticated",
             ApiError::PermissionDenied { .. } => "permission_denied",
             ApiError::NotFound { .. } => "not_found",
+            ApiError::MethodNotAllowed { .. } => "method_not_allowed",
             ApiError::BadRequest { .. } => "bad_request",
             ApiError::InvalidSchema(_) => "invalid_schema",
             ApiError::InvalidRow { .. } => "invalid_row",
@@ -148,6 +155,7 @@ impl ApiError {
             ApiError::Unauthenticated => StatusCode::UNAUTHORIZED,
             ApiError::PermissionDenied { .. } => StatusCode::FORBIDDEN,
             ApiError::NotFound { .. } => StatusCode::NOT_FOUND,
+            ApiError::MethodNotAllowed { .. } => StatusCode::METHOD_NOT_ALLOWED,
             ApiError::BadRequest { .. }
             | ApiError::InvalidSchema(_)
             | ApiError::InvalidRow { .. }
@@ -173,6 +181,7 @@ impl ApiError {
             ApiError::Unauthenticated => tonic::Code::Unauthenticated,
             ApiError::PermissionDenied { .. } => tonic::Code::PermissionDenied,
             ApiError::NotFound { .. } => tonic::Code::NotFound,
+            ApiError::MethodNotAllowed { .. } => tonic::Code::Unimplemented,
             ApiError::BadRequest { .. }
             | ApiError::InvalidSchema(_)
             | ApiError::InvalidRow { .. }
@@ -202,6 +211,9 @@ impl ApiError {
             ApiError::NotFound { kind, id } => {
                 m.insert("kind".into(), json!(kind));
                 m.insert("id".into(), json!(id));
+            }
+            ApiError::MethodNotAllowed { method } => {
+                m.insert("method".into(), json!(method));
             }
             ApiError::BadRequest { field, reason } => {
                 m.insert("field".into(), json!(field));

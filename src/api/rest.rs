@@ -541,6 +541,12 @@ pub async fn openapi() -> Json<utoipa::openapi::OpenApi> {
 }
 
 /// Any path no route matches, answered with the §5.1 error body rather than an empty 404.
+async fn wrong_method(method: axum::http::Method) -> ApiError {
+    ApiError::MethodNotAllowed {
+        method: method.to_string(),
+    }
+}
+
 async fn unknown_route() -> ApiError {
     ApiError::NotFound {
         kind: "route",
@@ -592,6 +598,7 @@ pub fn router(core: AppCore, tokens: TokenSet) -> Router {
         .merge(robot)
         .merge(open)
         .fallback(unknown_route)
+        .method_not_allowed_fallback(wrong_method)
         .layer(DefaultBodyLimit::max(JSON_BODY_LIMIT))
         .route_layer(middleware::from_fn_with_state(
             core.metrics().clone(),
