@@ -143,6 +143,12 @@ async fn malformed_uploads_name_row_and_column_and_change_nothing() {
     let mut unknown_action = rows.clone();
     unknown_action[1]["action"] = json!("fly");
     cases.push(("unknown action", ndjson(&unknown_action), 2, "action"));
+    // Optional columns are consistent with the dataset, whose 10 rows have none.
+    let mut all = rows.clone();
+    for r in &mut all {
+        r["reward"] = json!(1.0);
+    }
+    cases.push(("reward new to the dataset", ndjson(&all), 1, "reward"));
     // A misspelt optional field would otherwise drop the propensity silently.
     let mut unknown_field = rows.clone();
     unknown_field[2]["propensty"] = json!(0.5);
@@ -159,6 +165,25 @@ async fn malformed_uploads_name_row_and_column_and_change_nothing() {
         }
         assert_eq!(app.count(&id).await, 10, "{what} changed the count");
     }
+    // ... and all-or-none within an upload: on an empty dataset, row 4 lacks the propensity
+    // that rows 1–3 carry.
+    let fresh = app.create_dataset().await;
+    let mut partial = rows.clone();
+    for r in partial.iter_mut().take(3) {
+        r["propensity"] = json!(0.5);
+    }
+    let (s, b) = app
+        .upload(&fresh, "application/x-ndjson", ndjson(&partial), None)
+        .await;
+    assert_eq!(s, StatusCode::BAD_REQUEST, "{b}");
+    assert_eq!(
+        (b["error"]["row"].as_u64(), b["error"]["column"].as_str()),
+        (Some(4), Some("propensity")),
+        "{b}"
+    );
+    let reason = b["error"]["reason"].as_str().unwrap();
+    assert_eq!(reason, "absent here but present in row 1 of this upload");
+    assert_eq!(app.count(&fresh).await, 0);
     // A NaN in CSV (JSON cannot spell NaN): row 2, column next_y.
     let mut table = csv(&rows);
     let lines: Vec<&str> = table.lines().collect();

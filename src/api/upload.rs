@@ -109,6 +109,14 @@ pub enum RowReason {
     /// A required field is absent.
     #[error("missing required field")]
     Missing,
+    /// An optional column (propensity, reward) is present in some rows and absent in others.
+    #[error("{} here but {} in {elsewhere}", if *present { "present" } else { "absent" }, if *present { "absent" } else { "present" })]
+    OptionalColumnMismatch {
+        /// Whether this row has it.
+        present: bool,
+        /// Where the other rows are: `row 1 of this upload` or `the dataset's rows`.
+        elsewhere: String,
+    },
     /// A JSON transition has a field the wire format does not define (docs/design.md §5.1a).
     #[error("unknown field (a transition has episode, t, state, feature, action, next_state, propensity and reward)")]
     UnknownField,
@@ -270,6 +278,48 @@ pub struct IngestReport {
     pub idempotent_replay: bool,
 }
 
+/// Whether the optional columns are present, fixed by the dataset's rows or else by the first
+/// row of the upload: a dataset whose propensities cover only some rows could never be used with
+/// logged propensities, so a mismatch is a row error (docs/design.md §5.1).
+struct OptionalColumns {
+    /// (present, where that was fixed) for propensity and reward; `None` until fixed.
+    propensity: Option<(bool, &'static str)>,
+    reward: Option<(bool, &'static str)>,
+}
+
+impl OptionalColumns {
+    fn of_dataset(info: &crate::store::DatasetInfo) -> Self {
+        let fixed = |with: u64| (info.rows > 0).then_some((with > 0, "the dataset's rows"));
+        Self {
+            propensity: fixed(info.propensity_rows),
+            reward: fixed(info.reward_rows),
+        }
+    }
+
+    fn check(&mut self, row: usize, tr: &Transition) -> Result<(), RowError> {
+        for (column, slot, present) in [
+            ("propensity", &mut self.propensity, tr.propensity.is_some()),
+            ("reward", &mut self.reward, tr.reward.is_some()),
+        ] {
+            match *slot {
+                None => *slot = Some((present, "row 1 of this upload")),
+                Some((want, source)) if want != present => {
+                    return Err(RowError::new(
+                        row,
+                        column,
+                        RowReason::OptionalColumnMismatch {
+                            present,
+                            elsewhere: source.to_string(),
+                        },
+                    ))
+                }
+                Some(_) => {}
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Stream an upload into the store atomically.
 ///
 /// Rows are validated as they arrive; the first invalid row (or the size limit, counted in body
@@ -289,7 +339,9 @@ where
     E: fmt::Display,
 {
     let format = UploadFormat::from_content_type(content_type)?;
-    let schema = store.get_dataset(dataset).await?.schema;
+    let info = store.get_dataset(dataset).await?;
+    let mut optional = OptionalColumns::of_dataset(&info);
+    let schema = info.schema;
     let mut body = std::pin::pin!(body);
     let mut parser = RecordParser::new(format, &schema);
     let mut chunk = TransitionChunk::new(&schema);
@@ -305,7 +357,10 @@ where
     while !finished {
         while !chunk.is_full() {
             match parser.next_transition()? {
-                Some(tr) => chunk.push(&tr),
+                Some(tr) => {
+                    optional.check(parser.rows, &tr)?;
+                    chunk.push(&tr);
+                }
                 None if ended => {
                     finished = true;
                     break;
