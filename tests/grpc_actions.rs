@@ -98,6 +98,29 @@ async fn all_three_rpcs_equal_the_in_process_policy() {
     for (r, s) in batch.replies.iter().zip(&states) {
         assert_same(r, &policy, s);
     }
+    // A request naming another policy than its batch is refused, naming which one.
+    let mut mixed: Vec<ActionRequest> = states
+        .iter()
+        .enumerate()
+        .map(|(i, s)| request("", s, i))
+        .collect();
+    mixed[1].policy = "other".into();
+    let err = client
+        .get_actions(with_token(
+            ActionBatch {
+                policy: "unit".into(),
+                requests: mixed,
+            },
+            ROBOT,
+        ))
+        .await
+        .unwrap_err();
+    assert_eq!(err.code(), tonic::Code::InvalidArgument);
+    assert!(
+        err.message().contains("requests[1].policy"),
+        "{}",
+        err.message()
+    );
 
     let (tx, rx) = mpsc::channel(8);
     let mut replies = client

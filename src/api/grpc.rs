@@ -123,7 +123,23 @@ impl Planner for PlannerService {
             }
             .into());
         }
-        // One resolution for the whole batch: every reply names the same version.
+        // One resolution for the whole batch: every reply names the same version. A request
+        // naming another policy would otherwise be answered from the batch's without a word.
+        if let Some((i, r)) = batch
+            .requests
+            .iter()
+            .enumerate()
+            .find(|(_, r)| !r.policy.is_empty() && r.policy != batch.policy)
+        {
+            return Err(ApiError::BadRequest {
+                field: format!("requests[{i}].policy"),
+                reason: format!(
+                    "`{}` differs from the batch's `{}`; a batch answers from one policy (leave it empty or the same)",
+                    r.policy, batch.policy
+                ),
+            }
+            .into());
+        }
         let policy = self
             .core
             .resolve(&PolicyRef::parse(&batch.policy, "policy")?)
