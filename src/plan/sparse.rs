@@ -124,8 +124,19 @@ fn inf_norm(x: &[f64]) -> f64 {
     x.iter().fold(0.0, |m, v| m.max(v.abs()))
 }
 
+/// Elements per block of [`dot`].
+const DOT_BLOCK: usize = 4096;
+
+/// `xᵀy`, summed in fixed blocks whose partial sums are added in order, so the result is the
+/// same bits whatever the thread count or the scheduling (rayon's own `sum` splits adaptively,
+/// and a plan then differed in its last bits from one run to the next).
 fn dot(x: &[f64], y: &[f64]) -> f64 {
-    x.par_iter().zip(y).map(|(a, b)| a * b).sum()
+    let partial: Vec<f64> = x
+        .par_chunks(DOT_BLOCK)
+        .zip(y.par_chunks(DOT_BLOCK))
+        .map(|(a, b)| a.iter().zip(b).map(|(p, q)| p * q).sum::<f64>())
+        .collect();
+    partial.iter().sum()
 }
 
 /// The incomplete LU factorisation with the sparsity of A (ILU(0)).
@@ -393,6 +404,32 @@ fn sparse_lu(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn dot_is_the_same_bits_on_any_pool() {
+        let n = 3 * DOT_BLOCK + 17;
+        let x: Vec<f64> = (0..n)
+            .map(|i| ((i * 7919) % 1000) as f64 / 997.0 - 0.4)
+            .collect();
+        let y: Vec<f64> = (0..n)
+            .map(|i| ((i * 104_729) % 1013) as f64 / 1009.0 - 0.6)
+            .collect();
+        // The contract: block sums in order, each block summed left to right.
+        let want: f64 = x
+            .chunks(DOT_BLOCK)
+            .zip(y.chunks(DOT_BLOCK))
+            .map(|(a, b)| a.iter().zip(b).map(|(p, q)| p * q).sum::<f64>())
+            .sum();
+        for threads in [1, 2, 3, 8] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            for _ in 0..20 {
+                assert_eq!(pool.install(|| dot(&x, &y)).to_bits(), want.to_bits());
+            }
+        }
+    }
     use rand::{Rng, SeedableRng};
 
     /// A random sub-stochastic chain matrix `I − γ P` with self-loops.
