@@ -204,30 +204,27 @@ async fn malformed_uploads_name_row_and_column_and_change_nothing() {
 async fn idempotent_retry_stores_once() {
     let app = TestApp::start().await;
     let id = app.create_dataset().await;
-    let body = ndjson(&transitions(30, 4));
-    let (s1, b1) = app
-        .upload(
-            &id,
-            "application/x-ndjson",
-            body.clone(),
-            Some("batch-0001"),
-        )
-        .await;
+    let (app_ref, id_ref) = (&app, id.as_str());
+    let put = move |rows: &[Value], key: &'static str| {
+        let body = ndjson(rows);
+        async move {
+            app_ref
+                .upload(id_ref, "application/x-ndjson", body, Some(key))
+                .await
+        }
+    };
+    let rows = transitions(30, 4);
+    let (s1, b1) = put(&rows, "batch-0001").await;
     assert_eq!(s1, StatusCode::CREATED, "{b1}");
     assert_eq!(b1["idempotent_replay"], false);
-    let (s2, b2) = app
-        .upload(&id, "application/x-ndjson", body, Some("batch-0001"))
-        .await;
+    let (s2, b2) = put(&rows, "batch-0001").await;
     assert_eq!(s2, StatusCode::OK, "{b2}");
     assert_eq!(b2["idempotent_replay"], true);
     assert_eq!(app.count(&id).await, 30);
     assert_eq!(b1["inserted"], b2["inserted"]);
     assert_eq!(b1["total"], b2["total"]);
     // The same key with other bytes is a conflict, not a silent replay, and stores nothing.
-    let other = ndjson(&transitions(30, 5));
-    let (s3, b3) = app
-        .upload(&id, "application/x-ndjson", other, Some("batch-0001"))
-        .await;
+    let (s3, b3) = put(&transitions(30, 5), "batch-0001").await;
     assert_eq!(s3, StatusCode::CONFLICT, "{b3}");
     assert_eq!(b3["error"]["code"], "idempotency_conflict");
     assert_eq!(b3["error"]["idempotency_key"], "batch-0001");
@@ -239,35 +236,14 @@ async fn idempotent_retry_stores_once() {
         let e = format!("long-{}", r["episode"].as_str().unwrap());
         r["episode"] = json!(e);
     }
-    let (s4, b4) = app
-        .upload(
-            &id,
-            "application/x-ndjson",
-            ndjson(&long),
-            Some("batch-0002"),
-        )
-        .await;
+    let (s4, b4) = put(&long, "batch-0002").await;
     assert_eq!(s4, StatusCode::CREATED, "{b4}");
-    let (s5, b5) = app
-        .upload(
-            &id,
-            "application/x-ndjson",
-            ndjson(&long),
-            Some("batch-0002"),
-        )
-        .await;
+    let (s5, b5) = put(&long, "batch-0002").await;
     assert_eq!(s5, StatusCode::OK, "{b5}");
     assert_eq!(b5["idempotent_replay"], true);
     let mut tail_changed = long.clone();
     tail_changed[4999]["next_state"][0] = json!(1.5);
-    let (s6, b6) = app
-        .upload(
-            &id,
-            "application/x-ndjson",
-            ndjson(&tail_changed),
-            Some("batch-0002"),
-        )
-        .await;
+    let (s6, b6) = put(&tail_changed, "batch-0002").await;
     assert_eq!(s6, StatusCode::CONFLICT, "{b6}");
     assert_eq!(app.count(&id).await, 5030);
     app.stop().await;

@@ -230,15 +230,17 @@ async fn queries_beyond_the_limit_are_400_and_states_without_an_answer_422() {
         .await;
     let seen = app.wait_job(&job, Duration::from_secs(300)).await;
     assert_eq!(seen.last().unwrap()["status"], "succeeded");
-    let ask = |state: [f64; 2]| json!({"state": state, "feature": [0.5]});
-    let (s, b) = app
-        .post("/v1/policies/edge/action", Some(ROBOT), &ask([0.1, 0.2]))
-        .await;
+    let app_ref = &app;
+    let ask = move |state: [f64; 2]| async move {
+        let query = json!({"state": state, "feature": [0.5]});
+        app_ref
+            .post("/v1/policies/edge/action", Some(ROBOT), &query)
+            .await
+    };
+    let (s, b) = ask([0.1, 0.2]).await;
     assert_eq!(s, StatusCode::OK, "{b}");
     // A finite state beyond ±1e12 (it once overflowed into a 500) is the caller's mistake.
-    let (s, b) = app
-        .post("/v1/policies/edge/action", Some(ROBOT), &ask([1e155, 0.0]))
-        .await;
+    let (s, b) = ask([1e155, 0.0]).await;
     assert_eq!(s, StatusCode::BAD_REQUEST, "{b}");
     assert_eq!(b["error"]["code"], "invalid_query");
     let message = b["error"]["message"].as_str().unwrap();
@@ -247,9 +249,7 @@ async fn queries_beyond_the_limit_are_400_and_states_without_an_answer_422() {
         "{message}"
     );
     // A legal state where the reward overflows has no answer: 422, naming why, not a 500.
-    let (s, b) = app
-        .post("/v1/policies/edge/action", Some(ROBOT), &ask([1000.0, 0.0]))
-        .await;
+    let (s, b) = ask([1000.0, 0.0]).await;
     assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{b}");
     assert_eq!(b["error"]["code"], "unanswerable");
     let message = b["error"]["message"].as_str().unwrap();

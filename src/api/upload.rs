@@ -256,6 +256,38 @@ struct StoredReply {
     body_sha256: Option<String>,
 }
 
+/// Counts the body's bytes against the size limit and hashes them for a keyed upload, for the
+/// parsing loop and for a replay's read of the rest alike.
+struct BodyMeter {
+    received: u64,
+    limit: u64,
+    /// Only keyed uploads are hashed: the digest is what a replay is checked against.
+    digest: Option<Sha256>,
+}
+
+impl BodyMeter {
+    /// One item of the body stream: the bytes, counted and hashed, or `None` at its end.
+    fn take<E: fmt::Display>(
+        &mut self,
+        item: Option<Result<Bytes, E>>,
+    ) -> Result<Option<Bytes>, IngestError> {
+        match item {
+            Some(Ok(bytes)) => {
+                self.received += bytes.len() as u64;
+                if self.received > self.limit {
+                    return Err(IngestError::TooLarge { limit: self.limit });
+                }
+                if let Some(h) = self.digest.as_mut() {
+                    h.update(&bytes);
+                }
+                Ok(Some(bytes))
+            }
+            Some(Err(e)) => Err(IngestError::Body(e.to_string())),
+            None => Ok(None),
+        }
+    }
+}
+
 /// Lower-case hex of a finished SHA-256.
 fn hex_digest(h: Sha256) -> String {
     h.finalize().iter().map(|b| format!("{b:02x}")).collect()
@@ -345,13 +377,15 @@ where
     let mut body = std::pin::pin!(body);
     let mut parser = RecordParser::new(format, &schema);
     let mut chunk = TransitionChunk::new(&schema);
-    let mut received: u64 = 0;
+    let mut meter = BodyMeter {
+        received: 0,
+        limit,
+        digest: idempotency_key.map(|_| Sha256::new()),
+    };
     // The transaction opens only when the first chunk is full or the body ends, so small
     // uploads hold SQLite's write lock for milliseconds and a client that stalls early holds
     // nothing.
     let mut tx: Option<Box<dyn UploadTx>> = None;
-    // Only keyed uploads are hashed: the digest is what a replay is checked against.
-    let mut digest = idempotency_key.map(|_| Sha256::new());
     let mut ended = false;
     let mut finished = false;
     while !finished {
@@ -365,18 +399,8 @@ where
                     finished = true;
                     break;
                 }
-                None => match body.next().await {
-                    Some(Ok(bytes)) => {
-                        received += bytes.len() as u64;
-                        if received > limit {
-                            return Err(IngestError::TooLarge { limit });
-                        }
-                        if let Some(h) = digest.as_mut() {
-                            h.update(&bytes);
-                        }
-                        parser.feed(&bytes);
-                    }
-                    Some(Err(e)) => return Err(IngestError::Body(e.to_string())),
+                None => match meter.take(body.next().await)? {
+                    Some(bytes) => parser.feed(&bytes),
                     None => {
                         parser.end();
                         ended = true;
@@ -396,21 +420,9 @@ where
                     // The rest of the body is read (not parsed) so that the whole of it is
                     // compared, within the same size limit.
                     while !ended {
-                        match body.next().await {
-                            Some(Ok(bytes)) => {
-                                received += bytes.len() as u64;
-                                if received > limit {
-                                    return Err(IngestError::TooLarge { limit });
-                                }
-                                if let Some(h) = digest.as_mut() {
-                                    h.update(&bytes);
-                                }
-                            }
-                            Some(Err(e)) => return Err(IngestError::Body(e.to_string())),
-                            None => ended = true,
-                        }
+                        ended = meter.take(body.next().await)?.is_none();
                     }
-                    let ours = digest.take().map(hex_digest);
+                    let ours = meter.digest.take().map(hex_digest);
                     if let (Some(theirs), Some(ours)) = (&stored.body_sha256, &ours) {
                         if theirs != ours {
                             return Err(IngestError::IdempotencyConflict {
@@ -444,7 +456,7 @@ where
     };
     let stored = StoredReply {
         report: report.clone(),
-        body_sha256: digest.map(hex_digest),
+        body_sha256: meter.digest.map(hex_digest),
     };
     let stored = serde_json::to_string(&stored).map_err(|e| StoreError::Corrupt {
         what: "idempotent response",
