@@ -2,8 +2,8 @@
 //! Criterion benchmark of full moment fields per estimator (issue 2). A quarter of the
 //! reference scale so that `cargo bench` stays minutes long; `causalnav bench estimate` runs
 //! the full 200k × 4096 × 25 scale once and prints JSON.
-use causalnav::estimate::synthetic::SyntheticSpec;
-use causalnav::estimate::{EstimatorKind, EstimatorSettings, MomentEstimator};
+use causalnav_core::estimate::synthetic::SyntheticSpec;
+use causalnav_core::estimate::{EstimatorKind, EstimatorSettings, MomentEstimator};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use std::hint::black_box;
 use std::sync::Arc;

@@ -1,8 +1,8 @@
 //! Criterion benchmarks of the planner (docs/design.md §7): a whole chain plan and a whole
 //! collocation plan of the benchmark problem at N = 1024, a plain faer LU beside them, and
 //! `action()` of both at N = 4096 with 25 actions.
-use causalnav::bench::plan::{bench_plan, benchmark_problem, plain_lu_seconds, query_states};
-use causalnav::plan::{ChainSolver, Evaluation, PolicyIteration, SupportLayout};
+use causalnav_core::bench::plan::{bench_plan, benchmark_problem, plain_lu_seconds, query_states};
+use causalnav_core::plan::{ChainSolver, Evaluation, PolicyIteration, SupportLayout};
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::sync::atomic::AtomicBool;
 

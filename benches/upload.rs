@@ -2,8 +2,8 @@
 //! transitions/s for 3 state + 1 feature dims, peak RSS < 300 MB for 5M rows).
 //!
 //! `cargo bench --bench upload -- [rows]` (default 5,000,000): the same measurement as
-//! `causalnav bench upload` (`causalnav::bench::upload`), printed as one JSON document.
-use causalnav::bench::upload::{run, UploadBenchOptions};
+//! `causalnav bench upload` (`causalnav::bench`), printed as one JSON document.
+use causalnav::bench::{run, UploadBenchOptions};
 
 fn main() -> Result<(), String> {
     let rows: usize = std::env::args()

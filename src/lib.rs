@@ -1,22 +1,12 @@
 //! causalnav: de-biased motion-model learning and diffusion-MDP planning as a service.
 //!
-//! The numerical core (`estimate`, `plan`) knows nothing of HTTP or SQL; `store`, `jobs` and
-//! `api` are the service layers that call it. `sim` holds the simulators and experiments.
-
-// Numerical kernels index several arrays in lockstep; iterator chains there read worse.
-#![allow(clippy::needless_range_loop)]
-// `!(x > 0.0)` is how validation rejects NaN together with the out-of-range values.
-#![allow(clippy::neg_cmp_op_on_partial_ord)]
-// Constants keep the digits of their reference (e.g. the Cody–Waite split of ln 2).
-#![allow(clippy::excessive_precision)]
+//! The numerical core lives in the `causalnav-core` crate (estimate, plan, pipeline) and knows
+//! nothing of HTTP or SQL; this crate holds the service layers that call it (docs/design.md §1).
+//! The simulators and experiments are the `causalnav-sim` crate.
 
 pub mod api;
 pub mod bench;
-pub mod estimate;
 pub mod jobs;
-pub mod pipeline;
-pub mod plan;
-pub mod sim;
 pub mod store;
 
 /// Generated gRPC code for `proto/causalnav.proto` (docs/design.md §5.2).

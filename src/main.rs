@@ -1,11 +1,10 @@
 //! The `causalnav` command line: `serve`, `query`, `loadtest` (docs/design.md §5) and `bench` (§7).
 use causalnav::api::client::{run_loadtest, run_query, LoadtestArgs, QueryArgs};
 use causalnav::api::serve::{self, ServeConfig};
-use causalnav::bench::estimate::{run as run_estimate_bench, EstimateBenchOptions};
-use causalnav::estimate::EstimatorKind;
+use causalnav_core::bench::estimate::{run as run_estimate_bench, EstimateBenchOptions};
+use causalnav_core::estimate::EstimatorKind;
 use clap::{Parser, Subcommand, ValueEnum};
 use serde::Serialize;
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// causalnav: de-biased motion models and diffusion-MDP planning.
@@ -29,73 +28,14 @@ enum Command {
         #[command(subcommand)]
         which: BenchCommand,
     },
-    /// Run one of the paper's experiments in-process (docs/design.md §6).
+    /// Run one of the paper's experiments (docs/design.md §6) with the `causalnav-experiment`
+    /// binary beside this one; the arguments pass through unchanged.
+    #[command(disable_help_flag = true)]
     Experiment {
-        #[command(subcommand)]
-        which: ExperimentCommand,
+        /// The experiment and its options, e.g. `mass --quick --out out/mass`.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
     },
-}
-
-#[derive(Debug, Subcommand)]
-enum ExperimentCommand {
-    /// The race-track proof-of-concept: reward against ice coverage per estimator.
-    RaceTrack {
-        /// CI-sized run (one environment per ice level, 4 trials × 1500 steps, coarser support).
-        #[arg(long)]
-        quick: bool,
-        /// Master seed for terrains, logs and trials.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Output directory for the CSV, SVG and table files.
-        #[arg(long, default_value = "results/race-track")]
-        out: PathBuf,
-        /// The planner's evaluation; each has its own discount (chain 0.97, collocation 0.7,
-        /// docs/experiments/race-track.md).
-        #[arg(long, value_enum, default_value = "chain")]
-        evaluation: EvaluationArg,
-    },
-    /// The physics-engine table (paper Table I): chassis mass as the feature, eight methods.
-    Mass(MassArgs),
-}
-
-#[derive(Debug, clap::Args)]
-struct MassArgs {
-    /// CI-sized run (one replicate, 4 trials per cell, small datasets).
-    #[arg(long)]
-    quick: bool,
-    /// Root seed.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-    /// Output directory.
-    #[arg(long, default_value = "out/mass")]
-    out: std::path::PathBuf,
-    /// Override the planners' discount γ (sensitivity studies; the default is documented).
-    #[arg(long)]
-    gamma: Option<f64>,
-    /// Override the planners' ridge λ (collocation only).
-    #[arg(long)]
-    lambda: Option<f64>,
-    /// The planners' evaluation (docs/experiments/mass.md).
-    #[arg(long, value_enum, default_value = "chain")]
-    evaluation: EvaluationArg,
-}
-
-/// The planner's evaluation (docs/design.md §4.3, §4.8).
-#[derive(Debug, Clone, Copy, ValueEnum)]
-enum EvaluationArg {
-    /// The monotone moment-matched Markov chain (the planner's default).
-    Chain,
-    /// The paper's kernel collocation (the published experiment tables before the chain).
-    Collocation,
-}
-
-impl From<EvaluationArg> for causalnav::plan::Evaluation {
-    fn from(e: EvaluationArg) -> Self {
-        match e {
-            EvaluationArg::Chain => Self::Chain,
-            EvaluationArg::Collocation => Self::Collocation,
-        }
-    }
 }
 
 #[derive(Debug, Subcommand)]
@@ -261,9 +201,7 @@ fn main() -> ExitCode {
                 .and_then(|rt| rt.block_on(run_loadtest(&args)).map_err(|e| e.to_string()));
             print_json("loadtest", r)
         }
-        Command::Experiment {
-            which: ExperimentCommand::Mass(a),
-        } => run_mass(&a),
+        Command::Experiment { args } => run_experiment(&args),
         Command::Bench {
             which: BenchCommand::Estimate(a),
         } => {
@@ -291,13 +229,13 @@ fn main() -> ExitCode {
             which: BenchCommand::Plan(a),
         } => print_json(
             "bench plan",
-            causalnav::bench::plan::run(&causalnav::bench::plan::PlanBenchOptions {
+            causalnav_core::bench::plan::run(&causalnav_core::bench::plan::PlanBenchOptions {
                 collocation_sizes: a.sizes,
                 chain_sizes: a.chain_sizes,
                 gammas: a.gammas,
                 layout: match a.layout {
-                    LayoutArg::Grid => causalnav::plan::SupportLayout::Grid,
-                    LayoutArg::Halton => causalnav::plan::SupportLayout::Halton,
+                    LayoutArg::Grid => causalnav_core::plan::SupportLayout::Grid,
+                    LayoutArg::Halton => causalnav_core::plan::SupportLayout::Halton,
                 },
                 solver_comparison_n: a.solver_comparison,
                 queries: a.queries,
@@ -306,61 +244,43 @@ fn main() -> ExitCode {
         Command::Bench {
             which: BenchCommand::Upload(a),
         } => {
-            let opts = causalnav::bench::upload::UploadBenchOptions {
+            let opts = causalnav::bench::UploadBenchOptions {
                 rows: a.rows,
                 chunk_bytes: a.chunk_bytes,
                 seed: a.seed,
             };
-            let r = runtime().and_then(|rt| rt.block_on(causalnav::bench::upload::run(&opts)));
+            let r = runtime().and_then(|rt| rt.block_on(causalnav::bench::run(&opts)));
             print_json("bench upload", r)
         }
-        Command::Experiment {
-            which:
-                ExperimentCommand::RaceTrack {
-                    quick,
-                    seed,
-                    out,
-                    evaluation,
-                },
-        } => match causalnav::sim::race::race_track_command(quick, seed, &out, evaluation.into()) {
-            Ok(_) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("experiment race-track failed: {e}");
-                ExitCode::FAILURE
-            }
-        },
     }
 }
 
-fn run_mass(a: &MassArgs) -> ExitCode {
-    use causalnav::sim::mass::experiment::{run, MassSettings};
-    let mut settings = if a.quick {
-        MassSettings::quick_with(a.seed, a.evaluation.into())
-    } else {
-        MassSettings::full_with(a.seed, a.evaluation.into())
+/// Run `causalnav-experiment` from this binary's directory: the experiments link the physics
+/// engine, which the server binary does not (docs/design.md §1).
+fn run_experiment(args: &[std::ffi::OsString]) -> ExitCode {
+    const BIN: &str = "causalnav-experiment";
+    let sibling = std::env::current_exe()
+        .ok()
+        .and_then(|exe| exe.parent().map(|dir| dir.join(BIN)))
+        .filter(|path| path.is_file());
+    let Some(path) = sibling else {
+        eprintln!(
+            "experiment: {BIN} is not beside this binary; build it with \
+             `cargo build --release -p causalnav-sim` (or run the experiment directly with \
+             `cargo run --release -p causalnav-sim -- <experiment> ...`)"
+        );
+        return ExitCode::FAILURE;
     };
-    if let Some(gamma) = a.gamma {
-        settings.planning.set_gamma(gamma);
-    }
-    if let Some(lambda) = a.lambda {
-        settings.planning.lambda = lambda;
-    }
-    let bar = indicatif::ProgressBar::new(1);
-    let progress = |done: usize, total: usize, what: &str| {
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-        bar.set_message(what.to_string());
-    };
-    match run(&settings, &a.out, &progress) {
-        Ok(outcome) => {
-            bar.finish_and_clear();
-            println!("{}", outcome.table.markdown());
-            println!("outputs in {}", a.out.display());
-            ExitCode::SUCCESS
-        }
+    match std::process::Command::new(&path).args(args).status() {
+        Ok(status) if status.success() => ExitCode::SUCCESS,
+        Ok(status) => ExitCode::from(
+            status
+                .code()
+                .and_then(|c| u8::try_from(c).ok())
+                .unwrap_or(1),
+        ),
         Err(e) => {
-            bar.abandon();
-            eprintln!("experiment mass: {e}");
+            eprintln!("experiment: cannot run {}: {e}", path.display());
             ExitCode::FAILURE
         }
     }

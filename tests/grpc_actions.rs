@@ -6,8 +6,8 @@ mod common;
 use std::collections::HashMap;
 use std::time::Duration;
 
-use causalnav::plan::Policy;
 use causalnav::proto::{ActionBatch, ActionReply, ActionRequest};
+use causalnav_core::plan::Policy;
 use common::*;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;

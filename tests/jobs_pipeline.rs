@@ -5,12 +5,12 @@
 mod store_support;
 
 use causalnav::api::upload::ingest;
-use causalnav::estimate::synthetic::{Logging, SyntheticSpec};
-use causalnav::estimate::{Dataset, Transition};
 use causalnav::jobs::*;
-use causalnav::pipeline::{learn_and_plan, support_field, Stage};
-use causalnav::plan::Policy;
 use causalnav::store::*;
+use causalnav_core::estimate::synthetic::{Logging, SyntheticSpec};
+use causalnav_core::estimate::{Dataset, Transition};
+use causalnav_core::pipeline::{learn_and_plan, support_field, Stage};
+use causalnav_core::plan::Policy;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -227,7 +227,8 @@ async fn an_estimate_job_stores_the_pipeline_moment_field(t: &TestStore) {
         let expected = match &e.points {
             Some(rows) => {
                 let valid = e.estimator.validate(&data.schema).unwrap();
-                let est = causalnav::estimate::MomentEstimator::new(loaded.clone(), valid).unwrap();
+                let est =
+                    causalnav_core::estimate::MomentEstimator::new(loaded.clone(), valid).unwrap();
                 let flat: Vec<f64> = rows.iter().flatten().copied().collect();
                 assert_eq!(stored.points, flat);
                 est.field(&flat).unwrap()

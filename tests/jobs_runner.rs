@@ -4,9 +4,9 @@
 //! each mechanism is controlled; `jobs_pipeline.rs` runs the real estimate/plan work.
 mod store_support;
 
-use causalnav::estimate::Dataset;
 use causalnav::jobs::*;
 use causalnav::store::*;
+use causalnav_core::estimate::Dataset;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};

@@ -2,8 +2,8 @@
 //! TEST_DATABASE_URL) PostgreSQL.
 mod store_support;
 
-use causalnav::estimate::{Diagnostics, MomentField, ShiftFrame};
 use causalnav::store::*;
+use causalnav_core::estimate::{Diagnostics, MomentField, ShiftFrame};
 use std::collections::BTreeSet;
 use std::sync::Arc;
 use store_support::*;

@@ -4,8 +4,8 @@
 mod store_support;
 
 use causalnav::api::upload::{ingest, IngestError, RowReason};
-use causalnav::estimate::{Dataset, Transition};
 use causalnav::store::{Store, StoreError};
+use causalnav_core::estimate::{Dataset, Transition};
 use store_support::*;
 use uuid::Uuid;
 
@@ -34,7 +34,7 @@ async fn upload(
 async fn round_trip(
     t: &TestStore,
     content_type: &str,
-    encode: fn(&causalnav::estimate::Schema, &[Transition]) -> String,
+    encode: fn(&causalnav_core::estimate::Schema, &[Transition]) -> String,
 ) {
     let schema = track_schema();
     let info = t.store.create_dataset("logs", &schema).await.unwrap();

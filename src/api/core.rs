@@ -13,8 +13,8 @@ use super::metrics::Metrics;
 use super::moments::EstimatorCache;
 use super::policy::{PolicyCache, PolicyMeta, PolicyRef, ServedPolicy};
 use crate::jobs::{self, JobSpec, JobWaker, SpecError, SubmitError};
-use crate::plan::Policy;
 use crate::store::{JobRecord, Store, StoreError};
+use causalnav_core::plan::Policy;
 
 /// Request-size limits, all configurable (`serve --help`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

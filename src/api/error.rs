@@ -8,7 +8,7 @@ use axum::Json;
 use serde_json::{json, Map, Value};
 use thiserror::Error;
 
-use crate::estimate::{DataError, SchemaError};
+use causalnav_core::estimate::{DataError, SchemaError};
 
 /// Everything a REST handler or an RPC can fail with.
 #[derive(Debug, Error)]

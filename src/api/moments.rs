@@ -12,7 +12,7 @@ use uuid::Uuid;
 use super::core::AppCore;
 use super::error::ApiError;
 use super::rest::ApiJson;
-use crate::estimate::{
+use causalnav_core::estimate::{
     Diagnostics, EstimateError, EstimatorSettings, MomentEstimator, SettingsError, ShiftFrame,
 };
 

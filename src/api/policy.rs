@@ -9,8 +9,8 @@ use serde::Serialize;
 use utoipa::ToSchema;
 
 use super::error::ApiError;
-use crate::estimate::ActionSpec;
-use crate::plan::{Policy, QueryError};
+use causalnav_core::estimate::ActionSpec;
+use causalnav_core::plan::{Policy, QueryError};
 
 impl From<QueryError> for ApiError {
     fn from(e: QueryError) -> Self {

@@ -20,9 +20,9 @@ use super::metrics::track_http;
 use super::moments::estimate_moments;
 use super::policy::{ActionOutcome, PolicyRef};
 use super::upload::upload_transitions;
-use crate::estimate::Schema;
 use crate::jobs::JobSpec;
 use crate::store::{DatasetInfo, JobRecord, JobStatus, PolicyVersionInfo};
+use causalnav_core::estimate::Schema;
 
 /// Body of `POST /v1/datasets`: a name and the schema of docs/design.md §5.1a.
 #[derive(Debug, Deserialize, ToSchema)]

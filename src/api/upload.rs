@@ -3,12 +3,12 @@
 //! stream into one store transaction. Memory is bounded by one chunk plus one record, whatever
 //! the upload's size; any invalid row rolls the whole request back.
 use crate::api::{ApiError, AppCore};
-use crate::estimate::{validate_transition, DataError, Schema, Transition};
 use crate::store::{Store, StoreError, TransitionChunk, UploadBegin, UploadTx};
 use axum::extract::{Path, State};
 use axum::http::{HeaderMap, StatusCode};
 use axum::Json;
 use bytes::Bytes;
+use causalnav_core::estimate::{validate_transition, DataError, Schema, Transition};
 use futures::{Stream, StreamExt};
 use serde::de::{self, DeserializeSeed, IgnoredAny, MapAccess, SeqAccess, Visitor};
 use serde::{Deserialize, Deserializer, Serialize};
@@ -1487,7 +1487,7 @@ fn split_csv(record: &[u8]) -> Result<Vec<String>, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimate::{ActionSpec, DimKind, FeatureDim, StateDim};
+    use causalnav_core::estimate::{ActionSpec, DimKind, FeatureDim, StateDim};
 
     fn schema() -> Schema {
         Schema {

@@ -1,9 +1,9 @@
 //! Job specs, the body of `POST /jobs` (docs/design.md §5.1): `{kind, dataset, estimator, planner,
 //! publish_as, ...}`, validated against the dataset's schema before a job is enqueued.
-use crate::estimate::{EstimatorSettings, Schema, SettingsError};
-use crate::pipeline::{effective_estimator, SupportFeature};
-use crate::plan::{PlanError, PlannerSettings};
 use crate::store::JobKind;
+use causalnav_core::estimate::{EstimatorSettings, Schema, SettingsError};
+use causalnav_core::pipeline::{effective_estimator, SupportFeature};
+use causalnav_core::plan::{PlanError, PlannerSettings};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 use uuid::Uuid;
@@ -157,7 +157,7 @@ impl JobSpec {
         planner.validate().map_err(PlanError::from)?;
         // Compiled here, against the dataset's names, so that a typo is a 400 at submission
         // rather than a job that fails when it runs.
-        crate::plan::reward::CompiledReward::compile(
+        causalnav_core::plan::reward::CompiledReward::compile(
             &planner.reward,
             &schema
                 .state

@@ -1,11 +1,11 @@
 //! The numerical step of a job, behind one trait so the runner's queue, lease, progress and
 //! cancellation mechanics do not depend on how the work is done.
 use super::spec::{EstimateJob, JobSpec, PlanJob};
-use crate::estimate::{Dataset, EstimateError, MomentEstimator, MomentField};
-use crate::pipeline::{
+use causalnav_core::estimate::{Dataset, EstimateError, MomentEstimator, MomentField};
+use causalnav_core::pipeline::{
     effective_estimator, estimator_points, learn_and_plan, support_field, PipelineError, Stage,
 };
-use crate::plan::Termination;
+use causalnav_core::plan::Termination;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use thiserror::Error;
@@ -202,7 +202,7 @@ impl PipelineWork {
                 (points, sf.moments)
             }
         };
-        let count = |f: fn(&crate::estimate::Diagnostics) -> bool| {
+        let count = |f: fn(&causalnav_core::estimate::Diagnostics) -> bool| {
             field.diagnostics.iter().filter(|d| f(d)).count()
         };
         let result = serde_json::json!({

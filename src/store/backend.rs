@@ -3,8 +3,8 @@
 use super::chunk::{ChunkStats, TransitionChunk};
 use super::error::StoreError;
 use super::types::*;
-use crate::estimate::{Dataset, Schema};
 use async_trait::async_trait;
+use causalnav_core::estimate::{Dataset, Schema};
 use std::time::Duration;
 use uuid::Uuid;
 

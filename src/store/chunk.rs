@@ -2,7 +2,7 @@
 //! little-endian blobs, so a 5M-row dataset is ~1200 rows in the database, not 5M × dims.
 use super::error::StoreError;
 use super::types::Bounds;
-use crate::estimate::{Dataset, Schema, Transition};
+use causalnav_core::estimate::{Dataset, Schema, Transition};
 use std::collections::HashMap;
 
 /// Transitions per stored chunk; large enough to amortise statement cost, small enough that a
@@ -504,7 +504,7 @@ fn unpack_episodes(b: &[u8]) -> Result<Vec<String>, StoreError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimate::{ActionSpec, DimKind, FeatureDim, StateDim};
+    use causalnav_core::estimate::{ActionSpec, DimKind, FeatureDim, StateDim};
 
     fn schema() -> Schema {
         Schema {

@@ -4,7 +4,7 @@
 use super::chunk::{unpack_bounds, unpack_f64, unpack_u64};
 use super::error::StoreError;
 use super::types::*;
-use crate::estimate::{MomentField, Schema};
+use causalnav_core::estimate::{MomentField, Schema};
 use uuid::Uuid;
 
 /// Columns of a `jobs` row, in the order `job_from_parts` reads them.
@@ -352,11 +352,11 @@ pub(crate) fn lease_ms(lease: std::time::Duration) -> i64 {
 /// engine's `sql` module (`BEGIN_WRITE`, `LOCK_DATASET`, `CLAIM`, `LOCK_NAME`).
 macro_rules! sql_store {
     ($store:ident, $upload:ident, $db:ty, $engine:expr, $sql:ident) => {
+        use ::causalnav_core::estimate::{Dataset, Schema};
         use futures::TryStreamExt;
         use sqlx::Row;
         use std::time::Duration;
         use uuid::Uuid;
-        use $crate::estimate::{Dataset, Schema};
         use $crate::store::backend::{Store, UploadBegin, UploadTx};
         use $crate::store::chunk::{
             pack_bounds, pack_f64, pack_u64, ChunkBlobs, ChunkStats, DatasetAssembler,

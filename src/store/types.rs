@@ -1,5 +1,5 @@
 //! Records the store reads and writes: datasets, jobs, policy versions and moment fields.
-use crate::estimate::{MomentField, Schema};
+use causalnav_core::estimate::{MomentField, Schema};
 use serde::{Deserialize, Serialize};
 use uuid::Uuid;
 

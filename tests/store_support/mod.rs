@@ -2,8 +2,8 @@
 //! `TEST_DATABASE_URL` is set, a fresh PostgreSQL schema per test so tests run in parallel.
 #![allow(dead_code)]
 
-use causalnav::estimate::{ActionSpec, DimKind, FeatureDim, Schema, StateDim, Transition};
 use causalnav::store::{PostgresStore, SqliteStore, Store};
+use causalnav_core::estimate::{ActionSpec, DimKind, FeatureDim, Schema, StateDim, Transition};
 use sqlx::postgres::PgConnectOptions;
 use std::str::FromStr;
 use std::sync::Arc;
@@ -158,7 +158,7 @@ pub fn track_schema() -> Schema {
             params: vec![v, w],
         })
         .collect(),
-        pose: Some(causalnav::estimate::Pose {
+        pose: Some(causalnav_core::estimate::Pose {
             x: "x".into(),
             y: "y".into(),
             heading: "heading".into(),

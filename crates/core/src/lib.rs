@@ -1,0 +1,10 @@
+//! causalnav-core: the numerical core — de-biased moment estimation (`estimate`), diffusion-MDP
+//! planning (`plan`) and the path from one to the other (`pipeline`), with their benchmarks.
+//!
+//! It knows nothing of HTTP, SQL or async runtimes: its dependency tree holds no tokio, sqlx,
+//! axum or tonic (docs/design.md §1).
+
+pub mod bench;
+pub mod estimate;
+pub mod pipeline;
+pub mod plan;

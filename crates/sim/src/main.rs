@@ -1,0 +1,127 @@
+//! `causalnav-experiment`: the paper's experiments in-process (docs/design.md §6). A binary of its
+//! own so that the server does not link the physics engine; `causalnav experiment …` runs it.
+use clap::{Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Run one of the paper's experiments in-process (docs/design.md §6).
+#[derive(Debug, Parser)]
+#[command(name = "causalnav-experiment", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    which: ExperimentCommand,
+}
+
+#[derive(Debug, Subcommand)]
+enum ExperimentCommand {
+    /// The race-track proof-of-concept: reward against ice coverage per estimator.
+    RaceTrack {
+        /// CI-sized run (one environment per ice level, 4 trials × 1500 steps, coarser support).
+        #[arg(long)]
+        quick: bool,
+        /// Master seed for terrains, logs and trials.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output directory for the CSV, SVG and table files.
+        #[arg(long, default_value = "results/race-track")]
+        out: PathBuf,
+        /// The planner's evaluation; each has its own discount (chain 0.97, collocation 0.7,
+        /// docs/experiments/race-track.md).
+        #[arg(long, value_enum, default_value = "chain")]
+        evaluation: EvaluationArg,
+    },
+    /// The physics-engine table (paper Table I): chassis mass as the feature, eight methods.
+    Mass(MassArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct MassArgs {
+    /// CI-sized run (one replicate, 4 trials per cell, small datasets).
+    #[arg(long)]
+    quick: bool,
+    /// Root seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output directory.
+    #[arg(long, default_value = "out/mass")]
+    out: PathBuf,
+    /// Override the planners' discount γ (sensitivity studies; the default is documented).
+    #[arg(long)]
+    gamma: Option<f64>,
+    /// Override the planners' ridge λ (collocation only).
+    #[arg(long)]
+    lambda: Option<f64>,
+    /// The planners' evaluation (docs/experiments/mass.md).
+    #[arg(long, value_enum, default_value = "chain")]
+    evaluation: EvaluationArg,
+}
+
+/// The planner's evaluation (docs/design.md §4.3, §4.8).
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum EvaluationArg {
+    /// The monotone moment-matched Markov chain (the planner's default).
+    Chain,
+    /// The paper's kernel collocation (the published experiment tables before the chain).
+    Collocation,
+}
+
+impl From<EvaluationArg> for causalnav_core::plan::Evaluation {
+    fn from(e: EvaluationArg) -> Self {
+        match e {
+            EvaluationArg::Chain => Self::Chain,
+            EvaluationArg::Collocation => Self::Collocation,
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    match Cli::parse().which {
+        ExperimentCommand::Mass(a) => run_mass(&a),
+        ExperimentCommand::RaceTrack {
+            quick,
+            seed,
+            out,
+            evaluation,
+        } => match causalnav_sim::race::race_track_command(quick, seed, &out, evaluation.into()) {
+            Ok(_) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("experiment race-track failed: {e}");
+                ExitCode::FAILURE
+            }
+        },
+    }
+}
+
+fn run_mass(a: &MassArgs) -> ExitCode {
+    use causalnav_sim::mass::experiment::{run, MassSettings};
+    let mut settings = if a.quick {
+        MassSettings::quick_with(a.seed, a.evaluation.into())
+    } else {
+        MassSettings::full_with(a.seed, a.evaluation.into())
+    };
+    if let Some(gamma) = a.gamma {
+        settings.planning.set_gamma(gamma);
+    }
+    if let Some(lambda) = a.lambda {
+        settings.planning.lambda = lambda;
+    }
+    let bar = indicatif::ProgressBar::new(1);
+    let progress = |done: usize, total: usize, what: &str| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+        bar.set_message(what.to_string());
+    };
+    match run(&settings, &a.out, &progress) {
+        Ok(outcome) => {
+            bar.finish_and_clear();
+            println!("{}", outcome.table.markdown());
+            println!("outputs in {}", a.out.display());
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            bar.abandon();
+            eprintln!("experiment mass: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,895 @@
+//! The race-track experiment driver: environments, logging, planning with each estimator, trials
+//! and metrics (paper §V "Proof-of-Concept"; docs/design.md §6).
+//!
+//! Per ice level and replicate:
+//! 1. lay out the terrain (seeded), log a **randomised** dataset (uniform actions);
+//! 2. plan on it: the **behaviour policy**, which is also the "Randomized Experiment" method;
+//! 3. log the **observational** dataset with that policy, ε-greedy, through the safety
+//!    controller (logged action = executed action, with its exact propensity);
+//! 4. plan on the observational data with the Regression, IPW and DR moments;
+//! 5. run the trials of every method on the same environment.
+//!
+//! All four plans share the supporting states (a track-aligned grid, §4.1 "given"), the terrain
+//! friction at them (`support_feature`), the kernel, the reward expression and the terminal rows.
+use super::env::{
+    collect, run_trial, CollectionPlan, Controller, EpsilonGreedy, Greedy, RaceEnv, StartSpread,
+    UniformDriver,
+};
+use super::report::{self, Method, TrialRecord};
+use super::safety::SafetyController;
+use super::terrain::Terrain;
+use super::track::EllipseTrack;
+use super::vehicle::VehicleParams;
+use super::{ActionGrid, RaceError};
+use causalnav_core::estimate::{Dataset, EstimatorKind, EstimatorSettings, MomentEstimator};
+use causalnav_core::pipeline::{estimator_points, problem_for, SupportField};
+use causalnav_core::plan::{
+    ChainDiagnostics, ChainSettings, Evaluation, PairStatus, PlanProblem, PlannerSettings, Policy,
+    PolicyIteration, RewardSpec,
+};
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+use rayon::prelude::*;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// The supporting states: a grid in track coordinates (arc × lateral × relative heading), with
+/// rings of off-track states just outside both edges that are pinned at the crash value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackSupport {
+    /// Stations along the centreline.
+    pub arc_stations: usize,
+    /// Lateral offsets inside the band (cell centres of an even split of the width).
+    pub lateral_in_track: usize,
+    /// Off-track rings per side, continuing the lateral spacing (Dirichlet rows, §4.4).
+    pub terminal_rings: usize,
+    /// Relative headings, evenly spread over `±heading_span`.
+    pub headings: usize,
+    /// Largest |heading − tangent| of the grid, rad.
+    pub heading_span: f64,
+    /// Kernel lengthscale per unit of support spacing (position: the larger of the arc and
+    /// lateral spacing; heading: the heading spacing).
+    pub lengthscale_per_spacing: f64,
+}
+
+/// The built support: states N × 3, the terminal flags, the kernel lengthscales and the
+/// support spacing.
+#[derive(Debug, Clone)]
+pub struct SupportGrid {
+    /// Supporting states (x, y, heading), row-major.
+    pub states: Vec<f64>,
+    /// Whether each state lies off the track.
+    pub off_track: Vec<bool>,
+    /// ARD lengthscales (x, y, heading), for the collocation evaluation.
+    pub lengthscales: Vec<f64>,
+    /// Support spacing per world dimension (x, y: the larger of the arc and lateral spacing;
+    /// heading: the heading spacing), for the chain evaluation (`chain.spacing`). The grid is
+    /// track-aligned, so in world (x, y, heading) it is scattered, and the chain's box rule
+    /// (range / (N^{1/3} − 1)) would describe a box around the ring, not the grid.
+    pub spacing: Vec<f64>,
+}
+
+impl TrackSupport {
+    /// Lay the grid on `track`.
+    pub fn build(&self, track: &EllipseTrack) -> SupportGrid {
+        let hw = track.half_width();
+        let delta = 2.0 * hw / self.lateral_in_track as f64;
+        let mut lateral: Vec<(f64, bool)> = (0..self.lateral_in_track)
+            .map(|j| (-hw + (j as f64 + 0.5) * delta, false))
+            .collect();
+        for r in 0..self.terminal_rings {
+            let off = hw + (r as f64 + 0.5) * delta;
+            lateral.push((-off, true));
+            lateral.push((off, true));
+        }
+        let headings: Vec<f64> = if self.headings <= 1 {
+            vec![0.0]
+        } else {
+            (0..self.headings)
+                .map(|k| {
+                    -self.heading_span
+                        + 2.0 * self.heading_span * k as f64 / (self.headings - 1) as f64
+                })
+                .collect()
+        };
+        let lap = track.lap_length();
+        let mut states = Vec::new();
+        let mut off_track = Vec::new();
+        for i in 0..self.arc_stations {
+            let arc = lap * i as f64 / self.arc_stations as f64;
+            for &(d, off) in &lateral {
+                for &h in &headings {
+                    states.extend_from_slice(&track.to_world(arc, d, h));
+                    off_track.push(off);
+                }
+            }
+        }
+        let arc_spacing = lap / self.arc_stations as f64;
+        let heading_spacing = if self.headings <= 1 {
+            self.heading_span.max(0.5)
+        } else {
+            2.0 * self.heading_span / (self.headings - 1) as f64
+        };
+        let pos_spacing = arc_spacing.max(delta);
+        let spacing = vec![pos_spacing, pos_spacing, heading_spacing];
+        SupportGrid {
+            states,
+            off_track,
+            lengthscales: spacing
+                .iter()
+                .map(|h| self.lengthscale_per_spacing * h)
+                .collect(),
+            spacing,
+        }
+    }
+}
+
+/// Every setting of the experiment (quick and full presets below).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RaceSettings {
+    /// Master seed: terrains, logs and trials derive their seeds from it.
+    pub seed: u64,
+    /// Ice coverage levels (fraction of terrain cells).
+    pub ice_levels: Vec<f64>,
+    /// Environments (terrain, logs and plans) per ice level.
+    pub replicates: usize,
+    /// Evaluation trials per method and replicate.
+    pub trials_per_replicate: usize,
+    /// Steps per trial.
+    pub steps_per_trial: usize,
+    /// Transitions in the randomised log.
+    pub random_transitions: usize,
+    /// Transitions in the observational (safety-biased) log.
+    pub biased_transitions: usize,
+    /// Longest logging episode, steps.
+    pub episode_steps: usize,
+    /// Probability of a uniformly random proposal in the behaviour policy.
+    pub behaviour_epsilon: f64,
+    /// Start distribution of logging episodes.
+    pub logging_start: StartSpread,
+    /// Start distribution of trials.
+    pub trial_start: StartSpread,
+    /// Semi-axes and half-width of the track, m.
+    pub track: [f64; 3],
+    /// Terrain cells along the track (two lanes each).
+    pub cells_along: usize,
+    /// Reward lost per crash.
+    pub crash_penalty: f64,
+    /// The vehicle model.
+    pub vehicle: VehicleParams,
+    /// The safety controller.
+    pub safety: SafetyController,
+    /// Supporting states.
+    pub support: TrackSupport,
+    /// Discount per step (set with the evaluation, see [`RaceSettings::with_evaluation`]).
+    pub gamma: f64,
+    /// Ridge λ (collocation only; the chain has none).
+    pub lambda: f64,
+    /// Policy-iteration cap.
+    pub max_iterations: usize,
+    /// The planner's evaluation (docs/design.md §4.3, §4.8).
+    pub evaluation: Evaluation,
+    /// Largest hold of the chain evaluation (`chain.max_hold`; unused by collocation).
+    pub chain_max_hold: usize,
+    /// Show an indicatif progress bar on stderr.
+    pub show_progress: bool,
+}
+
+/// The discount per 0.1 s step under the chain evaluation: a horizon 1/(1−γ) of 33 steps
+/// (3.3 s, about 30 m at the top speed of 10 m/s, a whole end bend of the ellipse).
+pub const CHAIN_GAMMA: f64 = 0.97;
+
+/// The discount per 0.1 s step under the collocation evaluation (docs/experiments/race-track.md,
+/// "Why γ = 0.7"): the largest at which collocation settled, a ≈ 0.3 s horizon.
+pub const COLLOCATION_GAMMA: f64 = 0.7;
+
+impl RaceSettings {
+    /// The paper's run: one environment per ice level, 50 trials × 20000 steps in each, on the
+    /// chain evaluation (the planner's default).
+    pub fn full(seed: u64) -> Self {
+        Self {
+            seed,
+            ice_levels: vec![0.0, 0.2, 0.4, 0.6, 0.8],
+            replicates: 1,
+            trials_per_replicate: 50,
+            steps_per_trial: 20_000,
+            random_transitions: 30_000,
+            biased_transitions: 30_000,
+            episode_steps: 200,
+            behaviour_epsilon: 0.3,
+            logging_start: StartSpread {
+                lateral_fraction: 0.75,
+                heading: 0.5,
+            },
+            trial_start: StartSpread {
+                lateral_fraction: 0.0,
+                heading: 0.0,
+            },
+            track: [30.0, 18.0, 4.0],
+            cells_along: 24,
+            crash_penalty: 50.0,
+            vehicle: VehicleParams::default(),
+            safety: SafetyController::default(),
+            support: TrackSupport {
+                arc_stations: 96,
+                lateral_in_track: 5,
+                terminal_rings: 2,
+                headings: 3,
+                heading_span: 0.6,
+                lengthscale_per_spacing: 1.0,
+            },
+            gamma: CHAIN_GAMMA,
+            lambda: 1e-6,
+            max_iterations: 30,
+            evaluation: Evaluation::Chain,
+            chain_max_hold: causalnav_core::plan::ChainSettings::default().max_hold,
+            show_progress: true,
+        }
+    }
+
+    /// The same run on another evaluation, with that evaluation's discount (chain:
+    /// [`CHAIN_GAMMA`]; collocation: [`COLLOCATION_GAMMA`], which reproduces the published
+    /// collocation tables).
+    pub fn with_evaluation(self, evaluation: Evaluation) -> Self {
+        let gamma = match evaluation {
+            Evaluation::Chain => CHAIN_GAMMA,
+            Evaluation::Collocation => COLLOCATION_GAMMA,
+        };
+        Self {
+            evaluation,
+            gamma,
+            ..self
+        }
+    }
+
+    /// The CI-sized run: same physics and methods, fewer and shorter trials, coarser support.
+    pub fn quick(seed: u64) -> Self {
+        Self {
+            replicates: 1,
+            trials_per_replicate: 4,
+            steps_per_trial: 1_500,
+            random_transitions: 8_000,
+            biased_transitions: 8_000,
+            support: TrackSupport {
+                arc_stations: 64,
+                lateral_in_track: 4,
+                terminal_rings: 1,
+                headings: 3,
+                heading_span: 0.6,
+                lengthscale_per_spacing: 1.0,
+            },
+            max_iterations: 20,
+            ..Self::full(seed)
+        }
+    }
+
+    /// The track.
+    pub fn build_track(&self) -> Result<EllipseTrack, RaceError> {
+        Ok(EllipseTrack::new(
+            self.track[0],
+            self.track[1],
+            self.track[2],
+        )?)
+    }
+
+    /// The planner's reward: progress rate of the commanded speed along the local track
+    /// direction, per step. The direction is the tangent of the ellipse's level set through
+    /// (x, y), so it is defined off the centreline too. Known to the planner (only the motion
+    /// model is learned).
+    pub fn reward_expression(&self) -> String {
+        let (a2, b2) = (self.track[0] * self.track[0], self.track[1] * self.track[1]);
+        format!(
+            "v * math::cos(heading - math::atan2(x / {a2}, -y / {b2})) * {}",
+            self.vehicle.dt
+        )
+    }
+}
+
+/// SplitMix64: derive independent seeds from (master, stream tags).
+pub fn derive_seed(master: u64, tags: &[u64]) -> u64 {
+    let mut z = master;
+    for &t in tags {
+        z = z.wrapping_add(t.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+    }
+    z
+}
+
+/// A planned policy driving the car.
+pub struct PlannedController<'a>(pub &'a Policy);
+
+impl Controller for PlannedController<'_> {
+    fn act(&self, pose: &[f64; 3], friction: f64) -> Result<(usize, bool), RaceError> {
+        let ans = self.0.action(pose, &[friction])?;
+        Ok((ans.action, ans.out_of_support))
+    }
+}
+
+/// What one plan did (for the diagnostics CSV).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanRecord {
+    /// The method.
+    pub method: Method,
+    /// Ice coverage.
+    pub ice: f64,
+    /// Replicate.
+    pub replicate: usize,
+    /// Transitions the moments were estimated from.
+    pub transitions: usize,
+    /// Policy-iteration steps.
+    pub iterations: usize,
+    /// How the iteration ended.
+    pub termination: String,
+    /// Fraction of (on-track support state, action) pairs without defined moments.
+    pub unavailable: f64,
+    /// Same, restricted to aggressive actions at ice supporting states.
+    pub unavailable_aggressive_on_ice: f64,
+    /// Mean estimated yaw rate (Δheading / dt) of aggressive actions at ice supporting states,
+    /// over the defined pairs (rad/s): the optimism diagnostic.
+    pub aggressive_ice_yaw_rate: f64,
+    /// Fraction of on-track supporting states whose planned action is aggressive.
+    pub aggressive_at_support: f64,
+    /// Seconds spent estimating and planning.
+    pub seconds: f64,
+    /// RMS of one step's displacement over the lengthscale per state dimension (§4.3 premise;
+    /// a collocation diagnostic, here the lengthscale is one support spacing).
+    pub step_over_lengthscale: Vec<f64>,
+    /// The evaluation that ran.
+    pub evaluation: Evaluation,
+    /// The chain's diagnostics under the returned policy (chain only).
+    pub chain: Option<ChainDiagnostics>,
+}
+
+/// Everything the experiment produced.
+#[derive(Debug, Clone)]
+pub struct RaceOutcome {
+    /// Every trial.
+    pub records: Vec<TrialRecord>,
+    /// Every plan.
+    pub plans: Vec<PlanRecord>,
+    /// The summary per (method, ice).
+    pub cells: Vec<report::CellSummary>,
+    /// The printed table.
+    pub table: String,
+    /// Files written.
+    pub files: Vec<PathBuf>,
+}
+
+/// A plan and its diagnostics.
+pub struct Planned {
+    /// The policy.
+    pub policy: Policy,
+    /// What the plan did.
+    pub record: PlanRecord,
+}
+
+fn estimator_settings(kind: EstimatorKind) -> EstimatorSettings {
+    EstimatorSettings {
+        estimator: kind,
+        // Body-frame shifts are heading-invariant (§3.1, §3.2), so heading leaves the metric.
+        exclude: vec!["heading".into()],
+        ..EstimatorSettings::default()
+    }
+}
+
+/// Estimate the moments at the supporting states from `data` with `kind`, then plan (§3, §4).
+#[allow(clippy::too_many_arguments)]
+pub fn plan_with(
+    settings: &RaceSettings,
+    env: &RaceEnv,
+    support: &SupportGrid,
+    support_feature: &[f64],
+    data: Arc<Dataset>,
+    kind: EstimatorKind,
+    method: Method,
+    ice: f64,
+    replicate: usize,
+) -> Result<Planned, RaceError> {
+    let t0 = Instant::now();
+    let valid = estimator_settings(kind).validate(&data.schema)?;
+    let transitions = data.len;
+    let est = MomentEstimator::new(data, valid)?;
+    let (ds, dc) = (est.dataset().state_dim(), est.dataset().feature_dim());
+    let points = estimator_points(&support.states, support_feature, ds, dc);
+    let field = SupportField {
+        support: support.states.clone(),
+        support_feature: support_feature.to_vec(),
+        moments: est.field(&points)?,
+        logged_reward: None,
+    };
+    let terminal = support
+        .off_track
+        .iter()
+        .map(|&off| off.then_some(-settings.crash_penalty))
+        .collect();
+    let problem = problem_for(est.dataset(), field, Some(terminal));
+    let plan_settings = PlannerSettings {
+        evaluation: settings.evaluation,
+        chain: ChainSettings {
+            max_hold: settings.chain_max_hold,
+            // The track-aligned grid is scattered in world coordinates: give its spacing.
+            spacing: Some(support.spacing.clone()),
+            // The out column keeps its default, the lowest attainable value (= a crash here):
+            // mass leaving the support crosses the off-track rings or turns more than
+            // heading_span from the track direction (docs/experiments/race-track.md).
+            ..ChainSettings::default()
+        },
+        lengthscales: Some(support.lengthscales.clone()),
+        lambda: settings.lambda,
+        gamma: settings.gamma,
+        max_iterations: settings.max_iterations,
+        reward: RewardSpec::Expression {
+            expr: settings.reward_expression(),
+        },
+        ..PlannerSettings::default()
+    };
+    let cancel = AtomicBool::new(false);
+    let valid = plan_settings
+        .validate()
+        .map_err(causalnav_core::plan::PlanError::from)?;
+    let outcome = PolicyIteration::run(&problem, &valid, &mut |_| {}, &cancel)?;
+    let record = plan_record(
+        settings,
+        env,
+        support,
+        support_feature,
+        &problem,
+        &outcome.policy,
+        PlanMeta {
+            method,
+            ice,
+            replicate,
+            transitions,
+            iterations: outcome.reports.len(),
+            termination: format!("{:?}", outcome.termination),
+            seconds: t0.elapsed().as_secs_f64(),
+            step_over_lengthscale: outcome.step_scale.rms.clone(),
+            evaluation: settings.evaluation,
+            chain: outcome.chain.clone(),
+        },
+    );
+    Ok(Planned {
+        policy: outcome.policy,
+        record,
+    })
+}
+
+struct PlanMeta {
+    method: Method,
+    ice: f64,
+    replicate: usize,
+    transitions: usize,
+    iterations: usize,
+    termination: String,
+    seconds: f64,
+    step_over_lengthscale: Vec<f64>,
+    evaluation: Evaluation,
+    chain: Option<ChainDiagnostics>,
+}
+
+fn plan_record(
+    settings: &RaceSettings,
+    env: &RaceEnv,
+    support: &SupportGrid,
+    support_feature: &[f64],
+    problem: &PlanProblem,
+    policy: &Policy,
+    meta: PlanMeta,
+) -> PlanRecord {
+    let a_n = env.grid.len();
+    let status = policy.pair_status();
+    let planned = policy.actions_at_support();
+    let threshold = settings.safety.friction_threshold;
+    let (mut on_pairs, mut on_unavail) = (0usize, 0usize);
+    let (mut ice_aggr, mut ice_aggr_unavail) = (0usize, 0usize);
+    let (mut yaw_sum, mut yaw_n) = (0.0, 0usize);
+    let (mut on_states, mut aggr_states) = (0usize, 0usize);
+    let m = &problem.moments;
+    for i in 0..support.off_track.len() {
+        if support.off_track[i] {
+            continue;
+        }
+        on_states += 1;
+        if planned
+            .get(i)
+            .is_some_and(|&a| env.grid.command(a).is_aggressive())
+        {
+            aggr_states += 1;
+        }
+        let on_ice = support_feature[i] < threshold;
+        for a in 0..a_n {
+            let unavailable = status.get(i * a_n + a) == Some(&PairStatus::Unavailable);
+            on_pairs += 1;
+            on_unavail += usize::from(unavailable);
+            if on_ice && env.grid.command(a).is_aggressive() {
+                ice_aggr += 1;
+                ice_aggr_unavail += usize::from(unavailable);
+                let dpsi = m.mu(i, a)[2];
+                if !unavailable && dpsi.is_finite() {
+                    yaw_sum += dpsi.abs() / settings.vehicle.dt;
+                    yaw_n += 1;
+                }
+            }
+        }
+    }
+    let frac = |a: usize, b: usize| {
+        if b == 0 {
+            f64::NAN
+        } else {
+            a as f64 / b as f64
+        }
+    };
+    PlanRecord {
+        method: meta.method,
+        ice: meta.ice,
+        replicate: meta.replicate,
+        transitions: meta.transitions,
+        iterations: meta.iterations,
+        termination: meta.termination,
+        unavailable: frac(on_unavail, on_pairs),
+        unavailable_aggressive_on_ice: frac(ice_aggr_unavail, ice_aggr),
+        aggressive_ice_yaw_rate: if yaw_n == 0 {
+            f64::NAN
+        } else {
+            yaw_sum / yaw_n as f64
+        },
+        aggressive_at_support: frac(aggr_states, on_states),
+        seconds: meta.seconds,
+        step_over_lengthscale: meta.step_over_lengthscale,
+        evaluation: meta.evaluation,
+        chain: meta.chain,
+    }
+}
+
+/// The true mean |yaw rate| of aggressive commands on ice under the simulator (rad/s), for
+/// comparison with the estimated one in `PlanRecord::aggressive_ice_yaw_rate`.
+pub fn true_aggressive_ice_yaw_rate(
+    vehicle: &VehicleParams,
+    grid: &ActionGrid,
+    samples: usize,
+    seed: u64,
+) -> f64 {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut sum = 0.0;
+    let mut n = 0usize;
+    for &cmd in grid.commands().iter().filter(|c| c.is_aggressive()) {
+        let mut s = 0.0;
+        for _ in 0..samples {
+            s += vehicle
+                .step([0.0, 0.0, 0.0], super::terrain::MU_ICE, cmd, &mut rng)
+                .pose[2];
+        }
+        sum += (s / samples as f64).abs() / vehicle.dt;
+        n += 1;
+    }
+    sum / n.max(1) as f64
+}
+
+fn plans_csv(plans: &[PlanRecord], true_yaw: f64) -> String {
+    let mut s = String::from(
+        "method,ice,replicate,transitions,iterations,termination,unavailable,\
+         unavailable_aggressive_on_ice,aggressive_ice_yaw_rate,true_aggressive_ice_yaw_rate,\
+         aggressive_at_support,seconds,step_over_lengthscale_rms,evaluation,chain_mean_hold,\
+         chain_max_hold,chain_out_mass,chain_nonzeros_per_row\n",
+    );
+    for p in plans {
+        let chain = p.chain.as_ref().map_or_else(
+            || ",,,".to_string(),
+            |c| {
+                format!(
+                    "{:.3},{},{:.5},{:.2}",
+                    c.mean_hold, c.max_hold, c.mean_out_mass, c.nonzeros_per_row
+                )
+            },
+        );
+        let evaluation = match p.evaluation {
+            Evaluation::Chain => "chain",
+            Evaluation::Collocation => "collocation",
+        };
+        let _ = writeln!(
+            s,
+            "{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.2},{},{evaluation},{chain}",
+            p.method.label(),
+            p.ice,
+            p.replicate,
+            p.transitions,
+            p.iterations,
+            p.termination,
+            p.unavailable,
+            p.unavailable_aggressive_on_ice,
+            p.aggressive_ice_yaw_rate,
+            true_yaw,
+            p.aggressive_at_support,
+            p.seconds,
+            p.step_over_lengthscale
+                .iter()
+                .map(|r| format!("{r:.3}"))
+                .collect::<Vec<_>>()
+                .join(";")
+        );
+    }
+    s
+}
+
+fn progress_bar(settings: &RaceSettings) -> ProgressBar {
+    let per_env = (4 * settings.trials_per_replicate * settings.steps_per_trial) as u64;
+    // Weigh each plan like 5% of a replicate's trial steps, so the bar moves during planning.
+    let plan_weight = (per_env / 20).max(1);
+    let total =
+        settings.ice_levels.len() as u64 * settings.replicates as u64 * (per_env + 4 * plan_weight);
+    if !settings.show_progress {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(total);
+    if let Ok(style) = ProgressStyle::with_template(
+        "{spinner} [{elapsed_precise}] {bar:40} {percent:>3}% eta {eta} {msg}",
+    ) {
+        bar.set_style(style);
+    }
+    bar
+}
+
+/// Run the experiment and write its files into `out_dir`.
+pub fn run(settings: &RaceSettings, out_dir: &Path) -> Result<RaceOutcome, RaceError> {
+    std::fs::create_dir_all(out_dir).map_err(|e| RaceError::Io {
+        path: out_dir.to_path_buf(),
+        source: e,
+    })?;
+    let track = settings.build_track()?;
+    let grid = ActionGrid::default();
+    let support = settings.support.build(&track);
+    let bar = progress_bar(settings);
+    let per_env = (4 * settings.trials_per_replicate * settings.steps_per_trial) as u64;
+    let plan_weight = (per_env / 20).max(1);
+    let mut records = Vec::new();
+    let mut plans = Vec::new();
+    for (li, &ice) in settings.ice_levels.iter().enumerate() {
+        for rep in 0..settings.replicates {
+            let tag = |stream: u64| derive_seed(settings.seed, &[li as u64, rep as u64, stream]);
+            let terrain = Terrain::random(
+                &track,
+                settings.cells_along,
+                ice,
+                &mut StdRng::seed_from_u64(tag(0)),
+            )?;
+            let env = RaceEnv {
+                track: track.clone(),
+                terrain,
+                vehicle: settings.vehicle,
+                grid: grid.clone(),
+                crash_penalty: settings.crash_penalty,
+            };
+            let support_feature: Vec<f64> = support
+                .states
+                .chunks_exact(3)
+                .map(|s| env.observe(&[s[0], s[1], s[2]]).1)
+                .collect();
+            let logging = |transitions| CollectionPlan {
+                transitions,
+                max_episode_steps: settings.episode_steps,
+                start: settings.logging_start,
+            };
+            bar.set_message(format!(
+                "ice {:.0}% rep {rep}: randomised log + plan",
+                100.0 * ice
+            ));
+            let random = Arc::new(collect(
+                &env,
+                &UniformDriver,
+                None,
+                &logging(settings.random_transitions),
+                "random",
+                &mut StdRng::seed_from_u64(tag(1)),
+            )?);
+            let behaviour = plan_with(
+                settings,
+                &env,
+                &support,
+                &support_feature,
+                random,
+                EstimatorKind::Regression,
+                Method::Randomized,
+                ice,
+                rep,
+            )?;
+            bar.inc(plan_weight);
+            bar.set_message(format!(
+                "ice {:.0}% rep {rep}: observational log + plans",
+                100.0 * ice
+            ));
+            let greedy = PlannedController(&behaviour.policy);
+            let biased = Arc::new(collect(
+                &env,
+                &EpsilonGreedy {
+                    greedy: &Greedy(&greedy),
+                    epsilon: settings.behaviour_epsilon,
+                },
+                Some(&settings.safety),
+                &logging(settings.biased_transitions),
+                "observational",
+                &mut StdRng::seed_from_u64(tag(2)),
+            )?);
+            let mut planned = Vec::new();
+            for (kind, method) in [
+                (EstimatorKind::Regression, Method::Regression),
+                (EstimatorKind::Ipw, Method::Ipw),
+                (EstimatorKind::Dr, Method::Dr),
+            ] {
+                planned.push(plan_with(
+                    settings,
+                    &env,
+                    &support,
+                    &support_feature,
+                    biased.clone(),
+                    kind,
+                    method,
+                    ice,
+                    rep,
+                )?);
+                bar.inc(plan_weight);
+            }
+            planned.push(behaviour);
+            bar.set_message(format!("ice {:.0}% rep {rep}: trials", 100.0 * ice));
+            for p in &planned {
+                let method = p.record.method;
+                let controller = PlannedController(&p.policy);
+                let results: Result<Vec<TrialRecord>, RaceError> = (0..settings
+                    .trials_per_replicate)
+                    .into_par_iter()
+                    .map(|trial| {
+                        let seed = derive_seed(
+                            settings.seed,
+                            &[li as u64, rep as u64, 100 + trial as u64],
+                        );
+                        // Every method meets the same noise and start in trial k.
+                        let mut rng = StdRng::seed_from_u64(seed);
+                        let metrics = run_trial(
+                            &env,
+                            &controller,
+                            settings.steps_per_trial,
+                            settings.trial_start,
+                            &mut rng,
+                            || {},
+                        )?;
+                        bar.inc(settings.steps_per_trial as u64);
+                        Ok(TrialRecord {
+                            method,
+                            ice,
+                            replicate: rep,
+                            trial,
+                            seed,
+                            metrics,
+                        })
+                    })
+                    .collect();
+                records.extend(results?);
+            }
+            plans.extend(planned.into_iter().map(|p| p.record));
+        }
+    }
+    bar.finish_and_clear();
+    records.sort_by(|a, b| {
+        (a.method, a.replicate, a.trial)
+            .cmp(&(b.method, b.replicate, b.trial))
+            .then(a.ice.total_cmp(&b.ice))
+    });
+    let cells = report::summarise(&records, &settings.ice_levels);
+    let table = report::table(&cells, &settings.ice_levels);
+    let mut files = Vec::new();
+    let mut write = |name: &str, text: &str| -> Result<(), RaceError> {
+        files.push(
+            report::write_file(out_dir, name, text).map_err(|e| RaceError::Io {
+                path: out_dir.join(name),
+                source: e,
+            })?,
+        );
+        Ok(())
+    };
+    write("trials.csv", &report::trials_csv(&records))?;
+    write("summary.csv", &report::summary_csv(&cells))?;
+    let true_yaw = true_aggressive_ice_yaw_rate(
+        &settings.vehicle,
+        &grid,
+        2000,
+        derive_seed(settings.seed, &[u64::MAX]),
+    );
+    write("plans.csv", &plans_csv(&plans, true_yaw))?;
+    for (name, svg) in report::figures(&cells) {
+        write(name, &svg)?;
+    }
+    write("table.txt", &table)?;
+    write(
+        "settings.txt",
+        &format!("{settings:#?}\nreward = {}\n", settings.reward_expression()),
+    )?;
+    Ok(RaceOutcome {
+        records,
+        plans,
+        cells,
+        table,
+        files,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn support_grid_pins_exactly_the_off_track_states() {
+        let s = RaceSettings::quick(1);
+        let track = s.build_track().unwrap();
+        let g = s.support.build(&track);
+        let sup = &s.support;
+        let n = sup.arc_stations * (sup.lateral_in_track + 2 * sup.terminal_rings) * sup.headings;
+        assert_eq!(g.off_track.len(), n);
+        assert_eq!(g.states.len(), 3 * n);
+        for (i, &off) in g.off_track.iter().enumerate() {
+            let p = track.project(g.states[3 * i], g.states[3 * i + 1]);
+            assert_eq!(off, !track.on_track(&p), "state {i}: lateral {}", p.lateral);
+            let rel = track.relative_heading(&p, g.states[3 * i + 2]);
+            assert!(rel.abs() <= sup.heading_span + 1e-9);
+        }
+        // Lengthscale = 1.0 × max(arc spacing, lateral spacing); heading: 1.0 × 0.6 rad.
+        let arc = track.lap_length() / sup.arc_stations as f64;
+        let lat = 2.0 * track.half_width() / sup.lateral_in_track as f64;
+        assert!((g.lengthscales[0] - arc.max(lat)).abs() < 1e-12);
+        assert!((g.lengthscales[2] - 0.6).abs() < 1e-12);
+        // The chain's spacing is the same rule at one spacing per unit.
+        assert_eq!(g.spacing.len(), 3);
+        assert!((g.spacing[0] - arc.max(lat)).abs() < 1e-12);
+        assert_eq!(g.spacing[0], g.spacing[1]);
+        assert!((g.spacing[2] - 0.6).abs() < 1e-12);
+    }
+
+    #[test]
+    fn each_evaluation_keeps_its_own_discount() {
+        let chain = RaceSettings::full(1);
+        assert_eq!(chain.evaluation, Evaluation::Chain);
+        assert_eq!(chain.gamma, CHAIN_GAMMA);
+        let colloc = RaceSettings::full(1).with_evaluation(Evaluation::Collocation);
+        assert_eq!(colloc.gamma, COLLOCATION_GAMMA);
+        // Everything else is the published collocation run's.
+        assert_eq!(
+            colloc.with_evaluation(Evaluation::Chain),
+            RaceSettings::full(1)
+        );
+        assert_eq!(
+            RaceSettings::quick(1)
+                .with_evaluation(Evaluation::Collocation)
+                .gamma,
+            COLLOCATION_GAMMA
+        );
+    }
+
+    #[test]
+    fn derived_seeds_differ_by_stream_and_repeat() {
+        let a = derive_seed(1, &[0, 0, 1]);
+        assert_eq!(a, derive_seed(1, &[0, 0, 1]));
+        assert_ne!(a, derive_seed(1, &[0, 0, 2]));
+        assert_ne!(a, derive_seed(2, &[0, 0, 1]));
+        assert_ne!(derive_seed(1, &[0, 1]), derive_seed(1, &[1, 0]));
+    }
+
+    #[test]
+    fn reward_expression_points_along_the_counter_clockwise_tangent() {
+        let s = RaceSettings::quick(1);
+        let e = s.reward_expression();
+        assert!(e.contains("x / 900") && e.contains("-y / 324"), "{e}");
+        let track = s.build_track().unwrap();
+        // atan2(x/a², −y/b²) is the tangent heading on the centreline.
+        for k in 0..16 {
+            let t = k as f64 * std::f64::consts::TAU / 16.0;
+            let (x, y) = track.centre(t);
+            let h = (x / 900.0).atan2(-y / 324.0);
+            let d = super::super::track::wrap_angle(h - track.tangent_heading(t));
+            assert!(d.abs() < 1e-12, "t = {t}: {d}");
+        }
+    }
+}
