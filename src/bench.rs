@@ -1,6 +1,6 @@
 //! `causalnav bench upload`: NDJSON ingest into a fresh SQLite file through the same streaming
 //! path as `POST /v1/datasets/{id}/transitions` (docs/design.md §5.1), with peak memory.
-use crate::api::upload::ingest;
+use crate::ingest::ingest;
 use crate::store;
 use bytes::Bytes;
 use causalnav_core::estimate::{ActionSpec, DimKind, FeatureDim, Pose, Schema, StateDim};

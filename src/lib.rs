@@ -6,7 +6,11 @@
 
 pub mod api;
 pub mod bench;
+pub mod cli;
+pub mod ingest;
 pub mod jobs;
+pub mod serve;
+pub mod service;
 pub mod store;
 
 /// Generated gRPC code for `proto/causalnav.proto` (docs/design.md §5.2).

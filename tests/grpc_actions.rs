@@ -15,7 +15,7 @@ use tokio_stream::wrappers::ReceiverStream;
 /// The stored policy `name@version`, decoded in-process.
 async fn in_process(app: &TestApp, name: &str, version: u32) -> Policy {
     let blob = app
-        .core()
+        .service()
         .store()
         .load_policy_blob(name, version)
         .await

@@ -4,7 +4,7 @@
 //! through the estimating and planning stages. SQLite and (with TEST_DATABASE_URL) PostgreSQL.
 mod store_support;
 
-use causalnav::api::upload::ingest;
+use causalnav::ingest::ingest;
 use causalnav::jobs::*;
 use causalnav::store::*;
 use causalnav_core::estimate::synthetic::{Logging, SyntheticSpec};

@@ -81,7 +81,7 @@ async fn dataset_with_rows(store: &dyn Store, n: usize) -> Uuid {
     let schema = track_schema();
     let d = store.create_dataset("d", &schema).await.unwrap();
     let body = ndjson(&schema, &transitions(n, false));
-    causalnav::api::upload::ingest(
+    causalnav::ingest::ingest(
         store,
         d.id,
         Some("application/x-ndjson"),

@@ -3,7 +3,7 @@
 //! test runs on SQLite and, with TEST_DATABASE_URL, on PostgreSQL.
 mod store_support;
 
-use causalnav::api::upload::{ingest, IngestError, RowReason};
+use causalnav::ingest::{ingest, IngestError, RowReason};
 use causalnav::store::{Store, StoreError};
 use causalnav_core::estimate::{Dataset, Transition};
 use store_support::*;
@@ -18,7 +18,7 @@ async fn upload(
     body: String,
     key: Option<&str>,
     limit: u64,
-) -> Result<causalnav::api::upload::IngestReport, IngestError> {
+) -> Result<causalnav::ingest::IngestReport, IngestError> {
     ingest(
         store,
         id,

@@ -1,6 +1,7 @@
-//! The one domain error of the service front ends, mapped once to HTTP and once to gRPC (docs/design.md §5.1).
+//! The wire error of both front ends, mapped once to HTTP and once to gRPC (docs/design.md §5.1),
+//! and the one conversion from the service's typed error into it.
 //!
-//! Both mappings are a single exhaustive `match`, so a new variant is a compile error in both places
+//! Every mapping is a single exhaustive `match`, so a new variant is a compile error in each place
 //! and nothing falls through as an anonymous 500.
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
@@ -8,7 +9,12 @@ use axum::Json;
 use serde_json::{json, Map, Value};
 use thiserror::Error;
 
-use causalnav_core::estimate::{DataError, SchemaError};
+use crate::ingest::IngestError;
+use crate::jobs::SpecError;
+use crate::service::ServiceError;
+use crate::store::StoreError;
+use causalnav_core::estimate::{EstimateError, SchemaError};
+use causalnav_core::plan::QueryError;
 
 /// Everything a REST handler or an RPC can fail with.
 #[derive(Debug, Error)]
@@ -46,7 +52,7 @@ pub enum ApiError {
     },
     /// The dataset schema breaks a rule of docs/design.md §2.
     #[error(transparent)]
-    InvalidSchema(#[from] SchemaError),
+    InvalidSchema(SchemaError),
     /// One uploaded row is invalid; the whole upload was rejected (§5.1).
     #[error("row {row}, column `{column}`: {reason}")]
     InvalidRow {
@@ -263,37 +269,135 @@ impl ApiError {
     }
 }
 
-impl From<DataError> for ApiError {
-    fn from(e: DataError) -> Self {
-        let reason = e.to_string();
+impl From<ServiceError> for ApiError {
+    fn from(e: ServiceError) -> Self {
         match e {
-            DataError::Schema(s) => ApiError::InvalidSchema(s),
-            DataError::NonFinite { row, field, .. }
-            | DataError::WrongDimension { row, field, .. } => ApiError::InvalidRow {
-                row,
-                column: field,
-                reason,
+            ServiceError::Store(s) => from_store(s),
+            ServiceError::Spec(s) => from_spec(s),
+            ServiceError::Ingest(i) => from_ingest(i),
+            ServiceError::Query(q) => from_query(q),
+            ServiceError::EstimatorSettings(s) => ApiError::BadRequest {
+                field: "estimator".into(),
+                reason: s.to_string(),
             },
-            DataError::UnknownAction { row, .. } => ApiError::InvalidRow {
-                row,
-                column: "action".into(),
-                reason,
-            },
-            DataError::PropensityOutOfRange { row, .. } => ApiError::InvalidRow {
-                row,
-                column: "propensity".into(),
-                reason,
-            },
-            DataError::InconsistentOptional { row, field } => ApiError::InvalidRow {
-                row,
-                column: field.into(),
-                reason,
-            },
-            DataError::Empty => ApiError::BadRequest {
-                field: "transitions".into(),
-                reason,
-            },
+            ServiceError::Estimate(e) => from_estimate(e),
+            ServiceError::Schema(s) => ApiError::InvalidSchema(s),
+            ServiceError::InvalidArgument { field, reason } => {
+                ApiError::BadRequest { field, reason }
+            }
+            ServiceError::TooManyItems { field, got, limit } => {
+                ApiError::TooManyItems { field, got, limit }
+            }
+            ServiceError::InvalidQuery { reason } => ApiError::InvalidQuery { reason },
+            ServiceError::Conflict { reason } => ApiError::Conflict { reason },
+            ServiceError::Unavailable { reason } => ApiError::Unavailable { reason },
+            ServiceError::Internal { reason } => ApiError::Internal { reason },
         }
+    }
+}
+
+fn from_store(e: StoreError) -> ApiError {
+    match e {
+        StoreError::NotFound { what, id } => ApiError::NotFound { kind: what, id },
+        StoreError::LeaseLost { .. }
+        | StoreError::UnsupportedUrl { .. }
+        | StoreError::Corrupt { .. }
+        | StoreError::Migrate(_) => ApiError::Internal {
+            reason: e.to_string(),
+        },
+        StoreError::Database(ref db) => match db {
+            sqlx::Error::PoolTimedOut | sqlx::Error::PoolClosed | sqlx::Error::Io(_) => {
+                ApiError::Unavailable {
+                    reason: e.to_string(),
+                }
+            }
+            _ => ApiError::Internal {
+                reason: e.to_string(),
+            },
+        },
+    }
+}
+
+fn from_spec(e: SpecError) -> ApiError {
+    let field = match &e {
+        SpecError::Shape(_) => "body",
+        SpecError::PolicyName { .. } => "publish_as",
+        SpecError::PointDimension { .. }
+        | SpecError::PointNotFinite { .. }
+        | SpecError::NoPoints => "points",
+        SpecError::ConstantFeature { .. } => "feature",
+        SpecError::Estimator(_) => "estimator",
+        SpecError::Planner(_) => "planner",
+        SpecError::Reward(_) => "planner.reward",
+    };
+    ApiError::BadRequest {
+        field: field.to_owned(),
+        reason: e.to_string(),
+    }
+}
+
+fn from_ingest(e: IngestError) -> ApiError {
+    match e {
+        IngestError::Row(r) => ApiError::InvalidRow {
+            row: r.row,
+            column: r.column,
+            reason: r.reason.to_string(),
+        },
+        IngestError::Header { column, reason } => ApiError::BadRequest {
+            field: format!("CSV header `{column}`"),
+            reason,
+        },
+        IngestError::Empty => ApiError::BadRequest {
+            field: "body".into(),
+            reason: "the upload contains no transitions".into(),
+        },
+        IngestError::TooLarge { limit } => ApiError::PayloadTooLarge { limit_bytes: limit },
+        IngestError::UnsupportedMediaType { content_type } => {
+            ApiError::UnsupportedMediaType { content_type }
+        }
+        IngestError::Body(reason) => ApiError::BadRequest {
+            field: "body".into(),
+            reason,
+        },
+        IngestError::IdempotencyConflict { key } => ApiError::IdempotencyConflict { key },
+        IngestError::Store(s) => from_store(s),
+    }
+}
+
+fn from_query(e: QueryError) -> ApiError {
+    let reason = e.to_string();
+    match e {
+        QueryError::WrongStateDim { .. }
+        | QueryError::WrongFeatureDim { .. }
+        | QueryError::NonFinite { .. }
+        | QueryError::TooLarge { .. } => ApiError::InvalidQuery { reason },
+        // The policy has no usable action at this point: a property of the query point.
+        QueryError::NoAvailableAction => ApiError::InvalidQuery { reason },
+        // A published policy's reward compiled and evaluated at every supporting state when it
+        // was planned, so failing here is a property of this state (a root of a negative, an
+        // overflow), and the evaluator's text names it: 422, not a 500.
+        QueryError::Reward { .. } | QueryError::NonFiniteAnswer { .. } => {
+            ApiError::Unanswerable { reason }
+        }
+    }
+}
+
+fn from_estimate(e: EstimateError) -> ApiError {
+    let reason = e.to_string();
+    match e {
+        EstimateError::PointsShape { .. } | EstimateError::NonFinitePoint { .. } => {
+            ApiError::BadRequest {
+                field: "points".into(),
+                reason,
+            }
+        }
+        EstimateError::SchemaMismatch { .. }
+        | EstimateError::TooFewTransitions { .. }
+        | EstimateError::NoLoggedPropensity
+        | EstimateError::NoLoggedReward
+        | EstimateError::NoStateMetricDims => ApiError::Estimation { reason },
+        EstimateError::Index(_) => ApiError::Internal { reason },
+        EstimateError::Cancelled => ApiError::Unavailable { reason },
     }
 }
 
@@ -317,16 +421,27 @@ impl From<ApiError> for tonic::Status {
     }
 }
 
+impl From<ServiceError> for tonic::Status {
+    fn from(e: ServiceError) -> Self {
+        ApiError::from(e).into()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn invalid_row_body_names_row_and_column() {
-        let e = ApiError::from(DataError::UnknownAction {
-            row: 7,
-            action: "fly".into(),
-        });
+        let e = ApiError::from(ServiceError::Ingest(IngestError::Row(
+            crate::ingest::RowError {
+                row: 7,
+                column: "action".into(),
+                reason: crate::ingest::RowReason::UnknownAction {
+                    action: "fly".into(),
+                },
+            },
+        )));
         assert_eq!(e.http_status(), StatusCode::BAD_REQUEST);
         let b = e.body();
         assert_eq!(b["error"]["code"], "invalid_row");

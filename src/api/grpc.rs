@@ -1,4 +1,4 @@
-//! The gRPC `causalnav.v1.Planner` service (docs/design.md §5.2): a thin translation onto [`AppCore`].
+//! The gRPC `causalnav.v1.Planner` service (docs/design.md §5.2): a thin translation onto [`Service`].
 use std::pin::Pin;
 use std::sync::Arc;
 use std::time::Instant;
@@ -7,13 +7,12 @@ use futures::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
 use super::auth::{require_granted, Scope};
-use super::core::AppCore;
 use super::error::ApiError;
-use super::policy::{ActionOutcome, PolicyRef, ServedPolicy};
 use crate::proto::planner_server::Planner;
 use crate::proto::{
     ActionBatch, ActionBatchReply, ActionReply, ActionRequest, PolicyInfo, PolicyRequest,
 };
+use crate::service::{ActionOutcome, PolicyRef, ServedPolicy, Service, ServiceError};
 
 /// Batches up to this many states are answered on the async worker; larger ones go to the
 /// blocking pool so that one big batch cannot stall other connections.
@@ -22,13 +21,13 @@ const INLINE_BATCH: usize = 32;
 /// The `Planner` implementation.
 #[derive(Clone)]
 pub struct PlannerService {
-    core: AppCore,
+    service: Service,
 }
 
 impl PlannerService {
-    /// A service answering from `core`.
-    pub fn new(core: AppCore) -> Self {
-        Self { core }
+    /// The gRPC service answering from `service`.
+    pub fn new(service: Service) -> Self {
+        Self { service }
     }
 }
 
@@ -46,7 +45,7 @@ fn reply(outcome: ActionOutcome, request_id: String) -> ActionReply {
 }
 
 /// Answer one request from an already resolved policy.
-fn answer_one(policy: &ServedPolicy, req: ActionRequest) -> Result<ActionReply, ApiError> {
+fn answer_one(policy: &ServedPolicy, req: ActionRequest) -> Result<ActionReply, ServiceError> {
     let out = policy.answer(&req.state, &req.feature)?;
     Ok(reply(out, req.request_id))
 }
@@ -60,7 +59,7 @@ fn answer_batch(
         .into_iter()
         .enumerate()
         .map(|(i, r)| {
-            answer_one(policy, r).map_err(|e| match e {
+            answer_one(policy, r).map_err(|e| match ApiError::from(e) {
                 ApiError::InvalidQuery { reason } => ApiError::InvalidQuery {
                     reason: format!("requests[{i}]: {reason}"),
                 },
@@ -97,11 +96,11 @@ impl Planner for PlannerService {
     ) -> Result<Response<ActionReply>, Status> {
         let req = request.into_inner();
         let policy = self
-            .core
+            .service
             .resolve(&PolicyRef::parse(&req.policy, "policy")?)
             .await?;
         let reply = answer_one(&policy, req)?;
-        self.core
+        self.service
             .metrics()
             .actions_answered
             .with_label_values(&["grpc"])
@@ -114,7 +113,7 @@ impl Planner for PlannerService {
         request: Request<ActionBatch>,
     ) -> Result<Response<ActionBatchReply>, Status> {
         let batch = request.into_inner();
-        let limit = self.core.limits().max_batch;
+        let limit = self.service.limits().max_batch;
         if batch.requests.len() > limit {
             return Err(ApiError::TooManyItems {
                 field: "requests",
@@ -141,7 +140,7 @@ impl Planner for PlannerService {
             .into());
         }
         let policy = self
-            .core
+            .service
             .resolve(&PolicyRef::parse(&batch.policy, "policy")?)
             .await?;
         let version = policy.meta.version;
@@ -156,7 +155,7 @@ impl Planner for PlannerService {
                     reason: format!("batch worker: {e}"),
                 })??
         };
-        self.core
+        self.service
             .metrics()
             .actions_answered
             .with_label_values(&["grpc"])
@@ -174,17 +173,20 @@ impl Planner for PlannerService {
         request: Request<Streaming<ActionRequest>>,
     ) -> Result<Response<Self::StreamActionsStream>, Status> {
         let inbound = request.into_inner();
-        let core = self.core.clone();
-        let latency = core
+        let service = self.service.clone();
+        let latency = service
             .metrics()
             .stream_message_latency
             .with_label_values(&["StreamActions"]);
-        let answered = core.metrics().actions_answered.with_label_values(&["grpc"]);
+        let answered = service
+            .metrics()
+            .actions_answered
+            .with_label_values(&["grpc"]);
         // The stream ends cleanly when the server starts shutting down, so a long-lived robot
         // stream cannot hold graceful shutdown open.
-        let shutdown = core.shutdown_token().clone().cancelled_owned();
+        let shutdown = service.shutdown_token().clone().cancelled_owned();
         let out = inbound.take_until(shutdown).then(move |msg| {
-            let core = core.clone();
+            let service = service.clone();
             let latency = latency.clone();
             let answered = answered.clone();
             async move {
@@ -192,7 +194,7 @@ impl Planner for PlannerService {
                 let start = Instant::now();
                 // Resolved per message: a new version takes effect at the next message,
                 // never inside one.
-                let policy: Arc<ServedPolicy> = core
+                let policy: Arc<ServedPolicy> = service
                     .resolve(&PolicyRef::parse(&req.policy, "policy")?)
                     .await?;
                 let reply = answer_one(&policy, req)?;
@@ -213,7 +215,7 @@ impl Planner for PlannerService {
         require_granted(&request, Scope::Admin)?;
         let req = request.into_inner();
         let policy = self
-            .core
+            .service
             .resolve(&PolicyRef::parse(&req.policy, "policy")?)
             .await?;
         Ok(Response::new(policy_info(&policy)))

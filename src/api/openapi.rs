@@ -3,7 +3,7 @@
 use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
 use utoipa::{Modify, OpenApi};
 
-use super::rest;
+use super::rest::{datasets, jobs, operations, policies};
 
 /// Adds the bearer-token security scheme the handlers refer to (docs/design.md §5.3).
 struct BearerScheme;
@@ -23,12 +23,11 @@ impl Modify for BearerScheme {
 #[openapi(
     info(title = "causalnav", description = "De-biased motion models and diffusion-MDP policies as a service (docs/design.md §5)."),
     paths(
-        rest::create_dataset, rest::list_datasets, rest::get_dataset,
-        crate::api::upload::upload_transitions,
-        crate::api::moments::estimate_moments,
-        rest::create_job, rest::list_jobs, rest::get_job, rest::cancel_job,
-        rest::list_policies, rest::get_policy, rest::policy_action,
-        rest::healthz, rest::readyz, rest::metrics, rest::openapi,
+        datasets::create_dataset, datasets::list_datasets, datasets::get_dataset,
+        datasets::upload_transitions, datasets::estimate_moments,
+        jobs::create_job, jobs::list_jobs, jobs::get_job, jobs::cancel_job,
+        policies::list_policies, policies::get_policy, policies::policy_action,
+        operations::healthz, operations::readyz, operations::metrics, operations::openapi,
     ),
     modifiers(&BearerScheme),
     tags(

@@ -5,8 +5,8 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use causalnav::api::serve::{self, RunningServer, ServeConfig};
 use causalnav::proto::planner_client::PlannerClient;
+use causalnav::serve::{self, RunningServer, ServeConfig};
 use reqwest::StatusCode;
 use serde_json::{json, Value};
 use tonic::transport::Channel;
@@ -279,9 +279,9 @@ pub fn plan_spec(dataset: &str, publish_as: &str, n: usize, expr: &str) -> Value
 }
 
 impl TestApp {
-    /// The running server's core (to read the store directly in assertions).
-    pub fn core(&self) -> &causalnav::api::AppCore {
-        self.server.as_ref().expect("server running").core()
+    /// The running server's service core (to read the store directly in assertions).
+    pub fn service(&self) -> &causalnav::service::Service {
+        self.server.as_ref().expect("server running").service()
     }
 
     /// Create a dataset, upload `rows` seeded transitions, return the dataset id.

@@ -1,36 +1,19 @@
-//! Published policies as the front ends serve them: references, the in-memory cache and answers.
+//! Published policies as the front ends serve them: references, the in-memory cache, resolution
+//! and answers.
 //!
 //! A request resolves its policy to one `Arc<ServedPolicy>` and answers every state in it from that
 //! Arc, so a version published meanwhile takes effect between requests, never during one (§5.2).
 use std::collections::HashMap;
 use std::sync::{Arc, RwLock};
+use std::time::Duration;
 
 use serde::Serialize;
 use utoipa::ToSchema;
 
-use super::error::ApiError;
+use super::{rfc3339, Service, ServiceError};
+use crate::store::{PolicyVersionInfo, StoreError};
 use causalnav_core::estimate::ActionSpec;
-use causalnav_core::plan::{Policy, QueryError};
-
-impl From<QueryError> for ApiError {
-    fn from(e: QueryError) -> Self {
-        let reason = e.to_string();
-        match e {
-            QueryError::WrongStateDim { .. }
-            | QueryError::WrongFeatureDim { .. }
-            | QueryError::NonFinite { .. }
-            | QueryError::TooLarge { .. } => ApiError::InvalidQuery { reason },
-            // The policy has no usable action at this point: a property of the query point.
-            QueryError::NoAvailableAction => ApiError::InvalidQuery { reason },
-            // A published policy's reward compiled and evaluated at every supporting state when
-            // it was planned, so failing here is a property of this state (a root of a
-            // negative, an overflow), and the evaluator's text names it: 422, not a 500.
-            QueryError::Reward { .. } | QueryError::NonFiniteAnswer { .. } => {
-                ApiError::Unanswerable { reason }
-            }
-        }
-    }
-}
+use causalnav_core::plan::Policy;
 
 /// A parsed policy reference: `name` (the current version) or `name@version`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -43,8 +26,8 @@ pub struct PolicyRef {
 
 impl PolicyRef {
     /// Parse `name` or `name@version`; the field name is used in the error.
-    pub fn parse(text: &str, field: &str) -> Result<Self, ApiError> {
-        let bad = |reason: &str| ApiError::BadRequest {
+    pub fn parse(text: &str, field: &str) -> Result<Self, ServiceError> {
+        let bad = |reason: &str| ServiceError::InvalidArgument {
             field: field.to_owned(),
             reason: reason.to_owned(),
         };
@@ -141,7 +124,7 @@ pub struct ActionOutcome {
 
 impl ServedPolicy {
     /// Answer one query, checking the dimensions first so the error names the field.
-    pub fn answer(&self, state: &[f64], feature: &[f64]) -> Result<ActionOutcome, ApiError> {
+    pub fn answer(&self, state: &[f64], feature: &[f64]) -> Result<ActionOutcome, ServiceError> {
         check_vector("state", state, self.meta.state_names.len())?;
         check_vector("feature", feature, self.meta.feature_names.len())?;
         let a = self.model.action(state, feature)?;
@@ -149,7 +132,7 @@ impl ServedPolicy {
             .meta
             .actions
             .get(a.action)
-            .ok_or_else(|| ApiError::Internal {
+            .ok_or_else(|| ServiceError::Internal {
                 reason: format!(
                     "policy {}@{} chose action {} of {}",
                     self.meta.name,
@@ -170,9 +153,9 @@ impl ServedPolicy {
     }
 }
 
-fn check_vector(field: &str, v: &[f64], expected: usize) -> Result<(), ApiError> {
+fn check_vector(field: &str, v: &[f64], expected: usize) -> Result<(), ServiceError> {
     if v.len() != expected {
-        return Err(ApiError::InvalidQuery {
+        return Err(ServiceError::InvalidQuery {
             reason: format!(
                 "`{field}` has {} values, the policy expects {expected}",
                 v.len()
@@ -180,7 +163,7 @@ fn check_vector(field: &str, v: &[f64], expected: usize) -> Result<(), ApiError>
         });
     }
     if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-        return Err(ApiError::InvalidQuery {
+        return Err(ServiceError::InvalidQuery {
             reason: format!("`{field}[{i}]` is not finite"),
         });
     }
@@ -247,6 +230,160 @@ impl PolicyCache {
     }
 }
 
+impl Service {
+    /// Every policy name's current version.
+    pub async fn list_policies(&self) -> Result<Vec<PolicyVersionInfo>, ServiceError> {
+        Ok(self.inner.store.list_policies().await?)
+    }
+
+    /// A policy's current version and all its versions.
+    pub async fn policy_versions(
+        &self,
+        name: &str,
+    ) -> Result<(PolicyVersionInfo, Vec<PolicyVersionInfo>), ServiceError> {
+        let current = self.inner.store.get_policy(name, None).await?;
+        let versions = self.inner.store.list_policy_versions(name).await?;
+        Ok((current, versions))
+    }
+
+    /// The action of the policy `r` names at one state: resolve, then answer from that version.
+    pub async fn answer(
+        &self,
+        r: &PolicyRef,
+        state: &[f64],
+        feature: &[f64],
+    ) -> Result<ActionOutcome, ServiceError> {
+        self.resolve(r).await?.answer(state, feature)
+    }
+
+    /// The policy a request names, resolved once: from the cache when it holds that version,
+    /// otherwise loaded from the store, decoded and cached.
+    pub async fn resolve(&self, r: &PolicyRef) -> Result<Arc<ServedPolicy>, ServiceError> {
+        let cache = &self.inner.policies;
+        let hit = match r.version {
+            None => cache.current(&r.name),
+            Some(v) => cache.version(&r.name, v),
+        };
+        if let Some(p) = hit {
+            return Ok(p);
+        }
+        let _guard = self.inner.load_lock.lock().await;
+        // Another request may have loaded it while this one waited.
+        let hit = match r.version {
+            None => cache.current(&r.name),
+            Some(v) => cache.version(&r.name, v),
+        };
+        if let Some(p) = hit {
+            return Ok(p);
+        }
+        let version = match r.version {
+            Some(v) => Some(u32::try_from(v).map_err(|_| {
+                ServiceError::Store(StoreError::NotFound {
+                    what: "policy version",
+                    id: r.to_string(),
+                })
+            })?),
+            None => None,
+        };
+        let policy = self.load(&r.name, version).await?;
+        match r.version {
+            None => {
+                cache.install_current(policy.clone());
+                self.note_version(&policy);
+            }
+            Some(_) => cache.install_pinned(policy.clone()),
+        }
+        Ok(policy)
+    }
+
+    /// Load and decode one stored version (`None` = current) without touching the cache.
+    async fn load(
+        &self,
+        name: &str,
+        version: Option<u32>,
+    ) -> Result<Arc<ServedPolicy>, ServiceError> {
+        let store = &self.inner.store;
+        let info = store.get_policy(name, version).await?;
+        let blob = store.load_policy_blob(name, info.version).await?;
+        let dataset = store.get_dataset(info.dataset).await?;
+        // Decoding rebuilds the kernel index: CPU work, kept off the async workers.
+        let model = tokio::task::spawn_blocking(move || Policy::from_bytes(&blob))
+            .await
+            .map_err(|e| ServiceError::Internal {
+                reason: format!("policy decoder: {e}"),
+            })?
+            .map_err(|e| ServiceError::Internal {
+                reason: format!("stored policy {name}@{} is unreadable: {e}", info.version),
+            })?;
+        let schema = dataset.schema;
+        Ok(Arc::new(ServedPolicy {
+            meta: PolicyMeta {
+                name: info.name,
+                version: u64::from(info.version),
+                dataset_id: info.dataset.to_string(),
+                job_id: info.job.map(|j| j.to_string()).unwrap_or_default(),
+                created_at: rfc3339(info.created_ms),
+                state_names: schema.state.iter().map(|d| d.name.clone()).collect(),
+                feature_names: schema.features.iter().map(|d| d.name.clone()).collect(),
+                action_params: schema.action_params.clone(),
+                actions: schema.actions,
+                settings: info.settings,
+            },
+            model,
+        }))
+    }
+
+    fn note_version(&self, p: &ServedPolicy) {
+        self.inner
+            .metrics
+            .policy_version
+            .with_label_values(&[p.meta.name.as_str()])
+            .set(i64::try_from(p.meta.version).unwrap_or(i64::MAX));
+    }
+
+    /// Follow the store: load every name whose current version moved past the cached one (another
+    /// replica or this one published), every required policy not cached yet, and the queue depth.
+    pub async fn refresh(&self) -> Result<(), ServiceError> {
+        let store = &self.inner.store;
+        let cache = &self.inner.policies;
+        let cached = cache.current_versions();
+        for (name, version) in store.current_versions().await? {
+            let known = cached.iter().find(|(n, _)| *n == name).map(|(_, v)| *v);
+            let wanted = self.inner.required_policies.contains(&name);
+            let stale = known.is_some_and(|v| v < u64::from(version));
+            if stale || (known.is_none() && wanted) {
+                let p = self.load(&name, Some(version)).await?;
+                if cache.install_current(p.clone()) {
+                    tracing::info!(policy = %name, version, "policy version now current");
+                    self.note_version(&p);
+                }
+            }
+        }
+        let depth = store.queue_depth().await?;
+        self.inner
+            .metrics
+            .queue_depth
+            .set(i64::try_from(depth.queued).unwrap_or(i64::MAX));
+        Ok(())
+    }
+
+    /// Run `refresh` every `every` until shutdown; failures are logged and retried next tick.
+    pub async fn follow_store(self, every: Duration) {
+        let mut tick = tokio::time::interval(every);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        loop {
+            tokio::select! {
+                _ = self.inner.shutdown.cancelled() => return,
+                _ = tick.tick() => {
+                    if let Err(e) = self.refresh().await {
+                        tracing::warn!(error = %e, "policy cache refresh failed");
+                    }
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -268,7 +405,7 @@ mod tests {
             assert!(
                 matches!(
                     PolicyRef::parse(bad, "policy"),
-                    Err(ApiError::BadRequest { .. })
+                    Err(ServiceError::InvalidArgument { .. })
                 ),
                 "{bad}"
             );

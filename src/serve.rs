@@ -1,4 +1,4 @@
-//! `causalnav serve`: configuration, logging, the two listeners over one core, and graceful
+//! `causalnav serve`: configuration, logging, the two listeners over one service core, and graceful
 //! shutdown on SIGINT and SIGTERM (docs/design.md §5).
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -12,13 +12,13 @@ use tokio::task::JoinHandle;
 use tokio_util::sync::CancellationToken;
 use tower_http::trace::TraceLayer;
 
-use super::auth::{AuthConfigError, Scope, TokenSet};
-use super::core::{AppCore, Limits};
-use super::grpc::PlannerService;
-use super::metrics::{GrpcMetricsLayer, Metrics, MetricsError};
-use super::rest;
+use crate::api::auth::{AuthConfigError, Scope, TokenSet};
+use crate::api::grpc::PlannerService;
+use crate::api::metrics::GrpcMetricsLayer;
+use crate::api::rest;
 use crate::jobs::{JobEvent, JobWork, PipelineWork, Runner, RunnerConfig, RunnerHandle};
 use crate::proto::planner_server::PlannerServer;
+use crate::service::{Limits, Metrics, MetricsError, Service};
 use crate::store::{self, StoreError};
 
 /// The log line format.
@@ -176,13 +176,13 @@ pub fn init_logging(format: LogFormat, filter: &str) {
     };
 }
 
-/// A started server: its bound addresses, its core and the handle to stop it.
+/// A started server: its bound addresses, its service and the handle to stop it.
 pub struct RunningServer {
     /// Where REST listens.
     pub rest_addr: SocketAddr,
     /// Where gRPC listens.
     pub grpc_addr: SocketAddr,
-    core: AppCore,
+    service: Service,
     shutdown: CancellationToken,
     rest: JoinHandle<Result<(), ServeError>>,
     grpc: JoinHandle<Result<(), ServeError>>,
@@ -194,7 +194,7 @@ pub struct RunningServer {
 
 /// Follow the local runner: job durations into the histogram, and a published version into the
 /// cache at once instead of at the next poll.
-async fn observe_jobs(core: AppCore, mut events: broadcast::Receiver<JobEvent>) {
+async fn observe_jobs(service: Service, mut events: broadcast::Receiver<JobEvent>) {
     loop {
         match events.recv().await {
             Ok(JobEvent::Finished {
@@ -202,14 +202,14 @@ async fn observe_jobs(core: AppCore, mut events: broadcast::Receiver<JobEvent>) 
                 status,
                 seconds,
                 ..
-            }) => core
+            }) => service
                 .metrics()
                 .job_duration
                 .with_label_values(&[kind.as_str(), status.as_str()])
                 .observe(seconds),
             Ok(JobEvent::Published { name, version }) => {
                 tracing::info!(policy = %name, version, "job published a policy version");
-                if let Err(e) = core.refresh().await {
+                if let Err(e) = service.refresh().await {
                     tracing::warn!(error = %e, "policy cache refresh after publish failed");
                 }
             }
@@ -292,7 +292,7 @@ pub async fn start_with_work(
             Some(Runner::start(store.clone(), work, rc))
         }
     };
-    let core = AppCore::new(
+    let service = Service::new(
         store,
         metrics.clone(),
         limits,
@@ -302,9 +302,9 @@ pub async fn start_with_work(
     );
     let events = runner
         .as_ref()
-        .map(|r| tokio::spawn(observe_jobs(core.clone(), r.events())));
+        .map(|r| tokio::spawn(observe_jobs(service.clone(), r.events())));
     // Load required policies before accepting traffic, so a ready replica answers at once.
-    if let Err(e) = core.refresh().await {
+    if let Err(e) = service.refresh().await {
         tracing::warn!(error = %e, "initial policy load failed; retrying in the background");
     }
 
@@ -333,7 +333,7 @@ pub async fn start_with_work(
             source,
         })?;
 
-    let app = rest::router(core.clone(), tokens.clone()).layer(TraceLayer::new_for_http());
+    let app = rest::router(service.clone(), tokens.clone()).layer(TraceLayer::new_for_http());
     let rest_stop = shutdown.clone();
     let rest = tokio::spawn(async move {
         axum::serve(rest_listener, app)
@@ -352,7 +352,7 @@ pub async fn start_with_work(
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1()?;
     let planner = PlannerServer::with_interceptor(
-        PlannerService::new(core.clone()),
+        PlannerService::new(service.clone()),
         tokens.interceptor(Scope::Robot),
     );
     let incoming =
@@ -375,14 +375,15 @@ pub async fn start_with_work(
     });
 
     let follower = tokio::spawn(
-        core.clone()
+        service
+            .clone()
             .follow_store(Duration::from_millis(config.policy_refresh_ms)),
     );
     tracing::info!(%rest_addr, %grpc_addr, "causalnav serving");
     Ok(RunningServer {
         rest_addr,
         grpc_addr,
-        core,
+        service,
         shutdown,
         rest,
         grpc,
@@ -394,9 +395,9 @@ pub async fn start_with_work(
 }
 
 impl RunningServer {
-    /// The core both front ends share.
-    pub fn core(&self) -> &AppCore {
-        &self.core
+    /// The service core both front ends share.
+    pub fn service(&self) -> &Service {
+        &self.service
     }
 
     /// `http://addr` of the REST listener.

@@ -1,0 +1,303 @@
+//! `/v1/datasets`: create, list, show, upload transitions, and estimate moments now.
+use std::collections::BTreeMap;
+
+use axum::extract::{Path, State};
+use axum::http::HeaderMap;
+use axum::http::StatusCode;
+use axum::Json;
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use super::{parse_id, ApiJson};
+use crate::api::ApiError;
+use crate::ingest::IngestReport;
+use crate::service::MomentsAnswer;
+use crate::service::{rfc3339, Service};
+use crate::store::DatasetInfo;
+use causalnav_core::estimate::{Diagnostics, EstimatorSettings, Schema, ShiftFrame};
+
+/// Body of `POST /v1/datasets`: a name and the schema of docs/design.md §5.1a.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(try_from = "serde_json::Map<String, serde_json::Value>")]
+pub struct CreateDataset {
+    /// A human name, e.g. `track-logs`.
+    pub name: String,
+    /// State dimensions, features, action parameters, actions and the optional pose.
+    #[schema(value_type = Object)]
+    pub schema: Schema,
+}
+
+/// The name is taken out and the rest read as a `Schema`, whose unknown fields are errors
+/// (`#[serde(flatten)]` would accept any, so a misspelt `feature` made a feature-less dataset).
+impl TryFrom<serde_json::Map<String, serde_json::Value>> for CreateDataset {
+    type Error = String;
+    fn try_from(mut body: serde_json::Map<String, serde_json::Value>) -> Result<Self, String> {
+        let name = match body.remove("name") {
+            Some(serde_json::Value::String(n)) => n,
+            Some(_) => return Err("`name` must be a string".into()),
+            None => return Err("missing field `name`".into()),
+        };
+        let schema =
+            serde_json::from_value(serde_json::Value::Object(body)).map_err(|e| e.to_string())?;
+        Ok(Self { name, schema })
+    }
+}
+
+/// One action's transition count.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ActionCount {
+    /// The action's name.
+    pub action: String,
+    /// Transitions with that action.
+    pub count: u64,
+}
+
+/// A dataset as `GET /v1/datasets/{id}` shows it.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct DatasetView {
+    /// The dataset id.
+    pub id: String,
+    /// Its name.
+    pub name: String,
+    /// Its schema.
+    #[schema(value_type = Object)]
+    pub schema: Schema,
+    /// Creation time, RFC 3339.
+    pub created_at: String,
+    /// Transitions stored.
+    pub count: u64,
+    /// Transitions per action.
+    pub counts_per_action: Vec<ActionCount>,
+    /// Rows with a logged propensity.
+    pub propensity_rows: u64,
+    /// Rows with a logged reward.
+    pub reward_rows: u64,
+    /// `[min, max]` per state dimension, by name.
+    pub state_bounds: BTreeMap<String, [f64; 2]>,
+    /// `[min, max]` per feature dimension, by name.
+    pub feature_bounds: BTreeMap<String, [f64; 2]>,
+    /// Bytes of stored transitions.
+    pub size_bytes: u64,
+}
+
+impl From<DatasetInfo> for DatasetView {
+    fn from(d: DatasetInfo) -> Self {
+        let counts_per_action = d
+            .schema
+            .actions
+            .iter()
+            .zip(d.action_counts.iter().copied().chain(std::iter::repeat(0)))
+            .map(|(a, count)| ActionCount {
+                action: a.name.clone(),
+                count,
+            })
+            .collect();
+        let state_bounds = d
+            .schema
+            .state
+            .iter()
+            .zip(&d.bounds.state)
+            .map(|(s, b)| (s.name.clone(), *b))
+            .collect();
+        let feature_bounds = d
+            .schema
+            .features
+            .iter()
+            .zip(&d.bounds.feature)
+            .map(|(f, b)| (f.name.clone(), *b))
+            .collect();
+        Self {
+            id: d.id.to_string(),
+            name: d.name,
+            created_at: rfc3339(d.created_ms),
+            count: d.rows,
+            counts_per_action,
+            propensity_rows: d.propensity_rows,
+            reward_rows: d.reward_rows,
+            state_bounds,
+            feature_bounds,
+            size_bytes: d.size_bytes,
+            schema: d.schema,
+        }
+    }
+}
+
+/// Body of the moments request.
+#[derive(Debug, Deserialize, ToSchema)]
+pub struct MomentsRequest {
+    /// Estimator settings (docs/design.md §3); defaults apply to missing fields.
+    #[serde(default)]
+    #[schema(value_type = Object)]
+    pub estimator: EstimatorSettings,
+    /// Query points, each `(s, c)`: the state then the feature.
+    pub points: Vec<Vec<f64>>,
+}
+
+/// μ, σ and diagnostics of one action at one point.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ActionMoments {
+    /// The action's name.
+    pub action: String,
+    /// First moment of the shift (`null` entries where undefined).
+    pub mu: Vec<f64>,
+    /// Raw second moment `E[Δs Δsᵀ]`, row-major d×d.
+    pub sigma: Vec<f64>,
+    /// The §3.4 diagnostics.
+    #[schema(value_type = Object)]
+    pub diagnostics: Diagnostics,
+}
+
+/// The estimate at one point.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct PointMoments {
+    /// The query point.
+    pub point: Vec<f64>,
+    /// Per action, in action order.
+    pub actions: Vec<ActionMoments>,
+}
+
+/// Reply of the moments request.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct MomentsReply {
+    /// The dataset.
+    pub dataset: String,
+    /// Transitions the estimate used.
+    pub transitions: u64,
+    /// The frame of μ and σ.
+    #[schema(value_type = String)]
+    pub frame: ShiftFrame,
+    /// Per point.
+    pub points: Vec<PointMoments>,
+}
+
+/// Create a dataset from a schema.
+#[utoipa::path(post, path = "/v1/datasets", request_body = CreateDataset, tag = "datasets",
+    responses((status = 201, body = DatasetView), (status = 400, description = "invalid schema")),
+    security(("bearer" = ["admin"])))]
+pub async fn create_dataset(
+    State(service): State<Service>,
+    ApiJson(body): ApiJson<CreateDataset>,
+) -> Result<(StatusCode, Json<DatasetView>), ApiError> {
+    let info = service.create_dataset(&body.name, &body.schema).await?;
+    Ok((StatusCode::CREATED, Json(info.into())))
+}
+
+/// List datasets.
+#[utoipa::path(get, path = "/v1/datasets", tag = "datasets",
+    responses((status = 200, body = Vec<DatasetView>)), security(("bearer" = ["admin"])))]
+pub async fn list_datasets(
+    State(service): State<Service>,
+) -> Result<Json<Vec<DatasetView>>, ApiError> {
+    let list = service.list_datasets().await?;
+    Ok(Json(list.into_iter().map(Into::into).collect()))
+}
+
+/// Show one dataset: counts per action, bounds and size.
+#[utoipa::path(get, path = "/v1/datasets/{id}", tag = "datasets",
+    params(("id" = String, Path, description = "dataset id")),
+    responses((status = 200, body = DatasetView), (status = 404, description = "no such dataset")),
+    security(("bearer" = ["admin"])))]
+pub async fn get_dataset(
+    State(service): State<Service>,
+    Path(id): Path<String>,
+) -> Result<Json<DatasetView>, ApiError> {
+    let id = parse_id("id", &id)?;
+    Ok(Json(service.dataset(id).await?.into()))
+}
+
+/// Stream transitions into a dataset (NDJSON, CSV or a JSON array), all or nothing.
+#[utoipa::path(
+    post,
+    path = "/v1/datasets/{id}/transitions",
+    tag = "datasets",
+    params(
+        ("id" = String, Path, description = "Dataset id"),
+        ("Idempotency-Key" = Option<String>, Header, description = "Replays the stored reply of an earlier request with the same key"),
+    ),
+    request_body(content = String, description = "NDJSON (application/x-ndjson), CSV with a header row (text/csv) or a JSON array (application/json) of transitions (docs/design.md §5.1a)"),
+    responses(
+        (status = 201, description = "All rows stored", body = IngestReport),
+        (status = 200, description = "Idempotent replay of an earlier request", body = IngestReport),
+        (status = 400, description = "An invalid row (row, column, reason); nothing stored"),
+        (status = 404, description = "No such dataset"),
+        (status = 413, description = "Body over the upload limit; nothing stored"),
+        (status = 415, description = "Unsupported content type"),
+    ),
+    security(("bearer" = ["admin"]))
+)]
+pub async fn upload_transitions(
+    State(service): State<Service>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+    body: axum::body::Body,
+) -> Result<(StatusCode, Json<IngestReport>), ApiError> {
+    let dataset = parse_id("id", &id)?;
+    let content_type = headers
+        .get(axum::http::header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok());
+    let key = match headers.get("idempotency-key") {
+        None => None,
+        Some(v) => Some(v.to_str().map_err(|_| ApiError::BadRequest {
+            field: "Idempotency-Key".into(),
+            reason: "not visible ASCII".into(),
+        })?),
+    };
+    let report = service
+        .upload(dataset, content_type, body.into_data_stream(), key)
+        .await?;
+    let status = if report.idempotent_replay {
+        StatusCode::OK
+    } else {
+        StatusCode::CREATED
+    };
+    Ok((status, Json(report)))
+}
+
+/// Estimate μ, σ and the diagnostics now, for a bounded batch of points.
+#[utoipa::path(post, path = "/v1/datasets/{id}/moments", tag = "datasets",
+    params(("id" = String, Path, description = "dataset id")),
+    request_body = MomentsRequest,
+    responses((status = 200, body = MomentsReply), (status = 400, description = "invalid settings or points"),
+              (status = 404, description = "no such dataset"),
+              (status = 413, description = "more points than --max-moment-points"),
+              (status = 422, description = "the dataset cannot support this estimate")),
+    security(("bearer" = ["admin"])))]
+pub async fn estimate_moments(
+    State(service): State<Service>,
+    Path(id): Path<String>,
+    ApiJson(req): ApiJson<MomentsRequest>,
+) -> Result<Json<MomentsReply>, ApiError> {
+    let id = parse_id("id", &id)?;
+    let MomentsAnswer {
+        dataset: info,
+        field,
+    } = service
+        .estimate_moments(id, &req.estimator, &req.points)
+        .await?;
+    let points = req
+        .points
+        .into_iter()
+        .enumerate()
+        .map(|(p, point)| PointMoments {
+            point,
+            actions: info
+                .schema
+                .actions
+                .iter()
+                .enumerate()
+                .map(|(a, spec)| ActionMoments {
+                    action: spec.name.clone(),
+                    mu: field.mu(p, a).to_vec(),
+                    sigma: field.sigma(p, a).to_vec(),
+                    diagnostics: *field.diagnostics(p, a),
+                })
+                .collect(),
+        })
+        .collect();
+    Ok(Json(MomentsReply {
+        dataset: id.to_string(),
+        transitions: info.rows,
+        frame: field.frame,
+        points,
+    }))
+}

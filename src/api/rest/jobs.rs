@@ -1,0 +1,191 @@
+//! `/v1/jobs`: submit an estimate or plan job, list, show and cancel.
+use axum::extract::rejection::QueryRejection;
+use axum::extract::Query;
+use serde_json::Value;
+use utoipa::IntoParams;
+
+use axum::extract::{Path, State};
+use axum::http::StatusCode;
+use axum::Json;
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use super::{parse_id, ApiJson};
+use crate::api::ApiError;
+use crate::jobs::JobSpec;
+use crate::service::{rfc3339, Service, ServiceError};
+use crate::store::{JobRecord, JobStatus};
+
+/// Body of `POST /v1/jobs` (docs/design.md §5.1), for the OpenAPI document; the handler parses it as
+/// `jobs::JobSpec`, which rejects unknown fields.
+#[derive(Debug, Deserialize, ToSchema)]
+pub struct CreateJob {
+    /// `estimate` or `plan`.
+    #[schema(example = "plan")]
+    pub kind: String,
+    /// The dataset id.
+    pub dataset: String,
+    /// Estimator settings (docs/design.md §3); defaults apply to missing fields.
+    #[schema(value_type = Object)]
+    pub estimator: Option<Value>,
+    /// Planner settings (docs/design.md §4); defaults apply to missing fields.
+    #[schema(value_type = Object)]
+    pub planner: Option<Value>,
+    /// The policy name a plan job publishes under (`[A-Za-z0-9._-]`, at most 128 bytes).
+    pub publish_as: Option<String>,
+    /// The feature at the supporting states: `"from_data"` (default) or `{"constant": [..]}`.
+    #[schema(value_type = Object)]
+    pub feature: Option<Value>,
+    /// Estimate jobs only: the query points, each `(s, c)`.
+    pub points: Option<Vec<Vec<f64>>>,
+}
+
+/// A job as `GET /v1/jobs/{id}` shows it.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct JobView {
+    /// The job id.
+    pub id: String,
+    /// `estimate` or `plan`.
+    pub kind: String,
+    /// The dataset it reads.
+    pub dataset: String,
+    /// `queued`, `running`, `succeeded`, `failed` or `cancelled`.
+    pub status: String,
+    /// Progress in [0, 1].
+    pub progress: f64,
+    /// The current stage.
+    pub stage: String,
+    /// Enqueue time, RFC 3339.
+    pub created_at: String,
+    /// First claim time.
+    pub started_at: Option<String>,
+    /// Time it reached a terminal status.
+    pub finished_at: Option<String>,
+    /// Run time in seconds so far (or in total, once finished).
+    pub elapsed_seconds: Option<f64>,
+    /// The error of a failed job.
+    pub error: Option<String>,
+    /// For a finished plan job, whether policy iteration converged, in a sentence (e.g. "policy
+    /// iteration did not converge: stopped at max_iterations (20); …").
+    pub detail: Option<String>,
+    /// The result summary of a succeeded job.
+    #[schema(value_type = Option<Object>)]
+    pub result: Option<Value>,
+    /// What the job stored (policy name and version, or moment field id).
+    #[schema(value_type = Option<Object>)]
+    pub artifact: Option<Value>,
+    /// A cancel was requested.
+    pub cancel_requested: bool,
+    /// How many times a worker claimed it.
+    pub attempts: u32,
+    /// The spec as submitted.
+    #[schema(value_type = Object)]
+    pub spec: Value,
+}
+
+impl From<JobRecord> for JobView {
+    fn from(j: JobRecord) -> Self {
+        let end = j.finished_ms.unwrap_or_else(crate::store::now_ms);
+        let elapsed_seconds = j.started_ms.map(|s| (end - s).max(0) as f64 / 1000.0);
+        Self {
+            id: j.id.to_string(),
+            kind: j.kind.as_str().to_owned(),
+            dataset: j.dataset.to_string(),
+            status: j.status.as_str().to_owned(),
+            progress: j.progress,
+            stage: j.stage,
+            created_at: rfc3339(j.created_ms),
+            started_at: j.started_ms.map(rfc3339),
+            finished_at: j.finished_ms.map(rfc3339),
+            elapsed_seconds,
+            error: j.error,
+            detail: j
+                .result
+                .as_ref()
+                .and_then(|r| r.get("detail"))
+                .and_then(|d| d.as_str())
+                .map(str::to_owned),
+            result: j.result,
+            artifact: j.artifact.and_then(|a| serde_json::to_value(a).ok()),
+            cancel_requested: j.cancel_requested,
+            attempts: j.attempts,
+            spec: j.spec,
+        }
+    }
+}
+
+/// `GET /v1/jobs` filters.
+#[derive(Debug, Deserialize, IntoParams)]
+pub struct JobFilter {
+    /// Only jobs in this status.
+    pub status: Option<String>,
+    /// At most this many (default 100, max 1000).
+    pub limit: Option<u32>,
+}
+
+fn limit_of(filter: &JobFilter) -> u32 {
+    filter.limit.unwrap_or(100).clamp(1, 1000)
+}
+
+/// Enqueue an `estimate` or `plan` job.
+#[utoipa::path(post, path = "/v1/jobs", request_body = CreateJob, tag = "jobs",
+    responses((status = 202, body = JobView), (status = 400, description = "invalid job"),
+              (status = 404, description = "no such dataset")),
+    security(("bearer" = ["admin"])))]
+pub async fn create_job(
+    State(service): State<Service>,
+    ApiJson(body): ApiJson<Value>,
+) -> Result<(StatusCode, Json<JobView>), ApiError> {
+    let spec = JobSpec::from_json(&body).map_err(ServiceError::from)?;
+    let job = service.submit_job(&spec).await?;
+    Ok((StatusCode::ACCEPTED, Json(job.into())))
+}
+
+/// List jobs, newest first.
+#[utoipa::path(get, path = "/v1/jobs", tag = "jobs", params(JobFilter),
+    responses((status = 200, body = Vec<JobView>)), security(("bearer" = ["admin"])))]
+pub async fn list_jobs(
+    State(service): State<Service>,
+    filter: Result<Query<JobFilter>, QueryRejection>,
+) -> Result<Json<Vec<JobView>>, ApiError> {
+    let Query(filter) = filter.map_err(|rej| ApiError::BadRequest {
+        field: "query".into(),
+        reason: rej.body_text(),
+    })?;
+    let status = match &filter.status {
+        Some(s) => Some(JobStatus::parse(s).ok_or_else(|| ApiError::BadRequest {
+            field: "status".into(),
+            reason: format!("`{s}` is not one of queued, running, succeeded, failed, cancelled"),
+        })?),
+        None => None,
+    };
+    let jobs = service.list_jobs(status, limit_of(&filter)).await?;
+    Ok(Json(jobs.into_iter().map(Into::into).collect()))
+}
+
+/// Show one job: status, progress, stage, timings, error and results.
+#[utoipa::path(get, path = "/v1/jobs/{id}", tag = "jobs",
+    params(("id" = String, Path, description = "job id")),
+    responses((status = 200, body = JobView), (status = 404, description = "no such job")),
+    security(("bearer" = ["admin"])))]
+pub async fn get_job(
+    State(service): State<Service>,
+    Path(id): Path<String>,
+) -> Result<Json<JobView>, ApiError> {
+    let id = parse_id("id", &id)?;
+    Ok(Json(service.job(id).await?.into()))
+}
+
+/// Cancel a job: a queued one at once, a running one at its next checkpoint.
+#[utoipa::path(post, path = "/v1/jobs/{id}/cancel", tag = "jobs",
+    params(("id" = String, Path, description = "job id")),
+    responses((status = 200, body = JobView), (status = 404, description = "no such job"),
+              (status = 409, description = "the job already finished")),
+    security(("bearer" = ["admin"])))]
+pub async fn cancel_job(
+    State(service): State<Service>,
+    Path(id): Path<String>,
+) -> Result<Json<JobView>, ApiError> {
+    let id = parse_id("id", &id)?;
+    Ok(Json(service.cancel_job(id).await?.into()))
+}

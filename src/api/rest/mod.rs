@@ -1,0 +1,133 @@
+//! The REST front end, JSON under `/v1` (docs/design.md §5.1): one file of thin axum handlers per
+//! resource over [`Service`]. A handler parses, calls one use-case and maps the result.
+use axum::extract::rejection::JsonRejection;
+use axum::extract::{DefaultBodyLimit, FromRequest, Request};
+use axum::http::StatusCode;
+use axum::middleware;
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use serde::de::DeserializeOwned;
+use uuid::Uuid;
+
+use super::auth::{require_scope, RouteAuth, Scope, TokenSet};
+use super::error::ApiError;
+use super::metrics::track_http;
+use crate::service::Service;
+
+pub mod datasets;
+pub mod jobs;
+pub mod operations;
+pub mod policies;
+
+use datasets::{create_dataset, estimate_moments, get_dataset, list_datasets, upload_transitions};
+use jobs::{cancel_job, create_job, get_job, list_jobs};
+use operations::{healthz, metrics, openapi, readyz};
+use policies::{get_policy, list_policies, policy_action};
+
+/// A JSON body extractor whose rejections (bad syntax, wrong types, missing content type) are
+/// `ApiError`s, so they too get the §5.1 error body.
+pub struct ApiJson<T>(pub T);
+
+impl<S, T> FromRequest<S> for ApiJson<T>
+where
+    S: Send + Sync,
+    T: DeserializeOwned,
+{
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        match Json::<T>::from_request(req, state).await {
+            Ok(Json(v)) => Ok(ApiJson(v)),
+            Err(JsonRejection::MissingJsonContentType(_)) => Err(ApiError::UnsupportedMediaType {
+                content_type: "none or not application/json".into(),
+            }),
+            Err(rej) if rej.status() == StatusCode::PAYLOAD_TOO_LARGE => {
+                Err(ApiError::PayloadTooLarge {
+                    limit_bytes: JSON_BODY_LIMIT as u64,
+                })
+            }
+            Err(rej) => Err(ApiError::BadRequest {
+                field: "body".into(),
+                reason: rej.body_text(),
+            }),
+        }
+    }
+}
+
+/// The largest JSON body (dataset schemas, job specs, queries); uploads have their own limit.
+pub const JSON_BODY_LIMIT: usize = 16 << 20;
+
+/// Parse a path or body id as a UUID, naming the field on failure.
+pub fn parse_id(field: &str, text: &str) -> Result<Uuid, ApiError> {
+    Uuid::parse_str(text).map_err(|_| ApiError::BadRequest {
+        field: field.to_owned(),
+        reason: format!("`{text}` is not a UUID"),
+    })
+}
+
+/// Any path no route matches, answered with the §5.1 error body rather than an empty 404.
+async fn wrong_method(method: axum::http::Method) -> ApiError {
+    ApiError::MethodNotAllowed {
+        method: method.to_string(),
+    }
+}
+
+async fn unknown_route() -> ApiError {
+    ApiError::NotFound {
+        kind: "route",
+        id: "the requested path".into(),
+    }
+}
+
+/// The whole REST router: admin routes, robot routes and open operational routes, with the auth
+/// and metrics layers.
+pub fn router(service: Service, tokens: TokenSet) -> Router {
+    let admin = Router::new()
+        .route("/v1/datasets", post(create_dataset).get(list_datasets))
+        .route("/v1/datasets/{id}", get(get_dataset))
+        // Uploads stream and enforce `--max-upload-bytes` themselves (413), so the JSON body
+        // limit must not apply to them.
+        .route(
+            "/v1/datasets/{id}/transitions",
+            post(upload_transitions).layer(DefaultBodyLimit::disable()),
+        )
+        .route("/v1/datasets/{id}/moments", post(estimate_moments))
+        .route("/v1/jobs", post(create_job).get(list_jobs))
+        .route("/v1/jobs/{id}", get(get_job))
+        .route("/v1/jobs/{id}/cancel", post(cancel_job))
+        .route("/v1/policies", get(list_policies))
+        .route("/v1/policies/{name}", get(get_policy))
+        .route_layer(middleware::from_fn_with_state(
+            RouteAuth {
+                tokens: tokens.clone(),
+                needed: Scope::Admin,
+            },
+            require_scope,
+        ));
+    let robot = Router::new()
+        .route("/v1/policies/{name}/action", post(policy_action))
+        .route_layer(middleware::from_fn_with_state(
+            RouteAuth {
+                tokens,
+                needed: Scope::Robot,
+            },
+            require_scope,
+        ));
+    let open = Router::new()
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .route("/metrics", get(metrics))
+        .route("/openapi.json", get(openapi));
+    Router::new()
+        .merge(admin)
+        .merge(robot)
+        .merge(open)
+        .fallback(unknown_route)
+        .method_not_allowed_fallback(wrong_method)
+        .layer(DefaultBodyLimit::max(JSON_BODY_LIMIT))
+        .route_layer(middleware::from_fn_with_state(
+            service.metrics().clone(),
+            track_http,
+        ))
+        .with_state(service)
+}

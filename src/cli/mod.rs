@@ -1,0 +1,293 @@
+//! The `causalnav` command line: `serve`, `query`, `loadtest` (docs/design.md §5), `bench` (§7)
+//! and `experiment` (§6, run by the `causalnav-experiment` binary). `client` is the gRPC client
+//! side of `query` and `loadtest`.
+
+pub mod client;
+
+use crate::serve::{self, ServeConfig};
+use causalnav_core::bench::estimate::{run as run_estimate_bench, EstimateBenchOptions};
+use causalnav_core::estimate::EstimatorKind;
+use clap::{Parser, Subcommand, ValueEnum};
+use client::{run_loadtest, run_query, LoadtestArgs, QueryArgs};
+use serde::Serialize;
+use std::process::ExitCode;
+
+/// causalnav: de-biased motion models and diffusion-MDP planning.
+#[derive(Debug, Parser)]
+#[command(name = "causalnav", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run the service: REST and gRPC over one store.
+    Serve(Box<ServeConfig>),
+    /// Ask a running server for one action (gRPC `GetAction`) and print it as JSON.
+    Query(QueryArgs),
+    /// Drive GetAction, GetActions or StreamActions at a fixed concurrency; print JSON figures.
+    Loadtest(LoadtestArgs),
+    /// Machine-readable benchmarks (JSON on stdout, docs/design.md §7).
+    Bench {
+        #[command(subcommand)]
+        which: BenchCommand,
+    },
+    /// Run one of the paper's experiments (docs/design.md §6) with the `causalnav-experiment`
+    /// binary beside this one; the arguments pass through unchanged.
+    #[command(disable_help_flag = true)]
+    Experiment {
+        /// The experiment and its options, e.g. `mass --quick --out out/mass`.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum BenchCommand {
+    /// Full moment fields per estimator on synthetic confounded logs.
+    Estimate(EstimateArgs),
+    /// Planner: B assembly, LU vs plain faer LU, policy iteration, action() latency.
+    Plan(PlanBenchArgs),
+    /// NDJSON upload into a fresh SQLite file: transitions/s and peak memory.
+    Upload(UploadBenchArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct UploadBenchArgs {
+    /// Transitions in the one upload.
+    #[arg(long, default_value_t = 1_000_000)]
+    rows: usize,
+    /// Bytes per body chunk.
+    #[arg(long, default_value_t = 64 * 1024)]
+    chunk_bytes: usize,
+    /// Seed.
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum EstimatorArg {
+    Regression,
+    Ipw,
+    Dr,
+}
+
+#[derive(Debug, clap::Args)]
+struct EstimateArgs {
+    /// Transitions in the synthetic dataset.
+    #[arg(long, default_value_t = 200_000)]
+    transitions: usize,
+    /// Query points.
+    #[arg(long, default_value_t = 4096)]
+    points: usize,
+    /// Actions (a speeds × turn-rates grid).
+    #[arg(long, default_value_t = 25)]
+    actions: usize,
+    /// Neighbourhood size k.
+    #[arg(long, default_value_t = 64)]
+    k: usize,
+    /// Regression neighbours per action.
+    #[arg(long, default_value_t = 16)]
+    k_reg: usize,
+    /// Estimators to time, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "regression,ipw,dr")]
+    estimators: Vec<EstimatorArg>,
+    /// u-dimensions to exclude from the metric, comma-separated (e.g. heading).
+    #[arg(long, value_delimiter = ',')]
+    exclude: Vec<String>,
+    /// Seed.
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
+}
+
+#[derive(Debug, clap::Args)]
+struct PlanBenchArgs {
+    /// Supporting-state counts to plan at with the dense collocation.
+    #[arg(
+        long,
+        env = "CAUSALNAV_BENCH_SIZES",
+        value_delimiter = ',',
+        default_value = "1024,2048,4096"
+    )]
+    sizes: Vec<usize>,
+    /// Supporting-state counts to plan at with the chain.
+    #[arg(
+        long,
+        env = "CAUSALNAV_BENCH_CHAIN_SIZES",
+        value_delimiter = ',',
+        default_value = "1024,4096,16384,65536"
+    )]
+    chain_sizes: Vec<usize>,
+    /// Discounts per 0.2 s step; every size runs at each.
+    #[arg(
+        long,
+        env = "CAUSALNAV_BENCH_GAMMAS",
+        value_delimiter = ',',
+        default_value = "0.9,0.99"
+    )]
+    gammas: Vec<f64>,
+    /// Supporting-state layout: grid (16 headings, square x-y grid) or halton.
+    #[arg(long, env = "CAUSALNAV_BENCH_LAYOUT", default_value = "grid")]
+    layout: LayoutArg,
+    /// Size at which the chain's solvers are compared (0 = skip).
+    #[arg(long, env = "CAUSALNAV_BENCH_SOLVER_N", default_value_t = 16384)]
+    solver_comparison: usize,
+    /// Single queries timed per evaluation at its largest size (the batch uses 5× as many).
+    #[arg(long, env = "CAUSALNAV_BENCH_QUERIES", default_value_t = 20_000)]
+    queries: usize,
+}
+
+/// A supporting-state layout of the benchmark problem.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum LayoutArg {
+    Grid,
+    Halton,
+}
+
+/// Print a report as pretty JSON, or the error, and turn it into an exit code.
+fn print_json<T: Serialize, E: std::fmt::Display>(what: &str, r: Result<T, E>) -> ExitCode {
+    match r.map_err(|e| e.to_string()).and_then(|v| {
+        serde_json::to_string_pretty(&v).map_err(|e| format!("cannot encode the report: {e}"))
+    }) {
+        Ok(s) => {
+            println!("{s}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("{what}: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// A multi-threaded runtime for the service and client commands.
+fn runtime() -> Result<tokio::runtime::Runtime, String> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| format!("cannot start the async runtime: {e}"))
+}
+
+/// Print an error and turn the outcome into an exit code.
+fn exit(what: &str, r: Result<(), String>) -> ExitCode {
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!(error = %e, "{what} failed");
+            eprintln!("{what}: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Parse the command line and run the command.
+pub fn run() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Serve(config) => {
+            serve::init_logging(config.log_format, &config.log);
+            let r = runtime()
+                .and_then(|rt| rt.block_on(serve::run(*config)).map_err(|e| e.to_string()));
+            exit("serve", r)
+        }
+        Command::Query(args) => {
+            let r =
+                runtime().and_then(|rt| rt.block_on(run_query(&args)).map_err(|e| e.to_string()));
+            match r {
+                Ok(json) => {
+                    println!("{json}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => exit("query", Err(e)),
+            }
+        }
+        Command::Loadtest(args) => {
+            let r = runtime()
+                .and_then(|rt| rt.block_on(run_loadtest(&args)).map_err(|e| e.to_string()));
+            print_json("loadtest", r)
+        }
+        Command::Experiment { args } => run_experiment(&args),
+        Command::Bench {
+            which: BenchCommand::Estimate(a),
+        } => {
+            let opts = EstimateBenchOptions {
+                transitions: a.transitions,
+                points: a.points,
+                actions: a.actions,
+                k: a.k,
+                k_reg: a.k_reg,
+                estimators: a
+                    .estimators
+                    .iter()
+                    .map(|e| match e {
+                        EstimatorArg::Regression => EstimatorKind::Regression,
+                        EstimatorArg::Ipw => EstimatorKind::Ipw,
+                        EstimatorArg::Dr => EstimatorKind::Dr,
+                    })
+                    .collect(),
+                exclude: a.exclude,
+                seed: a.seed,
+            };
+            print_json("bench estimate", run_estimate_bench(&opts))
+        }
+        Command::Bench {
+            which: BenchCommand::Plan(a),
+        } => print_json(
+            "bench plan",
+            causalnav_core::bench::plan::run(&causalnav_core::bench::plan::PlanBenchOptions {
+                collocation_sizes: a.sizes,
+                chain_sizes: a.chain_sizes,
+                gammas: a.gammas,
+                layout: match a.layout {
+                    LayoutArg::Grid => causalnav_core::plan::SupportLayout::Grid,
+                    LayoutArg::Halton => causalnav_core::plan::SupportLayout::Halton,
+                },
+                solver_comparison_n: a.solver_comparison,
+                queries: a.queries,
+            }),
+        ),
+        Command::Bench {
+            which: BenchCommand::Upload(a),
+        } => {
+            let opts = crate::bench::UploadBenchOptions {
+                rows: a.rows,
+                chunk_bytes: a.chunk_bytes,
+                seed: a.seed,
+            };
+            let r = runtime().and_then(|rt| rt.block_on(crate::bench::run(&opts)));
+            print_json("bench upload", r)
+        }
+    }
+}
+
+/// Run `causalnav-experiment` from this binary's directory: the experiments link the physics
+/// engine, which the server binary does not (docs/design.md §1).
+fn run_experiment(args: &[std::ffi::OsString]) -> ExitCode {
+    const BIN: &str = "causalnav-experiment";
+    let sibling = std::env::current_exe()
+        .ok()
+        .and_then(|exe| exe.parent().map(|dir| dir.join(BIN)))
+        .filter(|path| path.is_file());
+    let Some(path) = sibling else {
+        eprintln!(
+            "experiment: {BIN} is not beside this binary; build it with \
+             `cargo build --release -p causalnav-sim` (or run the experiment directly with \
+             `cargo run --release -p causalnav-sim -- <experiment> ...`)"
+        );
+        return ExitCode::FAILURE;
+    };
+    match std::process::Command::new(&path).args(args).status() {
+        Ok(status) if status.success() => ExitCode::SUCCESS,
+        Ok(status) => ExitCode::from(
+            status
+                .code()
+                .and_then(|c| u8::try_from(c).ok())
+                .unwrap_or(1),
+        ),
+        Err(e) => {
+            eprintln!("experiment: cannot run {}: {e}", path.display());
+            ExitCode::FAILURE
+        }
+    }
+}

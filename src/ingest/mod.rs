@@ -1,0 +1,287 @@
+//! Streaming transition uploads, free of any protocol (docs/design.md §5.1, wire formats §5.1a):
+//! NDJSON, CSV with a header row and JSON arrays, parsed from a byte stream record by record into
+//! `CHUNK_ROWS`-row chunks that stream into one store transaction. Memory is bounded by one chunk
+//! plus one record, whatever the upload's size; any invalid row rolls the whole upload back.
+//!
+//! `framing` finds records in the byte stream, `json` and `csv` decode one record each, `error`
+//! says why an upload was refused; this file is the loop that ties them to the store.
+mod csv;
+mod error;
+mod framing;
+mod json;
+
+pub use error::{IngestError, RowError, RowReason};
+
+use crate::store::{Store, StoreError, TransitionChunk, UploadBegin, UploadTx};
+use bytes::Bytes;
+use causalnav_core::estimate::Transition;
+use framing::RecordParser;
+use futures::{Stream, StreamExt};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::fmt;
+use uuid::Uuid;
+
+/// A single record longer than this is rejected: it bounds the carry buffer when a client sends
+/// a body without record separators.
+pub const MAX_RECORD_BYTES: usize = 1 << 20;
+
+/// The three upload encodings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UploadFormat {
+    /// One JSON object per line (`application/x-ndjson`).
+    Ndjson,
+    /// A header row then one row per transition (`text/csv`).
+    Csv,
+    /// One JSON array of objects (`application/json`).
+    JsonArray,
+}
+
+impl UploadFormat {
+    /// The format a `Content-Type` names; parameters such as `charset` are ignored.
+    pub fn from_content_type(content_type: Option<&str>) -> Result<Self, IngestError> {
+        let raw = content_type.unwrap_or("");
+        let essence = raw
+            .split(';')
+            .next()
+            .unwrap_or("")
+            .trim()
+            .to_ascii_lowercase();
+        match essence.as_str() {
+            "application/x-ndjson"
+            | "application/ndjson"
+            | "application/jsonl"
+            | "application/x-jsonlines" => Ok(UploadFormat::Ndjson),
+            "text/csv" | "application/csv" => Ok(UploadFormat::Csv),
+            "application/json" => Ok(UploadFormat::JsonArray),
+            _ => Err(IngestError::UnsupportedMediaType {
+                content_type: raw.to_string(),
+            }),
+        }
+    }
+}
+
+/// What is kept under an idempotency key: the reply, and the SHA-256 of the body that produced
+/// it, so that the key reused with other bytes is a conflict rather than a silent replay.
+/// Replies stored before the digest have none and are replayed as before.
+#[derive(Debug, Serialize, Deserialize)]
+struct StoredReply {
+    #[serde(flatten)]
+    report: IngestReport,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    body_sha256: Option<String>,
+}
+
+/// Counts the body's bytes against the size limit and hashes them for a keyed upload, for the
+/// parsing loop and for a replay's read of the rest alike.
+struct BodyMeter {
+    received: u64,
+    limit: u64,
+    /// Only keyed uploads are hashed: the digest is what a replay is checked against.
+    digest: Option<Sha256>,
+}
+
+impl BodyMeter {
+    /// One item of the body stream: the bytes, counted and hashed, or `None` at its end.
+    fn take<E: fmt::Display>(
+        &mut self,
+        item: Option<Result<Bytes, E>>,
+    ) -> Result<Option<Bytes>, IngestError> {
+        match item {
+            Some(Ok(bytes)) => {
+                self.received += bytes.len() as u64;
+                if self.received > self.limit {
+                    return Err(IngestError::TooLarge { limit: self.limit });
+                }
+                if let Some(h) = self.digest.as_mut() {
+                    h.update(&bytes);
+                }
+                Ok(Some(bytes))
+            }
+            Some(Err(e)) => Err(IngestError::Body(e.to_string())),
+            None => Ok(None),
+        }
+    }
+}
+
+/// Lower-case hex of a finished SHA-256.
+fn hex_digest(h: Sha256) -> String {
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// What an accepted upload stored.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct IngestReport {
+    /// The dataset.
+    #[schema(value_type = String)]
+    pub dataset: Uuid,
+    /// Transitions stored by this request.
+    pub inserted: u64,
+    /// The dataset's transition count after it.
+    pub total: u64,
+    /// Transitions per action in this request.
+    pub inserted_per_action: Vec<u64>,
+    /// True when this reply is the stored reply of an earlier request with the same
+    /// `Idempotency-Key` (nothing was stored this time).
+    pub idempotent_replay: bool,
+}
+
+/// Whether the optional columns are present, fixed by the dataset's rows or else by the first
+/// row of the upload: a dataset whose propensities cover only some rows could never be used with
+/// logged propensities, so a mismatch is a row error (docs/design.md §5.1).
+struct OptionalColumns {
+    /// (present, where that was fixed) for propensity and reward; `None` until fixed.
+    propensity: Option<(bool, &'static str)>,
+    reward: Option<(bool, &'static str)>,
+}
+
+impl OptionalColumns {
+    fn of_dataset(info: &crate::store::DatasetInfo) -> Self {
+        let fixed = |with: u64| (info.rows > 0).then_some((with > 0, "the dataset's rows"));
+        Self {
+            propensity: fixed(info.propensity_rows),
+            reward: fixed(info.reward_rows),
+        }
+    }
+
+    fn check(&mut self, row: usize, tr: &Transition) -> Result<(), RowError> {
+        for (column, slot, present) in [
+            ("propensity", &mut self.propensity, tr.propensity.is_some()),
+            ("reward", &mut self.reward, tr.reward.is_some()),
+        ] {
+            match *slot {
+                None => *slot = Some((present, "row 1 of this upload")),
+                Some((want, source)) if want != present => {
+                    return Err(RowError::new(
+                        row,
+                        column,
+                        RowReason::OptionalColumnMismatch {
+                            present,
+                            elsewhere: source.to_string(),
+                        },
+                    ))
+                }
+                Some(_) => {}
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Stream an upload into the store atomically.
+///
+/// Rows are validated as they arrive; the first invalid row (or the size limit, counted in body
+/// bytes) aborts and rolls back the whole request. With an `idempotency_key` that this dataset
+/// has seen before, the stored report is returned with `idempotent_replay = true` and nothing is
+/// written.
+pub async fn ingest<S, E>(
+    store: &dyn Store,
+    dataset: Uuid,
+    content_type: Option<&str>,
+    body: S,
+    idempotency_key: Option<&str>,
+    limit: u64,
+) -> Result<IngestReport, IngestError>
+where
+    S: Stream<Item = Result<Bytes, E>> + Send,
+    E: fmt::Display,
+{
+    let format = UploadFormat::from_content_type(content_type)?;
+    let info = store.get_dataset(dataset).await?;
+    let mut optional = OptionalColumns::of_dataset(&info);
+    let schema = info.schema;
+    let mut body = std::pin::pin!(body);
+    let mut parser = RecordParser::new(format, &schema);
+    let mut chunk = TransitionChunk::new(&schema);
+    let mut meter = BodyMeter {
+        received: 0,
+        limit,
+        digest: idempotency_key.map(|_| Sha256::new()),
+    };
+    // The transaction opens only when the first chunk is full or the body ends, so small
+    // uploads hold SQLite's write lock for milliseconds and a client that stalls early holds
+    // nothing.
+    let mut tx: Option<Box<dyn UploadTx>> = None;
+    let mut ended = false;
+    let mut finished = false;
+    while !finished {
+        while !chunk.is_full() {
+            match parser.next_transition()? {
+                Some(tr) => {
+                    optional.check(parser.rows, &tr)?;
+                    chunk.push(&tr);
+                }
+                None if ended => {
+                    finished = true;
+                    break;
+                }
+                None => match meter.take(body.next().await)? {
+                    Some(bytes) => parser.feed(&bytes),
+                    None => {
+                        parser.end();
+                        ended = true;
+                    }
+                },
+            }
+        }
+        let t = match tx.as_mut() {
+            Some(t) => t,
+            None => match store.begin_upload(dataset, idempotency_key).await? {
+                UploadBegin::Replay(stored) => {
+                    let stored: StoredReply =
+                        serde_json::from_str(&stored).map_err(|e| StoreError::Corrupt {
+                            what: "idempotent response",
+                            reason: e.to_string(),
+                        })?;
+                    // The rest of the body is read (not parsed) so that the whole of it is
+                    // compared, within the same size limit.
+                    while !ended {
+                        ended = meter.take(body.next().await)?.is_none();
+                    }
+                    let ours = meter.digest.take().map(hex_digest);
+                    if let (Some(theirs), Some(ours)) = (&stored.body_sha256, &ours) {
+                        if theirs != ours {
+                            return Err(IngestError::IdempotencyConflict {
+                                key: idempotency_key.unwrap_or_default().to_string(),
+                            });
+                        }
+                    }
+                    let mut report = stored.report;
+                    report.idempotent_replay = true;
+                    return Ok(report);
+                }
+                UploadBegin::Started(t) => tx.insert(t),
+            },
+        };
+        t.write_chunk(&chunk).await?;
+        chunk.clear();
+    }
+    let Some(t) = tx else {
+        return Err(IngestError::Empty);
+    };
+    let stats = t.stats();
+    if stats.rows == 0 {
+        return Err(IngestError::Empty);
+    }
+    let report = IngestReport {
+        dataset,
+        inserted: stats.rows,
+        total: t.rows_before() + stats.rows,
+        inserted_per_action: stats.action_counts.clone(),
+        idempotent_replay: false,
+    };
+    let stored = StoredReply {
+        report: report.clone(),
+        body_sha256: meter.digest.map(hex_digest),
+    };
+    let stored = serde_json::to_string(&stored).map_err(|e| StoreError::Corrupt {
+        what: "idempotent response",
+        reason: e.to_string(),
+    })?;
+    t.commit(&stored).await?;
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,58 @@
+//! Dataset use-cases: create from a schema, list, show, and stream an upload into one.
+use bytes::Bytes;
+use futures::Stream;
+use uuid::Uuid;
+
+use super::{Service, ServiceError};
+use crate::ingest::{self, IngestReport};
+use crate::store::DatasetInfo;
+use causalnav_core::estimate::Schema;
+
+impl Service {
+    /// Create an empty dataset after checking its name and schema (docs/design.md §2).
+    pub async fn create_dataset(
+        &self,
+        name: &str,
+        schema: &Schema,
+    ) -> Result<DatasetInfo, ServiceError> {
+        if name.trim().is_empty() {
+            return Err(ServiceError::invalid("name", "must not be empty"));
+        }
+        schema.validate()?;
+        Ok(self.inner.store.create_dataset(name, schema).await?)
+    }
+
+    /// Every dataset.
+    pub async fn list_datasets(&self) -> Result<Vec<DatasetInfo>, ServiceError> {
+        Ok(self.inner.store.list_datasets().await?)
+    }
+
+    /// One dataset: counts per action, bounds and size.
+    pub async fn dataset(&self, id: Uuid) -> Result<DatasetInfo, ServiceError> {
+        Ok(self.inner.store.get_dataset(id).await?)
+    }
+
+    /// Stream an upload into `dataset` atomically, within the configured size limit
+    /// (docs/design.md §5.1; the loop is `ingest::ingest`).
+    pub async fn upload<S, E>(
+        &self,
+        dataset: Uuid,
+        content_type: Option<&str>,
+        body: S,
+        idempotency_key: Option<&str>,
+    ) -> Result<IngestReport, ServiceError>
+    where
+        S: Stream<Item = Result<Bytes, E>> + Send,
+        E: std::fmt::Display,
+    {
+        Ok(ingest::ingest(
+            self.inner.store.as_ref(),
+            dataset,
+            content_type,
+            body,
+            idempotency_key,
+            self.inner.limits.max_upload_bytes,
+        )
+        .await?)
+    }
+}
