@@ -18,6 +18,7 @@ fn main() -> Result<(), String> {
         rows,
         chunk_bytes: 64 * 1024,
         seed: 7,
+        format: causalnav::ingest::UploadFormat::Ndjson,
     };
     let report = rt.block_on(run(&opts))?;
     let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;

@@ -1,6 +1,6 @@
 //! `causalnav bench upload`: NDJSON ingest into a fresh SQLite file through the same streaming
 //! path as `POST /v1/datasets/{id}/transitions` (docs/design.md §5.1), with peak memory.
-use crate::ingest::ingest;
+use crate::ingest::{ingest, UploadFormat};
 use crate::store;
 use bytes::Bytes;
 use causalnav_core::estimate::{ActionSpec, DimKind, FeatureDim, Pose, Schema, StateDim};
@@ -20,6 +20,8 @@ pub struct UploadBenchOptions {
     pub chunk_bytes: usize,
     /// Seed of the generated rows.
     pub seed: u64,
+    /// The body's encoding.
+    pub format: UploadFormat,
 }
 
 /// The measured figures, as JSON.
@@ -27,7 +29,9 @@ pub struct UploadBenchOptions {
 pub struct UploadReport {
     /// Transitions uploaded.
     pub rows: usize,
-    /// NDJSON bytes streamed.
+    /// The body's encoding.
+    pub format: UploadFormat,
+    /// Body bytes streamed.
     pub body_bytes: u64,
     /// Wall time of the upload (generation included).
     pub upload_s: f64,
@@ -81,12 +85,13 @@ pub fn reference_schema() -> Schema {
     }
 }
 
-/// A seeded NDJSON body of `rows` transitions, produced chunk by chunk so that the benchmark
-/// itself never holds the whole upload.
+/// A seeded NDJSON or CSV body of `rows` transitions (the same values in either), produced chunk
+/// by chunk so that the benchmark itself never holds the whole upload.
 fn body(
     rows: usize,
     chunk_bytes: usize,
     seed: u64,
+    format: UploadFormat,
 ) -> impl futures::Stream<Item = Result<Bytes, Infallible>> {
     let rng = StdRng::seed_from_u64(seed);
     futures::stream::unfold((0usize, rng), move |(mut next, mut rng)| async move {
@@ -94,6 +99,11 @@ fn body(
             return None;
         }
         let mut buf = String::with_capacity(chunk_bytes + 256);
+        if next == 0 && format == UploadFormat::Csv {
+            buf.push_str(
+                "episode,t,x,y,heading,friction,action,next_x,next_y,next_heading,propensity\n",
+            );
+        }
         while next < rows && buf.len() < chunk_bytes {
             let (x, y, h, c): (f64, f64, f64, f64) = (
                 rng.random_range(-50.0..50.0),
@@ -107,16 +117,18 @@ fn body(
                 rng.random_range(-1.0..1.0),
                 rng.random_range(-0.3..0.3),
             );
+            let (episode, t, nx, ny, nh) = (next / 1000, next % 1000, x + dx, y + dy, h + dh);
             // Infallible: writing to a String cannot fail.
-            let _ = writeln!(
-                buf,
-                r#"{{"episode":"run-{}","t":{},"state":[{x},{y},{h}],"feature":[{c}],"action":{a},"next_state":[{},{},{}],"propensity":0.04}}"#,
-                next / 1000,
-                next % 1000,
-                x + dx,
-                y + dy,
-                h + dh
-            );
+            let _ = match format {
+                UploadFormat::Csv => writeln!(
+                    buf,
+                    "run-{episode},{t},{x},{y},{h},{c},{a},{nx},{ny},{nh},0.04"
+                ),
+                UploadFormat::Ndjson | UploadFormat::JsonArray => writeln!(
+                    buf,
+                    r#"{{"episode":"run-{episode}","t":{t},"state":[{x},{y},{h}],"feature":[{c}],"action":{a},"next_state":[{nx},{ny},{nh}],"propensity":0.04}}"#
+                ),
+            };
             next += 1;
         }
         Some((Ok(Bytes::from(buf)), (next, rng)))
@@ -148,7 +160,10 @@ pub async fn run(opts: &UploadBenchOptions) -> Result<UploadReport, String> {
     use futures::StreamExt;
     let t = Instant::now();
     let mut drained = 0u64;
-    let mut gen = Box::pin(body(opts.rows, opts.chunk_bytes, opts.seed));
+    if opts.format == UploadFormat::JsonArray {
+        return Err("the upload benchmark generates NDJSON or CSV".into());
+    }
+    let mut gen = Box::pin(body(opts.rows, opts.chunk_bytes, opts.seed, opts.format));
     while let Some(Ok(chunk)) = gen.next().await {
         drained += chunk.len() as u64;
     }
@@ -167,8 +182,11 @@ pub async fn run(opts: &UploadBenchOptions) -> Result<UploadReport, String> {
     let report = ingest(
         store.as_ref(),
         info.id,
-        Some("application/x-ndjson"),
-        body(opts.rows, opts.chunk_bytes, opts.seed),
+        Some(match opts.format {
+            UploadFormat::Csv => "text/csv",
+            UploadFormat::Ndjson | UploadFormat::JsonArray => "application/x-ndjson",
+        }),
+        body(opts.rows, opts.chunk_bytes, opts.seed, opts.format),
         None,
         u64::MAX,
     )
@@ -186,6 +204,7 @@ pub async fn run(opts: &UploadBenchOptions) -> Result<UploadReport, String> {
     let wal = dir.0.join("bench.db-wal");
     let database_mib = (size(&path) + size(&wal)) as f64 / (1024.0 * 1024.0);
     Ok(UploadReport {
+        format: opts.format,
         rows: opts.rows,
         body_bytes: drained,
         upload_s,

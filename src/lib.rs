@@ -7,6 +7,7 @@
 pub mod api;
 pub mod bench;
 pub mod cli;
+pub mod defaults;
 pub mod ingest;
 pub mod jobs;
 pub mod serve;

@@ -16,6 +16,7 @@ use crate::api::auth::{AuthConfigError, Scope, TokenSet};
 use crate::api::grpc::PlannerService;
 use crate::api::metrics::GrpcMetricsLayer;
 use crate::api::rest;
+use crate::defaults;
 use crate::jobs::{JobEvent, JobWork, PipelineWork, Runner, RunnerConfig, RunnerHandle};
 use crate::proto::planner_server::PlannerServer;
 use crate::service::{Limits, Metrics, MetricsError, Service};
@@ -34,13 +35,13 @@ pub enum LogFormat {
 #[derive(Debug, Clone, Args)]
 pub struct ServeConfig {
     /// Store URL: `sqlite:path` (created if missing) or `postgres://…` for several replicas.
-    #[arg(long, env = "DATABASE_URL", default_value = "sqlite:causalnav.db")]
+    #[arg(long, env = "DATABASE_URL", default_value = defaults::DATABASE_URL)]
     pub database_url: String,
     /// REST listen address.
-    #[arg(long, env = "CAUSALNAV_REST_ADDR", default_value = "0.0.0.0:8080")]
+    #[arg(long, env = "CAUSALNAV_REST_ADDR", default_value = defaults::REST_ADDR)]
     pub rest_addr: SocketAddr,
     /// gRPC listen address.
-    #[arg(long, env = "CAUSALNAV_GRPC_ADDR", default_value = "0.0.0.0:50051")]
+    #[arg(long, env = "CAUSALNAV_GRPC_ADDR", default_value = defaults::GRPC_ADDR)]
     pub grpc_addr: SocketAddr,
     /// Admin-scope bearer tokens (comma-separated in the env var).
     #[arg(
@@ -65,25 +66,25 @@ pub struct ServeConfig {
     #[arg(long, env = "CAUSALNAV_LOG_FORMAT", value_enum, default_value = "text")]
     pub log_format: LogFormat,
     /// Log filter (tracing `EnvFilter` syntax).
-    #[arg(long, env = "CAUSALNAV_LOG", default_value = "info")]
+    #[arg(long, env = "CAUSALNAV_LOG", default_value = defaults::LOG)]
     pub log: String,
     /// Largest accepted upload body in bytes; larger uploads get 413.
-    #[arg(long, env = "CAUSALNAV_MAX_UPLOAD_BYTES", default_value_t = 1 << 30)]
+    #[arg(long, env = "CAUSALNAV_MAX_UPLOAD_BYTES", default_value_t = defaults::MAX_UPLOAD_BYTES)]
     pub max_upload_bytes: u64,
     /// Most points in one synchronous `/moments` request.
-    #[arg(long, env = "CAUSALNAV_MAX_MOMENT_POINTS", default_value_t = 4096)]
+    #[arg(long, env = "CAUSALNAV_MAX_MOMENT_POINTS", default_value_t = defaults::MAX_MOMENT_POINTS)]
     pub max_moment_points: usize,
     /// Most states in one `GetActions` call.
-    #[arg(long, env = "CAUSALNAV_MAX_BATCH", default_value_t = 4096)]
+    #[arg(long, env = "CAUSALNAV_MAX_BATCH", default_value_t = defaults::MAX_BATCH)]
     pub max_batch: usize,
     /// Job workers in this process (0 = serve queries only, run no jobs).
-    #[arg(long, env = "CAUSALNAV_WORKERS", default_value_t = 1)]
+    #[arg(long, env = "CAUSALNAV_WORKERS", default_value_t = defaults::WORKERS)]
     pub workers: usize,
     /// Job lease in seconds; a job whose worker died is reclaimed after it expires.
-    #[arg(long, env = "CAUSALNAV_LEASE_SECONDS", default_value_t = 30.0)]
+    #[arg(long, env = "CAUSALNAV_LEASE_SECONDS", default_value_t = defaults::LEASE_SECONDS)]
     pub lease_seconds: f64,
     /// How often the policy cache follows the store (new versions from any replica), in ms.
-    #[arg(long, env = "CAUSALNAV_POLICY_REFRESH_MS", default_value_t = 1000)]
+    #[arg(long, env = "CAUSALNAV_POLICY_REFRESH_MS", default_value_t = defaults::POLICY_REFRESH_MS)]
     pub policy_refresh_ms: u64,
     /// Policies that must be loaded before `/readyz` reports ready.
     #[arg(
@@ -93,7 +94,7 @@ pub struct ServeConfig {
     )]
     pub require_policies: Vec<String>,
     /// Seconds to wait for in-flight requests at shutdown before closing connections.
-    #[arg(long, env = "CAUSALNAV_SHUTDOWN_GRACE_SECONDS", default_value_t = 30.0)]
+    #[arg(long, env = "CAUSALNAV_SHUTDOWN_GRACE_SECONDS", default_value_t = defaults::SHUTDOWN_GRACE_SECONDS)]
     pub shutdown_grace_seconds: f64,
 }
 
@@ -108,15 +109,15 @@ impl ServeConfig {
             robot_tokens: Vec::new(),
             insecure_no_auth: false,
             log_format: LogFormat::Text,
-            log: "info".into(),
-            max_upload_bytes: 1 << 30,
-            max_moment_points: 4096,
-            max_batch: 4096,
-            workers: 1,
-            lease_seconds: 30.0,
-            policy_refresh_ms: 1000,
+            log: defaults::LOG.into(),
+            max_upload_bytes: defaults::MAX_UPLOAD_BYTES,
+            max_moment_points: defaults::MAX_MOMENT_POINTS,
+            max_batch: defaults::MAX_BATCH,
+            workers: defaults::WORKERS,
+            lease_seconds: defaults::LEASE_SECONDS,
+            policy_refresh_ms: defaults::POLICY_REFRESH_MS,
             require_policies: Vec::new(),
-            shutdown_grace_seconds: 30.0,
+            shutdown_grace_seconds: defaults::SHUTDOWN_GRACE_SECONDS,
         }
     }
 }

@@ -64,6 +64,16 @@ struct UploadBenchArgs {
     /// Seed.
     #[arg(long, default_value_t = 7)]
     seed: u64,
+    /// The body's encoding: ndjson or csv.
+    #[arg(long, default_value = "ndjson")]
+    format: UploadFormatArg,
+}
+
+/// The encodings the upload benchmark generates.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum UploadFormatArg {
+    Ndjson,
+    Csv,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -254,6 +264,10 @@ pub fn run() -> ExitCode {
                 rows: a.rows,
                 chunk_bytes: a.chunk_bytes,
                 seed: a.seed,
+                format: match a.format {
+                    UploadFormatArg::Ndjson => crate::ingest::UploadFormat::Ndjson,
+                    UploadFormatArg::Csv => crate::ingest::UploadFormat::Csv,
+                },
             };
             let r = runtime().and_then(|rt| rt.block_on(crate::bench::run(&opts)));
             print_json("bench upload", r)

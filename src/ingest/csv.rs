@@ -21,18 +21,17 @@ enum CsvSlot {
 pub(super) struct CsvLayout {
     names: Vec<String>,
     slots: Vec<CsvSlot>,
+    fields: CsvFields,
 }
 
 impl CsvLayout {
     pub(super) fn from_header(schema: &Schema, header: &[u8]) -> Result<Self, IngestError> {
-        let names: Vec<String> = split_csv(header)
-            .map_err(|reason| IngestError::Header {
-                column: String::new(),
-                reason,
-            })?
-            .into_iter()
-            .map(|n| n.trim().to_string())
-            .collect();
+        let mut fields = CsvFields::new();
+        fields.split(header).map_err(|reason| IngestError::Header {
+            column: String::new(),
+            reason,
+        })?;
+        let names: Vec<String> = fields.iter().map(|n| n.trim().to_string()).collect();
         let mut slots = Vec::with_capacity(names.len());
         for name in &names {
             let slot = match name.as_str() {
@@ -87,19 +86,25 @@ impl CsvLayout {
                 });
             }
         }
-        Ok(Self { names, slots })
+        Ok(Self {
+            names,
+            slots,
+            fields,
+        })
     }
 
     /// Decode one data row; `last` says it is the final, newline-less record of the body.
     pub(super) fn decode(
-        &self,
+        &mut self,
         schema: &Schema,
         row: usize,
         record: &[u8],
         last: bool,
     ) -> Result<Transition, RowError> {
-        let fields = split_csv(record)
+        self.fields
+            .split(record)
             .map_err(|detail| RowError::new(row, "", RowReason::Malformed { detail }))?;
+        let fields = &self.fields;
         if fields.len() > self.slots.len() {
             return Err(RowError::new(
                 row,
@@ -198,47 +203,80 @@ impl CsvLayout {
     }
 }
 
-/// Split one CSV record into fields (RFC 4180: `"` quotes, `""` escapes a quote).
-fn split_csv(record: &[u8]) -> Result<Vec<String>, String> {
-    let text = std::str::from_utf8(record).map_err(|_| "not valid UTF-8".to_string())?;
-    let text = text.strip_suffix('\r').unwrap_or(text);
-    let mut fields = Vec::with_capacity(16);
-    let mut chars = text.chars().peekable();
-    loop {
-        let mut field = String::new();
-        if chars.peek() == Some(&'"') {
-            chars.next();
-            loop {
-                match chars.next() {
-                    Some('"') if chars.peek() == Some(&'"') => {
-                        chars.next();
-                        field.push('"');
-                    }
-                    Some('"') => break,
-                    Some(c) => field.push(c),
-                    None => return Err("a quoted field is not closed".into()),
-                }
-            }
-            match chars.next() {
-                None => {
-                    fields.push(field);
-                    return Ok(fields);
-                }
-                Some(',') => fields.push(field),
-                Some(c) => return Err(format!("unexpected `{c}` after a quoted field")),
-            }
-        } else {
-            loop {
-                match chars.next() {
-                    None => {
-                        fields.push(field);
-                        return Ok(fields);
-                    }
-                    Some(',') => break,
-                    Some(c) => field.push(c),
-                }
-            }
-            fields.push(field);
+/// The fields of one CSV record, split by csv-core's RFC 4180 reader (`"` quotes, `""` escapes a
+/// quote) into one buffer that is reused from record to record, so a row allocates nothing.
+#[derive(Debug)]
+pub(super) struct CsvFields {
+    reader: csv_core::Reader,
+    /// The decoded bytes of every field, back to back.
+    out: Vec<u8>,
+    /// End offset of each field in `out`.
+    ends: Vec<usize>,
+}
+
+impl CsvFields {
+    fn new() -> Self {
+        Self {
+            reader: csv_core::Reader::new(),
+            out: Vec::with_capacity(256),
+            ends: Vec::with_capacity(16),
         }
+    }
+
+    /// Split `record` (one record as the framing found it, without its line break).
+    fn split(&mut self, record: &[u8]) -> Result<(), String> {
+        let record = record.strip_suffix(b"\r").unwrap_or(record);
+        std::str::from_utf8(record).map_err(|_| "not valid UTF-8".to_string())?;
+        self.reader.reset();
+        self.ends.clear();
+        // Unquoting only removes bytes, so the record's length bounds the output.
+        self.out.clear();
+        self.out.resize(record.len(), 0);
+        let (mut input, mut written, mut ended) = (record, 0, false);
+        loop {
+            let (result, read, wrote) = self.reader.read_field(input, &mut self.out[written..]);
+            input = &input[read..];
+            written += wrote;
+            match result {
+                // The whole record is in `input`; an empty slice tells the reader it ends here.
+                csv_core::ReadFieldResult::InputEmpty => ended = true,
+                csv_core::ReadFieldResult::OutputFull => {
+                    return Err("a field decodes longer than its record".into())
+                }
+                csv_core::ReadFieldResult::Field { record_end } => {
+                    self.ends.push(written);
+                    if record_end {
+                        if !input.is_empty() {
+                            return Err("a line break outside quotes inside a record".into());
+                        }
+                        return Ok(());
+                    }
+                }
+                csv_core::ReadFieldResult::End => {
+                    // An empty record is one empty field, as a header or row with no commas.
+                    if self.ends.is_empty() {
+                        self.ends.push(0);
+                    }
+                    return Ok(());
+                }
+            }
+            if ended {
+                input = &[];
+            }
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.ends.len()
+    }
+
+    /// Field `i`; UTF-8 because the record was, and csv-core splits only at ASCII bytes.
+    fn get(&self, i: usize) -> &str {
+        let start = if i == 0 { 0 } else { self.ends[i - 1] };
+        std::str::from_utf8(&self.out[start..self.ends[i]]).unwrap_or_default()
+    }
+
+    fn iter(&self) -> impl Iterator<Item = &str> {
+        (0..self.len()).map(|i| self.get(i))
     }
 }

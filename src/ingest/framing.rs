@@ -87,7 +87,7 @@ impl<'s> RecordParser<'s> {
                     decode_json(self.schema, row, record)?
                 }
                 UploadFormat::Csv => {
-                    let Some(layout) = &self.csv else {
+                    let Some(layout) = self.csv.as_mut() else {
                         self.csv = Some(CsvLayout::from_header(self.schema, record)?);
                         continue;
                     };

@@ -37,9 +37,9 @@ pub struct Limits {
 impl Default for Limits {
     fn default() -> Self {
         Self {
-            max_upload_bytes: 1 << 30,
-            max_moment_points: 4096,
-            max_batch: 4096,
+            max_upload_bytes: crate::defaults::MAX_UPLOAD_BYTES,
+            max_moment_points: crate::defaults::MAX_MOMENT_POINTS,
+            max_batch: crate::defaults::MAX_BATCH,
         }
     }
 }
