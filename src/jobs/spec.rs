@@ -157,7 +157,7 @@ impl JobSpec {
         planner.validate().map_err(PlanError::from)?;
         // Compiled here, against the dataset's names, so that a typo is a 400 at submission
         // rather than a job that fails when it runs.
-        causalnav_core::plan::reward::CompiledReward::compile(
+        causalnav_core::plan::CompiledReward::compile(
             &planner.reward,
             &schema
                 .state

@@ -1,9 +1,9 @@
 #![allow(clippy::needless_range_loop)]
 //! Double robustness of DR (§3.4): a correct outcome model with a wrong propensity stays
 //! unbiased, and so does a correct propensity with a wrong outcome model.
-use causalnav_core::estimate::dr::dr_estimate;
-use causalnav_core::estimate::ipw::{ipw_estimate, WeightStats};
+use causalnav_core::estimate::dr_estimate;
 use causalnav_core::estimate::Normalization;
+use causalnav_core::estimate::{ipw_estimate, WeightStats};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;

@@ -1,7 +1,7 @@
 #![allow(clippy::needless_range_loop)]
 //! Closed forms: k = n with logged propensities (IPW to 1e-12), a hand-computed DR with PSD
 //! projection, and the frames of the shifts (§3.1, §3.4).
-use causalnav_core::estimate::frames::{rotate_mu_to_body, rotate_sigma_to_body};
+use causalnav_core::estimate::{rotate_mu_to_body, rotate_sigma_to_body};
 use causalnav_core::estimate::{
     rotate_mu_to_world, rotate_sigma_to_world, wrap_angle, ActionSpec, Dataset, DimKind,
     EstimatorKind, EstimatorSettings, MomentEstimator, Normalization, PoseIndex, PropensitySource,

@@ -1,9 +1,9 @@
 //! The batch estimator's optimised paths (the grouped DR outcome cache, the shared ε-ball
 //! query) against a straightforward brute-force computation of docs/design.md §3.2–§3.4 on a small
 //! confounded dataset with a periodic heading.
-use causalnav_core::estimate::frames::dataset_shifts;
-use causalnav_core::estimate::metric::wrapped_dist2;
+use causalnav_core::estimate::dataset_shifts;
 use causalnav_core::estimate::synthetic::SyntheticSpec;
+use causalnav_core::estimate::wrapped_dist2;
 use causalnav_core::estimate::{
     EstimatorKind, EstimatorSettings, MomentEstimator, MomentField, PropensitySource,
 };

@@ -1,7 +1,7 @@
 #![allow(clippy::needless_range_loop)]
 //! The spatial index against brute force: kNN and ε-balls with periodic coordinates (§3.2).
-use causalnav_core::estimate::metric::wrapped_dist2;
-use causalnav_core::estimate::neighbours::{QueryScratch, SpatialIndex};
+use causalnav_core::estimate::wrapped_dist2;
+use causalnav_core::estimate::{QueryScratch, SpatialIndex};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 

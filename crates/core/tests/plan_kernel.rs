@@ -24,7 +24,7 @@ fn gradient_and_hessian_match_central_differences() {
             rng.random_range(-3.0..3.0),
         ];
         // Stay away from the wrap's kink at |Δθ| = π, where k is not differentiable.
-        let dth = causalnav_core::plan::kernel::wrap_angle(x[2] - y[2]);
+        let dth = causalnav_core::plan::wrap_angle(x[2] - y[2]);
         if dth.abs() > 2.8 {
             y[2] = x[2] - 0.5 * dth;
         }

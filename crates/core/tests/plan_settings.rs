@@ -36,7 +36,7 @@ rule!(
 rule!(
     support_n_above_the_cap,
     "support.n",
-    |s| s.support.n = causalnav_core::plan::settings::MAX_SUPPORT + 1,
+    |s| s.support.n = causalnav_core::plan::MAX_SUPPORT + 1,
     E::SupportCount { .. }
 );
 rule!(

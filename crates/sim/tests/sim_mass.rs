@@ -1,7 +1,7 @@
 //! The `mass` experiment's physics, noise and baselines (issue 6's tests).
 use causalnav_core::estimate::Dataset;
 use causalnav_core::estimate::{ActionSpec, DimKind, FeatureDim, Schema, StateDim, Transition};
-use causalnav_sim::mass::behaviour::stream_rng;
+use causalnav_sim::mass::stream_rng;
 use causalnav_sim::mass::{
     ActionNoise, BehaviourCloning, CloningSettings, Command, FittedQ, FittedQSettings, TrackState,
     Vehicle, VehicleParams, World,

@@ -1,6 +1,6 @@
 //! `experiment race-track --quick` end to end: it runs and writes every file (issue 5).
 use causalnav_sim::race::experiment::{run, RaceSettings};
-use causalnav_sim::race::report::Method;
+use causalnav_sim::race::Method;
 
 #[test]
 fn quick_run_produces_all_files() {

@@ -1,24 +1,31 @@
 //! Moment estimation (docs/design.md §2–§3): dataset, shifts, neighbourhoods, propensity, estimators.
 
-pub mod dataset;
-pub mod dr;
-pub mod estimator;
-pub mod field;
-pub mod frames;
-pub mod ipw;
-pub mod metric;
-pub mod neighbours;
-pub mod propensity;
-pub mod psd;
-pub mod regression;
-pub mod schema;
-pub mod settings;
+pub(crate) mod dataset;
+pub(crate) mod dr;
+pub(crate) mod estimator;
+pub(crate) mod field;
+pub(crate) mod frames;
+pub(crate) mod ipw;
+pub(crate) mod metric;
+pub(crate) mod neighbours;
+pub(crate) mod propensity;
+pub(crate) mod psd;
+pub(crate) mod regression;
+pub(crate) mod schema;
+pub(crate) mod settings;
 pub mod synthetic;
 
 pub use dataset::{validate_transition, DataError, Dataset, DatasetBuilder, Transition};
+pub use dr::dr_estimate;
 pub use estimator::{BuildTimings, EstimateError, FieldTimings, MomentEstimator};
 pub use field::{Diagnostics, MomentField, ShiftFrame};
-pub use frames::{rotate_mu_to_world, rotate_sigma_to_world, wrap_angle};
+pub use frames::{
+    dataset_shifts, rotate_mu_to_body, rotate_mu_to_world, rotate_sigma_to_body,
+    rotate_sigma_to_world, wrap_angle,
+};
+pub use ipw::{ipw_estimate, WeightStats};
+pub use metric::wrapped_dist2;
+pub use neighbours::{QueryScratch, SpatialIndex};
 pub use schema::{ActionSpec, DimKind, FeatureDim, Pose, PoseIndex, Schema, SchemaError, StateDim};
 pub use settings::{
     EstimatorKind, EstimatorSettings, Normalization, PropensityOn, PropensitySource, SettingsError,

@@ -57,16 +57,6 @@ impl RegressionModel {
         Ok(Self { per_action, k_reg })
     }
 
-    /// Neighbours per action k_reg.
-    pub fn k_reg(&self) -> usize {
-        self.k_reg
-    }
-
-    /// Number of transitions with action `a`.
-    pub fn count(&self, a: usize) -> usize {
-        self.per_action[a].as_ref().map_or(0, |ai| ai.rows.len())
-    }
-
     /// `f̂_a(q)`: the mean of `outcomes` (`p` per dataset row) over the `min(k_reg, n_a)`
     /// nearest rows with action `a` to the projected point `q`. Returns `false` when the
     /// action has no data.

@@ -8,7 +8,6 @@ use super::kernel::MAX_DIM;
 #[derive(Debug, Clone)]
 pub struct SupportIndex {
     dims: usize,
-    radius: f64,
     origin: Vec<f64>,
     side: Vec<f64>,
     cells: Vec<usize>,
@@ -56,7 +55,6 @@ impl SupportIndex {
         }
         let mut idx = Self {
             dims,
-            radius,
             origin,
             side,
             cells,
@@ -97,11 +95,6 @@ impl SupportIndex {
 
     fn cell_of(&self, k: usize, z: f64) -> i64 {
         ((z - self.origin[k]) / self.side[k]).floor() as i64
-    }
-
-    /// The truncation radius the index was built for.
-    pub fn radius(&self) -> f64 {
-        self.radius
     }
 
     /// Push the sorted-slot ranges `[start, end)` whose union contains every supporting state

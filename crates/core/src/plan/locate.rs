@@ -1125,11 +1125,6 @@ impl SupportLocator {
             },
         }
     }
-
-    /// Whether the support is a lattice.
-    pub fn is_lattice(&self) -> bool {
-        matches!(self, SupportLocator::Lattice(_))
-    }
 }
 
 /// The mean spacing of N states spread over their bounding box: `range_d / (N^{1/d} − 1)` (a full
@@ -1257,7 +1252,7 @@ mod tests {
         let support = crate::plan::supporting_states(&spec, &[], &[false, false]).unwrap();
         assert!(Lattice::detect(&support, 2, &[false, false]).is_none());
         let (loc, _) = SupportLocator::new(&support, 2, &[false, false], None).unwrap();
-        assert!(!loc.is_lattice());
+        assert!(!matches!(loc, SupportLocator::Lattice(_)));
         let mut s = LocateScratch::default();
         assert!(loc.locate(&[0.3, -0.2], &[false, false], &mut s).is_some());
     }

@@ -204,16 +204,6 @@ impl DenseSystem {
         &self.choice
     }
 
-    /// Row-major B of the last assembly (row i = supporting state i).
-    pub fn matrix(&self) -> &[f64] {
-        &self.b
-    }
-
-    /// The right-hand side of the last assembly.
-    pub fn rhs(&self) -> &[f64] {
-        &self.rhs
-    }
-
     /// Assemble every row in parallel. With `use_alpha`, each row first forms v, ∇v, ∇²v of the
     /// current α at s_i from the same kernel terms, and `choose` improves π there (§4.4).
     pub fn assemble(

@@ -2,20 +2,21 @@
 //! ice, pebble and concrete patches, a friction-limited vehicle, safety-biased logging, and the
 //! comparison of Regression, IPW, DR and the randomised-data planner.
 
-pub mod actions;
-pub mod env;
+pub(crate) mod actions;
+pub(crate) mod env;
 pub mod experiment;
-pub mod report;
-pub mod safety;
-pub mod terrain;
-pub mod track;
-pub mod vehicle;
+pub(crate) mod report;
+pub(crate) mod safety;
+pub(crate) mod terrain;
+pub(crate) mod track;
+pub(crate) mod vehicle;
 
 pub use actions::{ActionGrid, Command};
 pub use env::{
     collect, run_trial, CollectionPlan, Controller, Driver, EnvStep, EpsilonGreedy, Greedy,
     RaceEnv, StartSpread, TrialMetrics, UniformDriver,
 };
+pub use report::Method;
 pub use safety::SafetyController;
 pub use terrain::{Surface, Terrain, TerrainError, MU_CONCRETE, MU_ICE, MU_PEBBLES};
 pub use track::{EllipseTrack, TrackError, TrackPoint};
