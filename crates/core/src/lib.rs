@@ -4,6 +4,7 @@
 //! It knows nothing of HTTP, SQL or async runtimes: its dependency tree holds no tokio, sqlx,
 //! axum or tonic (docs/design.md §1).
 
+pub mod angle;
 pub mod bench;
 pub mod estimate;
 pub mod pipeline;

@@ -2,19 +2,7 @@
 use super::dataset::Dataset;
 use super::field::ShiftFrame;
 use super::schema::PoseIndex;
-use std::f64::consts::PI;
-
-/// Wrap an angle to (-π, π] (docs/design.md §2).
-pub fn wrap_angle(x: f64) -> f64 {
-    let two_pi = 2.0 * PI;
-    let mut y = x % two_pi;
-    if y <= -PI {
-        y += two_pi;
-    } else if y > PI {
-        y -= two_pi;
-    }
-    y
-}
+pub use crate::angle::wrap_angle;
 
 /// Write the shift `s_next − s` of one transition into `out` (§3.1).
 ///
@@ -105,19 +93,5 @@ fn rotate_sigma(sigma: &mut [f64], d: usize, p: PoseIndex, angle: f64) {
         let (a, b) = (sigma[r * d + p.x], sigma[r * d + p.y]);
         sigma[r * d + p.x] = cos * a - sin * b;
         sigma[r * d + p.y] = sin * a + cos * b;
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn wrap_angle_maps_into_half_open_interval() {
-        assert_eq!(wrap_angle(PI), PI);
-        assert!((wrap_angle(-PI) - PI).abs() < 1e-15);
-        assert!((wrap_angle(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-15);
-        assert!((wrap_angle(-7.0) - (-7.0 + 2.0 * PI)).abs() < 1e-15);
-        assert_eq!(wrap_angle(0.3), 0.3);
     }
 }

@@ -1,21 +1,11 @@
 //! The ARD-RBF kernel with wrapped angle dimensions, its exact gradient and Hessian (§4.2), and
 //! a branch-free `exp` that the compiler can vectorise in the O(N²) loops.
 use super::error::PlanError;
-use std::f64::consts::PI;
 
 /// Largest state dimension the planner's fixed-size kernels are instantiated for.
 pub const MAX_DIM: usize = 6;
 
-/// Wrap an angle difference to (−π, π].
-#[inline]
-pub fn wrap_angle(x: f64) -> f64 {
-    let y = x - 2.0 * PI * round_half_even(x / (2.0 * PI));
-    if y <= -PI {
-        y + 2.0 * PI
-    } else {
-        y
-    }
-}
+pub use crate::angle::wrap_angle;
 
 /// 1.5 · 2^52: `(x + M) − M` rounds x to an integer (ties to even) for |x| < 2^51, and the low
 /// mantissa bits of `x + M` then hold that integer in two's complement.
@@ -487,6 +477,7 @@ pub(crate) use dispatch_dim;
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::PI;
 
     #[test]
     fn fast_exp_matches_libm() {
@@ -674,21 +665,5 @@ mod tests {
         let r = tail_radius(KERNEL_TAIL);
         assert!(((-0.5 * r * r).exp() - KERNEL_TAIL).abs() < 1e-18);
         assert!((r - 6.0697).abs() < 1e-3);
-    }
-
-    #[test]
-    fn wrap_is_in_half_open_interval() {
-        for &(x, want) in &[
-            (3.0 * PI, PI),
-            (-PI, PI),
-            (0.5, 0.5),
-            (-7.0, -7.0 + 2.0 * PI),
-        ] {
-            assert!(
-                (wrap_angle(x) - want).abs() < 1e-12,
-                "{x} -> {}",
-                wrap_angle(x)
-            );
-        }
     }
 }

@@ -12,15 +12,7 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
-/// Wrap an angle to (−π, π].
-pub fn wrap_angle(a: f64) -> f64 {
-    let w = (a + PI).rem_euclid(2.0 * PI) - PI;
-    if w <= -PI {
-        w + 2.0 * PI
-    } else {
-        w
-    }
-}
+pub use causalnav_core::angle::wrap_angle;
 
 /// The ring road and its reward.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -290,18 +282,6 @@ mod tests {
         assert!((back.d - 0.7).abs() < 1e-12);
         assert!((back.psi + 0.2).abs() < 1e-12);
         assert!((phi - 2.5).abs() < 1e-12);
-    }
-
-    #[test]
-    fn wrap_is_in_range() {
-        for a in [-7.0, -PI, 0.0, PI, 3.5, 10.0] {
-            let w = wrap_angle(a);
-            assert!(w > -PI && w <= PI);
-            assert!(
-                ((a - w) / (2.0 * PI)).fract().abs() < 1e-9
-                    || ((a - w) / (2.0 * PI)).fract().abs() > 1.0 - 1e-9
-            );
-        }
     }
 
     #[test]

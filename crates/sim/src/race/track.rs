@@ -4,7 +4,7 @@
 //! described in *track coordinates*: arc length `s` along the centreline (from the `+x` vertex,
 //! in `[0, L)`), the signed lateral offset `d` along the outward normal, and the heading relative
 //! to the centreline's tangent. The car is on the track while `|d| ≤ half_width`.
-use std::f64::consts::{PI, TAU};
+use std::f64::consts::TAU;
 
 /// Number of parameter samples in the arc-length table (fine enough that linear interpolation
 /// of the arc length is exact to well under a millimetre on a 30 m ellipse).
@@ -12,14 +12,7 @@ const ARC_TABLE: usize = 4096;
 /// Number of coarse samples scanned before the Newton refinement of a projection.
 const COARSE_SAMPLES: usize = 256;
 
-/// Wrap an angle to (-π, π].
-pub fn wrap_angle(a: f64) -> f64 {
-    let mut r = a.rem_euclid(TAU);
-    if r > PI {
-        r -= TAU;
-    }
-    r
-}
+pub use causalnav_core::angle::wrap_angle;
 
 /// A point expressed relative to the centreline.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -241,6 +234,7 @@ pub enum TrackError {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::PI;
 
     fn track() -> EllipseTrack {
         EllipseTrack::new(30.0, 18.0, 4.0).unwrap()
