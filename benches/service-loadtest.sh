@@ -2,10 +2,11 @@
 # The service benchmark of issue 4: a real `causalnav serve` on loopback (SQLite in a temp dir),
 # the quickstart dataset, a plan job over a 64×64 grid (4096 supporting states), then
 # `causalnav loadtest` for GetAction (64 callers) and StreamActions, each printing JSON.
-# Usage: benches/service-loadtest.sh [duration-seconds]   (after `cargo build --release`)
+# Usage: [BIN=path/to/causalnav] benches/service-loadtest.sh [duration-seconds]   (after
+# `cargo build --release`; BIN compares another build in the same run)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-BIN=target/release/causalnav
+BIN=${BIN:-target/release/causalnav}
 DUR=${1:-10}
 DIR=$(mktemp -d)
 REST=127.0.0.1:18080

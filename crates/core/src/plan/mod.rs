@@ -11,6 +11,7 @@ pub(crate) mod pessimism;
 pub(crate) mod policy;
 pub(crate) mod policy_iteration;
 pub(crate) mod problem;
+pub(crate) mod query_sum;
 pub(crate) mod reward;
 pub(crate) mod settings;
 pub(crate) mod simd;

@@ -3,11 +3,11 @@ use super::error::{PlanError, PolicyDecodeError, QueryError};
 use super::frames::body_to_world_sin_cos;
 use super::index::SupportIndex;
 use super::kernel::{
-    dispatch_dim, finish_derivatives, fused_query_sum, wrap_angle, ArdRbf, Geometry,
-    ValueDerivatives, MAX_DIM,
+    dispatch_dim, finish_derivatives, wrap_angle, ArdRbf, Geometry, ValueDerivatives, MAX_DIM,
 };
 use super::pessimism::{unknown_score, PairStatus};
 use super::problem::{PlanProblem, PreparedProblem};
+use super::query_sum::fused_query_sum;
 use super::reward::CompiledReward;
 use super::settings::{Evaluation, PlannerSettings, ValidPlannerSettings};
 use super::transition::Chain;
