@@ -1,5 +1,5 @@
-//! The `Store` trait: everything the service keeps durably (docs/design.md §5.4), one implementation
-//! per engine.
+//! What the service keeps durably (docs/design.md §5.4), one trait per aggregate and the `Store`
+//! umbrella over them all.
 use super::chunk::{ChunkStats, TransitionChunk};
 use super::error::StoreError;
 use super::types::*;
@@ -33,15 +33,20 @@ pub trait UploadTx: Send {
     async fn commit(self: Box<Self>, response: &str) -> Result<(), StoreError>;
 }
 
-/// The durable store. `connect(url)` picks the engine from the URL scheme.
+/// What the engine is and whether it answers; the part of `Store` that is about the database
+/// itself rather than one aggregate.
 #[async_trait]
-pub trait Store: Send + Sync + 'static {
+pub trait StoreBackend: Send + Sync {
     /// The engine behind this store.
     fn engine(&self) -> Engine;
 
     /// A cheap round trip, for `/readyz`.
     async fn ping(&self) -> Result<(), StoreError>;
+}
 
+/// Datasets and their transitions.
+#[async_trait]
+pub trait DatasetStore: Send + Sync {
     /// Create an empty dataset. The caller validates the schema first.
     async fn create_dataset(&self, name: &str, schema: &Schema) -> Result<DatasetInfo, StoreError>;
 
@@ -61,7 +66,11 @@ pub trait Store: Send + Sync + 'static {
 
     /// Every stored transition of a dataset, in upload order, as an `estimate::Dataset`.
     async fn load_dataset(&self, id: Uuid) -> Result<Dataset, StoreError>;
+}
 
+/// The job queue: rows, leases and how jobs end.
+#[async_trait]
+pub trait JobQueue: Send + Sync {
     /// Enqueue a job (status `queued`).
     async fn enqueue_job(&self, job: NewJob) -> Result<JobRecord, StoreError>;
 
@@ -116,7 +125,11 @@ pub trait Store: Send + Sync + 'static {
 
     /// Queued and running job counts.
     async fn queue_depth(&self) -> Result<QueueDepth, StoreError>;
+}
 
+/// Published policies: immutable versions and the name pointing at the current one.
+#[async_trait]
+pub trait PolicyStore: Send + Sync {
     /// Publish a new immutable version under `policy.name` and move the name to it, atomically.
     async fn publish_policy(&self, policy: NewPolicy) -> Result<PolicyVersionInfo, StoreError>;
 
@@ -138,10 +151,28 @@ pub trait Store: Send + Sync + 'static {
 
     /// `(name, current version)` of every policy: what a cache polls to follow other replicas.
     async fn current_versions(&self) -> Result<Vec<(String, u32)>, StoreError>;
+}
 
+/// Estimated moment fields.
+#[async_trait]
+pub trait MomentFieldStore: Send + Sync {
     /// Store a moment field outside a job (e.g. from a test or a tool).
     async fn put_moment_field(&self, field: NewMomentField) -> Result<Uuid, StoreError>;
 
     /// A stored moment field.
     async fn get_moment_field(&self, id: Uuid) -> Result<StoredMomentField, StoreError>;
+}
+
+/// The durable store, every aggregate on one database. `connect(url)` picks the engine from the
+/// URL scheme. Code that needs one aggregate can take just that trait; a `dyn Store` calls every
+/// aggregate's methods without importing them.
+pub trait Store:
+    StoreBackend + DatasetStore + JobQueue + PolicyStore + MomentFieldStore + 'static
+{
+}
+
+// Any type with every part is a store, so `Arc<dyn Store>` needs no impl of its own per engine.
+impl<T> Store for T where
+    T: StoreBackend + DatasetStore + JobQueue + PolicyStore + MomentFieldStore + 'static
+{
 }

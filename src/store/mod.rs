@@ -1,5 +1,6 @@
-//! Durable store (docs/design.md §5.4): one `Store` trait with SQLite (WAL, the default) and PostgreSQL
-//! implementations, picked by the URL scheme in `connect`.
+//! Durable store (docs/design.md §5.4): one trait per aggregate (datasets, the job queue,
+//! policies, moment fields) under the `Store` umbrella, with SQLite (WAL, the default) and
+//! PostgreSQL implementations picked by the URL scheme in `connect`.
 //!
 //! Transitions are stored packed by column, one database row per chunk of up to `CHUNK_ROWS`
 //! transitions (`chunk.rs`); jobs carry a lease for at-most-one live worker; policy versions are
@@ -13,7 +14,10 @@ mod sql_impl;
 pub mod sqlite;
 pub mod types;
 
-pub use backend::{Store, UploadBegin, UploadTx};
+pub use backend::{
+    DatasetStore, JobQueue, MomentFieldStore, PolicyStore, Store, StoreBackend, UploadBegin,
+    UploadTx,
+};
 pub use chunk::{ChunkStats, TransitionChunk, CHUNK_ROWS};
 pub use error::StoreError;
 pub use postgres::PostgresStore;

@@ -357,7 +357,10 @@ macro_rules! sql_store {
         use sqlx::Row;
         use std::time::Duration;
         use uuid::Uuid;
-        use $crate::store::backend::{Store, UploadBegin, UploadTx};
+        use $crate::store::backend::{
+            DatasetStore, JobQueue, MomentFieldStore, PolicyStore, StoreBackend, UploadBegin,
+            UploadTx,
+        };
         use $crate::store::chunk::{
             pack_bounds, pack_f64, pack_u64, ChunkBlobs, ChunkStats, DatasetAssembler,
             TransitionChunk,
@@ -582,7 +585,7 @@ macro_rules! sql_store {
         }
 
         #[async_trait::async_trait]
-        impl Store for $store {
+        impl StoreBackend for $store {
             fn engine(&self) -> Engine {
                 $engine
             }
@@ -591,7 +594,10 @@ macro_rules! sql_store {
                 sqlx::query("SELECT 1").execute(&self.pool).await?;
                 Ok(())
             }
+        }
 
+        #[async_trait::async_trait]
+        impl DatasetStore for $store {
             async fn create_dataset(
                 &self,
                 name: &str,
@@ -692,7 +698,10 @@ macro_rules! sql_store {
                 }
                 Ok(asm.finish())
             }
+        }
 
+        #[async_trait::async_trait]
+        impl JobQueue for $store {
             async fn enqueue_job(&self, job: NewJob) -> Result<JobRecord, StoreError> {
                 let row = sqlx::query(shared::INSERT_JOB)
                     .bind(Uuid::new_v4().to_string())
@@ -918,7 +927,10 @@ macro_rules! sql_store {
                 }
                 Ok(depth)
             }
+        }
 
+        #[async_trait::async_trait]
+        impl PolicyStore for $store {
             async fn publish_policy(
                 &self,
                 policy: NewPolicy,
@@ -1004,7 +1016,10 @@ macro_rules! sql_store {
                     })
                     .collect()
             }
+        }
 
+        #[async_trait::async_trait]
+        impl MomentFieldStore for $store {
             async fn put_moment_field(&self, field: NewMomentField) -> Result<Uuid, StoreError> {
                 let mut tx = begin_write(&self.pool).await?;
                 let id = insert_field_in(&mut tx, &field, now_ms()).await?;
