@@ -10,7 +10,7 @@ pub mod backend;
 pub mod chunk;
 pub mod error;
 pub mod postgres;
-mod sql_impl;
+pub mod sql;
 pub mod sqlite;
 pub mod types;
 

@@ -1,19 +1,25 @@
 //! The SQLite store: one file in WAL mode, the default engine (docs/design.md §5).
-use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
+use super::error::StoreError;
+use super::sql::statements::{dataset_cols, job_cols};
+use super::sql::{Dialect, SqlStore};
+use super::types::Engine;
+use sqlx::sqlite::{
+    Sqlite, SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteQueryResult,
+    SqliteSynchronous,
+};
 use std::str::FromStr;
+use std::time::Duration;
 
-/// SQLite's statements that differ from PostgreSQL's.
-mod sql {
-    use crate::store::sql_impl::{dataset_cols, job_cols};
-
+impl Dialect for Sqlite {
+    const ENGINE: Engine = Engine::Sqlite;
     /// SQLite has one writer; taking the write lock up front means a transaction never fails
     /// half-way with `SQLITE_BUSY` when it first writes, and it makes claims single-writer.
-    pub const BEGIN_WRITE: &str = "BEGIN IMMEDIATE";
+    const BEGIN_WRITE: &'static str = "BEGIN IMMEDIATE";
     /// The `BEGIN IMMEDIATE` lock already excludes other writers.
-    pub const LOCK_DATASET: &str =
+    const LOCK_DATASET: &'static str =
         concat!("SELECT ", dataset_cols!(), " FROM datasets WHERE id = $1");
-    pub const LOCK_NAME: &str = "SELECT current_version FROM policy_names WHERE name = $1";
-    pub const CLAIM: &str = concat!(
+    const LOCK_NAME: &'static str = "SELECT current_version FROM policy_names WHERE name = $1";
+    const CLAIM: &'static str = concat!(
         "UPDATE jobs SET status = 'running', stage = 'claimed', lease_owner = $1, ",
         "lease_expires_ms = $2, attempts = attempts + 1, started_ms = COALESCE(started_ms, $3), ",
         "updated_ms = $3 WHERE id = (SELECT id FROM jobs WHERE status = 'queued' ",
@@ -21,19 +27,20 @@ mod sql {
         "RETURNING ",
         job_cols!()
     );
+
+    fn rows_affected(result: &SqliteQueryResult) -> u64 {
+        result.rows_affected()
+    }
 }
 
 /// Waiting writers retry for this long before failing with "database is locked"; an upload holds
 /// the write lock for its whole (streamed) duration.
 const BUSY_TIMEOUT: Duration = Duration::from_secs(60);
 
-/// The SQLite implementation of `Store`.
-#[derive(Debug, Clone)]
-pub struct SqliteStore {
-    pool: sqlx::SqlitePool,
-}
+/// The SQLite implementation of the store.
+pub type SqliteStore = SqlStore<Sqlite>;
 
-impl SqliteStore {
+impl SqlStore<Sqlite> {
     /// Open (creating if missing) the database at a `sqlite:` URL and run the migrations.
     pub async fn connect(url: &str) -> Result<Self, StoreError> {
         let memory = url.contains(":memory:") || url.contains("mode=memory");
@@ -50,13 +57,6 @@ impl SqliteStore {
             .connect_with(options)
             .await?;
         sqlx::migrate!("migrations/sqlite").run(&pool).await?;
-        Ok(Self { pool })
-    }
-
-    /// The underlying pool.
-    pub fn pool(&self) -> &sqlx::SqlitePool {
-        &self.pool
+        Ok(Self::from_pool(pool))
     }
 }
-
-crate::store::sql_impl::sql_store!(SqliteStore, SqliteUpload, sqlx::Sqlite, Engine::Sqlite, sql);
