@@ -1,6 +1,7 @@
 //! Leases in the store (docs/design.md §5.4): expiry and reclaim, exactly-once claiming under
 //! concurrent claimers, hand-back, progress and cancellation flags, and publication that only
-//! the lease holder can make. SQLite and (with TEST_DATABASE_URL) PostgreSQL.
+//! the lease holder can make. SQLite and (with TEST_DATABASE_URL) PostgreSQL. Leases expire by
+//! advancing the test's clock, never by sleeping.
 mod store_support;
 
 use causalnav::store::*;
@@ -49,7 +50,7 @@ async fn an_expired_lease_is_reclaimed_and_the_old_owner_cannot_publish(t: &Test
     assert!(a.started_ms.is_some());
     // A live lease excludes other claimers.
     assert!(t.store.claim_job("b", LONG, 5).await.unwrap().is_none());
-    tokio::time::sleep(SHORT * 2).await;
+    t.clock.advance(SHORT * 2);
     let b = t.store.claim_job("b", LONG, 5).await.unwrap().unwrap();
     assert_eq!((b.id, b.attempts), (job.id, 2));
     assert_eq!(b.lease_owner.as_deref(), Some("b"));
@@ -92,6 +93,25 @@ async fn an_expired_lease_is_reclaimed_and_the_old_owner_cannot_publish(t: &Test
     assert!(t.store.claim_job("c", LONG, 5).await.unwrap().is_none());
 }
 
+/// A lease runs from the claim by the store's clock and holds through its last millisecond.
+async fn a_lease_ends_exactly_when_its_time_is_up(t: &TestStore) {
+    let d = t.store.create_dataset("d", &track_schema()).await.unwrap();
+    let job = enqueue(t.store.as_ref(), d.id).await;
+    let claimed_at = t.clock.now_ms();
+    let a = t.store.claim_job("a", SHORT, 5).await.unwrap().unwrap();
+    assert_eq!(a.started_ms, Some(claimed_at));
+    assert_eq!(
+        a.lease_expires_ms,
+        Some(claimed_at + SHORT.as_millis() as i64)
+    );
+    t.clock.advance(SHORT);
+    assert!(t.store.claim_job("b", LONG, 5).await.unwrap().is_none());
+    t.clock.advance(Duration::from_millis(1));
+    let b = t.store.claim_job("b", LONG, 5).await.unwrap().unwrap();
+    let reclaimed_at = claimed_at + SHORT.as_millis() as i64 + 1;
+    assert_eq!((b.id, b.attempts, b.updated_ms), (job.id, 2, reclaimed_at));
+}
+
 async fn a_job_whose_workers_keep_dying_fails_after_max_attempts(t: &TestStore) {
     let d = t.store.create_dataset("d", &track_schema()).await.unwrap();
     let job = enqueue(t.store.as_ref(), d.id).await;
@@ -102,7 +122,7 @@ async fn a_job_whose_workers_keep_dying_fails_after_max_attempts(t: &TestStore) 
             .await
             .unwrap()
             .is_some());
-        tokio::time::sleep(Duration::from_millis(120)).await;
+        t.clock.advance(Duration::from_millis(120));
     }
     assert!(t.store.claim_job("c", LONG, 2).await.unwrap().is_none());
     let failed = t.store.get_job(job.id).await.unwrap();
@@ -201,7 +221,7 @@ async fn renewals_write_progress_and_report_cancellation(t: &TestStore) {
     assert_eq!((j.stage.as_str(), j.progress), ("estimating", 0.4));
     assert!(j.lease_expires_ms.unwrap() > claimed.lease_expires_ms.unwrap());
     // The renewed lease outlives the original short one.
-    tokio::time::sleep(SHORT * 2).await;
+    t.clock.advance(SHORT * 2);
     assert!(t.store.claim_job("b", LONG, 3).await.unwrap().is_none());
 
     let c = t.store.request_cancel(job.id).await.unwrap();
@@ -224,6 +244,7 @@ async fn renewals_write_progress_and_report_cancellation(t: &TestStore) {
 
 store_suite!(
     an_expired_lease_is_reclaimed_and_the_old_owner_cannot_publish,
+    a_lease_ends_exactly_when_its_time_is_up,
     a_job_whose_workers_keep_dying_fails_after_max_attempts,
     concurrent_claimers_take_each_job_exactly_once,
     hand_back_requeues_without_counting_an_attempt,

@@ -309,8 +309,8 @@ async fn shutdown_hands_the_job_back_and_another_runner_finishes_it(t: &TestStor
     fast.shutdown().await;
 }
 
-/// A worker that claimed the job and died (its lease simply expires): a runner started later
-/// reclaims it and completes it.
+/// A worker that claimed the job and died (its lease simply expires): a runner started after
+/// the lease ran out reclaims it and completes it.
 async fn a_dead_workers_job_completes_after_its_lease_expires(t: &TestStore) {
     let dataset = dataset_with_rows(t.store.as_ref(), 100).await;
     let job = submit(t.store.as_ref(), &plan_spec(dataset, "r"), None)
@@ -323,6 +323,7 @@ async fn a_dead_workers_job_completes_after_its_lease_expires(t: &TestStore) {
         .unwrap()
         .unwrap();
     assert_eq!(dead.id, job.id);
+    t.clock.advance(Duration::from_millis(301));
     let runner = Runner::start(
         t.reopen().await,
         Arc::new(ScriptedWork::new(2, 5)),

@@ -8,6 +8,7 @@
 
 pub mod backend;
 pub mod chunk;
+pub mod clock;
 pub mod error;
 pub mod postgres;
 pub mod sql;
@@ -19,6 +20,7 @@ pub use backend::{
     UploadTx,
 };
 pub use chunk::{ChunkStats, TransitionChunk, CHUNK_ROWS};
+pub use clock::{now_ms, Clock, ManualClock, SystemClock};
 pub use error::StoreError;
 pub use postgres::PostgresStore;
 pub use sqlite::SqliteStore;
@@ -27,12 +29,22 @@ pub use types::*;
 use std::sync::Arc;
 
 /// Open the store a URL names: `sqlite:path` (created if missing) or `postgres://…` /
-/// `postgresql://…`. Migrations run before it returns.
+/// `postgresql://…`. Migrations run before it returns. The store reads the wall clock.
 pub async fn connect(url: &str) -> Result<Arc<dyn Store>, StoreError> {
+    connect_with_clock(url, Arc::new(SystemClock)).await
+}
+
+/// As `connect`, with the clock every timestamp and lease of the store is read from.
+pub async fn connect_with_clock(
+    url: &str,
+    clock: Arc<dyn Clock>,
+) -> Result<Arc<dyn Store>, StoreError> {
     if url.starts_with("sqlite:") {
-        Ok(Arc::new(SqliteStore::connect(url).await?))
+        Ok(Arc::new(SqliteStore::connect_with_clock(url, clock).await?))
     } else if url.starts_with("postgres://") || url.starts_with("postgresql://") {
-        Ok(Arc::new(PostgresStore::connect(url).await?))
+        Ok(Arc::new(
+            PostgresStore::connect_with_clock(url, clock).await?,
+        ))
     } else {
         Err(StoreError::UnsupportedUrl {
             url: redact_password(url),

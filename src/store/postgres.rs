@@ -1,10 +1,12 @@
 //! The PostgreSQL store: several `serve` replicas may share one database (docs/design.md §5).
+use super::clock::{Clock, SystemClock};
 use super::error::StoreError;
 use super::sql::statements::{dataset_cols, job_cols};
 use super::sql::{Dialect, SqlStore};
 use super::types::Engine;
 use sqlx::postgres::{PgConnectOptions, PgPoolOptions, PgQueryResult, Postgres};
 use std::str::FromStr;
+use std::sync::Arc;
 
 impl Dialect for Postgres {
     const ENGINE: Engine = Engine::Postgres;
@@ -41,18 +43,31 @@ pub type PostgresStore = SqlStore<Postgres>;
 
 impl SqlStore<Postgres> {
     /// Connect to a `postgres://` URL (a schema may be chosen with
-    /// `?options[search_path]=name`) and run the migrations.
+    /// `?options[search_path]=name`) and run the migrations. The store reads the wall clock.
     pub async fn connect(url: &str) -> Result<Self, StoreError> {
         Self::connect_with(PgConnectOptions::from_str(url)?).await
     }
 
-    /// Connect with explicit options and run the migrations.
+    /// As `connect`, with the clock every timestamp and lease of the store is read from.
+    pub async fn connect_with_clock(url: &str, clock: Arc<dyn Clock>) -> Result<Self, StoreError> {
+        Self::connect_with_options(PgConnectOptions::from_str(url)?, clock).await
+    }
+
+    /// Connect with explicit options and run the migrations. The store reads the wall clock.
     pub async fn connect_with(options: PgConnectOptions) -> Result<Self, StoreError> {
+        Self::connect_with_options(options, Arc::new(SystemClock)).await
+    }
+
+    /// As `connect_with`, with the clock every timestamp and lease of the store is read from.
+    pub async fn connect_with_options(
+        options: PgConnectOptions,
+        clock: Arc<dyn Clock>,
+    ) -> Result<Self, StoreError> {
         let pool = PgPoolOptions::new()
             .max_connections(8)
             .connect_with(options)
             .await?;
         sqlx::migrate!("migrations/postgres").run(&pool).await?;
-        Ok(Self::from_pool(pool))
+        Ok(Self::from_pool(pool, clock))
     }
 }

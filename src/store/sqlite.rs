@@ -1,4 +1,5 @@
 //! The SQLite store: one file in WAL mode, the default engine (docs/design.md §5).
+use super::clock::{Clock, SystemClock};
 use super::error::StoreError;
 use super::sql::statements::{dataset_cols, job_cols};
 use super::sql::{Dialect, SqlStore};
@@ -8,6 +9,7 @@ use sqlx::sqlite::{
     SqliteSynchronous,
 };
 use std::str::FromStr;
+use std::sync::Arc;
 use std::time::Duration;
 
 impl Dialect for Sqlite {
@@ -41,8 +43,14 @@ const BUSY_TIMEOUT: Duration = Duration::from_secs(60);
 pub type SqliteStore = SqlStore<Sqlite>;
 
 impl SqlStore<Sqlite> {
-    /// Open (creating if missing) the database at a `sqlite:` URL and run the migrations.
+    /// Open (creating if missing) the database at a `sqlite:` URL and run the migrations. The
+    /// store reads the wall clock.
     pub async fn connect(url: &str) -> Result<Self, StoreError> {
+        Self::connect_with_clock(url, Arc::new(SystemClock)).await
+    }
+
+    /// As `connect`, with the clock every timestamp and lease of the store is read from.
+    pub async fn connect_with_clock(url: &str, clock: Arc<dyn Clock>) -> Result<Self, StoreError> {
         let memory = url.contains(":memory:") || url.contains("mode=memory");
         let options = SqliteConnectOptions::from_str(url)?
             .create_if_missing(true)
@@ -57,6 +65,6 @@ impl SqlStore<Sqlite> {
             .connect_with(options)
             .await?;
         sqlx::migrate!("migrations/sqlite").run(&pool).await?;
-        Ok(Self::from_pool(pool))
+        Ok(Self::from_pool(pool, clock))
     }
 }

@@ -3,15 +3,6 @@ use causalnav_core::estimate::{MomentField, Schema};
 use serde::{Deserialize, Serialize};
 use uuid::Uuid;
 
-/// Milliseconds since the Unix epoch, the store's one time representation.
-pub fn now_ms() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_millis() as i64)
-        // A clock before 1970 is a broken machine; 0 keeps ordering total rather than failing.
-        .unwrap_or(0)
-}
-
 /// Which engine a store runs on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

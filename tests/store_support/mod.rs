@@ -1,8 +1,10 @@
 //! Shared fixtures for the store and jobs suites: a fresh SQLite file per test, and, when
 //! `TEST_DATABASE_URL` is set, a fresh PostgreSQL schema per test so tests run in parallel.
+//! Every store of a test reads one `ManualClock`, so a lease expires when the test moves the
+//! clock, not after a sleep.
 #![allow(dead_code)]
 
-use causalnav::store::{PostgresStore, SqliteStore, Store};
+use causalnav::store::{ManualClock, PostgresStore, SqliteStore, Store};
 use causalnav_core::estimate::{ActionSpec, DimKind, FeatureDim, Schema, StateDim, Transition};
 use sqlx::postgres::PgConnectOptions;
 use std::str::FromStr;
@@ -20,6 +22,8 @@ pub enum Place {
 pub struct TestStore {
     /// The store under test.
     pub store: Arc<dyn Store>,
+    /// The time every store of this test reads; it moves only when the test advances it.
+    pub clock: Arc<ManualClock>,
     place: Place,
 }
 
@@ -28,9 +32,13 @@ impl TestStore {
     pub async fn sqlite() -> Self {
         let dir = tempfile::tempdir().expect("temp dir");
         let url = format!("sqlite:{}", dir.path().join("store.db").display());
-        let store = SqliteStore::connect(&url).await.expect("open sqlite");
+        let clock = Arc::new(ManualClock::starting_now());
+        let store = SqliteStore::connect_with_clock(&url, clock.clone())
+            .await
+            .expect("open sqlite");
         Self {
             store: Arc::new(store),
+            clock,
             place: Place::Sqlite(dir),
         }
     }
@@ -51,33 +59,39 @@ impl TestStore {
             .await
             .expect("create schema");
         admin.close().await;
-        let store = Self::open_pg(&url, &schema).await;
+        let clock = Arc::new(ManualClock::starting_now());
+        let store = Self::open_pg(&url, &schema, &clock).await;
         Some(Self {
             store,
+            clock,
             place: Place::Postgres { url, schema },
         })
     }
 
-    async fn open_pg(url: &str, schema: &str) -> Arc<dyn Store> {
+    async fn open_pg(url: &str, schema: &str, clock: &Arc<ManualClock>) -> Arc<dyn Store> {
         let opts = PgConnectOptions::from_str(url)
             .expect("parse TEST_DATABASE_URL")
             .options([("search_path", schema)]);
         Arc::new(
-            PostgresStore::connect_with(opts)
+            PostgresStore::connect_with_options(opts, clock.clone())
                 .await
                 .expect("open postgres"),
         )
     }
 
     /// A second, independent connection pool to the same database (as a second process would
-    /// have).
+    /// have), on the same clock.
     pub async fn reopen(&self) -> Arc<dyn Store> {
         match &self.place {
             Place::Sqlite(dir) => {
                 let url = format!("sqlite:{}", dir.path().join("store.db").display());
-                Arc::new(SqliteStore::connect(&url).await.expect("reopen sqlite"))
+                Arc::new(
+                    SqliteStore::connect_with_clock(&url, self.clock.clone())
+                        .await
+                        .expect("reopen sqlite"),
+                )
             }
-            Place::Postgres { url, schema } => Self::open_pg(url, schema).await,
+            Place::Postgres { url, schema } => Self::open_pg(url, schema, &self.clock).await,
         }
     }
 

@@ -6,12 +6,14 @@ use crate::store::backend::{DatasetStore, UploadBegin, UploadTx};
 use crate::store::chunk::{
     pack_bounds, pack_u64, ChunkBlobs, ChunkStats, DatasetAssembler, TransitionChunk,
 };
+use crate::store::clock::Clock;
 use crate::store::error::StoreError;
 use crate::store::types::*;
 use async_trait::async_trait;
 use causalnav_core::estimate::{Dataset, Schema};
 use futures::TryStreamExt;
 use sqlx::{ColumnIndex, Encode, Executor, Row, Type};
+use std::sync::Arc;
 use uuid::Uuid;
 
 #[async_trait]
@@ -36,7 +38,7 @@ where
             .bind(id.to_string())
             .bind(name)
             .bind(to_json("dataset schema", schema)?)
-            .bind(now_ms())
+            .bind(self.now())
             .bind(pack_u64(&counts))
             .bind(Vec::<u8>::new())
             .fetch_one(&self.pool)
@@ -99,6 +101,7 @@ where
             added: ChunkStats::empty(actions),
             added_bytes: 0,
             key: idempotency_key.map(str::to_string),
+            clock: self.clock.clone(),
         })))
     }
 
@@ -137,6 +140,7 @@ pub struct SqlUpload<DB: sqlx::Database> {
     added: ChunkStats,
     added_bytes: i64,
     key: Option<String>,
+    clock: Arc<dyn Clock>,
 }
 
 #[async_trait]
@@ -211,7 +215,7 @@ where
                 .bind(this.dataset.to_string())
                 .bind(key)
                 .bind(response)
-                .bind(now_ms())
+                .bind(this.clock.now_ms())
                 .execute(&mut *this.tx)
                 .await?;
         }

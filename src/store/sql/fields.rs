@@ -25,7 +25,7 @@ where
 {
     async fn put_moment_field(&self, field: NewMomentField) -> Result<Uuid, StoreError> {
         let mut tx = self.begin_write().await?;
-        let id = Self::insert_field_in(&mut tx, &field, now_ms()).await?;
+        let id = Self::insert_field_in(&mut tx, &field, self.now()).await?;
         tx.commit().await?;
         Ok(id)
     }

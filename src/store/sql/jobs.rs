@@ -31,7 +31,7 @@ where
             .bind(job.kind.as_str())
             .bind(job.dataset.to_string())
             .bind(to_json("job spec", &job.spec)?)
-            .bind(now_ms())
+            .bind(self.now())
             .fetch_one(&self.pool)
             .await?;
         Self::read_job(&row)
@@ -71,7 +71,7 @@ where
 
     async fn request_cancel(&self, id: Uuid) -> Result<JobRecord, StoreError> {
         let mut tx = self.begin_write().await?;
-        let now = now_ms();
+        let now = self.now();
         for stmt in [statements::CANCEL_QUEUED, statements::CANCEL_RUNNING] {
             if let Some(row) = sqlx::query(stmt)
                 .bind(id.to_string())
@@ -99,7 +99,7 @@ where
         max_attempts: u32,
     ) -> Result<Option<JobRecord>, StoreError> {
         let mut tx = self.begin_write().await?;
-        let now = now_ms();
+        let now = self.now();
         sqlx::query(statements::FAIL_EXHAUSTED)
             .bind(now)
             .bind(i64::from(max_attempts))
@@ -123,7 +123,7 @@ where
         lease: Duration,
         progress: Option<&Progress>,
     ) -> Result<LeaseState, StoreError> {
-        let now = now_ms();
+        let now = self.now();
         let expires = now.saturating_add(lease_ms(lease));
         let row = match progress {
             Some(p) => {
@@ -160,7 +160,7 @@ where
         let done = sqlx::query(statements::HAND_BACK)
             .bind(id.to_string())
             .bind(owner)
-            .bind(now_ms())
+            .bind(self.now())
             .execute(&self.pool)
             .await?;
         if DB::rows_affected(&done) == 0 {
@@ -179,7 +179,7 @@ where
         outcome: JobOutcome,
     ) -> Result<JobRecord, StoreError> {
         let mut tx = self.begin_write().await?;
-        let now = now_ms();
+        let now = self.now();
         let (status, error, result, progress, artifact) = match outcome {
             JobOutcome::Succeeded { result, artifact } => (
                 JobStatus::Succeeded,

@@ -17,11 +17,13 @@ pub use datasets::SqlUpload;
 
 use crate::store::backend::StoreBackend;
 use crate::store::chunk::pack_f64;
+use crate::store::clock::Clock;
 use crate::store::error::StoreError;
 use crate::store::types::*;
 use async_trait::async_trait;
 use rows::{encode_field, to_json, DatasetParts, FieldParts, JobParts, VersionParts};
 use sqlx::{ColumnIndex, Database, Decode, Encode, Executor, IntoArguments, Pool, Row, Type};
+use std::sync::Arc;
 use uuid::Uuid;
 
 /// What differs between the engines, implemented by `sqlx::Sqlite` (sqlite.rs) and
@@ -55,12 +57,14 @@ impl<DB: Database, T> Column<DB> for T where
 /// The store on one SQL engine: `SqliteStore` or `PostgresStore`.
 pub struct SqlStore<DB: Database> {
     pool: Pool<DB>,
+    clock: Arc<dyn Clock>,
 }
 
 impl<DB: Database> Clone for SqlStore<DB> {
     fn clone(&self) -> Self {
         Self {
             pool: self.pool.clone(),
+            clock: self.clock.clone(),
         }
     }
 }
@@ -69,14 +73,20 @@ impl<DB: Database> std::fmt::Debug for SqlStore<DB> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("SqlStore")
             .field("pool", &self.pool)
+            .field("clock", &self.clock)
             .finish()
     }
 }
 
 impl<DB: Database> SqlStore<DB> {
-    /// A store on a pool whose migrations have run.
-    pub(crate) fn from_pool(pool: Pool<DB>) -> Self {
-        Self { pool }
+    /// A store on a pool whose migrations have run, reading the time from `clock`.
+    pub(crate) fn from_pool(pool: Pool<DB>, clock: Arc<dyn Clock>) -> Self {
+        Self { pool, clock }
+    }
+
+    /// The time now by the store's clock.
+    fn now(&self) -> i64 {
+        self.clock.now_ms()
     }
 
     /// The underlying pool.

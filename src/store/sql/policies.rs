@@ -24,7 +24,7 @@ where
 {
     async fn publish_policy(&self, policy: NewPolicy) -> Result<PolicyVersionInfo, StoreError> {
         let mut tx = self.begin_write().await?;
-        let v = Self::publish_in(&mut tx, &policy, now_ms()).await?;
+        let v = Self::publish_in(&mut tx, &policy, self.now()).await?;
         tx.commit().await?;
         Ok(v)
     }
