@@ -4,7 +4,7 @@ mod common;
 
 use causalnav::proto::{ActionRequest, PolicyRequest};
 use common::*;
-use reqwest::StatusCode;
+use reqwest::{Method, StatusCode};
 use serde_json::json;
 
 #[tokio::test]
@@ -12,7 +12,7 @@ async fn rest_rejects_missing_wrong_and_underscoped_tokens() {
     let app = TestApp::start().await;
     let schema = schema_body();
     // Missing token.
-    let (s, b) = app.post("/v1/datasets", None, &schema).await;
+    let (s, b) = app.token(None).post("/v1/datasets", &schema).await;
     assert_eq!(s, StatusCode::UNAUTHORIZED, "{b}");
     assert_eq!(b["error"]["code"], "unauthenticated");
     // Wrong token, including a prefix of the real one.
@@ -21,36 +21,39 @@ async fn rest_rejects_missing_wrong_and_underscoped_tokens() {
         &ADMIN[..ADMIN.len() - 1],
         "test-admin-token-0123456789x",
     ] {
-        let (s, _) = app.post("/v1/datasets", Some(bad), &schema).await;
+        let (s, _) = app.token(Some(bad)).post("/v1/datasets", &schema).await;
         assert_eq!(s, StatusCode::UNAUTHORIZED, "{bad}");
     }
     // Robot token on an admin route.
-    let (s, b) = app.post("/v1/datasets", Some(ROBOT), &schema).await;
+    let (s, b) = app.token(Some(ROBOT)).post("/v1/datasets", &schema).await;
     assert_eq!(s, StatusCode::FORBIDDEN, "{b}");
     assert_eq!(b["error"]["code"], "permission_denied");
     assert_eq!(b["error"]["needed_scope"], "admin");
-    let (s, _) = app.get("/v1/jobs", Some(ROBOT)).await;
+    let (s, _) = app.token(Some(ROBOT)).get("/v1/jobs").await;
     assert_eq!(s, StatusCode::FORBIDDEN);
     // Robot and admin tokens may both query; the policy does not exist, so they get past auth
     // to a 404, while no token stops at 401.
     let q = json!({"state": [0.0, 0.0], "feature": [0.5]});
-    let (s, _) = app.post("/v1/policies/none/action", None, &q).await;
+    let (s, _) = app.token(None).post("/v1/policies/none/action", &q).await;
     assert_eq!(s, StatusCode::UNAUTHORIZED);
     for t in [ROBOT, ADMIN] {
-        let (s, b) = app.post("/v1/policies/none/action", Some(t), &q).await;
+        let (s, b) = app
+            .token(Some(t))
+            .post("/v1/policies/none/action", &q)
+            .await;
         assert_eq!(s, StatusCode::NOT_FOUND, "{b}");
     }
     // Admin succeeds.
-    let (s, _) = app.post("/v1/datasets", Some(ADMIN), &schema).await;
+    let (s, _) = app.token(Some(ADMIN)).post("/v1/datasets", &schema).await;
     assert_eq!(s, StatusCode::CREATED);
     // Operational routes need no token.
     for path in ["/healthz", "/readyz", "/openapi.json"] {
-        let (s, _) = app.get(path, None).await;
+        let (s, _) = app.token(None).get(path).await;
         assert_eq!(s, StatusCode::OK, "{path}");
     }
     let metrics = app
-        .http
-        .get(format!("{}/metrics", app.rest))
+        .token(None)
+        .request(Method::GET, "/metrics")
         .send()
         .await
         .unwrap();

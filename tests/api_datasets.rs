@@ -3,32 +3,29 @@
 mod common;
 
 use common::*;
-use reqwest::StatusCode;
+use reqwest::{Method, StatusCode};
 use serde_json::{json, Value};
 
 #[tokio::test]
 async fn create_list_and_show_dataset() {
     let app = TestApp::start().await;
     let id = app.create_dataset().await;
-    let (status, list) = app.get("/v1/datasets", Some(ADMIN)).await;
+    let (status, list) = app.get("/v1/datasets").await;
     assert_eq!(status, StatusCode::OK);
     assert_eq!(list.as_array().map(Vec::len), Some(1));
     assert_eq!(list[0]["id"], id.as_str());
-    let (status, one) = app.get(&format!("/v1/datasets/{id}"), Some(ADMIN)).await;
+    let (status, one) = app.get(&format!("/v1/datasets/{id}")).await;
     assert_eq!(status, StatusCode::OK);
     assert_eq!(one["name"], "unit-track");
     assert_eq!(one["count"], 0);
     assert_eq!(one["counts_per_action"][2]["action"], "right");
     // Unknown and malformed ids.
     let (status, body) = app
-        .get(
-            "/v1/datasets/00000000-0000-0000-0000-000000000000",
-            Some(ADMIN),
-        )
+        .get("/v1/datasets/00000000-0000-0000-0000-000000000000")
         .await;
     assert_eq!(status, StatusCode::NOT_FOUND);
     assert_eq!(body["error"]["code"], "not_found");
-    let (status, body) = app.get("/v1/datasets/not-a-uuid", Some(ADMIN)).await;
+    let (status, body) = app.get("/v1/datasets/not-a-uuid").await;
     assert_eq!(status, StatusCode::BAD_REQUEST);
     assert_eq!(body["error"]["field"], "id");
     app.stop().await;
@@ -39,7 +36,7 @@ async fn invalid_schema_is_rejected_with_the_rule() {
     let app = TestApp::start().await;
     let mut schema = schema_body();
     schema["actions"][1]["params"] = json!([0.0]);
-    let (status, body) = app.post("/v1/datasets", Some(ADMIN), &schema).await;
+    let (status, body) = app.post("/v1/datasets", &schema).await;
     assert_eq!(status, StatusCode::BAD_REQUEST);
     assert_eq!(body["error"]["code"], "invalid_schema");
     assert!(body["error"]["message"].as_str().unwrap().contains("stay"));
@@ -51,7 +48,7 @@ async fn invalid_schema_is_rejected_with_the_rule() {
     let mut nested = schema_body();
     nested["state"][0]["knd"] = json!("angle");
     for (body, key) in [(typo, "feature"), (nested, "knd")] {
-        let (status, reply) = app.post("/v1/datasets", Some(ADMIN), &body).await;
+        let (status, reply) = app.post("/v1/datasets", &body).await;
         assert_eq!(status, StatusCode::BAD_REQUEST, "{reply}");
         let message = reply["error"]["message"].as_str().unwrap();
         assert!(
@@ -59,13 +56,11 @@ async fn invalid_schema_is_rejected_with_the_rule() {
             "{message}"
         );
     }
-    let (_, list) = app.get("/v1/datasets", Some(ADMIN)).await;
+    let (_, list) = app.get("/v1/datasets").await;
     assert_eq!(list.as_array().unwrap().len(), 0);
     // A known route with the wrong method: 405 with the §5.1 body, not an empty one.
     let resp = app
-        .http
-        .delete(format!("{}/v1/datasets", app.rest))
-        .bearer_auth(ADMIN)
+        .request(Method::DELETE, "/v1/datasets")
         .send()
         .await
         .unwrap();
@@ -75,9 +70,7 @@ async fn invalid_schema_is_rejected_with_the_rule() {
     assert_eq!(body["error"]["method"], "DELETE");
     // A body that is not JSON at all still gets the §5.1 error body.
     let resp = app
-        .http
-        .post(format!("{}/v1/datasets", app.rest))
-        .bearer_auth(ADMIN)
+        .request(Method::POST, "/v1/datasets")
         .header("content-type", "application/json")
         .body("{not json")
         .send()
@@ -109,7 +102,7 @@ async fn upload_then_count_in_all_three_formats() {
     assert_eq!(b["total"], 120);
     assert_eq!(app.count(&id).await, 120);
     // Counts per action add up to the rows uploaded, by the actions in the rows.
-    let (_, one) = app.get(&format!("/v1/datasets/{id}"), Some(ADMIN)).await;
+    let (_, one) = app.get(&format!("/v1/datasets/{id}")).await;
     let mut expected = [0u64; 3];
     for r in &rows {
         expected[r["action"].as_u64().unwrap() as usize] += 1;

@@ -19,11 +19,11 @@ async fn lifecycle_queued_running_succeeded_with_rising_progress() {
     let job = front
         .submit(&plan_spec(&dataset, "life", 400, "-(x*x + y*y)"))
         .await;
-    let (s, body) = front.get(&format!("/v1/jobs/{job}"), Some(ADMIN)).await;
+    let (s, body) = front.get(&format!("/v1/jobs/{job}")).await;
     assert_eq!(s, StatusCode::OK);
     assert_eq!(body["status"], "queued");
     assert_eq!(body["progress"], 0.0);
-    let (_, list) = front.get("/v1/jobs?status=queued", Some(ADMIN)).await;
+    let (_, list) = front.get("/v1/jobs?status=queued").await;
     assert_eq!(list.as_array().unwrap().len(), 1);
 
     let dir = front.stop().await;
@@ -66,7 +66,7 @@ async fn lifecycle_queued_running_succeeded_with_rising_progress() {
             > 1.0
     );
     // The published policy is listed with its settings.
-    let (s, pol) = worker.get("/v1/policies/life", Some(ADMIN)).await;
+    let (s, pol) = worker.get("/v1/policies/life").await;
     assert_eq!(s, StatusCode::OK, "{pol}");
     assert_eq!(pol["current"]["version"], 1);
     assert_eq!(pol["current"]["job"], job.as_str());
@@ -81,11 +81,7 @@ async fn cancel_a_queued_and_a_running_job() {
         .submit(&plan_spec(&dataset, "never", 64, "-(x*x)"))
         .await;
     let (s, body) = front
-        .post(
-            &format!("/v1/jobs/{queued}/cancel"),
-            Some(ADMIN),
-            &json!({}),
-        )
+        .post(&format!("/v1/jobs/{queued}/cancel"), &json!({}))
         .await;
     assert_eq!(s, StatusCode::OK, "{body}");
     assert_eq!(body["status"], "cancelled");
@@ -99,7 +95,7 @@ async fn cancel_a_queued_and_a_running_job() {
     let app = TestApp::start_in(dir, config).await;
     let deadline = tokio::time::Instant::now() + Duration::from_secs(120);
     loop {
-        let (_, b) = app.get(&format!("/v1/jobs/{running}"), Some(ADMIN)).await;
+        let (_, b) = app.get(&format!("/v1/jobs/{running}")).await;
         if b["status"] == "running" {
             break;
         }
@@ -108,21 +104,17 @@ async fn cancel_a_queued_and_a_running_job() {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     let (s, b) = app
-        .post(
-            &format!("/v1/jobs/{running}/cancel"),
-            Some(ADMIN),
-            &json!({}),
-        )
+        .post(&format!("/v1/jobs/{running}/cancel"), &json!({}))
         .await;
     assert_eq!(s, StatusCode::OK, "{b}");
     assert_eq!(b["cancel_requested"], true);
     let seen = app.wait_job(&running, Duration::from_secs(300)).await;
     assert_eq!(seen.last().unwrap()["status"], "cancelled");
     // Nothing was published by either job.
-    let (s, _) = app.get("/v1/policies/big", Some(ADMIN)).await;
+    let (s, _) = app.get("/v1/policies/big").await;
     assert_eq!(s, StatusCode::NOT_FOUND);
     // The cancelled queued job never ran.
-    let (_, b) = app.get(&format!("/v1/jobs/{queued}"), Some(ADMIN)).await;
+    let (_, b) = app.get(&format!("/v1/jobs/{queued}")).await;
     assert_eq!(b["status"], "cancelled");
     assert_eq!(b["attempts"], 0);
     app.stop().await;
@@ -165,7 +157,7 @@ async fn a_failing_job_reports_a_clear_error() {
         error.contains("evaluated to NaN"),
         "error does not say what went wrong: {error}"
     );
-    let (s, _) = app.get("/v1/policies/broken", Some(ADMIN)).await;
+    let (s, _) = app.get("/v1/policies/broken").await;
     assert_eq!(s, StatusCode::NOT_FOUND);
     app.stop().await;
 }
@@ -194,7 +186,7 @@ async fn invalid_job_specs_are_400_before_enqueueing() {
         (plan_spec(&dataset, "p", 64, "-(x*x +"), "planner.reward"),
     ];
     for (spec, field) in cases {
-        let (s, b) = app.post("/v1/jobs", Some(ADMIN), &spec).await;
+        let (s, b) = app.post("/v1/jobs", &spec).await;
         assert_eq!(s, StatusCode::BAD_REQUEST, "{spec}: {b}");
         assert_eq!(b["error"]["field"], field, "{spec}: {b}");
         if field == "planner.reward" && spec["planner"]["reward"]["expr"] == "-(x*x + z*z)" {
@@ -205,12 +197,11 @@ async fn invalid_job_specs_are_400_before_enqueueing() {
     let (s, _) = app
         .post(
             "/v1/jobs",
-            Some(ADMIN),
             &json!({"kind": "plan", "dataset": "00000000-0000-0000-0000-000000000000", "publish_as": "p"}),
         )
         .await;
     assert_eq!(s, StatusCode::NOT_FOUND);
-    let (_, list) = app.get("/v1/jobs", Some(ADMIN)).await;
+    let (_, list) = app.get("/v1/jobs").await;
     assert_eq!(list.as_array().unwrap().len(), 0);
     app.stop().await;
 }
@@ -234,7 +225,8 @@ async fn queries_beyond_the_limit_are_400_and_states_without_an_answer_422() {
     let ask = move |state: [f64; 2]| async move {
         let query = json!({"state": state, "feature": [0.5]});
         app_ref
-            .post("/v1/policies/edge/action", Some(ROBOT), &query)
+            .token(Some(ROBOT))
+            .post("/v1/policies/edge/action", &query)
             .await
     };
     let (s, b) = ask([0.1, 0.2]).await;

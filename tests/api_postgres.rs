@@ -30,28 +30,21 @@ async fn two_replicas_run_each_job_once_and_both_answer() {
 
     let a = ServeProcess::spawn(&url, &["--lease-seconds", "3"]);
     let b = ServeProcess::spawn(&url, &["--lease-seconds", "3"]);
-    let ra = Rest::new(&a.rest);
-    let rb = Rest::new(&b.rest);
-    let (s, ds) = ra.post("/v1/datasets", &schema_body()).await;
-    assert_eq!(s, StatusCode::CREATED, "{ds}");
-    let dataset = ds["id"].as_str().unwrap().to_owned();
+    let (ra, rb) = (&a.rest, &b.rest);
+    let dataset = ra.create_dataset().await;
     let (s, up) = rb
-        .upload_ndjson(&dataset, ndjson(&transitions(300, 51)))
+        .upload(&dataset, NDJSON, ndjson(&transitions(300, 51)), None)
         .await;
     assert_eq!(s, StatusCode::CREATED, "{up}");
 
     // Six jobs, submitted alternately to both replicas, all publishing under one name.
     let mut jobs = Vec::new();
     for i in 0..6 {
-        let rest = if i % 2 == 0 { &ra } else { &rb };
-        let (s, j) = rest
-            .post(
-                "/v1/jobs",
-                &plan_spec(&dataset, "shared", 49, "-(x*x + y*y)"),
-            )
-            .await;
-        assert_eq!(s, StatusCode::ACCEPTED, "{j}");
-        jobs.push(j["id"].as_str().unwrap().to_owned());
+        let rest = if i % 2 == 0 { ra } else { rb };
+        jobs.push(
+            rest.submit(&plan_spec(&dataset, "shared", 49, "-(x*x + y*y)"))
+                .await,
+        );
     }
     let deadline = tokio::time::Instant::now() + Duration::from_secs(600);
     let mut finished = Vec::new();

@@ -47,19 +47,15 @@ async fn graceful_restart_on_the_same_file_gives_the_same_answers() {
         .await;
     let states = query_states(25, 2.0, 9);
     let before = answers(&app.grpc, "durable", &states).await;
-    let (_, ds_before) = app
-        .get(&format!("/v1/datasets/{dataset}"), Some(ADMIN))
-        .await;
+    let (_, ds_before) = app.get(&format!("/v1/datasets/{dataset}")).await;
 
     let dir = app.stop().await;
     let config = config_in(dir.path());
     let again = TestApp::start_in(dir, config).await;
-    let (_, ds_after) = again
-        .get(&format!("/v1/datasets/{dataset}"), Some(ADMIN))
-        .await;
+    let (_, ds_after) = again.get(&format!("/v1/datasets/{dataset}")).await;
     assert_eq!(ds_before, ds_after);
     let job = done["id"].as_str().unwrap();
-    let (_, job_after) = again.get(&format!("/v1/jobs/{job}"), Some(ADMIN)).await;
+    let (_, job_after) = again.get(&format!("/v1/jobs/{job}")).await;
     assert_eq!(job_after["status"], "succeeded");
     assert_eq!(job_after["result"], done["result"]);
     let after = answers(&again.grpc, "durable", &states).await;
@@ -72,23 +68,12 @@ async fn a_killed_server_s_plan_job_completes_after_restart() {
     let dir = tempfile::tempdir().unwrap();
     let url = sqlite_url(dir.path());
     let first = ServeProcess::spawn(&url, &["--lease-seconds", "2"]);
-    let rest = Rest::new(&first.rest);
-    let (s, ds) = rest.post("/v1/datasets", &schema_body()).await;
-    assert_eq!(s, StatusCode::CREATED, "{ds}");
-    let dataset = ds["id"].as_str().unwrap().to_owned();
-    let (s, b) = rest
-        .upload_ndjson(&dataset, ndjson(&transitions(400, 41)))
-        .await;
-    assert_eq!(s, StatusCode::CREATED, "{b}");
+    let rest = first.rest.clone();
+    let dataset = rest.dataset_with(400, 41).await;
     // A job big enough to be caught running.
-    let (s, job) = rest
-        .post(
-            "/v1/jobs",
-            &plan_spec(&dataset, "phoenix", 2500, "-(x*x + y*y)"),
-        )
+    let job = rest
+        .submit(&plan_spec(&dataset, "phoenix", 2500, "-(x*x + y*y)"))
         .await;
-    assert_eq!(s, StatusCode::ACCEPTED, "{job}");
-    let job = job["id"].as_str().unwrap().to_owned();
     let deadline = tokio::time::Instant::now() + Duration::from_secs(120);
     loop {
         let (_, b) = rest.get(&format!("/v1/jobs/{job}")).await;
@@ -101,14 +86,14 @@ async fn a_killed_server_s_plan_job_completes_after_restart() {
     }
     // One more acknowledged write just before the kill.
     let (s, b) = rest
-        .upload_ndjson(&dataset, ndjson(&transitions(50, 42)))
+        .upload(&dataset, NDJSON, ndjson(&transitions(50, 42)), None)
         .await;
     assert_eq!(s, StatusCode::CREATED, "{b}");
     first.kill();
 
     // The dead worker's 2 s lease expires unrenewed; the new process reclaims the job.
     let second = ServeProcess::spawn(&url, &["--lease-seconds", "2"]);
-    let rest = Rest::new(&second.rest);
+    let rest = second.rest.clone();
     let (_, ds) = rest.get(&format!("/v1/datasets/{dataset}")).await;
     assert_eq!(ds["count"], 450, "acknowledged rows were lost: {ds}");
     let deadline = tokio::time::Instant::now() + Duration::from_secs(600);

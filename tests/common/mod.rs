@@ -1,13 +1,14 @@
 //! The test app builder: a real server on ephemeral loopback ports over a fresh SQLite file, and
-//! real clients (reqwest for REST, the generated tonic client for gRPC).
+//! real clients (reqwest for REST through [`RestClient`], the generated tonic client for gRPC).
 #![allow(dead_code)]
 
+use std::ops::Deref;
 use std::path::PathBuf;
 use std::time::Duration;
 
 use causalnav::api::serve::{self, RunningServer, ServeConfig};
 use causalnav::proto::planner_client::PlannerClient;
-use reqwest::StatusCode;
+use reqwest::{Method, StatusCode};
 use serde_json::{json, Value};
 use tonic::transport::Channel;
 
@@ -15,14 +16,163 @@ use tonic::transport::Channel;
 pub const ADMIN: &str = "test-admin-token-0123456789";
 /// The robot token every test server accepts.
 pub const ROBOT: &str = "test-robot-token-0123456789";
+/// The NDJSON content type.
+pub const NDJSON: &str = "application/x-ndjson";
 
-/// A running server and the temporary directory holding its SQLite file.
+/// A REST client for one server: its base URL, the bearer token it sends (admin unless
+/// [`token`](Self::token) chose another) and a reqwest client. Every call answers the status and
+/// the JSON body (`Null` when the body is not JSON).
+#[derive(Clone)]
+pub struct RestClient {
+    pub http: reqwest::Client,
+    pub base: String,
+    token: Option<String>,
+}
+
+impl RestClient {
+    /// An admin client for the server at `base` (`http://host:port`).
+    pub fn new(base: impl Into<String>) -> Self {
+        Self {
+            http: reqwest::Client::new(),
+            base: base.into(),
+            token: Some(ADMIN.into()),
+        }
+    }
+
+    /// The same client sending `token` instead (`None`: no `Authorization` header).
+    pub fn token(&self, token: Option<&str>) -> Self {
+        Self {
+            token: token.map(str::to_owned),
+            ..self.clone()
+        }
+    }
+
+    /// A request to `path` with this client's token, for what the helpers below do not cover.
+    pub fn request(&self, method: Method, path: &str) -> reqwest::RequestBuilder {
+        let req = self.http.request(method, format!("{}{}", self.base, path));
+        match &self.token {
+            Some(t) => req.bearer_auth(t),
+            None => req,
+        }
+    }
+
+    async fn send(req: reqwest::RequestBuilder) -> (StatusCode, Value) {
+        let resp = req.send().await.expect("request");
+        let status = resp.status();
+        (status, resp.json().await.unwrap_or(Value::Null))
+    }
+
+    /// `GET path`.
+    pub async fn get(&self, path: &str) -> (StatusCode, Value) {
+        Self::send(self.request(Method::GET, path)).await
+    }
+
+    /// `POST path` with a JSON body.
+    pub async fn post(&self, path: &str, body: &Value) -> (StatusCode, Value) {
+        Self::send(self.request(Method::POST, path).json(body)).await
+    }
+
+    /// Upload a raw body with a content type and an optional idempotency key.
+    pub async fn upload(
+        &self,
+        dataset: &str,
+        content_type: &str,
+        body: impl Into<reqwest::Body>,
+        key: Option<&str>,
+    ) -> (StatusCode, Value) {
+        let mut req = self
+            .request(Method::POST, &format!("/v1/datasets/{dataset}/transitions"))
+            .header("content-type", content_type)
+            .body(body);
+        if let Some(k) = key {
+            req = req.header("idempotency-key", k);
+        }
+        Self::send(req).await
+    }
+
+    /// Create the small test dataset and return its id.
+    pub async fn create_dataset(&self) -> String {
+        let (status, body) = self.post("/v1/datasets", &schema_body()).await;
+        assert_eq!(status, StatusCode::CREATED, "{body}");
+        body["id"].as_str().expect("dataset id").to_owned()
+    }
+
+    /// The dataset's transition count.
+    pub async fn count(&self, dataset: &str) -> u64 {
+        let (status, body) = self.get(&format!("/v1/datasets/{dataset}")).await;
+        assert_eq!(status, StatusCode::OK, "{body}");
+        body["count"].as_u64().expect("count")
+    }
+
+    /// Create a dataset, upload `rows` seeded transitions, return the dataset id.
+    pub async fn dataset_with(&self, rows: usize, seed: u64) -> String {
+        let id = self.create_dataset().await;
+        let (s, b) = self
+            .upload(&id, NDJSON, ndjson(&transitions(rows, seed)), None)
+            .await;
+        assert_eq!(s, StatusCode::CREATED, "{b}");
+        id
+    }
+
+    /// Submit a job spec; returns the job id.
+    pub async fn submit(&self, spec: &Value) -> String {
+        let (s, b) = self.post("/v1/jobs", spec).await;
+        assert_eq!(s, StatusCode::ACCEPTED, "{b}");
+        b["id"].as_str().expect("job id").to_owned()
+    }
+
+    /// The job as `GET /v1/jobs/{job}` shows it.
+    pub async fn job(&self, job: &str) -> Value {
+        let (status, body) = self.get(&format!("/v1/jobs/{job}")).await;
+        assert_eq!(status, StatusCode::OK, "{body}");
+        body
+    }
+
+    /// Poll a job until it reaches a terminal status; returns every observed body.
+    pub async fn wait_job(&self, job: &str, timeout: Duration) -> Vec<Value> {
+        let deadline = tokio::time::Instant::now() + timeout;
+        let mut seen = Vec::new();
+        loop {
+            let body = self.job(job).await;
+            let s = body["status"].as_str().unwrap_or("").to_owned();
+            seen.push(body);
+            if matches!(s.as_str(), "succeeded" | "failed" | "cancelled") {
+                return seen;
+            }
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "job {job} did not finish in {timeout:?}; last: {}",
+                seen.last().unwrap()
+            );
+            tokio::time::sleep(Duration::from_millis(25)).await;
+        }
+    }
+
+    /// Submit a plan job and wait for it to succeed.
+    pub async fn plan(&self, spec: &Value) -> Value {
+        let job = self.submit(spec).await;
+        let seen = self.wait_job(&job, Duration::from_secs(300)).await;
+        let last = seen.last().unwrap().clone();
+        assert_eq!(last["status"], "succeeded", "{last}");
+        last
+    }
+}
+
+/// A running server and the temporary directory holding its SQLite file. It derefs to its admin
+/// [`RestClient`] (`app.get(..)`, `app.submit(..)`).
 pub struct TestApp {
     pub server: Option<RunningServer>,
     pub dir: tempfile::TempDir,
-    pub http: reqwest::Client,
-    pub rest: String,
+    /// The admin REST client.
+    pub rest: RestClient,
     pub grpc: String,
+}
+
+impl Deref for TestApp {
+    type Target = RestClient;
+    fn deref(&self) -> &RestClient {
+        &self.rest
+    }
 }
 
 /// A server config with the test tokens on a SQLite file inside `dir`.
@@ -64,12 +214,11 @@ impl TestApp {
     pub async fn start_in(dir: tempfile::TempDir, config: ServeConfig) -> Self {
         serve::init_logging(serve::LogFormat::Text, "warn");
         let server = serve::start(config).await.expect("server starts");
-        let rest = server.rest_url();
+        let rest = RestClient::new(server.rest_url());
         let grpc = server.grpc_url();
         Self {
             server: Some(server),
             dir,
-            http: reqwest::Client::new(),
             rest,
             grpc,
         }
@@ -81,69 +230,6 @@ impl TestApp {
             s.shutdown().await.expect("clean shutdown");
         }
         self.dir
-    }
-
-    /// `GET path` with a token.
-    pub async fn get(&self, path: &str, token: Option<&str>) -> (StatusCode, Value) {
-        let mut req = self.http.get(format!("{}{}", self.rest, path));
-        if let Some(t) = token {
-            req = req.bearer_auth(t);
-        }
-        let resp = req.send().await.expect("request");
-        let status = resp.status();
-        let body = resp.json().await.unwrap_or(Value::Null);
-        (status, body)
-    }
-
-    /// `POST path` with a JSON body and a token.
-    pub async fn post(&self, path: &str, token: Option<&str>, body: &Value) -> (StatusCode, Value) {
-        let mut req = self.http.post(format!("{}{}", self.rest, path)).json(body);
-        if let Some(t) = token {
-            req = req.bearer_auth(t);
-        }
-        let resp = req.send().await.expect("request");
-        let status = resp.status();
-        let body = resp.json().await.unwrap_or(Value::Null);
-        (status, body)
-    }
-
-    /// Upload a raw body with a content type (and optional idempotency key) as admin.
-    pub async fn upload(
-        &self,
-        dataset: &str,
-        content_type: &str,
-        body: impl Into<reqwest::Body>,
-        key: Option<&str>,
-    ) -> (StatusCode, Value) {
-        let mut req = self
-            .http
-            .post(format!("{}/v1/datasets/{}/transitions", self.rest, dataset))
-            .bearer_auth(ADMIN)
-            .header("content-type", content_type)
-            .body(body);
-        if let Some(k) = key {
-            req = req.header("idempotency-key", k);
-        }
-        let resp = req.send().await.expect("upload request");
-        let status = resp.status();
-        let body = resp.json().await.unwrap_or(Value::Null);
-        (status, body)
-    }
-
-    /// Create the small test dataset and return its id.
-    pub async fn create_dataset(&self) -> String {
-        let (status, body) = self.post("/v1/datasets", Some(ADMIN), &schema_body()).await;
-        assert_eq!(status, StatusCode::CREATED, "{body}");
-        body["id"].as_str().expect("dataset id").to_owned()
-    }
-
-    /// The dataset's transition count.
-    pub async fn count(&self, dataset: &str) -> u64 {
-        let (status, body) = self
-            .get(&format!("/v1/datasets/{dataset}"), Some(ADMIN))
-            .await;
-        assert_eq!(status, StatusCode::OK, "{body}");
-        body["count"].as_u64().expect("count")
     }
 
     /// A gRPC channel to the server.
@@ -160,25 +246,9 @@ impl TestApp {
         PlannerClient::new(self.channel().await)
     }
 
-    /// Poll a job until it reaches a terminal status; returns every observed body.
-    pub async fn wait_job(&self, job: &str, timeout: Duration) -> Vec<Value> {
-        let deadline = tokio::time::Instant::now() + timeout;
-        let mut seen = Vec::new();
-        loop {
-            let (status, body) = self.get(&format!("/v1/jobs/{job}"), Some(ADMIN)).await;
-            assert_eq!(status, StatusCode::OK, "{body}");
-            let s = body["status"].as_str().unwrap_or("").to_owned();
-            seen.push(body);
-            if matches!(s.as_str(), "succeeded" | "failed" | "cancelled") {
-                return seen;
-            }
-            assert!(
-                tokio::time::Instant::now() < deadline,
-                "job {job} did not finish in {timeout:?}; last: {}",
-                seen.last().unwrap()
-            );
-            tokio::time::sleep(Duration::from_millis(25)).await;
-        }
+    /// The running server's core (to read the store directly in assertions).
+    pub fn core(&self) -> &causalnav::api::AppCore {
+        self.server.as_ref().expect("server running").core()
     }
 }
 
@@ -278,44 +348,6 @@ pub fn plan_spec(dataset: &str, publish_as: &str, n: usize, expr: &str) -> Value
     })
 }
 
-impl TestApp {
-    /// The running server's core (to read the store directly in assertions).
-    pub fn core(&self) -> &causalnav::api::AppCore {
-        self.server.as_ref().expect("server running").core()
-    }
-
-    /// Create a dataset, upload `rows` seeded transitions, return the dataset id.
-    pub async fn dataset_with(&self, rows: usize, seed: u64) -> String {
-        let id = self.create_dataset().await;
-        let (s, b) = self
-            .upload(
-                &id,
-                "application/x-ndjson",
-                ndjson(&transitions(rows, seed)),
-                None,
-            )
-            .await;
-        assert_eq!(s, StatusCode::CREATED, "{b}");
-        id
-    }
-
-    /// Submit a job spec as admin; returns the job id.
-    pub async fn submit(&self, spec: &Value) -> String {
-        let (s, b) = self.post("/v1/jobs", Some(ADMIN), spec).await;
-        assert_eq!(s, StatusCode::ACCEPTED, "{b}");
-        b["id"].as_str().expect("job id").to_owned()
-    }
-
-    /// Submit a plan job and wait for it to succeed.
-    pub async fn plan(&self, spec: &Value) -> Value {
-        let job = self.submit(spec).await;
-        let seen = self.wait_job(&job, Duration::from_secs(300)).await;
-        let last = seen.last().unwrap().clone();
-        assert_eq!(last["status"], "succeeded", "{last}");
-        last
-    }
-}
-
 /// A deterministic set of query states inside `[-r, r]²`.
 pub fn query_states(n: usize, r: f64, seed: u64) -> Vec<Vec<f64>> {
     let mut s = seed ^ 0x9e37_79b9_7f4a_7c15;
@@ -333,7 +365,8 @@ pub fn query_states(n: usize, r: f64, seed: u64) -> Vec<Vec<f64>> {
 /// A `causalnav serve` child process of the real binary, with its parsed listen addresses.
 pub struct ServeProcess {
     pub child: std::process::Child,
-    pub rest: String,
+    /// An admin client for its REST listener.
+    pub rest: RestClient,
     pub grpc: String,
 }
 
@@ -385,7 +418,11 @@ impl ServeProcess {
         };
         // Keep draining the child's output so it never blocks on a full pipe.
         std::thread::spawn(move || for _ in lines.by_ref() {});
-        Self { child, rest, grpc }
+        Self {
+            child,
+            rest: RestClient::new(rest),
+            grpc,
+        }
     }
 
     /// SIGKILL: no shutdown code runs.
@@ -409,59 +446,5 @@ impl Drop for ServeProcess {
     fn drop(&mut self) {
         let _ = self.child.kill();
         let _ = self.child.wait();
-    }
-}
-
-/// A REST client bound to a base URL (for child processes).
-pub struct Rest {
-    pub http: reqwest::Client,
-    pub base: String,
-}
-
-impl Rest {
-    pub fn new(base: &str) -> Self {
-        Self {
-            http: reqwest::Client::new(),
-            base: base.to_owned(),
-        }
-    }
-
-    pub async fn get(&self, path: &str) -> (StatusCode, Value) {
-        let resp = self
-            .http
-            .get(format!("{}{}", self.base, path))
-            .bearer_auth(ADMIN)
-            .send()
-            .await
-            .expect("request");
-        let s = resp.status();
-        (s, resp.json().await.unwrap_or(Value::Null))
-    }
-
-    pub async fn post(&self, path: &str, body: &Value) -> (StatusCode, Value) {
-        let resp = self
-            .http
-            .post(format!("{}{}", self.base, path))
-            .bearer_auth(ADMIN)
-            .json(body)
-            .send()
-            .await
-            .expect("request");
-        let s = resp.status();
-        (s, resp.json().await.unwrap_or(Value::Null))
-    }
-
-    pub async fn upload_ndjson(&self, dataset: &str, body: String) -> (StatusCode, Value) {
-        let resp = self
-            .http
-            .post(format!("{}/v1/datasets/{}/transitions", self.base, dataset))
-            .bearer_auth(ADMIN)
-            .header("content-type", "application/x-ndjson")
-            .body(body)
-            .send()
-            .await
-            .expect("upload");
-        let s = resp.status();
-        (s, resp.json().await.unwrap_or(Value::Null))
     }
 }
