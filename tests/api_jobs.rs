@@ -93,16 +93,7 @@ async fn cancel_a_queued_and_a_running_job() {
     let dir = front.stop().await;
     let config = config_in(dir.path());
     let app = TestApp::start_in(dir, config).await;
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(120);
-    loop {
-        let (_, b) = app.get(&format!("/v1/jobs/{running}")).await;
-        if b["status"] == "running" {
-            break;
-        }
-        assert_eq!(b["status"], "queued", "{b}");
-        assert!(tokio::time::Instant::now() < deadline, "never started");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    app.wait_running(&running, Duration::from_secs(120)).await;
     let (s, b) = app
         .post(&format!("/v1/jobs/{running}/cancel"), &json!({}))
         .await;

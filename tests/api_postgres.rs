@@ -3,6 +3,7 @@
 //! Needs `TEST_DATABASE_URL` (`.ci/run` sets it); otherwise prints a skip line.
 mod common;
 
+use std::ops::ControlFlow;
 use std::time::Duration;
 
 use causalnav::proto::planner_client::PlannerClient;
@@ -46,23 +47,25 @@ async fn two_replicas_run_each_job_once_and_both_answer() {
                 .await,
         );
     }
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(600);
-    let mut finished = Vec::new();
-    for job in &jobs {
-        loop {
-            let (_, j) = ra.get(&format!("/v1/jobs/{job}")).await;
-            if j["status"] == "succeeded" {
+    let jobs = &jobs;
+    let finished = eventually_every(
+        "all six jobs to succeed",
+        Duration::from_secs(600),
+        Duration::from_millis(100),
+        || async move {
+            let mut finished = Vec::new();
+            for job in jobs {
+                let j = ra.job(job).await;
+                if j["status"] != "succeeded" {
+                    assert!(j["status"] == "queued" || j["status"] == "running", "{j}");
+                    return ControlFlow::Continue(j);
+                }
                 finished.push(j);
-                break;
             }
-            assert!(j["status"] == "queued" || j["status"] == "running", "{j}");
-            assert!(
-                tokio::time::Instant::now() < deadline,
-                "job {job} stuck: {j}"
-            );
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
-    }
+            ControlFlow::Break(finished)
+        },
+    )
+    .await;
     // Exactly once: one claim each, and six distinct versions 1..=6 under the name.
     for j in &finished {
         assert_eq!(j["attempts"], 1, "{j}");
@@ -85,28 +88,36 @@ async fn two_replicas_run_each_job_once_and_both_answer() {
             .connect()
             .await
             .unwrap();
-        let mut client = PlannerClient::new(channel);
-        let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
-        let reply = loop {
-            let r = client
-                .get_action(with_token(
-                    ActionRequest {
-                        policy: "shared".into(),
-                        state: state.clone(),
-                        feature: vec![0.7],
-                        request_id: String::new(),
-                    },
-                    ROBOT,
-                ))
-                .await
-                .expect("GetAction")
-                .into_inner();
-            if r.policy_version == 6 {
-                break r;
-            }
-            assert!(tokio::time::Instant::now() < deadline, "stuck at {r:?}");
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        };
+        let client = PlannerClient::new(channel);
+        let reply = eventually_every(
+            format!("{grpc} to answer with version 6"),
+            Duration::from_secs(30),
+            Duration::from_millis(100),
+            || {
+                let (mut client, state) = (client.clone(), state.clone());
+                async move {
+                    let r = client
+                        .get_action(with_token(
+                            ActionRequest {
+                                policy: "shared".into(),
+                                state,
+                                feature: vec![0.7],
+                                request_id: String::new(),
+                            },
+                            ROBOT,
+                        ))
+                        .await
+                        .expect("GetAction")
+                        .into_inner();
+                    if r.policy_version == 6 {
+                        ControlFlow::Break(r)
+                    } else {
+                        ControlFlow::Continue(format!("{r:?}"))
+                    }
+                }
+            },
+        )
+        .await;
         replies.push(reply);
     }
     assert_eq!(replies[0], replies[1]);

@@ -74,16 +74,7 @@ async fn a_killed_server_s_plan_job_completes_after_restart() {
     let job = rest
         .submit(&plan_spec(&dataset, "phoenix", 2500, "-(x*x + y*y)"))
         .await;
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(120);
-    loop {
-        let (_, b) = rest.get(&format!("/v1/jobs/{job}")).await;
-        if b["status"] == "running" {
-            break;
-        }
-        assert_eq!(b["status"], "queued", "{b}");
-        assert!(tokio::time::Instant::now() < deadline, "never started");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    rest.wait_running(&job, Duration::from_secs(120)).await;
     // One more acknowledged write just before the kill.
     let (s, b) = rest
         .upload(&dataset, NDJSON, ndjson(&transitions(50, 42)), None)
@@ -96,18 +87,11 @@ async fn a_killed_server_s_plan_job_completes_after_restart() {
     let rest = second.rest.clone();
     let (_, ds) = rest.get(&format!("/v1/datasets/{dataset}")).await;
     assert_eq!(ds["count"], 450, "acknowledged rows were lost: {ds}");
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(600);
-    let last = loop {
-        let (_, b) = rest.get(&format!("/v1/jobs/{job}")).await;
-        if b["status"] == "succeeded" || b["status"] == "failed" || b["status"] == "cancelled" {
-            break b;
-        }
-        assert!(
-            tokio::time::Instant::now() < deadline,
-            "job never completed: {b}"
-        );
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    };
+    let last = rest
+        .wait_job(&job, Duration::from_secs(600))
+        .await
+        .pop()
+        .unwrap();
     assert_eq!(last["status"], "succeeded", "{last}");
     assert!(last["attempts"].as_u64().unwrap() >= 2, "{last}");
     let replies = answers(&second.grpc, "phoenix", &query_states(5, 1.0, 1)).await;

@@ -191,6 +191,7 @@ async fn a_version_swap_under_a_running_stream_fails_nothing() {
         let mut seen = Vec::new();
         let mut i = 0usize;
         // Keep asking until version 2 has answered a while; the bound only stops a broken test.
+        // A load loop rather than a poll (every reply is checked and kept), so not `eventually`.
         let deadline = tokio::time::Instant::now() + Duration::from_secs(300);
         let mut after_swap = 0;
         while after_swap < 50 {
@@ -211,6 +212,8 @@ async fn a_version_swap_under_a_running_stream_fails_nothing() {
             }
             seen.push((s.clone(), r));
             i += 1;
+            // Paces the load: a request every few ms spans the publication without a tight loop
+            // competing with the plan job that publishes version 2.
             tokio::time::sleep(Duration::from_millis(2)).await;
         }
         seen

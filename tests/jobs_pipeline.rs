@@ -2,6 +2,8 @@
 //! uploaded through the streaming ingest: the published policy and the stored moment field equal
 //! what the pipeline computes in-process on the same data and settings, and progress rises
 //! through the estimating and planning stages. SQLite and (with TEST_DATABASE_URL) PostgreSQL.
+#[path = "common/eventually.rs"]
+mod eventually;
 mod store_support;
 
 use causalnav::api::upload::ingest;
@@ -11,9 +13,12 @@ use causalnav_core::estimate::synthetic::{Logging, SyntheticSpec};
 use causalnav_core::estimate::{Dataset, Transition};
 use causalnav_core::pipeline::{learn_and_plan, support_field, Stage};
 use causalnav_core::plan::Policy;
+use eventually::*;
+use std::cell::RefCell;
+use std::ops::ControlFlow;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use store_support::*;
 use uuid::Uuid;
 
@@ -97,18 +102,27 @@ async fn upload_synthetic(store: &dyn Store, data: &Dataset) -> Uuid {
     info.id
 }
 
+/// Poll the job every 10 ms (the test looks for the stages seen on the way) until it finishes;
+/// returns the last row and every observed row.
 async fn finish(store: &dyn Store, id: Uuid) -> (JobRecord, Vec<JobRecord>) {
-    let deadline = Instant::now() + Duration::from_secs(120);
-    let mut seen = Vec::new();
-    loop {
-        let j = store.get_job(id).await.unwrap();
-        seen.push(j.clone());
-        if j.status.is_terminal() {
-            return (j, seen);
-        }
-        assert!(Instant::now() < deadline, "job did not finish: {j:?}");
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
+    let seen = RefCell::new(Vec::new());
+    let seen_ref = &seen;
+    let done = eventually_every(
+        format!("job {id} to finish"),
+        Duration::from_secs(120),
+        Duration::from_millis(10),
+        || async move {
+            let j = store.get_job(id).await.unwrap();
+            seen_ref.borrow_mut().push(j.clone());
+            if j.status.is_terminal() {
+                ControlFlow::Break(j)
+            } else {
+                ControlFlow::Continue(format!("{j:?}"))
+            }
+        },
+    )
+    .await;
+    (done, seen.into_inner())
 }
 
 fn runner(store: Arc<dyn Store>) -> RunnerHandle {

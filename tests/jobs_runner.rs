@@ -2,14 +2,19 @@
 //! failures, graceful hand-back on shutdown, reclaim after a dead worker, and two runners that
 //! never run the same job. The numerical step is a scripted `JobWork` here so the timing of
 //! each mechanism is controlled; `jobs_pipeline.rs` runs the real estimate/plan work.
+#[path = "common/eventually.rs"]
+mod eventually;
 mod store_support;
 
 use causalnav::jobs::*;
 use causalnav::store::*;
 use causalnav_core::estimate::Dataset;
+use eventually::*;
+use std::cell::RefCell;
+use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use store_support::*;
 use uuid::Uuid;
 
@@ -99,29 +104,40 @@ fn plan_spec(dataset: Uuid, name: &str) -> JobSpec {
         .unwrap()
 }
 
-/// Poll the job until `done(job)` or the deadline; returns every observed row.
+/// Poll the job every 15 ms (the lifecycle test looks at the rows seen on the way) until
+/// `done(job)`, for at most `secs`, failing with `what` it waited for; returns every observed
+/// row.
 async fn watch(
     store: &dyn Store,
     id: Uuid,
+    what: &str,
     secs: u64,
     done: impl Fn(&JobRecord) -> bool,
 ) -> Vec<JobRecord> {
-    let deadline = Instant::now() + Duration::from_secs(secs);
-    let mut seen = Vec::new();
-    loop {
-        let j = store.get_job(id).await.unwrap();
-        let stop = done(&j);
-        seen.push(j);
-        if stop {
-            return seen;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "job {id} did not finish: {:?}",
-            seen.last()
-        );
-        tokio::time::sleep(Duration::from_millis(15)).await;
-    }
+    let seen = RefCell::new(Vec::new());
+    let (seen_ref, done) = (&seen, &done);
+    eventually_every(
+        format!("job {id} {what}"),
+        Duration::from_secs(secs),
+        Duration::from_millis(15),
+        || async move {
+            let j = store.get_job(id).await.unwrap();
+            let stop = done(&j);
+            let shown = format!("{j:?}");
+            seen_ref.borrow_mut().push(j);
+            if stop {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(shown)
+            }
+        },
+    )
+    .await;
+    seen.into_inner()
+}
+
+fn finished(j: &JobRecord) -> bool {
+    j.status.is_terminal()
 }
 
 async fn a_plan_job_runs_with_rising_progress_and_publishes(t: &TestStore) {
@@ -137,7 +153,7 @@ async fn a_plan_job_runs_with_rising_progress_and_publishes(t: &TestStore) {
     .await
     .unwrap();
     assert_eq!(job.status, JobStatus::Queued);
-    let seen = watch(t.store.as_ref(), job.id, 30, |j| j.status.is_terminal()).await;
+    let seen = watch(t.store.as_ref(), job.id, "to finish", 30, finished).await;
     let last = seen.last().unwrap();
     assert_eq!(last.status, JobStatus::Succeeded, "{:?}", last.error);
     assert!(seen.iter().any(|j| j.status == JobStatus::Running));
@@ -208,12 +224,12 @@ async fn a_running_job_is_cancelled(t: &TestStore) {
     )
     .await
     .unwrap();
-    watch(t.store.as_ref(), job.id, 10, |j| {
+    watch(t.store.as_ref(), job.id, "to run with progress", 10, |j| {
         j.status == JobStatus::Running && j.progress > 0.0
     })
     .await;
     t.store.request_cancel(job.id).await.unwrap();
-    let seen = watch(t.store.as_ref(), job.id, 10, |j| j.status.is_terminal()).await;
+    let seen = watch(t.store.as_ref(), job.id, "to finish", 10, finished).await;
     let last = seen.last().unwrap();
     assert_eq!(last.status, JobStatus::Cancelled);
     assert!(last.progress < 1.0);
@@ -233,7 +249,7 @@ async fn a_failing_job_reports_its_error(t: &TestStore) {
     )
     .await
     .unwrap();
-    let last = watch(t.store.as_ref(), job.id, 10, |j| j.status.is_terminal())
+    let last = watch(t.store.as_ref(), job.id, "to finish", 10, finished)
         .await
         .pop()
         .unwrap();
@@ -255,7 +271,7 @@ async fn a_failing_job_reports_its_error(t: &TestStore) {
     )
     .await
     .unwrap();
-    let last = watch(t.store.as_ref(), job.id, 10, |j| j.status.is_terminal())
+    let last = watch(t.store.as_ref(), job.id, "to finish", 10, finished)
         .await
         .pop()
         .unwrap();
@@ -285,7 +301,7 @@ async fn shutdown_hands_the_job_back_and_another_runner_finishes_it(t: &TestStor
     )
     .await
     .unwrap();
-    watch(t.store.as_ref(), job.id, 10, |j| {
+    watch(t.store.as_ref(), job.id, "to run with progress", 10, |j| {
         j.status == JobStatus::Running && j.progress > 0.0
     })
     .await;
@@ -301,7 +317,7 @@ async fn shutdown_hands_the_job_back_and_another_runner_finishes_it(t: &TestStor
         Arc::new(ScriptedWork::new(2, 5)),
         config(3000),
     );
-    let last = watch(t.store.as_ref(), job.id, 10, |j| j.status.is_terminal())
+    let last = watch(t.store.as_ref(), job.id, "to finish", 10, finished)
         .await
         .pop()
         .unwrap();
@@ -328,7 +344,7 @@ async fn a_dead_workers_job_completes_after_its_lease_expires(t: &TestStore) {
         Arc::new(ScriptedWork::new(2, 5)),
         config(3000),
     );
-    let last = watch(t.store.as_ref(), job.id, 15, |j| j.status.is_terminal())
+    let last = watch(t.store.as_ref(), job.id, "to finish", 15, finished)
         .await
         .pop()
         .unwrap();
@@ -370,7 +386,7 @@ async fn two_runners_run_each_job_exactly_once(t: &TestStore) {
         );
     }
     for id in &ids {
-        let last = watch(t.store.as_ref(), *id, 30, |j| j.status.is_terminal())
+        let last = watch(t.store.as_ref(), *id, "to finish", 30, finished)
             .await
             .pop()
             .unwrap();

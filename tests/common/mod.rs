@@ -2,12 +2,16 @@
 //! real clients (reqwest for REST through [`RestClient`], the generated tonic client for gRPC).
 #![allow(dead_code)]
 
-use std::ops::Deref;
+mod eventually;
+
+use std::cell::RefCell;
+use std::ops::{ControlFlow, Deref};
 use std::path::PathBuf;
 use std::time::Duration;
 
 use causalnav::api::serve::{self, RunningServer, ServeConfig};
 use causalnav::proto::planner_client::PlannerClient;
+pub use eventually::*;
 use reqwest::{Method, StatusCode};
 use serde_json::{json, Value};
 use tonic::transport::Channel;
@@ -130,22 +134,41 @@ impl RestClient {
 
     /// Poll a job until it reaches a terminal status; returns every observed body.
     pub async fn wait_job(&self, job: &str, timeout: Duration) -> Vec<Value> {
-        let deadline = tokio::time::Instant::now() + timeout;
-        let mut seen = Vec::new();
-        loop {
-            let body = self.job(job).await;
-            let s = body["status"].as_str().unwrap_or("").to_owned();
-            seen.push(body);
-            if matches!(s.as_str(), "succeeded" | "failed" | "cancelled") {
-                return seen;
-            }
-            assert!(
-                tokio::time::Instant::now() < deadline,
-                "job {job} did not finish in {timeout:?}; last: {}",
-                seen.last().unwrap()
-            );
-            tokio::time::sleep(Duration::from_millis(25)).await;
-        }
+        let seen = RefCell::new(Vec::new());
+        let seen_ref = &seen;
+        // Every 25 ms: the lifecycle tests look at the states seen on the way.
+        eventually_every(
+            format!("job {job} to finish"),
+            timeout,
+            Duration::from_millis(25),
+            || async move {
+                let body = self.job(job).await;
+                seen_ref.borrow_mut().push(body.clone());
+                match body["status"].as_str() {
+                    Some("succeeded" | "failed" | "cancelled") => ControlFlow::Break(()),
+                    _ => ControlFlow::Continue(body),
+                }
+            },
+        )
+        .await;
+        seen.into_inner()
+    }
+
+    /// Poll a queued job until a worker runs it; any status but `queued` or `running` fails.
+    pub async fn wait_running(&self, job: &str, timeout: Duration) {
+        eventually(
+            format!("job {job} to start running"),
+            timeout,
+            || async move {
+                let body = self.job(job).await;
+                if body["status"] == "running" {
+                    return ControlFlow::Break(());
+                }
+                assert_eq!(body["status"], "queued", "{body}");
+                ControlFlow::Continue(body)
+            },
+        )
+        .await
     }
 
     /// Submit a plan job and wait for it to succeed.
