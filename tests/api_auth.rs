@@ -64,7 +64,7 @@ async fn rest_rejects_missing_wrong_and_underscoped_tokens() {
         text.contains("route=\"/v1/datasets\"") && text.contains("status=\"403\""),
         "{text}"
     );
-    app.stop().await;
+    app.finish().await;
 }
 
 #[tokio::test]
@@ -112,5 +112,5 @@ async fn grpc_rejects_missing_wrong_and_underscoped_tokens() {
         .await
         .unwrap_err();
     assert_eq!(err.code(), tonic::Code::NotFound, "{err:?}");
-    app.stop().await;
+    app.finish().await;
 }

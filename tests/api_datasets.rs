@@ -28,7 +28,7 @@ async fn create_list_and_show_dataset() {
     let (status, body) = app.get("/v1/datasets/not-a-uuid").await;
     assert_eq!(status, StatusCode::BAD_REQUEST);
     assert_eq!(body["error"]["field"], "id");
-    app.stop().await;
+    app.finish().await;
 }
 
 #[tokio::test]
@@ -79,7 +79,7 @@ async fn invalid_schema_is_rejected_with_the_rule() {
     assert_eq!(resp.status(), StatusCode::BAD_REQUEST);
     let body: Value = resp.json().await.unwrap();
     assert_eq!(body["error"]["code"], "bad_request");
-    app.stop().await;
+    app.finish().await;
 }
 
 #[tokio::test]
@@ -110,7 +110,7 @@ async fn upload_then_count_in_all_three_formats() {
     for (a, n) in expected.iter().enumerate() {
         assert_eq!(one["counts_per_action"][a]["count"], *n);
     }
-    app.stop().await;
+    app.finish().await;
 }
 
 #[tokio::test]
@@ -190,7 +190,7 @@ async fn malformed_uploads_name_row_and_column_and_change_nothing() {
     assert_eq!(b["error"]["row"], 2, "{b}");
     assert_eq!(b["error"]["column"], "next_y", "{b}");
     assert_eq!(app.count(&id).await, 10);
-    app.stop().await;
+    app.finish().await;
 }
 
 #[tokio::test]
@@ -239,7 +239,7 @@ async fn idempotent_retry_stores_once() {
     let (s6, b6) = put(&tail_changed, "batch-0002").await;
     assert_eq!(s6, StatusCode::CONFLICT, "{b6}");
     assert_eq!(app.count(&id).await, 5030);
-    app.stop().await;
+    app.finish().await;
 }
 
 #[tokio::test]
@@ -252,5 +252,5 @@ async fn upload_over_the_limit_gets_413_and_stores_nothing() {
     assert_eq!(s, StatusCode::PAYLOAD_TOO_LARGE, "{b}");
     assert_eq!(b["error"]["code"], "payload_too_large");
     assert_eq!(app.count(&id).await, 0);
-    app.stop().await;
+    app.finish().await;
 }

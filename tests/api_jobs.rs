@@ -70,7 +70,7 @@ async fn lifecycle_queued_running_succeeded_with_rising_progress() {
     assert_eq!(s, StatusCode::OK, "{pol}");
     assert_eq!(pol["current"]["version"], 1);
     assert_eq!(pol["current"]["job"], job.as_str());
-    worker.stop().await;
+    worker.finish().await;
 }
 
 #[tokio::test]
@@ -108,7 +108,7 @@ async fn cancel_a_queued_and_a_running_job() {
     let (_, b) = app.get(&format!("/v1/jobs/{queued}")).await;
     assert_eq!(b["status"], "cancelled");
     assert_eq!(b["attempts"], 0);
-    app.stop().await;
+    app.finish().await;
 }
 
 #[tokio::test]
@@ -127,7 +127,7 @@ async fn a_plan_that_did_not_converge_says_so() {
     assert_eq!(last["result"]["converged"], false);
     let detail = last["detail"].as_str().unwrap();
     assert!(detail.contains("did not converge"), "{detail}");
-    app.stop().await;
+    app.finish().await;
 }
 
 #[tokio::test]
@@ -150,7 +150,7 @@ async fn a_failing_job_reports_a_clear_error() {
     );
     let (s, _) = app.get("/v1/policies/broken").await;
     assert_eq!(s, StatusCode::NOT_FOUND);
-    app.stop().await;
+    app.finish().await;
 }
 
 #[tokio::test]
@@ -194,7 +194,7 @@ async fn invalid_job_specs_are_400_before_enqueueing() {
     assert_eq!(s, StatusCode::NOT_FOUND);
     let (_, list) = app.get("/v1/jobs").await;
     assert_eq!(list.as_array().unwrap().len(), 0);
-    app.stop().await;
+    app.finish().await;
 }
 
 #[tokio::test]
@@ -240,5 +240,5 @@ async fn queries_beyond_the_limit_are_400_and_states_without_an_answer_422() {
         message.contains("not finite") || message.contains("evaluated to"),
         "{message}"
     );
-    app.stop().await;
+    app.finish().await;
 }

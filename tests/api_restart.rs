@@ -60,7 +60,7 @@ async fn graceful_restart_on_the_same_file_gives_the_same_answers() {
     assert_eq!(job_after["result"], done["result"]);
     let after = answers(&again.grpc, "durable", &states).await;
     assert_eq!(before, after);
-    again.stop().await;
+    again.finish().await;
 }
 
 #[tokio::test]

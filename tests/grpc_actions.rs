@@ -162,7 +162,7 @@ async fn all_three_rpcs_equal_the_in_process_policy() {
         .await
         .unwrap_err();
     assert_eq!(err.code(), tonic::Code::NotFound);
-    app.stop().await;
+    app.finish().await;
 }
 
 #[tokio::test]
@@ -234,5 +234,5 @@ async fn a_version_swap_under_a_running_stream_fails_nothing() {
         assert_same(r, &policies[&r.policy_version], s);
     }
     assert!(seen.iter().any(|(_, r)| r.policy_version == 1));
-    app.stop().await;
+    app.finish().await;
 }

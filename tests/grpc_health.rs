@@ -32,7 +32,7 @@ async fn health_reports_the_planner_serving() {
         .await
         .unwrap_err();
     assert_eq!(err.code(), tonic::Code::NotFound);
-    app.stop().await;
+    app.finish().await;
 }
 
 #[tokio::test]
@@ -85,5 +85,5 @@ async fn reflection_lists_services_and_describes_the_planner() {
         methods,
         ["GetAction", "GetActions", "StreamActions", "GetPolicy"]
     );
-    app.stop().await;
+    app.finish().await;
 }

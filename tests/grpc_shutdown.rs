@@ -17,7 +17,7 @@ async fn open_streams_end_cleanly_at_shutdown() {
         .await
         .expect("stream opens")
         .into_inner();
-    let stopping = tokio::spawn(async move { app.stop().await });
+    let stopping = tokio::spawn(app.finish());
     // The stream finishes with OK and no message; the sender is still open, so only the server
     // can have ended it.
     let end = replies.message().await;

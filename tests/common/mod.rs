@@ -179,16 +179,49 @@ impl RestClient {
         assert_eq!(last["status"], "succeeded", "{last}");
         last
     }
+
+    /// Every job still queued or running, one line each.
+    pub async fn unfinished_jobs(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        for status in ["queued", "running"] {
+            let (s, list) = self
+                .get(&format!("/v1/jobs?status={status}&limit=1000"))
+                .await;
+            assert_eq!(s, StatusCode::OK, "{list}");
+            for j in list.as_array().expect("a job list") {
+                let text = |key: &str| j[key].as_str().unwrap_or_default().to_owned();
+                out.push(format!(
+                    "{} ({} job, {}, stage {}, progress {})",
+                    text("id"),
+                    text("kind"),
+                    text("status"),
+                    text("stage"),
+                    j["progress"]
+                ));
+            }
+        }
+        out
+    }
 }
 
 /// A running server and the temporary directory holding its SQLite file. It derefs to its admin
 /// [`RestClient`] (`app.get(..)`, `app.submit(..)`).
+///
+/// A test ends with [`finish`](Self::finish), which fails if any job is still queued or running
+/// (a job a test forgot to wait for, or one that never ends), and then shuts down gracefully.
+/// [`stop`](Self::stop) hands the file to a restart instead: the queue is checked by the app
+/// that ends the file's life. A test that means to leave jobs unfinished says why with
+/// [`finish_with_jobs_left`](Self::finish_with_jobs_left). Dropped without any of these (an
+/// early `return`, a forgotten `finish`), the app reads the queue from its SQLite file and fails
+/// the same way; it does not add a panic to a test that is already panicking.
 pub struct TestApp {
-    pub server: Option<RunningServer>,
-    pub dir: tempfile::TempDir,
+    server: Option<RunningServer>,
+    dir: Option<tempfile::TempDir>,
+    database_url: String,
     /// The admin REST client.
     pub rest: RestClient,
     pub grpc: String,
+    ended: bool,
 }
 
 impl Deref for TestApp {
@@ -236,23 +269,61 @@ impl TestApp {
     /// A server on an existing directory (restart tests).
     pub async fn start_in(dir: tempfile::TempDir, config: ServeConfig) -> Self {
         serve::init_logging(serve::LogFormat::Text, "warn");
+        let database_url = config.database_url.clone();
         let server = serve::start(config).await.expect("server starts");
         let rest = RestClient::new(server.rest_url());
         let grpc = server.grpc_url();
         Self {
             server: Some(server),
-            dir,
+            dir: Some(dir),
+            database_url,
             rest,
             grpc,
+            ended: false,
         }
     }
 
-    /// Stop gracefully and give back the directory, for a restart on the same file.
+    /// End the test: fail naming every job still queued or running, after a graceful shutdown
+    /// (which hands running jobs back, so the failure is not held up by them).
+    pub async fn finish(mut self) {
+        self.ended = true;
+        let left = self.rest.unfinished_jobs().await;
+        self.shutdown().await;
+        assert!(
+            left.is_empty(),
+            "the test ended with {} job(s) still queued or running (wait for them, or end with \
+             finish_with_jobs_left(reason)):\n  {}",
+            left.len(),
+            left.join("\n  ")
+        );
+    }
+
+    /// End a test that leaves jobs queued or running on purpose, saying why; shuts down
+    /// gracefully without checking the queue.
+    pub async fn finish_with_jobs_left(mut self, reason: &str) {
+        self.ended = true;
+        let left = self.rest.unfinished_jobs().await;
+        eprintln!(
+            "leaving {} job(s) unfinished ({reason}):\n  {}",
+            left.len(),
+            left.join("\n  ")
+        );
+        self.shutdown().await;
+    }
+
+    /// Stop gracefully and give back the directory, for a restart on the same file; the app
+    /// started on it checks the queue when it finishes.
+    #[must_use = "a restart takes the directory over; a test that ends here calls finish()"]
     pub async fn stop(mut self) -> tempfile::TempDir {
+        self.ended = true;
+        self.shutdown().await;
+        self.dir.take().expect("directory")
+    }
+
+    async fn shutdown(&mut self) {
         if let Some(s) = self.server.take() {
             s.shutdown().await.expect("clean shutdown");
         }
-        self.dir
     }
 
     /// A gRPC channel to the server.
@@ -273,6 +344,67 @@ impl TestApp {
     pub fn core(&self) -> &causalnav::api::AppCore {
         self.server.as_ref().expect("server running").core()
     }
+}
+
+impl Drop for TestApp {
+    fn drop(&mut self) {
+        if self.ended || std::thread::panicking() {
+            return;
+        }
+        // The server's tasks run on the test's runtime, which is blocked here: read the queue
+        // from the file on a runtime of our own (WAL readers never wait for the writer).
+        let url = self.database_url.clone();
+        let left = std::thread::spawn(move || unfinished_in_file(&url))
+            .join()
+            .unwrap_or_else(|_| Err("the queue check panicked".into()));
+        match left {
+            Ok(left) if left.is_empty() => {}
+            Ok(left) => panic!(
+                "TestApp dropped with {} job(s) still queued or running (wait for them, end \
+                 with finish(), or with finish_with_jobs_left(reason)):\n  {}",
+                left.len(),
+                left.join("\n  ")
+            ),
+            Err(e) => {
+                panic!("TestApp dropped without finish(), and its job queue cannot be read: {e}")
+            }
+        }
+    }
+}
+
+/// The jobs still queued or running in the SQLite database at `url`, read on a fresh runtime.
+fn unfinished_in_file(url: &str) -> Result<Vec<String>, String> {
+    use sqlx::sqlite::{SqliteConnectOptions, SqliteConnection};
+    use sqlx::Connection;
+    use std::str::FromStr;
+    if !url.starts_with("sqlite:") {
+        return Err(format!(
+            "{url} is not a SQLite file; end the test with finish()"
+        ));
+    }
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| e.to_string())?;
+    runtime
+        .block_on(async {
+            let options = SqliteConnectOptions::from_str(url)?.read_only(true);
+            let mut conn = SqliteConnection::connect_with(&options).await?;
+            let rows: Vec<(String, String, String, String, f64)> = sqlx::query_as(
+                "SELECT id, kind, status, stage, progress FROM jobs \
+                 WHERE status IN ('queued', 'running') ORDER BY created_ms",
+            )
+            .fetch_all(&mut conn)
+            .await?;
+            conn.close().await?;
+            Ok(rows
+                .into_iter()
+                .map(|(id, kind, status, stage, progress)| {
+                    format!("{id} ({kind} job, {status}, stage {stage}, progress {progress})")
+                })
+                .collect())
+        })
+        .map_err(|e: sqlx::Error| e.to_string())
 }
 
 /// Attach `Bearer token` to a tonic request.
