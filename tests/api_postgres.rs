@@ -3,6 +3,7 @@
 //! Needs `TEST_DATABASE_URL` (`.ci/run` sets it); otherwise prints a skip line.
 mod common;
 
+use std::ops::ControlFlow;
 use std::time::Duration;
 
 use causalnav::proto::planner_client::PlannerClient;
@@ -30,46 +31,41 @@ async fn two_replicas_run_each_job_once_and_both_answer() {
 
     let a = ServeProcess::spawn(&url, &["--lease-seconds", "3"]);
     let b = ServeProcess::spawn(&url, &["--lease-seconds", "3"]);
-    let ra = Rest::new(&a.rest);
-    let rb = Rest::new(&b.rest);
-    let (s, ds) = ra.post("/v1/datasets", &schema_body()).await;
-    assert_eq!(s, StatusCode::CREATED, "{ds}");
-    let dataset = ds["id"].as_str().unwrap().to_owned();
+    let (ra, rb) = (&a.rest, &b.rest);
+    let dataset = ra.create_dataset().await;
     let (s, up) = rb
-        .upload_ndjson(&dataset, ndjson(&transitions(300, 51)))
+        .upload(&dataset, NDJSON, ndjson(&transitions(300, 51)), None)
         .await;
     assert_eq!(s, StatusCode::CREATED, "{up}");
 
     // Six jobs, submitted alternately to both replicas, all publishing under one name.
     let mut jobs = Vec::new();
     for i in 0..6 {
-        let rest = if i % 2 == 0 { &ra } else { &rb };
-        let (s, j) = rest
-            .post(
-                "/v1/jobs",
-                &plan_spec(&dataset, "shared", 49, "-(x*x + y*y)"),
-            )
-            .await;
-        assert_eq!(s, StatusCode::ACCEPTED, "{j}");
-        jobs.push(j["id"].as_str().unwrap().to_owned());
+        let rest = if i % 2 == 0 { ra } else { rb };
+        jobs.push(
+            rest.submit(&plan_spec(&dataset, "shared", 49, "-(x*x + y*y)"))
+                .await,
+        );
     }
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(600);
-    let mut finished = Vec::new();
-    for job in &jobs {
-        loop {
-            let (_, j) = ra.get(&format!("/v1/jobs/{job}")).await;
-            if j["status"] == "succeeded" {
+    let jobs = &jobs;
+    let finished = eventually_every(
+        "all six jobs to succeed",
+        Duration::from_secs(600),
+        Duration::from_millis(100),
+        || async move {
+            let mut finished = Vec::new();
+            for job in jobs {
+                let j = ra.job(job).await;
+                if j["status"] != "succeeded" {
+                    assert!(j["status"] == "queued" || j["status"] == "running", "{j}");
+                    return ControlFlow::Continue(j);
+                }
                 finished.push(j);
-                break;
             }
-            assert!(j["status"] == "queued" || j["status"] == "running", "{j}");
-            assert!(
-                tokio::time::Instant::now() < deadline,
-                "job {job} stuck: {j}"
-            );
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
-    }
+            ControlFlow::Break(finished)
+        },
+    )
+    .await;
     // Exactly once: one claim each, and six distinct versions 1..=6 under the name.
     for j in &finished {
         assert_eq!(j["attempts"], 1, "{j}");
@@ -92,28 +88,36 @@ async fn two_replicas_run_each_job_once_and_both_answer() {
             .connect()
             .await
             .unwrap();
-        let mut client = PlannerClient::new(channel);
-        let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
-        let reply = loop {
-            let r = client
-                .get_action(with_token(
-                    ActionRequest {
-                        policy: "shared".into(),
-                        state: state.clone(),
-                        feature: vec![0.7],
-                        request_id: String::new(),
-                    },
-                    ROBOT,
-                ))
-                .await
-                .expect("GetAction")
-                .into_inner();
-            if r.policy_version == 6 {
-                break r;
-            }
-            assert!(tokio::time::Instant::now() < deadline, "stuck at {r:?}");
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        };
+        let client = PlannerClient::new(channel);
+        let reply = eventually_every(
+            format!("{grpc} to answer with version 6"),
+            Duration::from_secs(30),
+            Duration::from_millis(100),
+            || {
+                let (mut client, state) = (client.clone(), state.clone());
+                async move {
+                    let r = client
+                        .get_action(with_token(
+                            ActionRequest {
+                                policy: "shared".into(),
+                                state,
+                                feature: vec![0.7],
+                                request_id: String::new(),
+                            },
+                            ROBOT,
+                        ))
+                        .await
+                        .expect("GetAction")
+                        .into_inner();
+                    if r.policy_version == 6 {
+                        ControlFlow::Break(r)
+                    } else {
+                        ControlFlow::Continue(format!("{r:?}"))
+                    }
+                }
+            },
+        )
+        .await;
         replies.push(reply);
     }
     assert_eq!(replies[0], replies[1]);

@@ -1,13 +1,18 @@
 //! The test app builder: a real server on ephemeral loopback ports over a fresh SQLite file, and
-//! real clients (reqwest for REST, the generated tonic client for gRPC).
+//! real clients (reqwest for REST through [`RestClient`], the generated tonic client for gRPC).
 #![allow(dead_code)]
 
+mod eventually;
+
+use std::cell::RefCell;
+use std::ops::{ControlFlow, Deref};
 use std::path::PathBuf;
 use std::time::Duration;
 
 use causalnav::proto::planner_client::PlannerClient;
 use causalnav::serve::{self, RunningServer, ServeConfig};
-use reqwest::StatusCode;
+pub use eventually::*;
+use reqwest::{Method, StatusCode};
 use serde_json::{json, Value};
 use tonic::transport::Channel;
 
@@ -15,14 +20,215 @@ use tonic::transport::Channel;
 pub const ADMIN: &str = "test-admin-token-0123456789";
 /// The robot token every test server accepts.
 pub const ROBOT: &str = "test-robot-token-0123456789";
+/// The NDJSON content type.
+pub const NDJSON: &str = "application/x-ndjson";
 
-/// A running server and the temporary directory holding its SQLite file.
-pub struct TestApp {
-    pub server: Option<RunningServer>,
-    pub dir: tempfile::TempDir,
+/// A REST client for one server: its base URL, the bearer token it sends (admin unless
+/// [`token`](Self::token) chose another) and a reqwest client. Every call answers the status and
+/// the JSON body (`Null` when the body is not JSON).
+#[derive(Clone)]
+pub struct RestClient {
     pub http: reqwest::Client,
-    pub rest: String,
+    pub base: String,
+    token: Option<String>,
+}
+
+impl RestClient {
+    /// An admin client for the server at `base` (`http://host:port`).
+    pub fn new(base: impl Into<String>) -> Self {
+        Self {
+            http: reqwest::Client::new(),
+            base: base.into(),
+            token: Some(ADMIN.into()),
+        }
+    }
+
+    /// The same client sending `token` instead (`None`: no `Authorization` header).
+    pub fn token(&self, token: Option<&str>) -> Self {
+        Self {
+            token: token.map(str::to_owned),
+            ..self.clone()
+        }
+    }
+
+    /// A request to `path` with this client's token, for what the helpers below do not cover.
+    pub fn request(&self, method: Method, path: &str) -> reqwest::RequestBuilder {
+        let req = self.http.request(method, format!("{}{}", self.base, path));
+        match &self.token {
+            Some(t) => req.bearer_auth(t),
+            None => req,
+        }
+    }
+
+    async fn send(req: reqwest::RequestBuilder) -> (StatusCode, Value) {
+        let resp = req.send().await.expect("request");
+        let status = resp.status();
+        (status, resp.json().await.unwrap_or(Value::Null))
+    }
+
+    /// `GET path`.
+    pub async fn get(&self, path: &str) -> (StatusCode, Value) {
+        Self::send(self.request(Method::GET, path)).await
+    }
+
+    /// `POST path` with a JSON body.
+    pub async fn post(&self, path: &str, body: &Value) -> (StatusCode, Value) {
+        Self::send(self.request(Method::POST, path).json(body)).await
+    }
+
+    /// Upload a raw body with a content type and an optional idempotency key.
+    pub async fn upload(
+        &self,
+        dataset: &str,
+        content_type: &str,
+        body: impl Into<reqwest::Body>,
+        key: Option<&str>,
+    ) -> (StatusCode, Value) {
+        let mut req = self
+            .request(Method::POST, &format!("/v1/datasets/{dataset}/transitions"))
+            .header("content-type", content_type)
+            .body(body);
+        if let Some(k) = key {
+            req = req.header("idempotency-key", k);
+        }
+        Self::send(req).await
+    }
+
+    /// Create the small test dataset and return its id.
+    pub async fn create_dataset(&self) -> String {
+        let (status, body) = self.post("/v1/datasets", &schema_body()).await;
+        assert_eq!(status, StatusCode::CREATED, "{body}");
+        body["id"].as_str().expect("dataset id").to_owned()
+    }
+
+    /// The dataset's transition count.
+    pub async fn count(&self, dataset: &str) -> u64 {
+        let (status, body) = self.get(&format!("/v1/datasets/{dataset}")).await;
+        assert_eq!(status, StatusCode::OK, "{body}");
+        body["count"].as_u64().expect("count")
+    }
+
+    /// Create a dataset, upload `rows` seeded transitions, return the dataset id.
+    pub async fn dataset_with(&self, rows: usize, seed: u64) -> String {
+        let id = self.create_dataset().await;
+        let (s, b) = self
+            .upload(&id, NDJSON, ndjson(&transitions(rows, seed)), None)
+            .await;
+        assert_eq!(s, StatusCode::CREATED, "{b}");
+        id
+    }
+
+    /// Submit a job spec; returns the job id.
+    pub async fn submit(&self, spec: &Value) -> String {
+        let (s, b) = self.post("/v1/jobs", spec).await;
+        assert_eq!(s, StatusCode::ACCEPTED, "{b}");
+        b["id"].as_str().expect("job id").to_owned()
+    }
+
+    /// The job as `GET /v1/jobs/{job}` shows it.
+    pub async fn job(&self, job: &str) -> Value {
+        let (status, body) = self.get(&format!("/v1/jobs/{job}")).await;
+        assert_eq!(status, StatusCode::OK, "{body}");
+        body
+    }
+
+    /// Poll a job until it reaches a terminal status; returns every observed body.
+    pub async fn wait_job(&self, job: &str, timeout: Duration) -> Vec<Value> {
+        let seen = RefCell::new(Vec::new());
+        let seen_ref = &seen;
+        // Every 25 ms: the lifecycle tests look at the states seen on the way.
+        eventually_every(
+            format!("job {job} to finish"),
+            timeout,
+            Duration::from_millis(25),
+            || async move {
+                let body = self.job(job).await;
+                seen_ref.borrow_mut().push(body.clone());
+                match body["status"].as_str() {
+                    Some("succeeded" | "failed" | "cancelled") => ControlFlow::Break(()),
+                    _ => ControlFlow::Continue(body),
+                }
+            },
+        )
+        .await;
+        seen.into_inner()
+    }
+
+    /// Poll a queued job until a worker runs it; any status but `queued` or `running` fails.
+    pub async fn wait_running(&self, job: &str, timeout: Duration) {
+        eventually(
+            format!("job {job} to start running"),
+            timeout,
+            || async move {
+                let body = self.job(job).await;
+                if body["status"] == "running" {
+                    return ControlFlow::Break(());
+                }
+                assert_eq!(body["status"], "queued", "{body}");
+                ControlFlow::Continue(body)
+            },
+        )
+        .await
+    }
+
+    /// Submit a plan job and wait for it to succeed.
+    pub async fn plan(&self, spec: &Value) -> Value {
+        let job = self.submit(spec).await;
+        let seen = self.wait_job(&job, Duration::from_secs(300)).await;
+        let last = seen.last().unwrap().clone();
+        assert_eq!(last["status"], "succeeded", "{last}");
+        last
+    }
+
+    /// Every job still queued or running, one line each.
+    pub async fn unfinished_jobs(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        for status in ["queued", "running"] {
+            let (s, list) = self
+                .get(&format!("/v1/jobs?status={status}&limit=1000"))
+                .await;
+            assert_eq!(s, StatusCode::OK, "{list}");
+            for j in list.as_array().expect("a job list") {
+                let text = |key: &str| j[key].as_str().unwrap_or_default().to_owned();
+                out.push(format!(
+                    "{} ({} job, {}, stage {}, progress {})",
+                    text("id"),
+                    text("kind"),
+                    text("status"),
+                    text("stage"),
+                    j["progress"]
+                ));
+            }
+        }
+        out
+    }
+}
+
+/// A running server and the temporary directory holding its SQLite file. It derefs to its admin
+/// [`RestClient`] (`app.get(..)`, `app.submit(..)`).
+///
+/// A test ends with [`finish`](Self::finish), which fails if any job is still queued or running
+/// (a job a test forgot to wait for, or one that never ends), and then shuts down gracefully.
+/// [`stop`](Self::stop) hands the file to a restart instead: the queue is checked by the app
+/// that ends the file's life. A test that means to leave jobs unfinished says why with
+/// [`finish_with_jobs_left`](Self::finish_with_jobs_left). Dropped without any of these (an
+/// early `return`, a forgotten `finish`), the app reads the queue from its SQLite file and fails
+/// the same way; it does not add a panic to a test that is already panicking.
+pub struct TestApp {
+    server: Option<RunningServer>,
+    dir: Option<tempfile::TempDir>,
+    database_url: String,
+    /// The admin REST client.
+    pub rest: RestClient,
     pub grpc: String,
+    ended: bool,
+}
+
+impl Deref for TestApp {
+    type Target = RestClient;
+    fn deref(&self) -> &RestClient {
+        &self.rest
+    }
 }
 
 /// A server config with the test tokens on a SQLite file inside `dir`.
@@ -63,87 +269,61 @@ impl TestApp {
     /// A server on an existing directory (restart tests).
     pub async fn start_in(dir: tempfile::TempDir, config: ServeConfig) -> Self {
         serve::init_logging(serve::LogFormat::Text, "warn");
+        let database_url = config.database_url.clone();
         let server = serve::start(config).await.expect("server starts");
-        let rest = server.rest_url();
+        let rest = RestClient::new(server.rest_url());
         let grpc = server.grpc_url();
         Self {
             server: Some(server),
-            dir,
-            http: reqwest::Client::new(),
+            dir: Some(dir),
+            database_url,
             rest,
             grpc,
+            ended: false,
         }
     }
 
-    /// Stop gracefully and give back the directory, for a restart on the same file.
+    /// End the test: fail naming every job still queued or running, after a graceful shutdown
+    /// (which hands running jobs back, so the failure is not held up by them).
+    pub async fn finish(mut self) {
+        self.ended = true;
+        let left = self.rest.unfinished_jobs().await;
+        self.shutdown().await;
+        assert!(
+            left.is_empty(),
+            "the test ended with {} job(s) still queued or running (wait for them, or end with \
+             finish_with_jobs_left(reason)):\n  {}",
+            left.len(),
+            left.join("\n  ")
+        );
+    }
+
+    /// End a test that leaves jobs queued or running on purpose, saying why; shuts down
+    /// gracefully without checking the queue.
+    pub async fn finish_with_jobs_left(mut self, reason: &str) {
+        self.ended = true;
+        let left = self.rest.unfinished_jobs().await;
+        eprintln!(
+            "leaving {} job(s) unfinished ({reason}):\n  {}",
+            left.len(),
+            left.join("\n  ")
+        );
+        self.shutdown().await;
+    }
+
+    /// Stop gracefully and give back the directory, for a restart on the same file; the app
+    /// started on it checks the queue when it finishes.
+    #[must_use = "a restart takes the directory over; a test that ends here calls finish()"]
     pub async fn stop(mut self) -> tempfile::TempDir {
+        self.ended = true;
+        self.shutdown().await;
+        self.dir.take().expect("directory")
+    }
+
+    async fn shutdown(&mut self) {
         if let Some(s) = self.server.take() {
             s.shutdown().await.expect("clean shutdown");
         }
-        self.dir
-    }
-
-    /// `GET path` with a token.
-    pub async fn get(&self, path: &str, token: Option<&str>) -> (StatusCode, Value) {
-        let mut req = self.http.get(format!("{}{}", self.rest, path));
-        if let Some(t) = token {
-            req = req.bearer_auth(t);
-        }
-        let resp = req.send().await.expect("request");
-        let status = resp.status();
-        let body = resp.json().await.unwrap_or(Value::Null);
-        (status, body)
-    }
-
-    /// `POST path` with a JSON body and a token.
-    pub async fn post(&self, path: &str, token: Option<&str>, body: &Value) -> (StatusCode, Value) {
-        let mut req = self.http.post(format!("{}{}", self.rest, path)).json(body);
-        if let Some(t) = token {
-            req = req.bearer_auth(t);
-        }
-        let resp = req.send().await.expect("request");
-        let status = resp.status();
-        let body = resp.json().await.unwrap_or(Value::Null);
-        (status, body)
-    }
-
-    /// Upload a raw body with a content type (and optional idempotency key) as admin.
-    pub async fn upload(
-        &self,
-        dataset: &str,
-        content_type: &str,
-        body: impl Into<reqwest::Body>,
-        key: Option<&str>,
-    ) -> (StatusCode, Value) {
-        let mut req = self
-            .http
-            .post(format!("{}/v1/datasets/{}/transitions", self.rest, dataset))
-            .bearer_auth(ADMIN)
-            .header("content-type", content_type)
-            .body(body);
-        if let Some(k) = key {
-            req = req.header("idempotency-key", k);
-        }
-        let resp = req.send().await.expect("upload request");
-        let status = resp.status();
-        let body = resp.json().await.unwrap_or(Value::Null);
-        (status, body)
-    }
-
-    /// Create the small test dataset and return its id.
-    pub async fn create_dataset(&self) -> String {
-        let (status, body) = self.post("/v1/datasets", Some(ADMIN), &schema_body()).await;
-        assert_eq!(status, StatusCode::CREATED, "{body}");
-        body["id"].as_str().expect("dataset id").to_owned()
-    }
-
-    /// The dataset's transition count.
-    pub async fn count(&self, dataset: &str) -> u64 {
-        let (status, body) = self
-            .get(&format!("/v1/datasets/{dataset}"), Some(ADMIN))
-            .await;
-        assert_eq!(status, StatusCode::OK, "{body}");
-        body["count"].as_u64().expect("count")
     }
 
     /// A gRPC channel to the server.
@@ -160,26 +340,71 @@ impl TestApp {
         PlannerClient::new(self.channel().await)
     }
 
-    /// Poll a job until it reaches a terminal status; returns every observed body.
-    pub async fn wait_job(&self, job: &str, timeout: Duration) -> Vec<Value> {
-        let deadline = tokio::time::Instant::now() + timeout;
-        let mut seen = Vec::new();
-        loop {
-            let (status, body) = self.get(&format!("/v1/jobs/{job}"), Some(ADMIN)).await;
-            assert_eq!(status, StatusCode::OK, "{body}");
-            let s = body["status"].as_str().unwrap_or("").to_owned();
-            seen.push(body);
-            if matches!(s.as_str(), "succeeded" | "failed" | "cancelled") {
-                return seen;
+    /// The running server's core (to read the store directly in assertions).
+    pub fn service(&self) -> &causalnav::service::Service {
+        self.server.as_ref().expect("server running").service()
+    }
+}
+
+impl Drop for TestApp {
+    fn drop(&mut self) {
+        if self.ended || std::thread::panicking() {
+            return;
+        }
+        // The server's tasks run on the test's runtime, which is blocked here: read the queue
+        // from the file on a runtime of our own (WAL readers never wait for the writer).
+        let url = self.database_url.clone();
+        let left = std::thread::spawn(move || unfinished_in_file(&url))
+            .join()
+            .unwrap_or_else(|_| Err("the queue check panicked".into()));
+        match left {
+            Ok(left) if left.is_empty() => {}
+            Ok(left) => panic!(
+                "TestApp dropped with {} job(s) still queued or running (wait for them, end \
+                 with finish(), or with finish_with_jobs_left(reason)):\n  {}",
+                left.len(),
+                left.join("\n  ")
+            ),
+            Err(e) => {
+                panic!("TestApp dropped without finish(), and its job queue cannot be read: {e}")
             }
-            assert!(
-                tokio::time::Instant::now() < deadline,
-                "job {job} did not finish in {timeout:?}; last: {}",
-                seen.last().unwrap()
-            );
-            tokio::time::sleep(Duration::from_millis(25)).await;
         }
     }
+}
+
+/// The jobs still queued or running in the SQLite database at `url`, read on a fresh runtime.
+fn unfinished_in_file(url: &str) -> Result<Vec<String>, String> {
+    use sqlx::sqlite::{SqliteConnectOptions, SqliteConnection};
+    use sqlx::Connection;
+    use std::str::FromStr;
+    if !url.starts_with("sqlite:") {
+        return Err(format!(
+            "{url} is not a SQLite file; end the test with finish()"
+        ));
+    }
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| e.to_string())?;
+    runtime
+        .block_on(async {
+            let options = SqliteConnectOptions::from_str(url)?.read_only(true);
+            let mut conn = SqliteConnection::connect_with(&options).await?;
+            let rows: Vec<(String, String, String, String, f64)> = sqlx::query_as(
+                "SELECT id, kind, status, stage, progress FROM jobs \
+                 WHERE status IN ('queued', 'running') ORDER BY created_ms",
+            )
+            .fetch_all(&mut conn)
+            .await?;
+            conn.close().await?;
+            Ok(rows
+                .into_iter()
+                .map(|(id, kind, status, stage, progress)| {
+                    format!("{id} ({kind} job, {status}, stage {stage}, progress {progress})")
+                })
+                .collect())
+        })
+        .map_err(|e: sqlx::Error| e.to_string())
 }
 
 /// Attach `Bearer token` to a tonic request.
@@ -278,44 +503,6 @@ pub fn plan_spec(dataset: &str, publish_as: &str, n: usize, expr: &str) -> Value
     })
 }
 
-impl TestApp {
-    /// The running server's service core (to read the store directly in assertions).
-    pub fn service(&self) -> &causalnav::service::Service {
-        self.server.as_ref().expect("server running").service()
-    }
-
-    /// Create a dataset, upload `rows` seeded transitions, return the dataset id.
-    pub async fn dataset_with(&self, rows: usize, seed: u64) -> String {
-        let id = self.create_dataset().await;
-        let (s, b) = self
-            .upload(
-                &id,
-                "application/x-ndjson",
-                ndjson(&transitions(rows, seed)),
-                None,
-            )
-            .await;
-        assert_eq!(s, StatusCode::CREATED, "{b}");
-        id
-    }
-
-    /// Submit a job spec as admin; returns the job id.
-    pub async fn submit(&self, spec: &Value) -> String {
-        let (s, b) = self.post("/v1/jobs", Some(ADMIN), spec).await;
-        assert_eq!(s, StatusCode::ACCEPTED, "{b}");
-        b["id"].as_str().expect("job id").to_owned()
-    }
-
-    /// Submit a plan job and wait for it to succeed.
-    pub async fn plan(&self, spec: &Value) -> Value {
-        let job = self.submit(spec).await;
-        let seen = self.wait_job(&job, Duration::from_secs(300)).await;
-        let last = seen.last().unwrap().clone();
-        assert_eq!(last["status"], "succeeded", "{last}");
-        last
-    }
-}
-
 /// A deterministic set of query states inside `[-r, r]²`.
 pub fn query_states(n: usize, r: f64, seed: u64) -> Vec<Vec<f64>> {
     let mut s = seed ^ 0x9e37_79b9_7f4a_7c15;
@@ -333,7 +520,8 @@ pub fn query_states(n: usize, r: f64, seed: u64) -> Vec<Vec<f64>> {
 /// A `causalnav serve` child process of the real binary, with its parsed listen addresses.
 pub struct ServeProcess {
     pub child: std::process::Child,
-    pub rest: String,
+    /// An admin client for its REST listener.
+    pub rest: RestClient,
     pub grpc: String,
 }
 
@@ -385,7 +573,11 @@ impl ServeProcess {
         };
         // Keep draining the child's output so it never blocks on a full pipe.
         std::thread::spawn(move || for _ in lines.by_ref() {});
-        Self { child, rest, grpc }
+        Self {
+            child,
+            rest: RestClient::new(rest),
+            grpc,
+        }
     }
 
     /// SIGKILL: no shutdown code runs.
@@ -409,59 +601,5 @@ impl Drop for ServeProcess {
     fn drop(&mut self) {
         let _ = self.child.kill();
         let _ = self.child.wait();
-    }
-}
-
-/// A REST client bound to a base URL (for child processes).
-pub struct Rest {
-    pub http: reqwest::Client,
-    pub base: String,
-}
-
-impl Rest {
-    pub fn new(base: &str) -> Self {
-        Self {
-            http: reqwest::Client::new(),
-            base: base.to_owned(),
-        }
-    }
-
-    pub async fn get(&self, path: &str) -> (StatusCode, Value) {
-        let resp = self
-            .http
-            .get(format!("{}{}", self.base, path))
-            .bearer_auth(ADMIN)
-            .send()
-            .await
-            .expect("request");
-        let s = resp.status();
-        (s, resp.json().await.unwrap_or(Value::Null))
-    }
-
-    pub async fn post(&self, path: &str, body: &Value) -> (StatusCode, Value) {
-        let resp = self
-            .http
-            .post(format!("{}{}", self.base, path))
-            .bearer_auth(ADMIN)
-            .json(body)
-            .send()
-            .await
-            .expect("request");
-        let s = resp.status();
-        (s, resp.json().await.unwrap_or(Value::Null))
-    }
-
-    pub async fn upload_ndjson(&self, dataset: &str, body: String) -> (StatusCode, Value) {
-        let resp = self
-            .http
-            .post(format!("{}/v1/datasets/{}/transitions", self.base, dataset))
-            .bearer_auth(ADMIN)
-            .header("content-type", "application/x-ndjson")
-            .body(body)
-            .send()
-            .await
-            .expect("upload");
-        let s = resp.status();
-        (s, resp.json().await.unwrap_or(Value::Null))
     }
 }
