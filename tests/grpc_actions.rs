@@ -17,7 +17,7 @@ async fn in_process(app: &TestApp, name: &str, version: u32) -> Policy {
     let blob = app
         .core()
         .store()
-        .load_policy_blob(name, version)
+        .load_policy_blob(name, version.into())
         .await
         .expect("policy blob");
     Policy::from_bytes(&blob).expect("decodes")

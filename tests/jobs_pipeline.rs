@@ -152,7 +152,7 @@ async fn a_plan_job_publishes_the_policy_the_pipeline_computes(t: &TestStore) {
         done.artifact,
         Some(ArtifactRef::Policy {
             name: "synthetic".into(),
-            version: 1
+            version: PolicyVersion::new(1)
         })
     );
 
@@ -173,8 +173,13 @@ async fn a_plan_job_publishes_the_policy_the_pipeline_computes(t: &TestStore) {
         &never,
     )
     .unwrap();
-    let stored =
-        Policy::from_bytes(&t.store.load_policy_blob("synthetic", 1).await.unwrap()).unwrap();
+    let stored = Policy::from_bytes(
+        &t.store
+            .load_policy_blob("synthetic", PolicyVersion::new(1))
+            .await
+            .unwrap(),
+    )
+    .unwrap();
     assert_eq!(stored.to_bytes(), expected.policy.to_bytes());
     for i in (0..data.len).step_by(97) {
         let (s, c) = (data.state_row(i), data.feature_row(i));

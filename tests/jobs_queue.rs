@@ -81,14 +81,17 @@ async fn an_expired_lease_is_reclaimed_and_the_old_owner_cannot_publish(t: &Test
         done.artifact,
         Some(ArtifactRef::Policy {
             name: "p".into(),
-            version: 1
+            version: PolicyVersion::new(1)
         })
     );
     assert_eq!(done.result, Some(serde_json::json!({"by": "b"})));
     assert_eq!(done.lease_owner, None);
     let v = t.store.get_policy("p", None).await.unwrap();
-    assert_eq!((v.version, v.job), (1, Some(job.id)));
-    assert_eq!(t.store.load_policy_blob("p", 1).await.unwrap(), b"b");
+    assert_eq!((v.version, v.job), (PolicyVersion::new(1), Some(job.id)));
+    assert_eq!(
+        t.store.load_policy_blob("p", v.version).await.unwrap(),
+        b"b"
+    );
     // A finished job is never claimed again, however old its lease.
     assert!(t.store.claim_job("c", LONG, 5).await.unwrap().is_none());
 }

@@ -155,11 +155,15 @@ async fn a_plan_job_runs_with_rising_progress_and_publishes(t: &TestStore) {
         last.artifact,
         Some(ArtifactRef::Policy {
             name: "track".into(),
-            version: 1
+            version: PolicyVersion::new(1)
         })
     );
     assert_eq!(last.result, Some(serde_json::json!({"rows": 500})));
-    let blob = t.store.load_policy_blob("track", 1).await.unwrap();
+    let blob = t
+        .store
+        .load_policy_blob("track", PolicyVersion::new(1))
+        .await
+        .unwrap();
     assert_eq!(
         blob,
         format!("policy of {} over 500 rows", job.id).into_bytes()
@@ -188,7 +192,7 @@ async fn a_plan_job_runs_with_rising_progress_and_publishes(t: &TestStore) {
         got[2],
         JobEvent::Published {
             name: "track".into(),
-            version: 1
+            version: PolicyVersion::new(1)
         }
     );
     runner.shutdown().await;
@@ -384,7 +388,10 @@ async fn two_runners_run_each_job_exactly_once(t: &TestStore) {
     assert_eq!(ran, want, "some job ran twice or never");
     // Four versions per name, dense.
     for name in ["p0", "p1", "p2"] {
-        assert_eq!(t.store.get_policy(name, None).await.unwrap().version, 4);
+        assert_eq!(
+            t.store.get_policy(name, None).await.unwrap().version,
+            PolicyVersion::new(4)
+        );
     }
     for r in runners {
         r.shutdown().await;

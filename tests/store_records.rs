@@ -62,40 +62,41 @@ async fn policy_versions_are_immutable_and_the_name_moves(t: &TestStore) {
             .publish_policy(policy("track", d.id, &format!("v{i}")))
             .await
             .unwrap();
-        assert_eq!((v.version, v.current), (i, true));
+        assert_eq!((v.version, v.current), (PolicyVersion::new(i), true));
     }
     t.store
         .publish_policy(policy("other", d.id, "o1"))
         .await
         .unwrap();
     let current = t.store.get_policy("track", None).await.unwrap();
-    assert_eq!(current.version, 3);
+    let (v1, v3) = (PolicyVersion::new(1), PolicyVersion::new(3));
+    assert_eq!(current.version, v3);
     assert_eq!(current.settings["tag"], "v3");
-    let old = t.store.get_policy("track", Some(1)).await.unwrap();
+    let old = t.store.get_policy("track", Some(v1)).await.unwrap();
     assert!(!old.current);
-    assert_eq!(t.store.load_policy_blob("track", 1).await.unwrap(), b"v1");
-    assert_eq!(t.store.load_policy_blob("track", 3).await.unwrap(), b"v3");
+    assert_eq!(t.store.load_policy_blob("track", v1).await.unwrap(), b"v1");
+    assert_eq!(t.store.load_policy_blob("track", v3).await.unwrap(), b"v3");
     let versions: Vec<u32> = t
         .store
         .list_policy_versions("track")
         .await
         .unwrap()
         .iter()
-        .map(|v| v.version)
+        .map(|v| v.version.get())
         .collect();
     assert_eq!(versions, vec![1, 2, 3]);
-    let names: Vec<(String, u32)> = t.store.current_versions().await.unwrap();
+    let names = t.store.current_versions().await.unwrap();
     assert_eq!(
         names,
-        vec![("other".to_string(), 1), ("track".to_string(), 3)]
+        vec![("other".to_string(), v1), ("track".to_string(), v3)]
     );
     assert_eq!(t.store.list_policies().await.unwrap().len(), 2);
     assert!(matches!(
-        t.store.get_policy("track", Some(9)).await,
+        t.store.get_policy("track", Some(PolicyVersion::new(9))).await,
         Err(StoreError::NotFound {
             what: "policy version",
-            ..
-        })
+            id,
+        }) if id == "track@9"
     ));
 }
 
@@ -155,10 +156,13 @@ async fn concurrent_publishes_are_atomic(t: &TestStore) {
         .await
         .unwrap()
         .iter()
-        .map(|v| v.version)
+        .map(|v| v.version.get())
         .collect();
     assert_eq!(versions, (1..=20).collect());
-    assert_eq!(t.store.get_policy("race", None).await.unwrap().version, 20);
+    assert_eq!(
+        t.store.get_policy("race", None).await.unwrap().version,
+        PolicyVersion::new(20)
+    );
 }
 
 async fn moment_fields_round_trip(t: &TestStore) {

@@ -13,7 +13,7 @@ use super::metrics::Metrics;
 use super::moments::EstimatorCache;
 use super::policy::{PolicyCache, PolicyMeta, PolicyRef, ServedPolicy};
 use crate::jobs::{self, JobSpec, JobWaker, SpecError, SubmitError};
-use crate::store::{JobRecord, Store, StoreError};
+use crate::store::{JobRecord, PolicyVersion, Store, StoreError};
 use causalnav_core::plan::Policy;
 
 /// Request-size limits, all configurable (`serve --help`).
@@ -177,7 +177,15 @@ impl AppCore {
     /// otherwise loaded from the store, decoded and cached.
     pub async fn resolve(&self, r: &PolicyRef) -> Result<Arc<ServedPolicy>, ApiError> {
         let cache = &self.inner.policies;
-        let hit = match r.version {
+        // A number past any version the store can hold names none: not found, like a missing one.
+        let version = match r.version {
+            Some(v) => Some(PolicyVersion::try_from(v).map_err(|_| ApiError::NotFound {
+                kind: "policy version",
+                id: r.to_string(),
+            })?),
+            None => None,
+        };
+        let hit = match version {
             None => cache.current(&r.name),
             Some(v) => cache.version(&r.name, v),
         };
@@ -186,22 +194,15 @@ impl AppCore {
         }
         let _guard = self.inner.load_lock.lock().await;
         // Another request may have loaded it while this one waited.
-        let hit = match r.version {
+        let hit = match version {
             None => cache.current(&r.name),
             Some(v) => cache.version(&r.name, v),
         };
         if let Some(p) = hit {
             return Ok(p);
         }
-        let version = match r.version {
-            Some(v) => Some(u32::try_from(v).map_err(|_| ApiError::NotFound {
-                kind: "policy version",
-                id: r.to_string(),
-            })?),
-            None => None,
-        };
         let policy = self.load(&r.name, version).await?;
-        match r.version {
+        match version {
             None => {
                 cache.install_current(policy.clone());
                 self.note_version(&policy);
@@ -212,7 +213,11 @@ impl AppCore {
     }
 
     /// Load and decode one stored version (`None` = current) without touching the cache.
-    async fn load(&self, name: &str, version: Option<u32>) -> Result<Arc<ServedPolicy>, ApiError> {
+    async fn load(
+        &self,
+        name: &str,
+        version: Option<PolicyVersion>,
+    ) -> Result<Arc<ServedPolicy>, ApiError> {
         let store = &self.inner.store;
         let info = store.get_policy(name, version).await?;
         let blob = store.load_policy_blob(name, info.version).await?;
@@ -230,7 +235,7 @@ impl AppCore {
         Ok(Arc::new(ServedPolicy {
             meta: PolicyMeta {
                 name: info.name,
-                version: u64::from(info.version),
+                version: info.version,
                 dataset_id: info.dataset.to_string(),
                 job_id: info.job.map(|j| j.to_string()).unwrap_or_default(),
                 created_at: rfc3339(info.created_ms),
@@ -249,7 +254,7 @@ impl AppCore {
             .metrics
             .policy_version
             .with_label_values(&[p.meta.name.as_str()])
-            .set(i64::try_from(p.meta.version).unwrap_or(i64::MAX));
+            .set(i64::from(p.meta.version));
     }
 
     /// Follow the store: load every name whose current version moved past the cached one (another
@@ -261,11 +266,11 @@ impl AppCore {
         for (name, version) in store.current_versions().await? {
             let known = cached.iter().find(|(n, _)| *n == name).map(|(_, v)| *v);
             let wanted = self.inner.required_policies.contains(&name);
-            let stale = known.is_some_and(|v| v < u64::from(version));
+            let stale = known.is_some_and(|v| v < version);
             if stale || (known.is_none() && wanted) {
                 let p = self.load(&name, Some(version)).await?;
                 if cache.install_current(p.clone()) {
-                    tracing::info!(policy = %name, version, "policy version now current");
+                    tracing::info!(policy = %name, version = version.get(), "policy version now current");
                     self.note_version(&p);
                 }
             }

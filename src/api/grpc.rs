@@ -40,7 +40,7 @@ fn reply(outcome: ActionOutcome, request_id: String) -> ActionReply {
         value: outcome.value,
         q_values: outcome.q_values,
         out_of_support: outcome.out_of_support,
-        policy_version: outcome.policy_version,
+        policy_version: outcome.policy_version.into(),
         request_id,
     }
 }
@@ -75,7 +75,7 @@ pub fn policy_info(p: &ServedPolicy) -> PolicyInfo {
     let m = &p.meta;
     PolicyInfo {
         name: m.name.clone(),
-        version: m.version,
+        version: m.version.into(),
         dataset_id: m.dataset_id.clone(),
         job_id: m.job_id.clone(),
         supporting_states: u32::try_from(p.model.len()).unwrap_or(u32::MAX),
@@ -163,7 +163,7 @@ impl Planner for PlannerService {
             .inc_by(n);
         Ok(Response::new(ActionBatchReply {
             replies,
-            policy_version: version,
+            policy_version: version.into(),
         }))
     }
 

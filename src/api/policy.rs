@@ -9,6 +9,7 @@ use serde::Serialize;
 use utoipa::ToSchema;
 
 use super::error::ApiError;
+use crate::store::PolicyVersion;
 use causalnav_core::estimate::ActionSpec;
 use causalnav_core::plan::{Policy, QueryError};
 
@@ -37,7 +38,8 @@ impl From<QueryError> for ApiError {
 pub struct PolicyRef {
     /// The policy name.
     pub name: String,
-    /// A pinned version, or `None` for the current one.
+    /// A pinned version as the request wrote it (`AppCore::resolve` makes it a `PolicyVersion`;
+    /// a number no version can have is a 404 there), or `None` for the current one.
     pub version: Option<u64>,
 }
 
@@ -82,7 +84,8 @@ pub struct PolicyMeta {
     /// The policy name.
     pub name: String,
     /// The immutable version number (1, 2, ...).
-    pub version: u64,
+    #[schema(value_type = u64)]
+    pub version: PolicyVersion,
     /// The dataset it was planned from.
     pub dataset_id: String,
     /// The plan job that published it.
@@ -136,7 +139,8 @@ pub struct ActionOutcome {
     /// The state lies outside the support.
     pub out_of_support: bool,
     /// The policy version that answered.
-    pub policy_version: u64,
+    #[schema(value_type = u64)]
+    pub policy_version: PolicyVersion,
 }
 
 impl ServedPolicy {
@@ -191,7 +195,7 @@ fn check_vector(field: &str, v: &[f64], expected: usize) -> Result<(), ApiError>
 #[derive(Default)]
 pub struct PolicyCache {
     current: RwLock<HashMap<String, Arc<ServedPolicy>>>,
-    pinned: RwLock<HashMap<(String, u64), Arc<ServedPolicy>>>,
+    pinned: RwLock<HashMap<(String, PolicyVersion), Arc<ServedPolicy>>>,
 }
 
 /// How many pinned (`name@version`) entries the cache keeps before it forgets them all; they are
@@ -208,7 +212,7 @@ impl PolicyCache {
     }
 
     /// A cached specific version of `name`.
-    pub fn version(&self, name: &str, version: u64) -> Option<Arc<ServedPolicy>> {
+    pub fn version(&self, name: &str, version: PolicyVersion) -> Option<Arc<ServedPolicy>> {
         if let Some(p) = self.current(name).filter(|p| p.meta.version == version) {
             return Some(p);
         }
@@ -239,7 +243,7 @@ impl PolicyCache {
     }
 
     /// `(name, version)` of every cached current policy.
-    pub fn current_versions(&self) -> Vec<(String, u64)> {
+    pub fn current_versions(&self) -> Vec<(String, PolicyVersion)> {
         let map = self.current.read().unwrap_or_else(|p| p.into_inner());
         map.values()
             .map(|p| (p.meta.name.clone(), p.meta.version))

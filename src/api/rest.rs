@@ -21,7 +21,7 @@ use super::moments::estimate_moments;
 use super::policy::{ActionOutcome, PolicyRef};
 use super::upload::upload_transitions;
 use crate::jobs::JobSpec;
-use crate::store::{DatasetInfo, JobRecord, JobStatus, PolicyVersionInfo};
+use crate::store::{DatasetInfo, JobRecord, JobStatus, PolicyVersion, PolicyVersionInfo};
 use causalnav_core::estimate::Schema;
 
 /// Body of `POST /v1/datasets`: a name and the schema of docs/design.md §5.1a.
@@ -243,7 +243,8 @@ pub struct PolicyVersionView {
     /// The name.
     pub name: String,
     /// The version.
-    pub version: u32,
+    #[schema(value_type = u32)]
+    pub version: PolicyVersion,
     /// The dataset it was learned from.
     pub dataset: String,
     /// The job that produced it.

@@ -208,7 +208,7 @@ async fn observe_jobs(core: AppCore, mut events: broadcast::Receiver<JobEvent>) 
                 .with_label_values(&[kind.as_str(), status.as_str()])
                 .observe(seconds),
             Ok(JobEvent::Published { name, version }) => {
-                tracing::info!(policy = %name, version, "job published a policy version");
+                tracing::info!(policy = %name, version = version.get(), "job published a policy version");
                 if let Err(e) = core.refresh().await {
                     tracing::warn!(error = %e, "policy cache refresh after publish failed");
                 }

@@ -4,8 +4,8 @@
 use super::spec::JobSpec;
 use super::work::{JobWork, WorkArtifact, WorkError, WorkOutput};
 use crate::store::{
-    JobKind, JobOutcome, JobRecord, JobStatus, NewArtifact, NewMomentField, NewPolicy, Progress,
-    Store, StoreError,
+    JobKind, JobOutcome, JobRecord, JobStatus, NewArtifact, NewMomentField, NewPolicy,
+    PolicyVersion, Progress, Store, StoreError,
 };
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::sync::{Arc, Mutex};
@@ -90,7 +90,7 @@ pub enum JobEvent {
         /// The policy name.
         name: String,
         /// The new version.
-        version: u32,
+        version: PolicyVersion,
     },
 }
 

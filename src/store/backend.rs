@@ -140,17 +140,21 @@ pub trait PolicyStore: Send + Sync {
     async fn get_policy(
         &self,
         name: &str,
-        version: Option<u32>,
+        version: Option<PolicyVersion>,
     ) -> Result<PolicyVersionInfo, StoreError>;
 
     /// Every version of a name, oldest first.
     async fn list_policy_versions(&self, name: &str) -> Result<Vec<PolicyVersionInfo>, StoreError>;
 
     /// The encoded policy of one version.
-    async fn load_policy_blob(&self, name: &str, version: u32) -> Result<Vec<u8>, StoreError>;
+    async fn load_policy_blob(
+        &self,
+        name: &str,
+        version: PolicyVersion,
+    ) -> Result<Vec<u8>, StoreError>;
 
     /// `(name, current version)` of every policy: what a cache polls to follow other replicas.
-    async fn current_versions(&self) -> Result<Vec<(String, u32)>, StoreError>;
+    async fn current_versions(&self) -> Result<Vec<(String, PolicyVersion)>, StoreError>;
 }
 
 /// Estimated moment fields.

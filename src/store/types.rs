@@ -136,6 +136,70 @@ pub struct NewJob {
     pub spec: serde_json::Value,
 }
 
+/// A policy version: 1, 2, … per name, immutable once published. The database holds it as a
+/// BIGINT and the wire as a u64; those edges convert, everything between passes this type.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct PolicyVersion(u32);
+
+impl PolicyVersion {
+    /// Version number `n`.
+    pub const fn new(n: u32) -> Self {
+        Self(n)
+    }
+
+    /// The version number.
+    pub const fn get(self) -> u32 {
+        self.0
+    }
+}
+
+impl std::fmt::Display for PolicyVersion {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.0.fmt(f)
+    }
+}
+
+impl From<u32> for PolicyVersion {
+    fn from(n: u32) -> Self {
+        Self(n)
+    }
+}
+
+impl From<PolicyVersion> for u32 {
+    fn from(v: PolicyVersion) -> Self {
+        v.0
+    }
+}
+
+impl From<PolicyVersion> for u64 {
+    fn from(v: PolicyVersion) -> Self {
+        u64::from(v.0)
+    }
+}
+
+impl From<PolicyVersion> for i64 {
+    fn from(v: PolicyVersion) -> Self {
+        i64::from(v.0)
+    }
+}
+
+impl TryFrom<i64> for PolicyVersion {
+    type Error = std::num::TryFromIntError;
+
+    fn try_from(n: i64) -> Result<Self, Self::Error> {
+        u32::try_from(n).map(Self)
+    }
+}
+
+impl TryFrom<u64> for PolicyVersion {
+    type Error = std::num::TryFromIntError;
+
+    fn try_from(n: u64) -> Result<Self, Self::Error> {
+        u32::try_from(n).map(Self)
+    }
+}
+
 /// What a finished job produced and where it lives.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case")]
@@ -145,7 +209,7 @@ pub enum ArtifactRef {
         /// The policy name.
         name: String,
         /// The version the job published.
-        version: u32,
+        version: PolicyVersion,
     },
     /// A stored moment field.
     MomentField {
@@ -241,7 +305,7 @@ pub struct PolicyVersionInfo {
     /// The policy name.
     pub name: String,
     /// The version, 1, 2, … per name.
-    pub version: u32,
+    pub version: PolicyVersion,
     /// The settings it was planned with.
     pub settings: serde_json::Value,
     /// The dataset it was learned from.
@@ -318,4 +382,33 @@ pub enum JobOutcome {
     },
     /// The user's cancellation took effect.
     Cancelled,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_policy_version_is_a_bare_number_in_json_and_text() {
+        let v = PolicyVersion::new(7);
+        assert_eq!(serde_json::to_string(&v).unwrap(), "7");
+        assert_eq!(serde_json::from_str::<PolicyVersion>("7").unwrap(), v);
+        assert_eq!(v.to_string(), "7");
+        let artifact = ArtifactRef::Policy {
+            name: "p".into(),
+            version: v,
+        };
+        assert_eq!(
+            serde_json::to_string(&artifact).unwrap(),
+            r#"{"type":"policy","name":"p","version":7}"#
+        );
+    }
+
+    #[test]
+    fn only_numbers_that_fit_become_policy_versions() {
+        assert_eq!(PolicyVersion::try_from(3i64), Ok(PolicyVersion::new(3)));
+        assert!(PolicyVersion::try_from(-1i64).is_err());
+        assert!(PolicyVersion::try_from(u64::from(u32::MAX) + 1).is_err());
+        assert_eq!(i64::from(PolicyVersion::new(u32::MAX)), i64::from(u32::MAX));
+    }
 }

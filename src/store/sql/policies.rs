@@ -39,7 +39,7 @@ where
     async fn get_policy(
         &self,
         name: &str,
-        version: Option<u32>,
+        version: Option<PolicyVersion>,
     ) -> Result<PolicyVersionInfo, StoreError> {
         let row = match version {
             None => {
@@ -74,7 +74,11 @@ where
         rows.iter().map(Self::read_version).collect()
     }
 
-    async fn load_policy_blob(&self, name: &str, version: u32) -> Result<Vec<u8>, StoreError> {
+    async fn load_policy_blob(
+        &self,
+        name: &str,
+        version: PolicyVersion,
+    ) -> Result<Vec<u8>, StoreError> {
         let row = sqlx::query(statements::LOAD_BLOB)
             .bind(name)
             .bind(i64::from(version))
@@ -84,14 +88,15 @@ where
         Ok(row.try_get("blob")?)
     }
 
-    async fn current_versions(&self) -> Result<Vec<(String, u32)>, StoreError> {
+    async fn current_versions(&self) -> Result<Vec<(String, PolicyVersion)>, StoreError> {
         let rows = sqlx::query(statements::CURRENT_VERSIONS)
             .fetch_all(&self.pool)
             .await?;
         rows.iter()
             .map(|r| {
                 let v: i64 = r.try_get("current_version")?;
-                let v = u32::try_from(v).map_err(|e| StoreError::corrupt("policy version", e))?;
+                let v = PolicyVersion::try_from(v)
+                    .map_err(|e| StoreError::corrupt("policy version", e))?;
                 Ok((r.try_get("name")?, v))
             })
             .collect()

@@ -142,7 +142,7 @@ impl VersionParts {
     pub fn decode(self) -> Result<PolicyVersionInfo, StoreError> {
         Ok(PolicyVersionInfo {
             name: self.name,
-            version: u32::try_from(self.version)
+            version: PolicyVersion::try_from(self.version)
                 .map_err(|e| StoreError::corrupt("policy version", e))?,
             settings: parse_json("policy settings", &self.settings)?,
             dataset: parse_uuid("policy dataset", &self.dataset_id)?,
