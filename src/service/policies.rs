@@ -11,7 +11,7 @@ use serde::Serialize;
 use utoipa::ToSchema;
 
 use super::{rfc3339, Service, ServiceError};
-use crate::store::{PolicyVersionInfo, StoreError};
+use crate::store::{PolicyVersion, PolicyVersionInfo, StoreError};
 use causalnav_core::estimate::ActionSpec;
 use causalnav_core::plan::Policy;
 
@@ -20,7 +20,8 @@ use causalnav_core::plan::Policy;
 pub struct PolicyRef {
     /// The policy name.
     pub name: String,
-    /// A pinned version, or `None` for the current one.
+    /// A pinned version as the request wrote it (`Service::resolve` makes it a `PolicyVersion`;
+    /// a number no version can have is a 404 there), or `None` for the current one.
     pub version: Option<u64>,
 }
 
@@ -65,7 +66,8 @@ pub struct PolicyMeta {
     /// The policy name.
     pub name: String,
     /// The immutable version number (1, 2, ...).
-    pub version: u64,
+    #[schema(value_type = u64)]
+    pub version: PolicyVersion,
     /// The dataset it was planned from.
     pub dataset_id: String,
     /// The plan job that published it.
@@ -119,7 +121,8 @@ pub struct ActionOutcome {
     /// The state lies outside the support.
     pub out_of_support: bool,
     /// The policy version that answered.
-    pub policy_version: u64,
+    #[schema(value_type = u64)]
+    pub policy_version: PolicyVersion,
 }
 
 impl ServedPolicy {
@@ -174,7 +177,7 @@ fn check_vector(field: &str, v: &[f64], expected: usize) -> Result<(), ServiceEr
 #[derive(Default)]
 pub struct PolicyCache {
     current: RwLock<HashMap<String, Arc<ServedPolicy>>>,
-    pinned: RwLock<HashMap<(String, u64), Arc<ServedPolicy>>>,
+    pinned: RwLock<HashMap<(String, PolicyVersion), Arc<ServedPolicy>>>,
 }
 
 /// How many pinned (`name@version`) entries the cache keeps before it forgets them all; they are
@@ -191,7 +194,7 @@ impl PolicyCache {
     }
 
     /// A cached specific version of `name`.
-    pub fn version(&self, name: &str, version: u64) -> Option<Arc<ServedPolicy>> {
+    pub fn version(&self, name: &str, version: PolicyVersion) -> Option<Arc<ServedPolicy>> {
         if let Some(p) = self.current(name).filter(|p| p.meta.version == version) {
             return Some(p);
         }
@@ -222,7 +225,7 @@ impl PolicyCache {
     }
 
     /// `(name, version)` of every cached current policy.
-    pub fn current_versions(&self) -> Vec<(String, u64)> {
+    pub fn current_versions(&self) -> Vec<(String, PolicyVersion)> {
         let map = self.current.read().unwrap_or_else(|p| p.into_inner());
         map.values()
             .map(|p| (p.meta.name.clone(), p.meta.version))
@@ -260,7 +263,17 @@ impl Service {
     /// otherwise loaded from the store, decoded and cached.
     pub async fn resolve(&self, r: &PolicyRef) -> Result<Arc<ServedPolicy>, ServiceError> {
         let cache = &self.inner.policies;
-        let hit = match r.version {
+        // A number past any version the store can hold names none: not found, like a missing one.
+        let version = match r.version {
+            Some(v) => Some(PolicyVersion::try_from(v).map_err(|_| {
+                ServiceError::Store(StoreError::NotFound {
+                    what: "policy version",
+                    id: r.to_string(),
+                })
+            })?),
+            None => None,
+        };
+        let hit = match version {
             None => cache.current(&r.name),
             Some(v) => cache.version(&r.name, v),
         };
@@ -269,24 +282,15 @@ impl Service {
         }
         let _guard = self.inner.load_lock.lock().await;
         // Another request may have loaded it while this one waited.
-        let hit = match r.version {
+        let hit = match version {
             None => cache.current(&r.name),
             Some(v) => cache.version(&r.name, v),
         };
         if let Some(p) = hit {
             return Ok(p);
         }
-        let version = match r.version {
-            Some(v) => Some(u32::try_from(v).map_err(|_| {
-                ServiceError::Store(StoreError::NotFound {
-                    what: "policy version",
-                    id: r.to_string(),
-                })
-            })?),
-            None => None,
-        };
         let policy = self.load(&r.name, version).await?;
-        match r.version {
+        match version {
             None => {
                 cache.install_current(policy.clone());
                 self.note_version(&policy);
@@ -300,7 +304,7 @@ impl Service {
     async fn load(
         &self,
         name: &str,
-        version: Option<u32>,
+        version: Option<PolicyVersion>,
     ) -> Result<Arc<ServedPolicy>, ServiceError> {
         let store = &self.inner.store;
         let info = store.get_policy(name, version).await?;
@@ -319,7 +323,7 @@ impl Service {
         Ok(Arc::new(ServedPolicy {
             meta: PolicyMeta {
                 name: info.name,
-                version: u64::from(info.version),
+                version: info.version,
                 dataset_id: info.dataset.to_string(),
                 job_id: info.job.map(|j| j.to_string()).unwrap_or_default(),
                 created_at: rfc3339(info.created_ms),
@@ -338,7 +342,7 @@ impl Service {
             .metrics
             .policy_version
             .with_label_values(&[p.meta.name.as_str()])
-            .set(i64::try_from(p.meta.version).unwrap_or(i64::MAX));
+            .set(i64::from(p.meta.version));
     }
 
     /// Follow the store: load every name whose current version moved past the cached one (another
@@ -350,11 +354,11 @@ impl Service {
         for (name, version) in store.current_versions().await? {
             let known = cached.iter().find(|(n, _)| *n == name).map(|(_, v)| *v);
             let wanted = self.inner.required_policies.contains(&name);
-            let stale = known.is_some_and(|v| v < u64::from(version));
+            let stale = known.is_some_and(|v| v < version);
             if stale || (known.is_none() && wanted) {
                 let p = self.load(&name, Some(version)).await?;
                 if cache.install_current(p.clone()) {
-                    tracing::info!(policy = %name, version, "policy version now current");
+                    tracing::info!(policy = %name, version = version.get(), "policy version now current");
                     self.note_version(&p);
                 }
             }

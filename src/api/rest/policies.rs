@@ -10,7 +10,7 @@ use super::ApiJson;
 use crate::api::ApiError;
 use crate::service::{rfc3339, Service};
 use crate::service::{ActionOutcome, PolicyRef};
-use crate::store::PolicyVersionInfo;
+use crate::store::{PolicyVersion, PolicyVersionInfo};
 
 /// A policy version as listed.
 #[derive(Debug, Serialize, ToSchema)]
@@ -18,7 +18,8 @@ pub struct PolicyVersionView {
     /// The name.
     pub name: String,
     /// The version.
-    pub version: u32,
+    #[schema(value_type = u32)]
+    pub version: PolicyVersion,
     /// The dataset it was learned from.
     pub dataset: String,
     /// The job that produced it.
