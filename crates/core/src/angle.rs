@@ -6,6 +6,11 @@ use std::f64::consts::{PI, TAU};
 /// exact `fmod` takes over.
 const FAST_TURNS: f64 = (1u64 << 50) as f64;
 
+/// 1.5 · 2^52: `(t + M) − M` rounds |t| < 2^51 to an integer, ties to even, in two additions.
+/// `f64::round_ties_even` would be one instruction with SSE4.1, but the baseline x86-64 target
+/// calls libm's `rint` for it, which made the chain planner's interpolation 20% slower.
+const ROUND_MAGIC: f64 = 6_755_399_441_055_744.0;
+
 /// Wrap an angle (or an angle difference) into (−π, π].
 ///
 /// The planner's query loop calls this per candidate, so the usual case is a multiply, a round
@@ -14,7 +19,7 @@ const FAST_TURNS: f64 = (1u64 << 50) as f64;
 pub fn wrap_angle(x: f64) -> f64 {
     let turns = x / TAU;
     let y = if turns.abs() < FAST_TURNS {
-        x - TAU * turns.round_ties_even()
+        x - TAU * ((turns + ROUND_MAGIC) - ROUND_MAGIC)
     } else {
         x % TAU
     };
