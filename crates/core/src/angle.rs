@@ -8,7 +8,7 @@ const FAST_TURNS: f64 = (1u64 << 50) as f64;
 
 /// 1.5 · 2^52: `(t + M) − M` rounds |t| < 2^51 to an integer, ties to even, in two additions.
 /// `f64::round_ties_even` would be one instruction with SSE4.1, but the baseline x86-64 target
-/// calls libm's `rint` for it, which made the chain planner's interpolation 20% slower.
+/// calls libm's `rint` for it, on the chain planner's and the estimator's inner loops.
 const ROUND_MAGIC: f64 = 6_755_399_441_055_744.0;
 
 /// Wrap an angle (or an angle difference) into (−π, π].
