@@ -232,14 +232,15 @@ impl CsvFields {
         // Unquoting only removes bytes, so the record's length bounds the output.
         self.out.clear();
         self.out.resize(record.len(), 0);
-        let (mut input, mut written, mut ended) = (record, 0, false);
+        let (mut input, mut written) = (record, 0);
         loop {
             let (result, read, wrote) = self.reader.read_field(input, &mut self.out[written..]);
             input = &input[read..];
             written += wrote;
             match result {
-                // The whole record is in `input`; an empty slice tells the reader it ends here.
-                csv_core::ReadFieldResult::InputEmpty => ended = true,
+                // The whole record was in `input`, now consumed: calling again with the empty
+                // slice tells the reader that the record ends here.
+                csv_core::ReadFieldResult::InputEmpty => {}
                 csv_core::ReadFieldResult::OutputFull => {
                     return Err("a field decodes longer than its record".into())
                 }
@@ -259,9 +260,6 @@ impl CsvFields {
                     }
                     return Ok(());
                 }
-            }
-            if ended {
-                input = &[];
             }
         }
     }
