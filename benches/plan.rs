@@ -3,8 +3,8 @@
 //! `action()` of both at N = 4096 with 25 actions.
 use causalnav_core::bench::plan::{bench_plan, benchmark_problem, plain_lu_seconds, query_states};
 use causalnav_core::plan::{ChainSolver, Evaluation, PolicyIteration, SupportLayout};
+use causalnav_core::CancelFlag;
 use criterion::{criterion_group, criterion_main, Criterion};
-use std::sync::atomic::AtomicBool;
 
 fn planning(c: &mut Criterion) {
     let mut g = c.benchmark_group("plan");
@@ -15,7 +15,7 @@ fn planning(c: &mut Criterion) {
         let settings = settings.validate().expect("valid settings");
         g.bench_function(format!("{evaluation:?}_policy_iteration_n1024"), |b| {
             b.iter(|| {
-                PolicyIteration::run(&problem, &settings, &mut |_| {}, &AtomicBool::new(false))
+                PolicyIteration::run(&problem, &settings, &mut |_| {}, CancelFlag::never())
                     .expect("plan")
             })
         });

@@ -4,10 +4,10 @@
 //! nothing of HTTP or SQL; this crate holds the service layers that call it (docs/design.md §1).
 //! The simulators and experiments are the `causalnav-sim` crate.
 
-pub mod api;
+pub(crate) mod api;
 pub mod bench;
 pub mod cli;
-pub mod defaults;
+pub(crate) mod defaults;
 pub mod ingest;
 pub mod jobs;
 pub mod serve;

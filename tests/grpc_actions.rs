@@ -153,7 +153,7 @@ async fn all_three_rpcs_equal_the_in_process_policy() {
     assert_eq!(err.code(), tonic::Code::InvalidArgument);
     assert!(
         err.message()
-            .contains("state[0] = 1e155 is beyond the query limit of ±1e12"),
+            .contains("`state[0]` = 1e155 is beyond the query limit of ±1e12"),
         "{}",
         err.message()
     );

@@ -13,10 +13,10 @@ use causalnav_core::estimate::synthetic::{Logging, SyntheticSpec};
 use causalnav_core::estimate::{Dataset, Transition};
 use causalnav_core::pipeline::{learn_and_plan, support_field, Stage};
 use causalnav_core::plan::Policy;
+use causalnav_core::{CancelFlag, QueryPoints};
 use eventually::*;
 use std::cell::RefCell;
 use std::ops::ControlFlow;
-use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Duration;
 use store_support::*;
@@ -176,7 +176,6 @@ async fn a_plan_job_publishes_the_policy_the_pipeline_computes(t: &TestStore) {
     };
     let loaded = Arc::new(t.store.load_dataset(dataset).await.unwrap());
     assert_same_dataset(&loaded, &data);
-    let never = AtomicBool::new(false);
     let expected = learn_and_plan(
         loaded,
         &p.estimator,
@@ -184,7 +183,7 @@ async fn a_plan_job_publishes_the_policy_the_pipeline_computes(t: &TestStore) {
         &p.feature,
         None,
         &|_: Stage, _| {},
-        &never,
+        CancelFlag::never(),
     )
     .unwrap();
     let stored = Policy::from_bytes(
@@ -228,7 +227,6 @@ async fn an_estimate_job_stores_the_pipeline_moment_field(t: &TestStore) {
     }))
     .unwrap();
     let handle = runner(t.store.clone());
-    let never = AtomicBool::new(false);
     let loaded = Arc::new(t.store.load_dataset(dataset).await.unwrap());
     for spec in [at_points, at_support] {
         let job = submit(t.store.as_ref(), &spec, Some(&handle.waker()))
@@ -248,9 +246,14 @@ async fn an_estimate_job_stores_the_pipeline_moment_field(t: &TestStore) {
                 let valid = e.estimator.validate(&data.schema).unwrap();
                 let est =
                     causalnav_core::estimate::MomentEstimator::new(loaded.clone(), valid).unwrap();
-                let flat: Vec<f64> = rows.iter().flatten().copied().collect();
-                assert_eq!(stored.points, flat);
-                est.field(&flat).unwrap()
+                let points = QueryPoints::from_rows(
+                    rows,
+                    data.schema.state_dim(),
+                    data.schema.feature_dim(),
+                )
+                .unwrap();
+                assert_eq!(stored.points, points.as_flat());
+                est.field(&points).unwrap()
             }
             None => {
                 support_field(
@@ -259,7 +262,7 @@ async fn an_estimate_job_stores_the_pipeline_moment_field(t: &TestStore) {
                     &e.planner,
                     &e.feature,
                     &|_: Stage, _| {},
-                    &never,
+                    CancelFlag::never(),
                 )
                 .unwrap()
                 .moments

@@ -9,10 +9,10 @@ mod store_support;
 use causalnav::jobs::*;
 use causalnav::store::*;
 use causalnav_core::estimate::Dataset;
+use causalnav_core::{CancelFlag, PointError};
 use eventually::*;
 use std::cell::RefCell;
 use std::ops::ControlFlow;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use store_support::*;
@@ -44,10 +44,10 @@ impl JobWork for ScriptedWork {
         spec: &JobSpec,
         data: Arc<Dataset>,
         progress: ProgressFn<'_>,
-        cancel: &AtomicBool,
+        cancel: &CancelFlag,
     ) -> Result<WorkOutput, WorkError> {
         for i in 0..self.steps {
-            if cancel.load(Ordering::SeqCst) {
+            if cancel.is_cancelled() {
                 return Err(WorkError::Cancelled);
             }
             progress("planning", i as f64 / self.steps as f64);
@@ -427,11 +427,11 @@ async fn submit_validates_the_spec_against_the_dataset(t: &TestStore) {
     .unwrap();
     assert!(matches!(
         submit(t.store.as_ref(), &bad_points, None).await,
-        Err(SubmitError::Spec(SpecError::PointDimension {
-            index: 0,
+        Err(SubmitError::Spec(SpecError::Points(PointError::Length {
             expected: 4,
-            got: 2
-        }))
+            got: 2,
+            ..
+        })))
     ));
     let missing = plan_spec(Uuid::new_v4(), "x");
     assert!(matches!(

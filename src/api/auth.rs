@@ -116,11 +116,6 @@ impl TokenSet {
         }
     }
 
-    /// Is authentication switched off?
-    pub fn is_insecure(&self) -> bool {
-        self.insecure
-    }
-
     /// The scope of a presented secret, if it matches a configured token.
     ///
     /// Every configured token is compared, with no early exit, so the time taken does not say which

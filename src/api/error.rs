@@ -281,6 +281,10 @@ impl From<ServiceError> for ApiError {
                 reason: s.to_string(),
             },
             ServiceError::Estimate(e) => from_estimate(e),
+            ServiceError::Points(p) => ApiError::BadRequest {
+                field: "points".into(),
+                reason: p.to_string(),
+            },
             ServiceError::Schema(s) => ApiError::InvalidSchema(s),
             ServiceError::InvalidArgument { field, reason } => {
                 ApiError::BadRequest { field, reason }
@@ -288,7 +292,6 @@ impl From<ServiceError> for ApiError {
             ServiceError::TooManyItems { field, got, limit } => {
                 ApiError::TooManyItems { field, got, limit }
             }
-            ServiceError::InvalidQuery { reason } => ApiError::InvalidQuery { reason },
             ServiceError::Conflict { reason } => ApiError::Conflict { reason },
             ServiceError::Unavailable { reason } => ApiError::Unavailable { reason },
             ServiceError::Internal { reason } => ApiError::Internal { reason },
@@ -322,10 +325,8 @@ fn from_spec(e: SpecError) -> ApiError {
     let field = match &e {
         SpecError::Shape(_) => "body",
         SpecError::PolicyName { .. } => "publish_as",
-        SpecError::PointDimension { .. }
-        | SpecError::PointNotFinite { .. }
-        | SpecError::NoPoints => "points",
-        SpecError::ConstantFeature { .. } => "feature",
+        SpecError::Points(_) => "points",
+        SpecError::ConstantFeature(_) => "feature",
         SpecError::Estimator(_) => "estimator",
         SpecError::Planner(_) => "planner",
         SpecError::Reward(_) => "planner.reward",
@@ -367,10 +368,7 @@ fn from_ingest(e: IngestError) -> ApiError {
 fn from_query(e: QueryError) -> ApiError {
     let reason = e.to_string();
     match e {
-        QueryError::WrongStateDim { .. }
-        | QueryError::WrongFeatureDim { .. }
-        | QueryError::NonFinite { .. }
-        | QueryError::TooLarge { .. } => ApiError::InvalidQuery { reason },
+        QueryError::Point(_) => ApiError::InvalidQuery { reason },
         // The policy has no usable action at this point: a property of the query point.
         QueryError::NoAvailableAction => ApiError::InvalidQuery { reason },
         // A published policy's reward compiled and evaluated at every supporting state when it
@@ -385,12 +383,10 @@ fn from_query(e: QueryError) -> ApiError {
 fn from_estimate(e: EstimateError) -> ApiError {
     let reason = e.to_string();
     match e {
-        EstimateError::PointsShape { .. } | EstimateError::NonFinitePoint { .. } => {
-            ApiError::BadRequest {
-                field: "points".into(),
-                reason,
-            }
-        }
+        EstimateError::PointsShape { .. } | EstimateError::Points(_) => ApiError::BadRequest {
+            field: "points".into(),
+            reason,
+        },
         EstimateError::SchemaMismatch { .. }
         | EstimateError::TooFewTransitions { .. }
         | EstimateError::NoLoggedPropensity

@@ -2,7 +2,7 @@
 //! and `experiment` (§6, run by the `causalnav-experiment` binary). `client` is the gRPC client
 //! side of `query` and `loadtest`.
 
-pub mod client;
+mod client;
 
 use crate::serve::{self, ServeConfig};
 use causalnav_core::bench::estimate::{run as run_estimate_bench, EstimateBenchOptions};

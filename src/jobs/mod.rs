@@ -5,9 +5,9 @@
 //! cancellation and results (a plan job's policy version is published in the same transaction
 //! that marks it succeeded).
 
-pub mod runner;
-pub mod spec;
-pub mod work;
+mod runner;
+mod spec;
+mod work;
 
 pub use runner::{JobEvent, JobWaker, Runner, RunnerConfig, RunnerHandle};
 pub use spec::{EstimateJob, JobSpec, PlanJob, SpecError};

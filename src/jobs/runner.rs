@@ -7,6 +7,7 @@ use crate::store::{
     JobKind, JobOutcome, JobRecord, JobStatus, NewArtifact, NewMomentField, NewPolicy,
     PolicyVersion, Progress, Store, StoreError,
 };
+use causalnav_core::CancelFlag;
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -194,7 +195,8 @@ enum StopReason {
 
 /// Shared between the async supervisor, the heartbeat and the blocking work.
 struct JobControl {
-    cancel: AtomicBool,
+    /// What the blocking work polls: the bridge from the async side's reasons to the core.
+    cancel: CancelFlag,
     reason: AtomicU8,
     progress: Mutex<Progress>,
     dirty: AtomicBool,
@@ -203,7 +205,7 @@ struct JobControl {
 impl JobControl {
     fn new() -> Self {
         Self {
-            cancel: AtomicBool::new(false),
+            cancel: CancelFlag::new(),
             reason: AtomicU8::new(StopReason::None as u8),
             progress: Mutex::new(Progress {
                 stage: "claimed".into(),
@@ -220,7 +222,7 @@ impl JobControl {
             Ordering::SeqCst,
             Ordering::SeqCst,
         );
-        self.cancel.store(true, Ordering::SeqCst);
+        self.cancel.cancel();
     }
 
     fn reason(&self) -> StopReason {

@@ -4,6 +4,7 @@ use crate::store::JobKind;
 use causalnav_core::estimate::{EstimatorSettings, Schema, SettingsError};
 use causalnav_core::pipeline::{effective_estimator, SupportFeature};
 use causalnav_core::plan::{PlanError, PlannerSettings};
+use causalnav_core::points::{check_vector, PointError, QueryPoints};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 use uuid::Uuid;
@@ -74,33 +75,13 @@ pub enum SpecError {
         /// What is wrong.
         reason: &'static str,
     },
-    /// A query point has the wrong length.
-    #[error(
-        "`points[{index}]` has {got} values, the schema needs {expected} (state then feature)"
-    )]
-    PointDimension {
-        /// 0-based point index.
-        index: usize,
-        /// state_dim + feature_dim.
-        expected: usize,
-        /// Given.
-        got: usize,
-    },
-    /// A query point has a NaN or infinite value.
-    #[error("`points[{index}]` has a non-finite value")]
-    PointNotFinite {
-        /// 0-based point index.
-        index: usize,
-    },
-    /// `points` is present but empty.
-    #[error("`points` is empty")]
-    NoPoints,
-    /// The constant feature has the wrong length or a non-finite value.
-    #[error("`feature.constant` must be {expected} finite values")]
-    ConstantFeature {
-        /// feature_dim.
-        expected: usize,
-    },
+    /// `points` is empty, or a point has the wrong length or a value that is not finite or
+    /// beyond the query limit (docs/design.md §2).
+    #[error("{0}")]
+    Points(PointError),
+    /// The constant feature has the wrong length or a value that is not a valid query value.
+    #[error("{0}")]
+    ConstantFeature(PointError),
     /// The estimator settings break a rule for this schema (docs/design.md §3).
     #[error("estimator: {0}")]
     Estimator(#[from] SettingsError),
@@ -145,7 +126,8 @@ impl JobSpec {
         let (estimator, planner, feature) = match self {
             JobSpec::Estimate(e) => {
                 if let Some(points) = &e.points {
-                    validate_points(points, schema)?;
+                    QueryPoints::from_rows(points, schema.state_dim(), schema.feature_dim())
+                        .map_err(SpecError::Points)?;
                 }
                 (&e.estimator, &e.planner, &e.feature)
             }
@@ -176,11 +158,8 @@ impl JobSpec {
         // The pessimism rule's ε and n_min reach the estimator, so check them together.
         effective_estimator(estimator, planner).validate(schema)?;
         if let SupportFeature::Constant { value: c } = feature {
-            if c.len() != schema.feature_dim() || c.iter().any(|v| !v.is_finite()) {
-                return Err(SpecError::ConstantFeature {
-                    expected: schema.feature_dim(),
-                });
-            }
+            check_vector("feature.value", c, schema.feature_dim())
+                .map_err(SpecError::ConstantFeature)?;
         }
         Ok(())
     }
@@ -203,26 +182,6 @@ pub fn validate_policy_name(name: &str) -> Result<(), SpecError> {
         .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'))
     {
         return Err(bad("may contain only A-Z, a-z, 0-9, `.`, `_` and `-`"));
-    }
-    Ok(())
-}
-
-fn validate_points(points: &[Vec<f64>], schema: &Schema) -> Result<(), SpecError> {
-    if points.is_empty() {
-        return Err(SpecError::NoPoints);
-    }
-    let expected = schema.state_dim() + schema.feature_dim();
-    for (index, p) in points.iter().enumerate() {
-        if p.len() != expected {
-            return Err(SpecError::PointDimension {
-                index,
-                expected,
-                got: p.len(),
-            });
-        }
-        if p.iter().any(|v| !v.is_finite()) {
-            return Err(SpecError::PointNotFinite { index });
-        }
     }
     Ok(())
 }

@@ -3,10 +3,10 @@
 use super::spec::{EstimateJob, JobSpec, PlanJob};
 use causalnav_core::estimate::{Dataset, EstimateError, MomentEstimator, MomentField};
 use causalnav_core::pipeline::{
-    effective_estimator, estimator_points, learn_and_plan, support_field, PipelineError, Stage,
+    effective_estimator, learn_and_plan, support_field, PipelineError, Stage,
 };
 use causalnav_core::plan::Termination;
-use std::sync::atomic::AtomicBool;
+use causalnav_core::{CancelFlag, QueryPoints};
 use std::sync::Arc;
 use thiserror::Error;
 use uuid::Uuid;
@@ -69,7 +69,7 @@ pub trait JobWork: Send + Sync + 'static {
         spec: &JobSpec,
         data: Arc<Dataset>,
         progress: ProgressFn<'_>,
-        cancel: &AtomicBool,
+        cancel: &CancelFlag,
     ) -> Result<WorkOutput, WorkError>;
 }
 
@@ -93,7 +93,7 @@ impl PipelineWork {
         job: &PlanJob,
         data: Arc<Dataset>,
         progress: ProgressFn<'_>,
-        cancel: &AtomicBool,
+        cancel: &CancelFlag,
     ) -> Result<WorkOutput, WorkError> {
         let report = |stage: Stage, f: f64| {
             let whole = match stage {
@@ -166,7 +166,7 @@ impl PipelineWork {
         job: &EstimateJob,
         data: Arc<Dataset>,
         progress: ProgressFn<'_>,
-        cancel: &AtomicBool,
+        cancel: &CancelFlag,
     ) -> Result<WorkOutput, WorkError> {
         let report = |f: f64| progress(Stage::Estimating.as_str(), f);
         let (points, field) = match &job.points {
@@ -176,11 +176,12 @@ impl PipelineWork {
                     .map_err(|e| WorkError::Settings(e.to_string()))?;
                 let estimator =
                     MomentEstimator::new(data.clone(), valid).map_err(estimate_error)?;
-                let points: Vec<f64> = rows.iter().flatten().copied().collect();
+                let points = QueryPoints::from_rows(rows, data.state_dim(), data.feature_dim())
+                    .map_err(|e| WorkError::Settings(e.to_string()))?;
                 let field = estimator
                     .field_with(&points, &report, cancel)
                     .map_err(estimate_error)?;
-                (points, field)
+                (points.into_flat(), field)
             }
             None => {
                 let staged = |_: Stage, f: f64| report(f);
@@ -193,13 +194,15 @@ impl PipelineWork {
                     cancel,
                 )
                 .map_err(pipeline_error)?;
-                let points = estimator_points(
+                // The supporting states and their features, as the estimator saw them.
+                let points = QueryPoints::from_parts(
                     &sf.support,
                     &sf.support_feature,
                     data.state_dim(),
                     data.feature_dim(),
-                );
-                (points, sf.moments)
+                )
+                .map_err(|e| WorkError::Failed(e.to_string()))?;
+                (points.into_flat(), sf.moments)
             }
         };
         let count = |f: fn(&causalnav_core::estimate::Diagnostics) -> bool| {
@@ -237,7 +240,7 @@ impl JobWork for PipelineWork {
         spec: &JobSpec,
         data: Arc<Dataset>,
         progress: ProgressFn<'_>,
-        cancel: &AtomicBool,
+        cancel: &CancelFlag,
     ) -> Result<WorkOutput, WorkError> {
         match spec {
             JobSpec::Plan(p) => self.plan(p, data, progress, cancel),

@@ -7,6 +7,7 @@ use crate::jobs::SpecError;
 use crate::store::StoreError;
 use causalnav_core::estimate::{EstimateError, SchemaError, SettingsError};
 use causalnav_core::plan::QueryError;
+use causalnav_core::PointError;
 
 /// Everything a use-case of the service can fail with.
 #[derive(Debug, Error)]
@@ -32,6 +33,9 @@ pub enum ServiceError {
     /// A dataset schema breaks a rule of docs/design.md §2.
     #[error(transparent)]
     Schema(#[from] SchemaError),
+    /// The points of a moments request are not valid query points (docs/design.md §2).
+    #[error(transparent)]
+    Points(PointError),
     /// A request field is malformed or out of range.
     #[error("invalid `{field}`: {reason}")]
     InvalidArgument {
@@ -49,12 +53,6 @@ pub enum ServiceError {
         got: usize,
         /// The configured limit.
         limit: usize,
-    },
-    /// A query point the policy cannot take (wrong dimension, non-finite value).
-    #[error("invalid query: {reason}")]
-    InvalidQuery {
-        /// What is wrong with the query.
-        reason: String,
     },
     /// The request conflicts with the current state (e.g. cancelling a finished job).
     #[error("{reason}")]

@@ -8,6 +8,7 @@ use uuid::Uuid;
 use super::{Service, ServiceError};
 use crate::store::DatasetInfo;
 use causalnav_core::estimate::{EstimatorSettings, MomentEstimator, MomentField};
+use causalnav_core::QueryPoints;
 
 /// Built estimators kept for repeated requests: building one (shifts, indices, propensities) costs
 /// far more than answering a batch. Keyed by dataset, its row count (uploads change it) and the
@@ -68,20 +69,10 @@ impl Service {
                 limit,
             });
         }
-        if points.is_empty() {
-            return Err(ServiceError::invalid("points", "give at least one point"));
-        }
         let info = self.inner.store.get_dataset(id).await?;
-        let row = info.schema.state_dim() + info.schema.feature_dim();
-        if let Some((i, p)) = points.iter().enumerate().find(|(_, p)| p.len() != row) {
-            return Err(ServiceError::invalid(
-                format!("points[{i}]"),
-                format!(
-                    "{} values; each point is the state then the feature, {row} values",
-                    p.len()
-                ),
-            ));
-        }
+        let points =
+            QueryPoints::from_rows(points, info.schema.state_dim(), info.schema.feature_dim())
+                .map_err(ServiceError::Points)?;
         let valid = settings.validate(&info.schema)?;
         let key = (
             id,
@@ -103,8 +94,7 @@ impl Service {
                 e
             }
         };
-        let flat: Vec<f64> = points.iter().flatten().copied().collect();
-        let field = tokio::task::spawn_blocking(move || estimator.field(&flat))
+        let field = tokio::task::spawn_blocking(move || estimator.field(&points))
             .await
             .map_err(|e| ServiceError::Internal {
                 reason: format!("estimator worker: {e}"),

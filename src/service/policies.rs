@@ -126,10 +126,9 @@ pub struct ActionOutcome {
 }
 
 impl ServedPolicy {
-    /// Answer one query, checking the dimensions first so the error names the field.
+    /// Answer one query; the policy checks the point (docs/design.md §2) and its errors name
+    /// the field.
     pub fn answer(&self, state: &[f64], feature: &[f64]) -> Result<ActionOutcome, ServiceError> {
-        check_vector("state", state, self.meta.state_names.len())?;
-        check_vector("feature", feature, self.meta.feature_names.len())?;
         let a = self.model.action(state, feature)?;
         let spec = self
             .meta
@@ -154,23 +153,6 @@ impl ServedPolicy {
             policy_version: self.meta.version,
         })
     }
-}
-
-fn check_vector(field: &str, v: &[f64], expected: usize) -> Result<(), ServiceError> {
-    if v.len() != expected {
-        return Err(ServiceError::InvalidQuery {
-            reason: format!(
-                "`{field}` has {} values, the policy expects {expected}",
-                v.len()
-            ),
-        });
-    }
-    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-        return Err(ServiceError::InvalidQuery {
-            reason: format!("`{field}[{i}]` is not finite"),
-        });
-    }
-    Ok(())
 }
 
 /// Decoded policy versions in memory: the current version per name and pinned versions.

@@ -6,14 +6,14 @@
 //! transitions (`chunk.rs`); jobs carry a lease for at-most-one live worker; policy versions are
 //! immutable and a name's pointer moves to a new version in the publishing transaction.
 
-pub mod backend;
-pub mod chunk;
-pub mod clock;
-pub mod error;
-pub mod postgres;
-pub mod sql;
-pub mod sqlite;
-pub mod types;
+mod backend;
+mod chunk;
+mod clock;
+mod error;
+mod postgres;
+mod sql;
+mod sqlite;
+mod types;
 
 pub use backend::{
     DatasetStore, JobQueue, MomentFieldStore, PolicyStore, Store, StoreBackend, UploadBegin,

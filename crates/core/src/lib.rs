@@ -6,6 +6,11 @@
 
 pub mod angle;
 pub mod bench;
+pub mod cancel;
 pub mod estimate;
 pub mod pipeline;
 pub mod plan;
+pub mod points;
+
+pub use cancel::CancelFlag;
+pub use points::{PointError, QueryPoint, QueryPoints, MAX_QUERY_MAGNITUDE};

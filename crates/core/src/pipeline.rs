@@ -1,6 +1,7 @@
 //! The glue from a dataset to a policy (docs/design.md §3–§4): supporting states → their features →
 //! the moment field at `(s_i, c_i)` → policy iteration. Jobs, the REST moments endpoint and the
 //! experiments all call this, so that every path plans the same way.
+use crate::cancel::CancelFlag;
 use crate::estimate::{
     Dataset, EstimateError, EstimatorSettings, MomentEstimator, MomentField, SettingsError,
 };
@@ -8,8 +9,8 @@ use crate::plan::{
     data_supporting_states, supporting_states, IterationReport, PlanError, PlanOutcome,
     PlanProblem, PlannerSettings, PolicyIteration, RewardSpec, SupportLayout, SupportSpec,
 };
+use crate::points::{check_vector, PointError, QueryPoints};
 use serde::{Deserialize, Serialize};
-use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use thiserror::Error;
 
@@ -62,20 +63,9 @@ pub enum PipelineError {
     /// Planning failed.
     #[error("planning: {0}")]
     Plan(#[from] PlanError),
-    /// A feature vector has the wrong length.
-    #[error("feature: expected {expected} values, got {got}")]
-    FeatureShape {
-        /// Values required.
-        expected: usize,
-        /// Values given.
-        got: usize,
-    },
-    /// A feature value is NaN or infinite.
-    #[error("feature: value {index} is not finite")]
-    FeatureNotFinite {
-        /// Index of the offending value.
-        index: usize,
-    },
+    /// The given feature, or a supporting state with it, is not a valid query point.
+    #[error("support: {0}")]
+    Points(#[from] PointError),
 }
 
 /// The supporting states and the moment field estimated at them.
@@ -133,7 +123,7 @@ pub fn support_field(
     plan: &PlannerSettings,
     feature: &SupportFeature,
     progress: &(dyn Fn(Stage, f64) + Sync),
-    cancel: &AtomicBool,
+    cancel: &CancelFlag,
 ) -> Result<SupportField, PipelineError> {
     plan.validate().map_err(PlanError::from)?;
     let schema = data.schema.clone();
@@ -145,16 +135,13 @@ pub fn support_field(
     let n = support.len() / ds;
     let support_feature = match feature {
         SupportFeature::Constant { value } => {
-            check_feature(value, dc)?;
+            check_vector("feature.value", value, dc)?;
             value.iter().copied().cycle().take(n * dc).collect()
         }
         SupportFeature::FromData => estimator.mean_feature_near(&support)?,
-        SupportFeature::Given(v) => {
-            check_feature(v, n * dc)?;
-            v.clone()
-        }
+        SupportFeature::Given(v) => v.clone(),
     };
-    let points = estimator_points(&support, &support_feature, ds, dc);
+    let points = QueryPoints::from_parts(&support, &support_feature, ds, dc)?;
     let report = |f: f64| progress(Stage::Estimating, f);
     let moments = estimator.field_with(&points, &report, cancel)?;
     let logged_reward = match plan.reward {
@@ -167,36 +154,6 @@ pub fn support_field(
         moments,
         logged_reward,
     })
-}
-
-/// The estimator's query points (s_i, c_i), row-major N × (ds + dc), from supporting states
-/// (N × ds) and their features (N × dc).
-pub fn estimator_points(
-    support: &[f64],
-    support_feature: &[f64],
-    ds: usize,
-    dc: usize,
-) -> Vec<f64> {
-    let n = support.len() / ds.max(1);
-    let mut points = Vec::with_capacity(n * (ds + dc));
-    for i in 0..n {
-        points.extend_from_slice(&support[i * ds..(i + 1) * ds]);
-        points.extend_from_slice(&support_feature[i * dc..(i + 1) * dc]);
-    }
-    points
-}
-
-fn check_feature(v: &[f64], expected: usize) -> Result<(), PipelineError> {
-    if v.len() != expected {
-        return Err(PipelineError::FeatureShape {
-            expected,
-            got: v.len(),
-        });
-    }
-    match v.iter().position(|x| !x.is_finite()) {
-        Some(index) => Err(PipelineError::FeatureNotFinite { index }),
-        None => Ok(()),
-    }
 }
 
 /// The planning problem for a dataset's schema and an estimated support field.
@@ -231,7 +188,7 @@ pub fn learn_and_plan(
     feature: &SupportFeature,
     terminal: Option<Vec<Option<f64>>>,
     progress: &(dyn Fn(Stage, f64) + Sync),
-    cancel: &AtomicBool,
+    cancel: &CancelFlag,
 ) -> Result<PlanOutcome, PipelineError> {
     let valid = plan.validate().map_err(PlanError::from)?;
     let field = support_field(data.clone(), est, plan, feature, progress, cancel)?;

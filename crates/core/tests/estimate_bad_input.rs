@@ -5,6 +5,7 @@ use causalnav_core::estimate::{
     DataError, Dataset, EstimateError, EstimatorSettings, MomentEstimator, PropensitySource,
     Transition,
 };
+use causalnav_core::{PointError, QueryPoints};
 use std::sync::Arc;
 
 fn good() -> Transition {
@@ -128,16 +129,37 @@ fn query_points_are_checked() {
     .validate(&data.schema)
     .unwrap();
     let est = MomentEstimator::new(Arc::clone(&data), s).unwrap();
+    // Points are checked once, when they are built, against the dataset's shape.
+    assert!(matches!(
+        est.query_points(&[1.0, 2.0, 0.0]).unwrap_err(),
+        PointError::Length {
+            expected: 4,
+            got: 3,
+            ..
+        }
+    ));
     assert_eq!(
-        est.field(&[1.0, 2.0, 0.0]).unwrap_err(),
-        EstimateError::PointsShape { len: 3, row: 4 }
+        est.query_points(&[1.0, 2.0, 0.0, 0.5, 1.0, 2.0, 0.0, f64::NAN])
+            .unwrap_err(),
+        PointError::NotFinite {
+            field: "points[1]".into(),
+            index: 3
+        }
     );
-    let e = est
-        .field(&[1.0, 2.0, 0.0, 0.5, 1.0, 2.0, 0.0, f64::NAN])
-        .unwrap_err();
-    assert!(
-        matches!(&e, EstimateError::NonFinitePoint { point: 1, dim, .. } if dim == "friction"),
-        "{e:?}"
+    assert!(matches!(
+        est.query_points(&[1.0, 2.0, 0.0, 2e12]).unwrap_err(),
+        PointError::TooLarge { index: 3, .. }
+    ));
+    // Points built for another shape are refused by the estimator.
+    let other = QueryPoints::from_flat(vec![1.0, 2.0, 0.0], 3, 0).unwrap();
+    assert_eq!(
+        est.field(&other).unwrap_err(),
+        EstimateError::PointsShape {
+            got_state: 3,
+            got_feature: 0,
+            state: 3,
+            feature: 1
+        }
     );
     // Data-dependent settings rules.
     let s = EstimatorSettings {
@@ -172,7 +194,8 @@ fn query_points_are_checked() {
     .unwrap();
     let est = MomentEstimator::new(Arc::new(no_b), s).unwrap();
     assert_eq!(
-        est.reward_field(&[1.0, 2.0, 0.0, 0.5]).unwrap_err(),
+        est.reward_field(&est.query_points(&[1.0, 2.0, 0.0, 0.5]).unwrap())
+            .unwrap_err(),
         EstimateError::NoLoggedReward
     );
 }

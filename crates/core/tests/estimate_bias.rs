@@ -6,6 +6,7 @@ use causalnav_core::estimate::synthetic::{Logging, SyntheticModel, SyntheticSpec
 use causalnav_core::estimate::{
     Dataset, EstimatorKind, EstimatorSettings, MomentEstimator, MomentField, PropensitySource,
 };
+use causalnav_core::QueryPoints;
 use std::sync::Arc;
 
 fn spec(transitions: usize, logging: Logging, seed: u64) -> SyntheticSpec {
@@ -30,7 +31,7 @@ fn settings(kind: EstimatorKind) -> EstimatorSettings {
 fn field(
     data: &Arc<Dataset>,
     s: EstimatorSettings,
-    points: &[f64],
+    points: &QueryPoints,
 ) -> (MomentEstimator, MomentField) {
     let est = MomentEstimator::new(Arc::clone(data), s.validate(&data.schema).unwrap()).unwrap();
     let f = est.field(points).unwrap();
@@ -58,7 +59,7 @@ fn randomised_logging_all_estimators_agree_with_truth_within_noise() {
         let (_, f) = field(&data, settings(kind), &points);
         let (mut z2_mu, mut z2_sigma, mut z_mu, mut n) = (0.0, 0.0, 0.0, 0usize);
         for t in 0..f.points {
-            let c = points[t * 4 + 3];
+            let c = points.row(t)[3];
             for a in 0..f.actions {
                 let dg = f.diagnostics(t, a);
                 if !dg.defined {
@@ -101,14 +102,14 @@ fn bias_and_rmse(
     est: &MomentEstimator,
     f: &MomentField,
     model: &SyntheticModel,
-    points: &[f64],
+    points: &QueryPoints,
 ) -> (f64, f64, usize) {
     let data = est.dataset();
     let mut sum = vec![0.0; f.actions];
     let mut cnt = vec![0usize; f.actions];
     let mut sq = 0.0;
-    for t in 0..f.points {
-        let hood = est.neighbourhood(&points[t * 4..(t + 1) * 4]).unwrap();
+    let hoods = est.neighbourhoods(points).unwrap();
+    for (t, hood) in hoods.iter().enumerate().take(f.points) {
         for a in 0..f.actions {
             if f.diagnostics(t, a).n_a == 0 {
                 continue;
@@ -156,15 +157,17 @@ fn confounded_logging_ipw_and_dr_less_biased_than_regression() {
         .unwrap();
         let model = synth.model.clone();
         let data = Arc::new(synth.dataset);
-        let points: Vec<f64> = model
+        let low_friction: Vec<f64> = model
             .query_points(6000, 2.0, 9)
+            .as_flat()
             .chunks_exact(4)
             .filter(|p| p[3] < 0.3)
             .take(600)
             .flatten()
             .copied()
             .collect();
-        assert_eq!(points.len(), 600 * 4);
+        let points = QueryPoints::from_flat(low_friction, 3, 1).unwrap();
+        assert_eq!(points.len(), 600);
         let mut res = Vec::new();
         for kind in [
             EstimatorKind::Regression,

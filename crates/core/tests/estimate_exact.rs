@@ -7,9 +7,15 @@ use causalnav_core::estimate::{
     EstimatorKind, EstimatorSettings, MomentEstimator, Normalization, PoseIndex, PropensitySource,
     Schema, ShiftFrame, StateDim, Transition,
 };
+use causalnav_core::QueryPoints;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use std::sync::Arc;
+
+/// One query point (x, y, heading, friction) of `pose_schema`.
+fn pose_point(u: &[f64; 4]) -> QueryPoints {
+    QueryPoints::from_flat(u.to_vec(), 3, 1).unwrap()
+}
 
 fn pose_schema(actions: usize) -> Schema {
     let mut s = causalnav_core::estimate::synthetic::SyntheticSpec::reference(0)
@@ -70,7 +76,7 @@ fn ipw_with_k_equal_n_and_logged_propensities_is_the_weighted_mean() {
         .validate(&data.schema)
         .unwrap();
         let est = MomentEstimator::new(Arc::clone(&data), settings).unwrap();
-        let field = est.field(&u).unwrap();
+        let field = est.field(&est.query_points(&u).unwrap()).unwrap();
         for a in 0..3 {
             let mut sw = 0.0;
             let mut sw2 = 0.0;
@@ -171,13 +177,14 @@ fn dr_by_hand_and_negative_second_moment_is_projected_and_flagged() {
     .validate(&data.schema)
     .unwrap();
     let est = MomentEstimator::new(Arc::clone(&data), settings).unwrap();
-    let field = est.field(&[1.0]).unwrap();
+    let one = est.query_points(&[1.0]).unwrap();
+    let field = est.field(&one).unwrap();
     assert!((field.mu(0, 0)[0] + 10.0).abs() < 1e-12);
     let dg = field.diagnostics(0, 0);
     assert!(dg.defined && dg.psd_projected);
     assert_eq!(field.sigma(0, 0)[0], 0.0);
     // The reward uses the same estimator: r = Δ here, so it equals μ.
-    let r = est.reward_field(&[1.0]).unwrap();
+    let r = est.reward_field(&one).unwrap();
     assert!((r[0] + 10.0).abs() < 1e-12);
     // Action 1: f̂_1 = 1 everywhere, one row with w = 1: μ = 1 + (1−1)/3 = 1, σ = 1, PSD.
     assert!((field.mu(0, 1)[0] - 1.0).abs() < 1e-12);
@@ -204,7 +211,7 @@ fn undefined_when_no_neighbour_has_the_action_and_never_zero() {
         .unwrap();
         let f = MomentEstimator::new(Arc::clone(&data), s)
             .unwrap()
-            .field(&[2.0, 2.0, 0.0, 0.5])
+            .field(&pose_point(&[2.0, 2.0, 0.0, 0.5]))
             .unwrap();
         let dg = f.diagnostics(0, 2);
         assert!(!dg.defined && dg.n_a == 0 && dg.ess == 0.0 && dg.e_min.is_nan());
@@ -241,7 +248,7 @@ fn heading_shift_wraps_at_pi() {
         .unwrap();
         let f = MomentEstimator::new(Arc::clone(&data), s)
             .unwrap()
-            .field(&[3.0, 0.0, 3.1, 0.5])
+            .field(&pose_point(&[3.0, 0.0, 3.1, 0.5]))
             .unwrap();
         let want = 2.0 * std::f64::consts::PI - 6.2;
         assert!(
@@ -284,12 +291,12 @@ fn neighbourhoods_wrap_across_pi() {
     .unwrap();
     let est = MomentEstimator::new(data, s).unwrap();
     let nb = est
-        .neighbourhood(&[0.0, 0.0, std::f64::consts::PI - 0.01, 0.5])
+        .neighbourhoods(&pose_point(&[0.0, 0.0, std::f64::consts::PI - 0.01, 0.5]))
         .unwrap();
-    let rows: Vec<usize> = nb.iter().map(|x| x.0).collect();
+    let rows: Vec<usize> = nb[0].iter().map(|x| x.0).collect();
     assert_eq!(rows, vec![0, 1]);
     let gap = 2.0 * std::f64::consts::PI - 3.13 - (std::f64::consts::PI - 0.01);
-    assert!((nb[1].1 - gap).abs() < 1e-12);
+    assert!((nb[0][1].1 - gap).abs() < 1e-12);
 }
 
 #[test]
@@ -362,7 +369,7 @@ fn body_frame_moments_rotate_to_the_world_frame_moments() {
         .unwrap();
         MomentEstimator::new(Arc::clone(&data), s)
             .unwrap()
-            .field(&[2.0, 2.0, 2.2, 0.5])
+            .field(&pose_point(&[2.0, 2.0, 2.2, 0.5]))
             .unwrap()
     };
     let (w, b) = (field(ShiftFrame::World), field(ShiftFrame::Body));

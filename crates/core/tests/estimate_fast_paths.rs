@@ -133,15 +133,11 @@ fn dr_and_regression_fields_equal_a_brute_force_computation() {
     let rg_field = rg.field(&points).unwrap();
     let mut checked = (0, 0, 0);
     let mut qu = vec![0.0; reference.q];
-    for (u, point) in points.chunks_exact(4).enumerate() {
+    let hoods = dr.neighbourhoods(&points).unwrap();
+    for (u, point) in points.as_flat().chunks_exact(4).enumerate() {
         dr.metric().project(point, &mut qu);
         let nbhd = reference.nearest(&qu, K, None);
-        let mut got: Vec<usize> = dr
-            .neighbourhood(point)
-            .unwrap()
-            .iter()
-            .map(|n| n.0)
-            .collect();
+        let mut got: Vec<usize> = hoods[u].iter().map(|n| n.0).collect();
         got.sort_unstable();
         let mut want = nbhd.clone();
         want.sort_unstable();

@@ -6,9 +6,9 @@ use causalnav_core::estimate::{
 };
 use causalnav_core::pipeline::{learn_and_plan, Stage, SupportFeature};
 use causalnav_core::plan::{PlannerSettings, RewardSpec, SupportSpec, Termination};
+use causalnav_core::CancelFlag;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
-use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
 const STEP: f64 = 0.5;
@@ -99,7 +99,7 @@ fn learned_policy_heads_for_the_reward_peak() {
         &SupportFeature::Constant { value: vec![0.5] },
         None,
         &progress,
-        &AtomicBool::new(false),
+        CancelFlag::never(),
     )
     .expect("plans");
     for r in &outcome.reports {

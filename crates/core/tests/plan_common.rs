@@ -5,12 +5,12 @@ use causalnav_core::estimate::{ActionSpec, Diagnostics, MomentField, ShiftFrame}
 use causalnav_core::plan::{
     Evaluation, PlanError, PlanOutcome, PlanProblem, PlannerSettings, PolicyIteration, RewardSpec,
 };
-use std::sync::atomic::AtomicBool;
+use causalnav_core::CancelFlag;
 
 /// Validate `settings` and plan `problem` with them.
 pub fn plan(problem: &PlanProblem, settings: &PlannerSettings) -> Result<PlanOutcome, PlanError> {
     let valid = settings.validate()?;
-    PolicyIteration::run(problem, &valid, &mut |_| {}, &AtomicBool::new(false))
+    PolicyIteration::run(problem, &valid, &mut |_| {}, CancelFlag::never())
 }
 
 /// Diagnostics of a well-supported, defined pair.

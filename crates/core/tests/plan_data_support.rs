@@ -13,10 +13,10 @@ use causalnav_core::pipeline::{learn_and_plan, Stage, SupportFeature};
 use causalnav_core::plan::{
     PlannerSettings, Policy, RewardSpec, SupportLayout, SupportSpec, Termination,
 };
+use causalnav_core::CancelFlag;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
 use std::f64::consts::PI;
-use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 /// Semi-axes and half-width of the track, m.
@@ -192,7 +192,7 @@ fn plan_on(data: Arc<Dataset>, spec: SupportSpec) -> (Policy, Termination) {
         &SupportFeature::Constant { value: vec![] },
         Some(terminal),
         &|_: Stage, _| {},
-        &AtomicBool::new(false),
+        CancelFlag::never(),
     )
     .unwrap();
     (out.policy, out.termination)

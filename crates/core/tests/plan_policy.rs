@@ -4,9 +4,9 @@ use causalnav_core::estimate::{ActionSpec, MomentField, ShiftFrame};
 use causalnav_core::plan::{
     ActionAnswer, Evaluation, PairStatus, Pessimism, PessimismKind, PlanProblem, PlannerSettings,
     Policy, PolicyDecodeError, PolicyIteration, QueryError, RewardSpec, SupportLayout, SupportSpec,
-    Termination, MAX_QUERY_MAGNITUDE,
+    Termination,
 };
-use std::sync::atomic::AtomicBool;
+use causalnav_core::{CancelFlag, PointError, MAX_QUERY_MAGNITUDE};
 
 #[path = "plan_common.rs"]
 mod common;
@@ -217,7 +217,7 @@ fn observer_sees_every_iteration_and_cancel_stops() {
             &problem,
             &valid,
             &mut |r| seen.push((r.iteration, r.changed, r.residual)),
-            &AtomicBool::new(false),
+            CancelFlag::never(),
         )
         .unwrap();
         assert_eq!(seen.len(), out.reports.len());
@@ -226,8 +226,9 @@ fn observer_sees_every_iteration_and_cancel_stops() {
             .enumerate()
             .all(|(k, r)| r.0 == k + 1 && r.2 < 1e-8));
         assert_eq!(seen.last().map(|r| r.1), Some(0));
-        let cancelled =
-            PolicyIteration::run(&problem, &valid, &mut |_| {}, &AtomicBool::new(true)).unwrap();
+        let raised = CancelFlag::new();
+        raised.cancel();
+        let cancelled = PolicyIteration::run(&problem, &valid, &mut |_| {}, &raised).unwrap();
         assert_eq!(cancelled.termination, Termination::Cancelled);
         assert!(cancelled.reports.is_empty());
         let mut capped = settings_2d(evaluation);
@@ -391,27 +392,29 @@ fn serialise_round_trip_gives_identical_answers() {
         ));
         assert_eq!(
             back.action(&[0.0], &[]).unwrap_err(),
-            QueryError::WrongStateDim {
+            QueryError::Point(PointError::Length {
+                field: "state".into(),
                 expected: 2,
-                got: 1
-            }
+                got: 1,
+                layout: String::new()
+            })
         );
         assert_eq!(
             back.action(&[0.0, f64::NAN], &[]).unwrap_err(),
-            QueryError::NonFinite {
-                field: "state",
+            QueryError::Point(PointError::NotFinite {
+                field: "state".into(),
                 index: 1
-            }
+            })
         );
         // Finite but beyond the documented magnitude: typed, naming the value; at the limit it
         // is a query like any other (outside the support).
         assert_eq!(
             back.action(&[1e155, 0.0], &[]).unwrap_err(),
-            QueryError::TooLarge {
-                field: "state",
+            QueryError::Point(PointError::TooLarge {
+                field: "state".into(),
                 index: 0,
                 value: 1e155
-            }
+            })
         );
         assert!(back.action(&[0.0, -MAX_QUERY_MAGNITUDE], &[]).is_ok());
     }

@@ -18,7 +18,11 @@ use crate::store::{JobRecord, JobStatus};
 
 /// Body of `POST /v1/jobs` (docs/design.md §5.1), for the OpenAPI document; the handler parses it as
 /// `jobs::JobSpec`, which rejects unknown fields.
-#[derive(Debug, Deserialize, ToSchema)]
+#[derive(Debug, ToSchema)]
+#[expect(
+    dead_code,
+    reason = "describes the body for the OpenAPI document only; `JobSpec` parses it"
+)]
 pub struct CreateJob {
     /// `estimate` or `plan`.
     #[schema(example = "plan")]

@@ -13,8 +13,6 @@ mod policies;
 mod rows;
 pub(crate) mod statements;
 
-pub use datasets::SqlUpload;
-
 use crate::store::backend::StoreBackend;
 use crate::store::chunk::pack_f64;
 use crate::store::clock::Clock;

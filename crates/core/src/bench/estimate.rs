@@ -6,8 +6,8 @@ use crate::estimate::{
     BuildTimings, DataError, EstimateError, EstimatorKind, EstimatorSettings, FieldTimings,
     MomentEstimator, SettingsError,
 };
+use crate::CancelFlag;
 use serde::Serialize;
-use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Instant;
 use thiserror::Error;
@@ -172,7 +172,7 @@ pub fn run(opts: &EstimateBenchOptions) -> Result<EstimateBenchReport, EstimateB
         let est = MomentEstimator::new(Arc::clone(&data), settings)?;
         let build_seconds = t.elapsed().as_secs_f64();
         let t = Instant::now();
-        let (field, field_stages) = est.field_timed(&points, &|_| {}, &AtomicBool::new(false))?;
+        let (field, field_stages) = est.field_timed(&points, &|_| {}, CancelFlag::never())?;
         let field_seconds = t.elapsed().as_secs_f64();
         let pairs = (field.points * field.actions) as f64;
         results.push(EstimatorTiming {

@@ -7,11 +7,11 @@ use crate::plan::{
     supporting_states, ChainSolver, Evaluation, PlanError, PlanProblem, PlannerSettings, Policy,
     PolicyIteration, RewardSpec, SupportLayout, SupportSpec, Termination,
 };
+use crate::CancelFlag;
 use faer::Mat;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 use std::f64::consts::PI;
-use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 /// Control period of the synthetic unicycle, seconds.
@@ -311,7 +311,7 @@ pub fn bench_plan(
     settings.chain.solver = solver;
     let valid = settings.validate()?;
     let t = Instant::now();
-    let out = PolicyIteration::run(&problem, &valid, &mut |_| {}, &AtomicBool::new(false))?;
+    let out = PolicyIteration::run(&problem, &valid, &mut |_| {}, CancelFlag::never())?;
     let total_s = t.elapsed().as_secs_f64();
     let peak_rss_mib = super::peak_rss_mib();
     let n = problem.support.len() / 3;

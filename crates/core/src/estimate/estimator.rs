@@ -10,9 +10,11 @@ use super::propensity::nadaraya_watson;
 use super::psd::project_psd;
 use super::regression::{GroupScratch, RegressionModel};
 use super::settings::{EstimatorKind, PropensityOn, PropensitySource, ValidEstimatorSettings};
+use crate::cancel::CancelFlag;
+use crate::points::{PointError, QueryPoints};
 use rayon::prelude::*;
 use serde::Serialize;
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, OnceLock};
 use std::time::Instant;
 use thiserror::Error;
@@ -53,24 +55,24 @@ pub enum EstimateError {
     /// A logged reward was asked for but the dataset has no reward column.
     #[error("the dataset has no logged reward on every transition")]
     NoLoggedReward,
-    /// The points buffer is not a whole number of rows.
-    #[error("points: {len} values is not a multiple of the row length {row}")]
+    /// The points were checked for another shape than the dataset's (state, feature).
+    #[error(
+        "points have a state of {got_state} and a feature of {got_feature} values, the dataset \
+         has {state} and {feature}"
+    )]
     PointsShape {
-        /// Values given.
-        len: usize,
-        /// Values per point.
-        row: usize,
+        /// State values per point given.
+        got_state: usize,
+        /// Feature values per point given.
+        got_feature: usize,
+        /// The dataset's state dimension.
+        state: usize,
+        /// The dataset's feature dimension.
+        feature: usize,
     },
-    /// A query point holds NaN or ∞.
-    #[error("point {point}, dimension `{dim}`: value is not finite ({value})")]
-    NonFinitePoint {
-        /// 0-based point index.
-        point: usize,
-        /// The dimension's name.
-        dim: String,
-        /// The offending value.
-        value: f64,
-    },
+    /// States given to [`MomentEstimator::mean_feature_near`] are not valid query values.
+    #[error(transparent)]
+    Points(#[from] PointError),
     /// Every state dimension is excluded from the metric, so states alone have no distance.
     #[error("every state dimension is excluded from the metric")]
     NoStateMetricDims,
@@ -401,40 +403,46 @@ impl MomentEstimator {
         &self.data
     }
 
-    /// N(u) of one point (s, c): the `k` nearest transitions as (row, scaled distance),
+    /// N(u) of each point (s, c): the `k` nearest transitions as (row, scaled distance),
     /// nearest first (§3.2). The rows behind every estimate at that point.
-    pub fn neighbourhood(&self, point: &[f64]) -> Result<Vec<(usize, f64)>, EstimateError> {
-        if point.len() != self.metric.u_dim() {
-            return Err(EstimateError::PointsShape {
-                len: point.len(),
-                row: self.metric.u_dim(),
-            });
-        }
-        let q = self.project_points(point)?;
+    pub fn neighbourhoods(
+        &self,
+        points: &QueryPoints,
+    ) -> Result<Vec<Vec<(usize, f64)>>, EstimateError> {
+        let q = self.project_points(points)?;
+        let mut scratch = QueryScratch::default();
         let mut nbrs = Vec::new();
-        self.index.knn(
-            &q,
-            self.settings.settings().k,
-            &mut QueryScratch::default(),
-            &mut nbrs,
-        );
-        Ok(nbrs
-            .iter()
-            .map(|nb| (nb.item as usize, nb.dist2.sqrt()))
+        Ok(q.chunks_exact(self.metric.dims())
+            .map(|u| {
+                self.index
+                    .knn(u, self.settings.settings().k, &mut scratch, &mut nbrs);
+                nbrs.iter()
+                    .map(|nb| (nb.item as usize, nb.dist2.sqrt()))
+                    .collect()
+            })
             .collect())
     }
 
-    /// The moment field at `points` (row-major, each row (s, c)), in `self.frame()`.
-    pub fn field(&self, points: &[f64]) -> Result<MomentField, EstimateError> {
-        self.field_with(points, &|_| {}, &AtomicBool::new(false))
+    /// Check row-major points `(s, c)` against this estimator's dataset (docs/design.md §2).
+    pub fn query_points(&self, values: &[f64]) -> Result<QueryPoints, PointError> {
+        QueryPoints::from_flat(
+            values.to_vec(),
+            self.data.state_dim(),
+            self.data.feature_dim(),
+        )
+    }
+
+    /// The moment field at `points` (each (s, c)), in `self.frame()`.
+    pub fn field(&self, points: &QueryPoints) -> Result<MomentField, EstimateError> {
+        self.field_with(points, &|_| {}, CancelFlag::never())
     }
 
     /// [`Self::field`] with a progress callback (fraction done) and a cancel flag.
     pub fn field_with(
         &self,
-        points: &[f64],
+        points: &QueryPoints,
         progress: &(dyn Fn(f64) + Sync),
-        cancel: &AtomicBool,
+        cancel: &CancelFlag,
     ) -> Result<MomentField, EstimateError> {
         Ok(self.field_timed(points, progress, cancel)?.0)
     }
@@ -442,9 +450,9 @@ impl MomentEstimator {
     /// [`Self::field_with`], also reporting where the time went.
     pub fn field_timed(
         &self,
-        points: &[f64],
+        points: &QueryPoints,
         progress: &(dyn Fn(f64) + Sync),
-        cancel: &AtomicBool,
+        cancel: &CancelFlag,
     ) -> Result<(MomentField, FieldTimings), EstimateError> {
         let d = self.data.state_dim();
         let p = packed_len(d);
@@ -487,13 +495,13 @@ impl MomentEstimator {
 
     /// The logged reward estimated like μ (same estimator, weights and neighbourhoods):
     /// `points × actions`, NaN where undefined.
-    pub fn reward_field(&self, points: &[f64]) -> Result<Vec<f64>, EstimateError> {
+    pub fn reward_field(&self, points: &QueryPoints) -> Result<Vec<f64>, EstimateError> {
         let reward = self
             .data
             .reward
             .as_deref()
             .ok_or(EstimateError::NoLoggedReward)?;
-        let est = self.estimate(points, reward, 1, &|_| {}, &AtomicBool::new(false))?;
+        let est = self.estimate(points, reward, 1, &|_| {}, CancelFlag::never())?;
         Ok(est.values)
     }
 
@@ -506,22 +514,8 @@ impl MomentEstimator {
     pub fn mean_feature_near(&self, states: &[f64]) -> Result<Vec<f64>, EstimateError> {
         let ds = self.data.state_dim();
         let dc = self.data.feature_dim();
-        if !states.len().is_multiple_of(ds) {
-            return Err(EstimateError::PointsShape {
-                len: states.len(),
-                row: ds,
-            });
-        }
-        for (t, row) in states.chunks_exact(ds).enumerate() {
-            if let Some(j) = row.iter().position(|x| !x.is_finite()) {
-                return Err(EstimateError::NonFinitePoint {
-                    point: t,
-                    dim: self.settings.u_names()[j].clone(),
-                    value: row[j],
-                });
-            }
-        }
-        let n = states.len() / ds;
+        // Whole states, each a valid query state: the same rule as a query point's state.
+        let n = QueryPoints::from_parts(states, &[], ds, 0)?.len();
         if dc == 0 {
             return Ok(Vec::new());
         }
@@ -583,27 +577,24 @@ impl MomentEstimator {
         Ok(out)
     }
 
-    /// Check the points and project them into the metric's coordinates.
-    fn project_points(&self, points: &[f64]) -> Result<Vec<f64>, EstimateError> {
-        let m = self.metric.u_dim();
-        if !points.len().is_multiple_of(m) {
+    /// Check the points' shape against the dataset and project them into the metric's
+    /// coordinates; their values were checked when they were built.
+    fn project_points(&self, points: &QueryPoints) -> Result<Vec<f64>, EstimateError> {
+        let (state, feature) = (self.data.state_dim(), self.data.feature_dim());
+        if (points.state_dim(), points.feature_dim()) != (state, feature) {
             return Err(EstimateError::PointsShape {
-                len: points.len(),
-                row: m,
+                got_state: points.state_dim(),
+                got_feature: points.feature_dim(),
+                state,
+                feature,
             });
         }
-        for (t, row) in points.chunks_exact(m).enumerate() {
-            if let Some(j) = row.iter().position(|x| !x.is_finite()) {
-                return Err(EstimateError::NonFinitePoint {
-                    point: t,
-                    dim: self.settings.u_names()[j].clone(),
-                    value: row[j],
-                });
-            }
-        }
         let q = self.metric.dims();
-        let mut out = vec![0.0; points.len() / m * q];
-        for (o, u) in out.chunks_exact_mut(q).zip(points.chunks_exact(m)) {
+        let mut out = vec![0.0; points.len() * q];
+        for (o, u) in out
+            .chunks_exact_mut(q)
+            .zip(points.as_flat().chunks_exact(points.row_len()))
+        {
             self.metric.project(u, o);
         }
         Ok(out)
@@ -613,11 +604,11 @@ impl MomentEstimator {
     /// estimator: neighbourhoods, then (DR) the outcome-model cache, then the estimates.
     fn estimate(
         &self,
-        points: &[f64],
+        points: &QueryPoints,
         outcomes: &[f64],
         p: usize,
         report: &(dyn Fn(f64) + Sync),
-        cancel: &AtomicBool,
+        cancel: &CancelFlag,
     ) -> Result<Estimates, EstimateError> {
         let qpts = self.project_points(points)?;
         let q = self.metric.dims();
@@ -645,7 +636,7 @@ impl MomentEstimator {
             .try_for_each_init(
                 || (QueryScratch::default(), Vec::with_capacity(2 * k)),
                 |(qs, nbrs), (c, (nb_out, r_out))| {
-                    if cancel.load(Ordering::Relaxed) {
+                    if cancel.is_cancelled() {
                         return Err(EstimateError::Cancelled);
                     }
                     for (t, r) in r_out.iter_mut().enumerate() {
@@ -685,7 +676,7 @@ impl MomentEstimator {
             .try_for_each_init(
                 || Scratch::new(k, p, self.cov_dims, a_count),
                 |sc, (c, (v_out, d_out))| {
-                    if cancel.load(Ordering::Relaxed) {
+                    if cancel.is_cancelled() {
                         return Err(EstimateError::Cancelled);
                     }
                     let pts_here = d_out.len() / a_count.max(1);
@@ -735,7 +726,7 @@ impl MomentEstimator {
         outcomes: &[f64],
         p: usize,
         progress: &Progress<'_>,
-        cancel: &AtomicBool,
+        cancel: &CancelFlag,
         timings: &mut FieldTimings,
     ) -> Result<OutcomeCache, EstimateError> {
         let t_group = Instant::now();
@@ -793,7 +784,7 @@ impl MomentEstimator {
                     pos,
                     values: tmp,
                 } = gb;
-                if cancel.load(Ordering::Relaxed) {
+                if cancel.is_cancelled() {
                     return Err(EstimateError::Cancelled);
                 }
                 centre.clear();

@@ -9,6 +9,7 @@
 use super::dataset::{DataError, Dataset, DatasetBuilder, Transition};
 use super::frames::wrap_angle;
 use super::schema::{ActionSpec, DimKind, FeatureDim, Pose, Schema, StateDim};
+use crate::points::QueryPoints;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
@@ -245,8 +246,8 @@ impl SyntheticModel {
     }
 
     /// `n` query points (x, y, heading, friction) drawn uniformly inside the square less a
-    /// margin of `margin` on each side, row-major `n × 4`.
-    pub fn query_points(&self, n: usize, margin: f64, seed: u64) -> Vec<f64> {
+    /// margin of `margin` on each side.
+    pub fn query_points(&self, n: usize, margin: f64, seed: u64) -> QueryPoints {
         let mut rng = StdRng::seed_from_u64(seed);
         let l = self.spec.extent;
         let mut out = Vec::with_capacity(n * 4);
@@ -256,7 +257,8 @@ impl SyntheticModel {
             let h = wrap_angle(PI * (2.0 * rng.random::<f64>() - 1.0));
             out.extend_from_slice(&[x, y, h, self.friction(x, y)]);
         }
-        out
+        // Bounded by the square and (−π, π] by construction.
+        QueryPoints::from_generated(out, 3, 1)
     }
 }
 

@@ -1,4 +1,5 @@
 //! Typed failures of the planner: building a plan, querying a policy, decoding a stored policy.
+use crate::points::PointError;
 use thiserror::Error;
 
 /// A plan that could not be built or solved (docs/design.md §4).
@@ -96,48 +97,13 @@ pub enum PlanError {
     },
 }
 
-/// The largest |value| a query's state or feature may hold (docs/design.md §4.7): far beyond any
-/// coordinate in metres or radians (UTM northings are below 10⁷), far below where squares overflow.
-pub const MAX_QUERY_MAGNITUDE: f64 = 1e12;
-
 /// A query `Policy::action(state, feature)` that cannot be answered (§4.7).
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum QueryError {
-    /// The state has the wrong number of values.
-    #[error("state has {got} values, the policy expects {expected}")]
-    WrongStateDim {
-        /// Policy state dimension.
-        expected: usize,
-        /// Given length.
-        got: usize,
-    },
-    /// The feature has the wrong number of values.
-    #[error("feature has {got} values, the policy expects {expected}")]
-    WrongFeatureDim {
-        /// Policy feature dimension.
-        expected: usize,
-        /// Given length.
-        got: usize,
-    },
-    /// A state or feature value is NaN or infinite.
-    #[error("{field}[{index}] is not finite")]
-    NonFinite {
-        /// `state` or `feature`.
-        field: &'static str,
-        /// Index of the value.
-        index: usize,
-    },
-    /// A state or feature value is finite but beyond [`MAX_QUERY_MAGNITUDE`] (docs/design.md
-    /// §4.7): no robot state is that large, and squaring it would overflow.
-    #[error("{field}[{index}] = {value:e} is beyond the query limit of ±{limit:e}", limit = MAX_QUERY_MAGNITUDE)]
-    TooLarge {
-        /// `state` or `feature`.
-        field: &'static str,
-        /// Index of the value.
-        index: usize,
-        /// The value given.
-        value: f64,
-    },
+    /// The state or the feature is not a valid query point (docs/design.md §2): a wrong length,
+    /// a non-finite value, or one beyond [`MAX_QUERY_MAGNITUDE`](crate::MAX_QUERY_MAGNITUDE).
+    #[error(transparent)]
+    Point(#[from] PointError),
     /// No action is available at this state (no defined moments nearby, pessimism off).
     #[error("no action has defined moments near this state")]
     NoAvailableAction,

@@ -21,7 +21,7 @@ pub(crate) mod system;
 pub(crate) mod transition;
 
 pub use chain::ChainDiagnostics;
-pub use error::{PlanError, PolicyDecodeError, QueryError, MAX_QUERY_MAGNITUDE};
+pub use error::{PlanError, PolicyDecodeError, QueryError};
 pub use frames::body_to_world;
 pub use kernel::{wrap_angle, ArdRbf, ValueDerivatives};
 pub use pessimism::PairStatus;

@@ -13,6 +13,7 @@ use super::settings::{Evaluation, PlannerSettings, ValidPlannerSettings};
 use super::transition::Chain;
 use crate::estimate::neighbours::SpatialIndex;
 use crate::estimate::{ActionSpec, MomentField, PoseIndex, ShiftFrame};
+use crate::points::QueryPoint;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::cell::RefCell;
@@ -631,44 +632,14 @@ impl Policy {
 
     /// The action at (state, feature), with value, Q values and the out-of-support flag (§4.7).
     pub fn action(&self, state: &[f64], feature: &[f64]) -> Result<ActionAnswer, QueryError> {
-        let d = self.body.angle.len();
-        let dc = self.body.feature_names.len();
-        if state.len() != d {
-            return Err(QueryError::WrongStateDim {
-                expected: d,
-                got: state.len(),
-            });
-        }
-        if feature.len() != dc {
-            return Err(QueryError::WrongFeatureDim {
-                expected: dc,
-                got: feature.len(),
-            });
-        }
-        if let Some(index) = state.iter().position(|v| !v.is_finite()) {
-            return Err(QueryError::NonFinite {
-                field: "state",
-                index,
-            });
-        }
-        if let Some(index) = feature.iter().position(|v| !v.is_finite()) {
-            return Err(QueryError::NonFinite {
-                field: "feature",
-                index,
-            });
-        }
-        for (field, values) in [("state", state), ("feature", feature)] {
-            if let Some(index) = values
-                .iter()
-                .position(|v| v.abs() > super::error::MAX_QUERY_MAGNITUDE)
-            {
-                return Err(QueryError::TooLarge {
-                    field,
-                    index,
-                    value: values[index],
-                });
-            }
-        }
+        let point = QueryPoint::new(
+            state,
+            feature,
+            self.body.angle.len(),
+            self.body.feature_names.len(),
+        )?;
+        let (state, feature) = (point.state(), point.feature());
+        let d = state.len();
         let answer = SCRATCH.with(|cell| {
             let mut scratch = cell.borrow_mut();
             match &self.engine {

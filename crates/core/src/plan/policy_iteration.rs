@@ -9,7 +9,8 @@ use super::policy::{generator_score, Policy};
 use super::problem::{PlanProblem, PreparedProblem};
 use super::settings::{Evaluation, ValidPlannerSettings};
 use super::system::{DenseSystem, PhaseTimes, RowChoice};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use crate::cancel::CancelFlag;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 /// Progress of one policy-iteration step (job progress, §4.4).
@@ -352,12 +353,12 @@ fn drive<S: Step>(
     mut step: S,
     max_iterations: usize,
     observer: &mut dyn FnMut(&IterationReport),
-    cancel: &AtomicBool,
+    cancel: &CancelFlag,
 ) -> Result<PlanOutcome, PlanError> {
     let mut reports = Vec::new();
     let mut termination = Termination::MaxIterations;
     for iteration in 1..=max_iterations {
-        if cancel.load(Ordering::Relaxed) {
+        if cancel.is_cancelled() {
             termination = Termination::Cancelled;
             break;
         }
@@ -398,7 +399,7 @@ impl PolicyIteration {
         problem: &PlanProblem,
         settings: &ValidPlannerSettings,
         observer: &mut (dyn FnMut(&IterationReport) + Send),
-        cancel: &AtomicBool,
+        cancel: &CancelFlag,
     ) -> Result<PlanOutcome, PlanError> {
         let pool = compute_pool(settings.threads)?;
         pool.install(|| {

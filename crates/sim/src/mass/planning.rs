@@ -13,8 +13,8 @@ use causalnav_core::plan::{
     PairStatus, Pessimism, PessimismKind, PlannerSettings, Policy, RewardSpec, SupportLayout,
     SupportSpec, Termination,
 };
+use causalnav_core::CancelFlag;
 use serde::{Deserialize, Serialize};
-use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use thiserror::Error;
 
@@ -207,7 +207,6 @@ pub fn plan_for_mass(
     let on_road: Vec<usize> = (0..terminal.len())
         .filter(|&i| terminal[i].is_none())
         .collect();
-    let cancel = AtomicBool::new(false);
     let outcome = learn_and_plan(
         data,
         &est,
@@ -215,7 +214,7 @@ pub fn plan_for_mass(
         &SupportFeature::Constant { value: vec![mass] },
         Some(terminal),
         &|_, _| {},
-        &cancel,
+        CancelFlag::never(),
     )?;
     let (status, pi, a) = (
         outcome.policy.pair_status(),

@@ -21,19 +21,20 @@ use super::terrain::Terrain;
 use super::track::EllipseTrack;
 use super::vehicle::VehicleParams;
 use super::{ActionGrid, RaceError};
+use causalnav_core::estimate::EstimateError;
 use causalnav_core::estimate::{Dataset, EstimatorKind, EstimatorSettings, MomentEstimator};
-use causalnav_core::pipeline::{estimator_points, problem_for, SupportField};
+use causalnav_core::pipeline::{problem_for, SupportField};
 use causalnav_core::plan::{
     ChainDiagnostics, ChainSettings, Evaluation, PairStatus, PlanProblem, PlannerSettings, Policy,
     PolicyIteration, RewardSpec,
 };
+use causalnav_core::{CancelFlag, QueryPoints};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 use rayon::prelude::*;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -396,7 +397,8 @@ pub fn plan_with(
     let transitions = data.len;
     let est = MomentEstimator::new(data, valid)?;
     let (ds, dc) = (est.dataset().state_dim(), est.dataset().feature_dim());
-    let points = estimator_points(&support.states, support_feature, ds, dc);
+    let points = QueryPoints::from_parts(&support.states, support_feature, ds, dc)
+        .map_err(EstimateError::from)?;
     let field = SupportField {
         support: support.states.clone(),
         support_feature: support_feature.to_vec(),
@@ -429,11 +431,10 @@ pub fn plan_with(
         },
         ..PlannerSettings::default()
     };
-    let cancel = AtomicBool::new(false);
     let valid = plan_settings
         .validate()
         .map_err(causalnav_core::plan::PlanError::from)?;
-    let outcome = PolicyIteration::run(&problem, &valid, &mut |_| {}, &cancel)?;
+    let outcome = PolicyIteration::run(&problem, &valid, &mut |_| {}, CancelFlag::never())?;
     let record = plan_record(
         settings,
         env,
