@@ -10,6 +10,8 @@ use tokio::net::TcpListener;
 use tokio::sync::broadcast;
 use tokio::task::JoinHandle;
 use tokio_util::sync::CancellationToken;
+use tonic_health::server::HealthReporter;
+use tonic_health::ServingStatus;
 use tower_http::trace::TraceLayer;
 
 use crate::api::auth::{AuthConfigError, Scope, TokenSet};
@@ -188,9 +190,50 @@ pub struct RunningServer {
     rest: JoinHandle<Result<(), ServeError>>,
     grpc: JoinHandle<Result<(), ServeError>>,
     follower: JoinHandle<()>,
+    readiness: JoinHandle<()>,
     runner: Option<RunnerHandle>,
     events: Option<JoinHandle<()>>,
     grace: Duration,
+}
+
+/// The overall status (`""`) and the Planner's, which always agree: the process serves nothing
+/// else.
+async fn set_health(health: &HealthReporter, status: ServingStatus) {
+    health.set_service_status("", status).await;
+    health
+        .set_service_status(
+            <PlannerServer<PlannerService> as tonic::server::NamedService>::NAME,
+            status,
+        )
+        .await;
+}
+
+/// `/readyz` as a gRPC health status.
+async fn readiness_status(service: &Service) -> ServingStatus {
+    match service.ready().await {
+        Ok(()) => ServingStatus::Serving,
+        Err(_) => ServingStatus::NotServing,
+    }
+}
+
+/// Keep gRPC health equal to `/readyz` (docs/design.md §5.2): check `Service::ready` at the
+/// policy cache's refresh cadence and publish changes, until shutdown.
+async fn follow_readiness(service: Service, health: HealthReporter, every: Duration) {
+    let mut tick = tokio::time::interval(every);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut last = None;
+    loop {
+        tokio::select! {
+            _ = service.shutdown_token().cancelled() => break,
+            _ = tick.tick() => {}
+        }
+        let status = readiness_status(&service).await;
+        if last != Some(status) {
+            set_health(&health, status).await;
+            last = Some(status);
+        }
+    }
+    set_health(&health, ServingStatus::NotServing).await;
 }
 
 /// Follow the local runner: job durations into the histogram, and a published version into the
@@ -347,11 +390,25 @@ pub async fn start_with_work(
     });
 
     let (health, health_service) = tonic_health::server::health_reporter();
-    health.set_serving::<PlannerServer<PlannerService>>().await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(crate::proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    // The first check before the listener serves, so health never says more than `/readyz`.
+    set_health(&health, readiness_status(&service).await).await;
+    let readiness = tokio::spawn(follow_readiness(
+        service.clone(),
+        health.clone(),
+        Duration::from_millis(config.policy_refresh_ms),
+    ));
+    // Both reflection protocols: grpcurl and grpcui speak `v1`, many older clients `v1alpha`.
+    let reflection_sets = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(crate::proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection = reflection_sets()
+        .register_encoded_file_descriptor_set(tonic_reflection::pb::v1alpha::FILE_DESCRIPTOR_SET)
         .build_v1()?;
+    let reflection_alpha = reflection_sets()
+        .register_encoded_file_descriptor_set(tonic_reflection::pb::v1::FILE_DESCRIPTOR_SET)
+        .build_v1alpha()?;
     let planner = PlannerServer::with_interceptor(
         PlannerService::new(service.clone()),
         tokens.interceptor(Scope::Robot),
@@ -364,12 +421,11 @@ pub async fn start_with_work(
             .layer(GrpcMetricsLayer::new(metrics))
             .add_service(health_service)
             .add_service(reflection)
+            .add_service(reflection_alpha)
             .add_service(planner)
             .serve_with_incoming_shutdown(incoming, async move {
                 grpc_stop.cancelled().await;
-                health
-                    .set_not_serving::<PlannerServer<PlannerService>>()
-                    .await;
+                set_health(&health, ServingStatus::NotServing).await;
             })
             .await;
         result.map_err(ServeError::from)
@@ -389,6 +445,7 @@ pub async fn start_with_work(
         rest,
         grpc,
         follower,
+        readiness,
         runner,
         events,
         grace,
@@ -423,6 +480,7 @@ impl RunningServer {
         };
         let outcome = tokio::time::timeout(self.grace, drain).await;
         self.follower.abort();
+        self.readiness.abort();
         // Requests are done; now the jobs: running ones go back to the queue for the next worker.
         if let Some(runner) = self.runner {
             runner.shutdown().await;

@@ -11,6 +11,7 @@ use causalnav_core::plan::Policy;
 use common::*;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
+use tonic_types::StatusExt;
 
 /// The stored policy `name@version`, decoded in-process.
 async fn in_process(app: &TestApp, name: &str, version: u32) -> Policy {
@@ -42,9 +43,22 @@ fn assert_same(reply: &ActionReply, policy: &Policy, state: &[f64]) {
         "value at {state:?}"
     );
     assert_eq!(reply.q_values.len(), want.q_values.len());
-    for (a, b) in reply.q_values.iter().zip(&want.q_values) {
-        assert_eq!(a.to_bits(), b.to_bits(), "q at {state:?}");
+    assert_eq!(reply.q_defined.len(), want.q_values.len());
+    // The core marks a missing score with NaN; the wire marks it in `q_defined`, with 0.
+    for ((a, &defined), b) in reply
+        .q_values
+        .iter()
+        .zip(&reply.q_defined)
+        .zip(&want.q_values)
+    {
+        if b.is_finite() {
+            assert!(defined, "q at {state:?}");
+            assert_eq!(a.to_bits(), b.to_bits(), "q at {state:?}");
+        } else {
+            assert!(!defined && *a == 0.0, "undefined q at {state:?}: {a}");
+        }
     }
+    assert!(reply.error.is_none());
     assert_eq!(reply.out_of_support, want.out_of_support);
 }
 
@@ -162,6 +176,62 @@ async fn all_three_rpcs_equal_the_in_process_policy() {
         .await
         .unwrap_err();
     assert_eq!(err.code(), tonic::Code::NotFound);
+    // The status carries the REST body's code and details as google.rpc details.
+    let info = err.get_details_error_info().expect("ErrorInfo");
+    assert_eq!(
+        (info.reason.as_str(), info.domain.as_str()),
+        ("not_found", "causalnav")
+    );
+    assert_eq!(
+        info.metadata.get("kind").map(String::as_str),
+        Some("policy version")
+    );
+    let err = client
+        .get_actions(with_token(
+            ActionBatch {
+                policy: "unit@x".into(),
+                requests: vec![request("", &states[0], 0)],
+            },
+            ROBOT,
+        ))
+        .await
+        .unwrap_err();
+    assert_eq!(err.code(), tonic::Code::InvalidArgument);
+    let bad = err.get_details_bad_request().expect("BadRequest");
+    assert_eq!(bad.field_violations.len(), 1);
+    assert_eq!(bad.field_violations[0].field, "policy");
+
+    // On a stream, a message that cannot be answered gets its error in its reply, and the
+    // stream answers the next message as if nothing had happened.
+    let (tx, rx) = mpsc::channel(8);
+    let mut replies = client
+        .stream_actions(with_token(ReceiverStream::new(rx), ROBOT))
+        .await
+        .expect("StreamActions")
+        .into_inner();
+    tx.send(request("unit", &[1.0], 0)).await.unwrap();
+    let r = replies.message().await.expect("reply").expect("open");
+    let e = r.error.as_ref().expect("an error reply");
+    assert_eq!(r.request_id, "req-0");
+    assert_eq!(e.code, tonic::Code::InvalidArgument as i32);
+    assert_eq!(e.reason, "invalid_query");
+    assert!(
+        e.message.contains("`state` has 1 values, expected 2"),
+        "{}",
+        e.message
+    );
+    tx.send(request("nosuch", &states[0], 1)).await.unwrap();
+    let r = replies.message().await.expect("reply").expect("open");
+    assert_eq!(
+        r.error.as_ref().map(|e| e.code),
+        Some(tonic::Code::NotFound as i32)
+    );
+    tx.send(request("unit", &states[0], 2)).await.unwrap();
+    let r = replies.message().await.expect("reply").expect("open");
+    assert_eq!(r.request_id, "req-2");
+    assert_same(&r, &policy, &states[0]);
+    drop(tx);
+    assert!(replies.message().await.expect("clean end").is_none());
     app.finish().await;
 }
 

@@ -3,6 +3,7 @@ mod common;
 
 use common::*;
 use futures::StreamExt;
+use std::time::Duration;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
 use tonic_health::pb::HealthCheckRequest;
@@ -85,5 +86,88 @@ async fn reflection_lists_services_and_describes_the_planner() {
         methods,
         ["GetAction", "GetActions", "StreamActions", "GetPolicy"]
     );
+    app.finish().await;
+}
+
+/// Health says what `/readyz` says: a replica that lacks a required policy is NOT_SERVING on
+/// both the overall and the Planner's status, and turns SERVING once the policy is published.
+#[tokio::test]
+async fn health_follows_readiness() {
+    let app = TestApp::start_with(|c| {
+        c.require_policies = vec!["gate".into()];
+        c.policy_refresh_ms = 50;
+    })
+    .await;
+    let mut health = HealthClient::new(app.channel().await);
+    let (status, body) = app.get("/readyz").await;
+    assert_eq!(status, 503, "{body}");
+    for service in ["", "causalnav.v1.Planner"] {
+        let reply = health
+            .check(HealthCheckRequest {
+                service: service.into(),
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(reply.status(), ServingStatus::NotServing, "{service:?}");
+    }
+    let dataset = app.dataset_with(200, 3).await;
+    app.plan(&plan_spec(&dataset, "gate", 64, "-(x*x + y*y)"))
+        .await;
+    let (status, body) = app.get("/readyz").await;
+    assert_eq!(status, 200, "{body}");
+    for service in ["", "causalnav.v1.Planner"] {
+        eventually("health to follow /readyz", Duration::from_secs(10), || {
+            let mut health = health.clone();
+            async move {
+                let reply = health
+                    .check(HealthCheckRequest {
+                        service: service.into(),
+                    })
+                    .await
+                    .unwrap()
+                    .into_inner();
+                (reply.status() == ServingStatus::Serving).then_some(())
+            }
+        })
+        .await;
+    }
+    app.finish().await;
+}
+
+/// Clients that speak only the older reflection protocol get the same answers.
+#[tokio::test]
+async fn reflection_v1alpha_lists_the_same_services() {
+    use tonic_reflection::pb::v1alpha::server_reflection_client::ServerReflectionClient as AlphaClient;
+    use tonic_reflection::pb::v1alpha::server_reflection_request::MessageRequest as AlphaRequest;
+    use tonic_reflection::pb::v1alpha::server_reflection_response::MessageResponse as AlphaResponse;
+    use tonic_reflection::pb::v1alpha::ServerReflectionRequest as AlphaMessage;
+    let app = TestApp::start().await;
+    let mut refl = AlphaClient::new(app.channel().await);
+    let request = AlphaMessage {
+        host: String::new(),
+        message_request: Some(AlphaRequest::ListServices(String::new())),
+    };
+    let mut replies = refl
+        .server_reflection_info(futures::stream::iter(vec![request]))
+        .await
+        .unwrap()
+        .into_inner();
+    let first = replies.next().await.unwrap().unwrap();
+    let Some(AlphaResponse::ListServicesResponse(list)) = first.message_response else {
+        panic!("expected a service list, got {first:?}");
+    };
+    let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+    for want in [
+        "causalnav.v1.Planner",
+        "grpc.health.v1.Health",
+        "grpc.reflection.v1.ServerReflection",
+        "grpc.reflection.v1alpha.ServerReflection",
+    ] {
+        assert!(
+            names.iter().any(|n| n == want),
+            "{want} missing from {names:?}"
+        );
+    }
     app.finish().await;
 }

@@ -7,7 +7,9 @@ use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use serde_json::{json, Map, Value};
+use std::collections::HashMap;
 use thiserror::Error;
+use tonic_types::{ErrorDetails, StatusExt};
 
 use crate::ingest::IngestError;
 use crate::jobs::SpecError;
@@ -264,8 +266,57 @@ impl ApiError {
     pub fn body(&self) -> Value {
         let mut inner = self.details();
         inner.insert("code".into(), json!(self.code()));
-        inner.insert("message".into(), json!(self.to_string()));
+        inner.insert("message".into(), json!(self.public_message()));
         json!({ "error": inner })
+    }
+
+    /// Log a fault of the service itself; the client sees only [`Self::public_message`].
+    pub fn log_if_internal(&self, what: &'static str) {
+        if matches!(self.grpc_code(), tonic::Code::Internal) {
+            tracing::error!(code = self.code(), error = %self, "{what}");
+        }
+    }
+
+    /// The message a client sees. An internal error's cause (a driver's text, a path) stays in
+    /// the server's log, where the front end writes it.
+    pub fn public_message(&self) -> String {
+        match self {
+            ApiError::Internal { .. } => "internal error; the cause is in the server log".into(),
+            other => other.to_string(),
+        }
+    }
+
+    /// The google.rpc details of the gRPC status (docs/design.md §5.2): an `ErrorInfo` with
+    /// the REST body's code as `reason` and its detail fields as metadata, and a `BadRequest`
+    /// field violation when one field is to blame.
+    fn grpc_details(&self) -> ErrorDetails {
+        let fields = self.details();
+        let metadata: HashMap<String, String> = fields
+            .iter()
+            .map(|(k, v)| {
+                let text = v.as_str().map_or_else(|| v.to_string(), str::to_owned);
+                (k.clone(), text)
+            })
+            .collect();
+        let mut details = ErrorDetails::new();
+        details.set_error_info(self.code(), GRPC_ERROR_DOMAIN, metadata);
+        match self {
+            ApiError::BadRequest { field, reason } => {
+                details.add_bad_request_violation(field.clone(), reason.clone());
+            }
+            ApiError::TooManyItems { field, .. } => {
+                details.add_bad_request_violation(*field, self.to_string());
+            }
+            ApiError::InvalidRow {
+                row,
+                column,
+                reason,
+            } => {
+                details.add_bad_request_violation(column.clone(), format!("row {row}: {reason}"));
+            }
+            _ => {}
+        }
+        details
     }
 }
 
@@ -407,13 +458,13 @@ impl IntoResponse for ApiError {
     }
 }
 
+/// The `ErrorInfo.domain` of every gRPC error detail.
+pub const GRPC_ERROR_DOMAIN: &str = "causalnav";
+
 impl From<ApiError> for tonic::Status {
     fn from(e: ApiError) -> Self {
-        let code = e.grpc_code();
-        if matches!(code, tonic::Code::Internal) {
-            tracing::error!(code = e.code(), error = %e, "rpc failed");
-        }
-        tonic::Status::new(code, e.to_string())
+        e.log_if_internal("rpc failed");
+        tonic::Status::with_error_details(e.grpc_code(), e.public_message(), e.grpc_details())
     }
 }
 
@@ -446,6 +497,33 @@ mod tests {
         assert!(b["error"]["message"]
             .as_str()
             .is_some_and(|m| m.contains("fly")));
+    }
+
+    #[test]
+    fn internal_causes_stay_in_the_log_and_details_name_the_field() {
+        let e = ApiError::Internal {
+            reason: "database disk image is malformed at /var/lib/x.db".into(),
+        };
+        let body = e.body();
+        assert!(!body.to_string().contains("/var/lib"), "{body}");
+        let status = tonic::Status::from(e);
+        assert_eq!(status.code(), tonic::Code::Internal);
+        assert!(
+            !status.message().contains("/var/lib"),
+            "{}",
+            status.message()
+        );
+        assert_eq!(status.get_details_error_info().unwrap().reason, "internal");
+
+        let status = tonic::Status::from(ApiError::BadRequest {
+            field: "points".into(),
+            reason: "`points` is empty".into(),
+        });
+        let info = status.get_details_error_info().unwrap();
+        assert_eq!(info.metadata["field"], "points");
+        let bad = status.get_details_bad_request().unwrap();
+        assert_eq!(bad.field_violations[0].field, "points");
+        assert_eq!(bad.field_violations[0].description, "`points` is empty");
     }
 
     #[test]

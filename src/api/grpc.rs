@@ -10,7 +10,8 @@ use super::auth::{require_granted, Scope};
 use super::error::ApiError;
 use crate::proto::planner_server::Planner;
 use crate::proto::{
-    ActionBatch, ActionBatchReply, ActionReply, ActionRequest, PolicyInfo, PolicyRequest,
+    ActionBatch, ActionBatchReply, ActionError, ActionReply, ActionRequest, PolicyInfo,
+    PolicyRequest,
 };
 use crate::service::{ActionOutcome, PolicyRef, ServedPolicy, Service, ServiceError};
 
@@ -37,10 +38,27 @@ fn reply(outcome: ActionOutcome, request_id: String) -> ActionReply {
         action_name: outcome.action_name,
         action_params: outcome.action_params,
         value: outcome.value,
-        q_values: outcome.q_values,
+        q_values: outcome.q_values.iter().map(|q| q.unwrap_or(0.0)).collect(),
+        q_defined: outcome.q_values.iter().map(Option::is_some).collect(),
         out_of_support: outcome.out_of_support,
         policy_version: outcome.policy_version.into(),
         request_id,
+        error: None,
+    }
+}
+
+/// The reply to a streamed message that could not be answered: the error the unary call would
+/// have returned, in the message, so that the stream goes on.
+fn error_reply(e: ApiError, request_id: String) -> ActionReply {
+    e.log_if_internal("stream message failed");
+    ActionReply {
+        request_id,
+        error: Some(ActionError {
+            code: e.grpc_code() as i32,
+            reason: e.code().into(),
+            message: e.public_message(),
+        }),
+        ..ActionReply::default()
     }
 }
 
@@ -190,17 +208,27 @@ impl Planner for PlannerService {
             let latency = latency.clone();
             let answered = answered.clone();
             async move {
+                // A broken transport ends the stream; a message that cannot be answered gets
+                // its error in its reply and the stream goes on.
                 let req = msg?;
                 let start = Instant::now();
+                let request_id = req.request_id.clone();
                 // Resolved per message: a new version takes effect at the next message,
                 // never inside one.
-                let policy: Arc<ServedPolicy> = service
-                    .resolve(&PolicyRef::parse(&req.policy, "policy")?)
-                    .await?;
-                let reply = answer_one(&policy, req)?;
-                latency.observe(start.elapsed().as_secs_f64());
-                answered.inc();
-                Ok(reply)
+                let answered_here = async {
+                    let policy: Arc<ServedPolicy> = service
+                        .resolve(&PolicyRef::parse(&req.policy, "policy")?)
+                        .await?;
+                    answer_one(&policy, req)
+                };
+                match answered_here.await {
+                    Ok(reply) => {
+                        latency.observe(start.elapsed().as_secs_f64());
+                        answered.inc();
+                        Ok(reply)
+                    }
+                    Err(e) => Ok(error_reply(ApiError::from(e), request_id)),
+                }
             }
         });
         Ok(Response::new(Box::pin(out)))

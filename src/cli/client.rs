@@ -165,7 +165,8 @@ struct QueryOutput {
     action_name: String,
     action_params: Vec<f64>,
     value: f64,
-    q_values: Vec<f64>,
+    /// `null` where the reply marks the action as having no score.
+    q_values: Vec<Option<f64>>,
     out_of_support: bool,
     policy_version: u64,
 }
@@ -204,7 +205,12 @@ pub async fn run_query(args: &QueryArgs) -> Result<String, ClientError> {
         action_name: r.action_name,
         action_params: r.action_params,
         value: r.value,
-        q_values: r.q_values,
+        q_values: r
+            .q_values
+            .iter()
+            .zip(&r.q_defined)
+            .map(|(q, &defined)| defined.then_some(*q))
+            .collect(),
         out_of_support: r.out_of_support,
         policy_version: r.policy_version,
     })?)
@@ -411,14 +417,20 @@ async fn run_caller(
                     record(&mut res, start, Err("stream closed by the server".into()));
                     break;
                 }
-                let out = match replies.message().await {
-                    Ok(Some(_)) => Ok(()),
-                    Ok(None) => Err("stream ended by the server".to_owned()),
-                    Err(s) => Err(s.to_string()),
+                // A message-level error leaves the stream open; a transport error ends it.
+                let (out, ended) = match replies.message().await {
+                    Ok(Some(r)) => match r.error {
+                        None => (Ok(()), false),
+                        Some(e) => (
+                            Err(format!("{} ({}): {}", e.reason, e.code, e.message)),
+                            false,
+                        ),
+                    },
+                    Ok(None) => (Err("stream ended by the server".to_owned()), true),
+                    Err(s) => (Err(s.to_string()), true),
                 };
-                let failed = out.is_err();
                 record(&mut res, start, out);
-                if failed {
+                if ended {
                     break;
                 }
                 i += 1;

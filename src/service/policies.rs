@@ -116,8 +116,9 @@ pub struct ActionOutcome {
     pub action_params: Vec<f64>,
     /// Its score.
     pub value: f64,
-    /// Every action's score, in action order.
-    pub q_values: Vec<f64>,
+    /// Every action's score, in action order; `None` (JSON `null`) where the action has no
+    /// score at this state (no estimate there, or a reward that is not finite there).
+    pub q_values: Vec<Option<f64>>,
     /// The state lies outside the support.
     pub out_of_support: bool,
     /// The policy version that answered.
@@ -148,7 +149,12 @@ impl ServedPolicy {
             action_name: spec.name.clone(),
             action_params: spec.params.clone(),
             value: a.value,
-            q_values: a.q_values,
+            // The core marks a missing score with NaN; the wire says so explicitly.
+            q_values: a
+                .q_values
+                .iter()
+                .map(|q| q.is_finite().then_some(*q))
+                .collect(),
             out_of_support: a.out_of_support,
             policy_version: self.meta.version,
         })
