@@ -100,12 +100,18 @@ impl<'s> RecordParser<'s> {
         }
     }
 
-    /// The byte range of the next complete record, consuming it.
+    /// The byte range of the next complete record, consuming it. A record longer than
+    /// `MAX_RECORD_BYTES` is refused however the body was split: here when it arrived whole
+    /// in the buffer, and by the scanners while it is still arriving (which bounds memory).
     fn next_record(&mut self) -> Result<Option<(usize, usize)>, IngestError> {
-        match self.format {
+        let record = match self.format {
             UploadFormat::Ndjson => self.next_line(false),
             UploadFormat::Csv => self.next_line(true),
             UploadFormat::JsonArray => self.next_element(),
+        }?;
+        match record {
+            Some((from, to)) if to - from > MAX_RECORD_BYTES => Err(self.too_long()),
+            other => Ok(other),
         }
     }
 

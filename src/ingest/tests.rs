@@ -95,6 +95,50 @@ fn json_array_and_csv_give_the_same_transitions_as_ndjson() {
     assert_eq!(nd, csv);
 }
 
+/// `LINE1` with spaces after its `{`, `len` bytes in all.
+fn padded_line(len: usize) -> String {
+    format!("{{{}{}", " ".repeat(len - LINE1.len()), &LINE1[1..])
+}
+
+#[test]
+fn the_record_limit_is_exact_whatever_the_framing() {
+    let csv_header = "episode,t,x,h,friction,action,next_x,next_h\n";
+    let csv_tail = ",0,0.0,0.5,0.9,fast,1.0,0.6";
+    for len in [MAX_RECORD_BYTES, MAX_RECORD_BYTES + 1] {
+        let episode = "e".repeat(len - csv_tail.len());
+        let bodies = [
+            (
+                UploadFormat::Ndjson,
+                format!("{LINE2}\n{}\n{LINE2}\n", padded_line(len)),
+            ),
+            (
+                UploadFormat::JsonArray,
+                format!("[{LINE2},{},{LINE2}]", padded_line(len)),
+            ),
+            (
+                UploadFormat::Csv,
+                format!("{csv_header}{episode}{csv_tail}\n"),
+            ),
+        ];
+        for (format, body) in &bodies {
+            // Whole, in network-sized frames, and in frames that split the record oddly.
+            for step in [body.len(), 65_536, 4_099] {
+                let got = parse_all(*format, body, step);
+                if len == MAX_RECORD_BYTES {
+                    assert!(got.is_ok(), "{format:?}, step {step}: {got:?}");
+                } else {
+                    let e = row_err(got);
+                    assert_eq!(e.row, 2 - usize::from(*format == UploadFormat::Csv));
+                    assert!(
+                        matches!(e.reason, RowReason::RecordTooLong { limit } if limit == MAX_RECORD_BYTES),
+                        "{format:?}, step {step}: {e:?}"
+                    );
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn an_empty_json_array_has_no_rows() {
     assert!(parse_all(UploadFormat::JsonArray, "[ ]", 1)
