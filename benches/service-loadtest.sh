@@ -35,7 +35,8 @@ while :; do
   sleep 1
 done
 curl -sf "http://$REST/v1/policies/bench4096" >&2; echo >&2
-for RPC in ${RPCS:-get-action stream get-actions}; do
+# health-check first: the trivial RPC on the same server, the baseline of the others.
+for RPC in ${RPCS:-health-check get-action stream get-actions}; do
   "$BIN" loadtest --grpc-url "http://$GRPC" --policy bench4096 --rpc "$RPC" \
     --concurrency 64 --duration-secs "$DUR" --state 0,0 --spread 2 --feature 0.6
 done

@@ -201,10 +201,7 @@ pub struct RunningServer {
 async fn set_health(health: &HealthReporter, status: ServingStatus) {
     health.set_service_status("", status).await;
     health
-        .set_service_status(
-            <PlannerServer<PlannerService> as tonic::server::NamedService>::NAME,
-            status,
-        )
+        .set_service_status(crate::proto::planner_server::SERVICE_NAME, status)
         .await;
 }
 

@@ -15,7 +15,14 @@ use tonic::service::interceptor::InterceptedService;
 use tonic::service::Interceptor;
 use tonic::transport::{Channel, Endpoint};
 
+use std::collections::HashMap;
+
+use tonic_health::pb::health_check_response::ServingStatus;
+use tonic_health::pb::health_client::HealthClient;
+use tonic_health::pb::HealthCheckRequest;
+
 use crate::proto::planner_client::PlannerClient;
+use crate::proto::planner_server::SERVICE_NAME as PLANNER_SERVICE;
 use crate::proto::{ActionBatch, ActionRequest, PolicyRequest};
 
 /// A client-side failure.
@@ -104,12 +111,20 @@ impl Interceptor for BearerInterceptor {
     }
 }
 
+/// One HTTP/2 connection that sends the token on every call; any client can be built on it.
+pub type AuthedChannel = InterceptedService<Channel, BearerInterceptor>;
+
 /// The authenticated client type both commands use.
-pub type AuthedClient = PlannerClient<InterceptedService<Channel, BearerInterceptor>>;
+pub type AuthedClient = PlannerClient<AuthedChannel>;
 
 impl Connection {
     /// Open one HTTP/2 connection and wrap it in a client that sends the token on every call.
     pub async fn connect(&self) -> Result<AuthedClient, ClientError> {
+        Ok(PlannerClient::new(self.connect_channel().await?))
+    }
+
+    /// Open one HTTP/2 connection that sends the token on every call.
+    pub async fn connect_channel(&self) -> Result<AuthedChannel, ClientError> {
         let endpoint = Endpoint::from_shared(self.grpc_url.clone())
             .map_err(|e| ClientError::BadAddress {
                 addr: self.grpc_url.clone(),
@@ -131,10 +146,7 @@ impl Connection {
             ),
             None => None,
         };
-        Ok(PlannerClient::with_interceptor(
-            channel,
-            BearerInterceptor(header),
-        ))
+        Ok(InterceptedService::new(channel, BearerInterceptor(header)))
     }
 }
 
@@ -226,6 +238,9 @@ pub enum LoadRpc {
     GetActions,
     /// `StreamActions`, one long-lived stream per caller, one request in flight per stream.
     Stream,
+    /// `grpc.health.v1.Health/Check` of the Planner: the trivial RPC on the same server and
+    /// connections, a same-run baseline for the others.
+    HealthCheck,
 }
 
 /// `causalnav loadtest`: drive one RPC at a fixed concurrency for a fixed time.
@@ -297,6 +312,42 @@ pub struct LoadtestReport {
     pub max_us: u64,
     /// Mean latency, microseconds.
     pub mean_us: f64,
+    /// The distinct error messages seen, most frequent first (at most
+    /// [`MAX_ERROR_MESSAGES`]; the rest are counted under one entry).
+    pub error_messages: Vec<ErrorCount>,
+}
+
+/// Distinct error messages a load-test report lists.
+pub const MAX_ERROR_MESSAGES: usize = 10;
+
+/// One error message of a load test and how often it was seen.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct ErrorCount {
+    /// The message (the gRPC code and text, or the stream's error reply).
+    pub message: String,
+    /// Calls that failed with it.
+    pub count: u64,
+}
+
+/// The report's list: most frequent first, then by text; past the cap, one summed entry.
+fn error_list(seen: HashMap<String, u64>) -> Vec<ErrorCount> {
+    let mut all: Vec<ErrorCount> = seen
+        .into_iter()
+        .map(|(message, count)| ErrorCount { message, count })
+        .collect();
+    all.sort_by(|a, b| {
+        b.count
+            .cmp(&a.count)
+            .then_with(|| a.message.cmp(&b.message))
+    });
+    if all.len() > MAX_ERROR_MESSAGES {
+        let rest: Vec<ErrorCount> = all.split_off(MAX_ERROR_MESSAGES);
+        all.push(ErrorCount {
+            message: format!("({} other messages)", rest.len()),
+            count: rest.iter().map(|e| e.count).sum(),
+        });
+    }
+    all
 }
 
 /// One caller's tallies.
@@ -304,7 +355,7 @@ struct CallerResult {
     hist: Histogram<u64>,
     ok: u64,
     errors: u64,
-    first_error: Option<String>,
+    messages: HashMap<String, u64>,
 }
 
 /// A fixed pool of states drawn uniformly from the box, so sampling costs nothing in the loop.
@@ -343,17 +394,18 @@ fn new_histogram() -> Histogram<u64> {
 }
 
 async fn run_caller(
-    mut client: AuthedClient,
+    channel: AuthedChannel,
     args: LoadtestArgs,
     pool: Vec<Vec<f64>>,
     warmup_end: Instant,
     end: Instant,
 ) -> CallerResult {
+    let mut client = PlannerClient::new(channel.clone());
     let mut res = CallerResult {
         hist: new_histogram(),
         ok: 0,
         errors: 0,
-        first_error: None,
+        messages: HashMap::new(),
     };
     let request = |i: usize| ActionRequest {
         policy: args.policy.clone(),
@@ -373,7 +425,7 @@ async fn run_caller(
             }
             Err(e) => {
                 res.errors += 1;
-                res.first_error.get_or_insert(e);
+                *res.messages.entry(e).or_default() += 1;
             }
         }
     };
@@ -407,7 +459,7 @@ async fn run_caller(
                 Ok(r) => r.into_inner(),
                 Err(s) => {
                     res.errors += 1;
-                    res.first_error = Some(s.to_string());
+                    res.messages.insert(s.to_string(), 1);
                     return res;
                 }
             };
@@ -436,6 +488,23 @@ async fn run_caller(
                 i += 1;
             }
         }
+        LoadRpc::HealthCheck => {
+            let mut health = HealthClient::new(channel);
+            while Instant::now() < end {
+                let start = Instant::now();
+                let out = health
+                    .check(HealthCheckRequest {
+                        service: PLANNER_SERVICE.into(),
+                    })
+                    .await;
+                let out = match out {
+                    Ok(r) if r.get_ref().status() == ServingStatus::Serving => Ok(()),
+                    Ok(r) => Err(format!("health: {:?}", r.get_ref().status())),
+                    Err(s) => Err(s.to_string()),
+                };
+                record(&mut res, start, out);
+            }
+        }
     }
     res
 }
@@ -456,7 +525,7 @@ pub async fn run_loadtest(args: &LoadtestArgs) -> Result<LoadtestReport, ClientE
     }
     let mut clients = Vec::with_capacity(args.connections);
     for _ in 0..args.connections {
-        clients.push(args.conn.connect().await?);
+        clients.push(args.conn.connect_channel().await?);
     }
     let warmup_end = Instant::now() + Duration::from_secs(1);
     let end = warmup_end + Duration::from_secs_f64(args.duration_secs);
@@ -473,7 +542,7 @@ pub async fn run_loadtest(args: &LoadtestArgs) -> Result<LoadtestReport, ClientE
         )));
     }
     let mut hist = new_histogram();
-    let (mut ok, mut errors, mut first_error) = (0u64, 0u64, None);
+    let (mut ok, mut errors, mut messages) = (0u64, 0u64, HashMap::<String, u64>::new());
     for t in tasks {
         match t.await {
             Ok(r) => {
@@ -481,19 +550,22 @@ pub async fn run_loadtest(args: &LoadtestArgs) -> Result<LoadtestReport, ClientE
                 let _ = hist.add(&r.hist);
                 ok += r.ok;
                 errors += r.errors;
-                if first_error.is_none() {
-                    first_error = r.first_error;
+                for (m, n) in r.messages {
+                    *messages.entry(m).or_default() += n;
                 }
             }
             Err(e) => {
                 errors += 1;
-                first_error.get_or_insert(e.to_string());
+                *messages.entry(e.to_string()).or_default() += 1;
             }
         }
     }
+    let error_messages = error_list(messages);
     if ok == 0 {
         return Err(ClientError::NothingSucceeded {
-            first: first_error.unwrap_or_else(|| "no calls were made".into()),
+            first: error_messages
+                .first()
+                .map_or_else(|| "no calls were made".into(), |e| e.message.clone()),
         });
     }
     let secs = args.duration_secs;
@@ -517,5 +589,79 @@ pub async fn run_loadtest(args: &LoadtestArgs) -> Result<LoadtestReport, ClientE
         p999_us: hist.value_at_quantile(0.999),
         max_us: hist.max(),
         mean_us: hist.mean(),
+        error_messages,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::serve::{self, ServeConfig};
+
+    fn args(grpc_url: String, rpc: LoadRpc, policy: &str) -> LoadtestArgs {
+        LoadtestArgs {
+            conn: Connection {
+                grpc_url,
+                token: None,
+            },
+            policy: policy.into(),
+            rpc,
+            concurrency: 4,
+            connections: 2,
+            duration_secs: 0.3,
+            batch: 4,
+            state: vec![0.0, 0.0],
+            spread: vec![1.0],
+            feature: vec![0.5],
+            seed: 1,
+        }
+    }
+
+    /// The health baseline runs against a real server, and failures are listed by message
+    /// with their counts instead of being reduced to the first one.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn the_health_baseline_succeeds_and_errors_are_counted_by_message() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut config =
+            ServeConfig::ephemeral(format!("sqlite:{}", dir.path().join("t.db").display()));
+        config.insecure_no_auth = true;
+        config.workers = 0;
+        let server = serve::start(config).await.unwrap();
+        let url = server.grpc_url();
+        let report = run_loadtest(&args(url.clone(), LoadRpc::HealthCheck, "unused"))
+            .await
+            .unwrap();
+        assert!(report.requests > 0 && report.errors == 0, "{report:?}");
+        assert!(report.max_us >= report.p999_us && report.p999_us >= report.p50_us);
+        let Err(ClientError::NothingSucceeded { first }) =
+            run_loadtest(&args(url, LoadRpc::GetAction, "nosuch")).await
+        else {
+            panic!("a missing policy cannot succeed");
+        };
+        assert!(first.contains("policy `nosuch` not found"), "{first}");
+        server.shutdown().await.unwrap();
+    }
+
+    #[test]
+    fn the_error_list_is_sorted_and_capped() {
+        let mut seen: HashMap<String, u64> = (0..12).map(|i| (format!("e{i:02}"), 1)).collect();
+        seen.insert("often".into(), 5);
+        let list = error_list(seen);
+        assert_eq!(list.len(), MAX_ERROR_MESSAGES + 1);
+        assert_eq!(
+            list[0],
+            ErrorCount {
+                message: "often".into(),
+                count: 5
+            }
+        );
+        assert_eq!(list[1].message, "e00");
+        assert_eq!(
+            list[MAX_ERROR_MESSAGES],
+            ErrorCount {
+                message: "(3 other messages)".into(),
+                count: 3
+            }
+        );
+    }
 }
