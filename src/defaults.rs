@@ -16,6 +16,9 @@ pub const MAX_UPLOAD_BYTES: u64 = 1 << 30;
 pub const MAX_MOMENT_POINTS: usize = 4096;
 /// `--max-batch`.
 pub const MAX_BATCH: usize = 4096;
+/// `--max-support-states`: 65 536 plans in about 9 s at 1.3 GiB on the reference machine
+/// (README benchmarks); the core's own bound is 2^20.
+pub const MAX_SUPPORT_STATES: usize = 65_536;
 /// `--workers`.
 pub const WORKERS: usize = 1;
 /// `--lease-seconds`.

@@ -76,6 +76,15 @@ pub struct ServeConfig {
     /// Most points in one synchronous `/moments` request.
     #[arg(long, env = "CAUSALNAV_MAX_MOMENT_POINTS", default_value_t = defaults::MAX_MOMENT_POINTS)]
     pub max_moment_points: usize,
+    /// Most supporting states a submitted job may ask for (`support.n`, or the product of
+    /// `support.shape`), in 1..=2^20; larger specs get 400 at submission.
+    #[arg(
+        long,
+        env = "CAUSALNAV_MAX_SUPPORT_STATES",
+        default_value_t = defaults::MAX_SUPPORT_STATES,
+        value_parser = parse_support_cap
+    )]
+    pub max_support_states: usize,
     /// Most states in one `GetActions` call.
     #[arg(long, env = "CAUSALNAV_MAX_BATCH", default_value_t = defaults::MAX_BATCH)]
     pub max_batch: usize,
@@ -100,6 +109,15 @@ pub struct ServeConfig {
     pub shutdown_grace_seconds: f64,
 }
 
+/// `--max-support-states`: a count in 1..=2^20, the most the planner can build.
+fn parse_support_cap(text: &str) -> Result<usize, String> {
+    let max = causalnav_core::plan::MAX_SUPPORT;
+    match text.parse::<usize>() {
+        Ok(n) if (1..=max).contains(&n) => Ok(n),
+        _ => Err(format!("expected a count in 1..={max}, got `{text}`")),
+    }
+}
+
 impl ServeConfig {
     /// The defaults of every flag, with both listeners on ephemeral loopback ports (for tests).
     pub fn ephemeral(database_url: impl Into<String>) -> Self {
@@ -115,6 +133,7 @@ impl ServeConfig {
             max_upload_bytes: defaults::MAX_UPLOAD_BYTES,
             max_moment_points: defaults::MAX_MOMENT_POINTS,
             max_batch: defaults::MAX_BATCH,
+            max_support_states: defaults::MAX_SUPPORT_STATES,
             workers: defaults::WORKERS,
             lease_seconds: defaults::LEASE_SECONDS,
             policy_refresh_ms: defaults::POLICY_REFRESH_MS,
@@ -319,6 +338,7 @@ pub async fn start_with_work(
         max_upload_bytes: config.max_upload_bytes,
         max_moment_points: config.max_moment_points,
         max_batch: config.max_batch,
+        max_support_states: config.max_support_states,
     };
     let runner = match (config.workers, work) {
         (0, _) => None,
@@ -535,4 +555,19 @@ pub async fn run(config: ServeConfig) -> Result<(), ServeError> {
     let server = start(config).await?;
     shutdown_signal().await;
     server.shutdown().await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_support_cap_flag_takes_counts_the_planner_can_build() {
+        assert_eq!(parse_support_cap("65536"), Ok(65_536));
+        assert_eq!(parse_support_cap("1048576"), Ok(1 << 20));
+        for bad in ["0", "1048577", "-3", "many"] {
+            let e = parse_support_cap(bad).unwrap_err();
+            assert!(e.contains("1..=1048576") && e.contains(bad), "{e}");
+        }
+    }
 }

@@ -195,6 +195,26 @@ async fn invalid_job_specs_are_400_before_enqueueing() {
     let (_, list) = app.get("/v1/jobs").await;
     assert_eq!(list.as_array().unwrap().len(), 0);
     app.finish().await;
+
+    // The server's cap on supporting states: `n`, or the product of `shape`, and at submission.
+    let app = TestApp::start_with(|c| c.max_support_states = 100).await;
+    let dataset = app.create_dataset().await;
+    let mut shaped = plan_spec(&dataset, "p", 64, "-(x*x)");
+    shaped["planner"]["support"] = json!({"layout": "grid", "shape": [11, 10]});
+    for spec in [plan_spec(&dataset, "p", 101, "-(x*x)"), shaped] {
+        let (s, b) = app.post("/v1/jobs", &spec).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST, "{spec}: {b}");
+        assert_eq!(b["error"]["field"], "planner.support", "{b}");
+        let reason = b["error"]["reason"].as_str().unwrap();
+        assert!(reason.contains("at most 100"), "{reason}");
+    }
+    let (s, b) = app
+        .post("/v1/jobs", &plan_spec(&dataset, "p", 100, "-(x*x)"))
+        .await;
+    assert_eq!(s, StatusCode::ACCEPTED, "{b}");
+    app.wait_job(b["id"].as_str().unwrap(), Duration::from_secs(120))
+        .await;
+    app.finish().await;
 }
 
 #[tokio::test]

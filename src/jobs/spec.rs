@@ -121,6 +121,16 @@ impl JobSpec {
         }
     }
 
+    /// The supporting states the job will build, when it plans or estimates at the support
+    /// (docs/design.md §4.1); `None` for an estimate at given points.
+    pub fn support_states(&self) -> Option<usize> {
+        match self {
+            JobSpec::Estimate(e) if e.points.is_some() => None,
+            JobSpec::Estimate(e) => Some(e.planner.support.requested_states()),
+            JobSpec::Plan(p) => Some(p.planner.support.requested_states()),
+        }
+    }
+
     /// Check everything that can be checked against the schema before the job runs.
     pub fn validate(&self, schema: &Schema) -> Result<(), SpecError> {
         let (estimator, planner, feature) = match self {

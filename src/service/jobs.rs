@@ -8,6 +8,16 @@ use crate::store::{JobRecord, JobStatus};
 impl Service {
     /// Validate a job spec against its dataset, enqueue it and wake a local worker.
     pub async fn submit_job(&self, spec: &JobSpec) -> Result<JobRecord, ServiceError> {
+        let limit = self.inner.limits.max_support_states;
+        if let Some(n) = spec.support_states().filter(|&n| n > limit) {
+            return Err(ServiceError::invalid(
+                "planner.support",
+                format!(
+                    "asks for {n} supporting states; this server plans at most {limit} \
+                     (`--max-support-states`)"
+                ),
+            ));
+        }
         Ok(jobs::submit(self.inner.store.as_ref(), spec, self.inner.waker.as_ref()).await?)
     }
 

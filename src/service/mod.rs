@@ -32,6 +32,8 @@ pub struct Limits {
     pub max_moment_points: usize,
     /// Most states one `GetActions` call may carry.
     pub max_batch: usize,
+    /// Most supporting states a submitted job may ask for (docs/design.md §4.9).
+    pub max_support_states: usize,
 }
 
 impl Default for Limits {
@@ -40,6 +42,7 @@ impl Default for Limits {
             max_upload_bytes: crate::defaults::MAX_UPLOAD_BYTES,
             max_moment_points: crate::defaults::MAX_MOMENT_POINTS,
             max_batch: crate::defaults::MAX_BATCH,
+            max_support_states: crate::defaults::MAX_SUPPORT_STATES,
         }
     }
 }

@@ -51,6 +51,20 @@ impl Default for SupportSpec {
     }
 }
 
+impl SupportSpec {
+    /// How many supporting states these settings ask for: the product of `shape` when a grid
+    /// or data layout gives one, else `n`. The data layout keeps only the occupied part of its
+    /// grid, so this bounds what a plan builds.
+    pub fn requested_states(&self) -> usize {
+        match (&self.shape, self.layout) {
+            (Some(shape), SupportLayout::Grid | SupportLayout::Data) => {
+                shape.iter().fold(1usize, |p, &m| p.saturating_mul(m))
+            }
+            _ => self.n,
+        }
+    }
+}
+
 /// The kind of pessimism; only the paper's MOReL variant exists (§4.5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
