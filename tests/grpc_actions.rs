@@ -6,11 +6,13 @@ mod common;
 use std::collections::HashMap;
 use std::time::Duration;
 
+use causalnav::proto::planner_client::PlannerClient;
 use causalnav::proto::{ActionBatch, ActionReply, ActionRequest};
 use causalnav_core::plan::Policy;
 use common::*;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
+use tonic::transport::Channel;
 use tonic_types::StatusExt;
 
 /// The stored policy `name@version`, decoded in-process.
@@ -22,6 +24,20 @@ async fn in_process(app: &TestApp, name: &str, version: u32) -> Policy {
         .await
         .expect("policy blob");
     Policy::from_bytes(&blob).expect("decodes")
+}
+
+/// A `StreamActions` stream with the robot token: where to send requests, and the replies.
+async fn open_stream(
+    client: &mut PlannerClient<Channel>,
+    depth: usize,
+) -> (mpsc::Sender<ActionRequest>, tonic::Streaming<ActionReply>) {
+    let (tx, rx) = mpsc::channel(depth);
+    let replies = client
+        .stream_actions(with_token(ReceiverStream::new(rx), ROBOT))
+        .await
+        .expect("StreamActions")
+        .into_inner();
+    (tx, replies)
 }
 
 fn request(policy: &str, state: &[f64], id: usize) -> ActionRequest {
@@ -136,12 +152,7 @@ async fn all_three_rpcs_equal_the_in_process_policy() {
         err.message()
     );
 
-    let (tx, rx) = mpsc::channel(8);
-    let mut replies = client
-        .stream_actions(with_token(ReceiverStream::new(rx), ROBOT))
-        .await
-        .expect("StreamActions")
-        .into_inner();
+    let (tx, mut replies) = open_stream(&mut client, 8).await;
     for (i, s) in states.iter().enumerate() {
         tx.send(request("unit", s, i)).await.unwrap();
         let r = replies.message().await.expect("reply").expect("open");
@@ -203,12 +214,7 @@ async fn all_three_rpcs_equal_the_in_process_policy() {
 
     // On a stream, a message that cannot be answered gets its error in its reply, and the
     // stream answers the next message as if nothing had happened.
-    let (tx, rx) = mpsc::channel(8);
-    let mut replies = client
-        .stream_actions(with_token(ReceiverStream::new(rx), ROBOT))
-        .await
-        .expect("StreamActions")
-        .into_inner();
+    let (tx, mut replies) = open_stream(&mut client, 8).await;
     tx.send(request("unit", &[1.0], 0)).await.unwrap();
     let r = replies.message().await.expect("reply").expect("open");
     let e = r.error.as_ref().expect("an error reply");
@@ -243,12 +249,7 @@ async fn a_version_swap_under_a_running_stream_fails_nothing() {
         .await;
     let states = query_states(16, 2.5, 5);
     let mut client = app.planner().await;
-    let (tx, rx) = mpsc::channel(4);
-    let mut replies = client
-        .stream_actions(with_token(ReceiverStream::new(rx), ROBOT))
-        .await
-        .expect("StreamActions")
-        .into_inner();
+    let (tx, mut replies) = open_stream(&mut client, 4).await;
 
     // Publish version 2 (a different reward, so answers differ) while the stream keeps going.
     let app_ref = &app;

@@ -4,6 +4,7 @@ mod common;
 use common::*;
 use futures::StreamExt;
 use std::time::Duration;
+use tonic::transport::Channel;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
 use tonic_health::pb::HealthCheckRequest;
@@ -12,11 +13,25 @@ use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
 use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
 use tonic_reflection::pb::v1::ServerReflectionRequest;
 
-#[tokio::test]
-async fn health_reports_the_planner_serving() {
-    let app = TestApp::start().await;
-    let mut health = HealthClient::new(app.channel().await);
-    for service in ["", "causalnav.v1.Planner"] {
+/// Both reflection protocols list every service the server runs, themselves included.
+fn assert_lists_services(names: Vec<String>) {
+    for want in [
+        "causalnav.v1.Planner",
+        "grpc.health.v1.Health",
+        "grpc.reflection.v1.ServerReflection",
+        "grpc.reflection.v1alpha.ServerReflection",
+    ] {
+        assert!(
+            names.iter().any(|n| n == want),
+            "{want} missing from {names:?}"
+        );
+    }
+}
+
+/// The overall status (`""`) and the Planner's.
+async fn statuses(health: &mut HealthClient<Channel>) -> [ServingStatus; 2] {
+    let mut out = [ServingStatus::Unknown; 2];
+    for (slot, service) in out.iter_mut().zip(["", "causalnav.v1.Planner"]) {
         let reply = health
             .check(HealthCheckRequest {
                 service: service.into(),
@@ -24,8 +39,16 @@ async fn health_reports_the_planner_serving() {
             .await
             .unwrap()
             .into_inner();
-        assert_eq!(reply.status(), ServingStatus::Serving, "{service:?}");
+        *slot = reply.status();
     }
+    out
+}
+
+#[tokio::test]
+async fn health_reports_the_planner_serving() {
+    let app = TestApp::start().await;
+    let mut health = HealthClient::new(app.channel().await);
+    assert_eq!(statuses(&mut health).await, [ServingStatus::Serving; 2]);
     let err = health
         .check(HealthCheckRequest {
             service: "no.such.Service".into(),
@@ -61,17 +84,7 @@ async fn reflection_lists_services_and_describes_the_planner() {
     let Some(MessageResponse::ListServicesResponse(list)) = first.message_response else {
         panic!("expected a service list, got {first:?}");
     };
-    let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
-    for want in [
-        "causalnav.v1.Planner",
-        "grpc.health.v1.Health",
-        "grpc.reflection.v1.ServerReflection",
-    ] {
-        assert!(
-            names.iter().any(|n| n == want),
-            "{want} missing from {names:?}"
-        );
-    }
+    assert_lists_services(list.service.into_iter().map(|s| s.name).collect());
     let second = replies.next().await.unwrap().unwrap();
     let Some(MessageResponse::FileDescriptorResponse(files)) = second.message_response else {
         panic!("expected a file descriptor, got {second:?}");
@@ -101,37 +114,17 @@ async fn health_follows_readiness() {
     let mut health = HealthClient::new(app.channel().await);
     let (status, body) = app.get("/readyz").await;
     assert_eq!(status, 503, "{body}");
-    for service in ["", "causalnav.v1.Planner"] {
-        let reply = health
-            .check(HealthCheckRequest {
-                service: service.into(),
-            })
-            .await
-            .unwrap()
-            .into_inner();
-        assert_eq!(reply.status(), ServingStatus::NotServing, "{service:?}");
-    }
+    assert_eq!(statuses(&mut health).await, [ServingStatus::NotServing; 2]);
     let dataset = app.dataset_with(200, 3).await;
     app.plan(&plan_spec(&dataset, "gate", 64, "-(x*x + y*y)"))
         .await;
     let (status, body) = app.get("/readyz").await;
     assert_eq!(status, 200, "{body}");
-    for service in ["", "causalnav.v1.Planner"] {
-        eventually("health to follow /readyz", Duration::from_secs(10), || {
-            let mut health = health.clone();
-            async move {
-                let reply = health
-                    .check(HealthCheckRequest {
-                        service: service.into(),
-                    })
-                    .await
-                    .unwrap()
-                    .into_inner();
-                (reply.status() == ServingStatus::Serving).then_some(())
-            }
-        })
-        .await;
-    }
+    eventually("health to follow /readyz", Duration::from_secs(10), || {
+        let mut health = health.clone();
+        async move { (statuses(&mut health).await == [ServingStatus::Serving; 2]).then_some(()) }
+    })
+    .await;
     app.finish().await;
 }
 
@@ -157,17 +150,6 @@ async fn reflection_v1alpha_lists_the_same_services() {
     let Some(AlphaResponse::ListServicesResponse(list)) = first.message_response else {
         panic!("expected a service list, got {first:?}");
     };
-    let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
-    for want in [
-        "causalnav.v1.Planner",
-        "grpc.health.v1.Health",
-        "grpc.reflection.v1.ServerReflection",
-        "grpc.reflection.v1alpha.ServerReflection",
-    ] {
-        assert!(
-            names.iter().any(|n| n == want),
-            "{want} missing from {names:?}"
-        );
-    }
+    assert_lists_services(list.service.into_iter().map(|s| s.name).collect());
     app.finish().await;
 }

@@ -450,11 +450,10 @@ fn from_estimate(e: EstimateError) -> ApiError {
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        let status = self.http_status();
-        if status.is_server_error() {
-            tracing::error!(code = self.code(), error = %self, "request failed");
-        }
-        (status, Json(self.body())).into_response()
+        // Only faults of the service are logged: a 503 is an answer (a readiness probe gets it
+        // every few seconds while a replica starts), not an incident.
+        self.log_if_internal("request failed");
+        (self.http_status(), Json(self.body())).into_response()
     }
 }
 
