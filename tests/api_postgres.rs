@@ -14,20 +14,10 @@ use tonic::transport::Channel;
 
 #[tokio::test]
 async fn two_replicas_run_each_job_once_and_both_answer() {
-    let Ok(base) = std::env::var("TEST_DATABASE_URL") else {
-        println!(
-            "skipped: two_replicas_run_each_job_once_and_both_answer (TEST_DATABASE_URL not set)"
-        );
+    let Some(pg) = PgSchema::create("two_replicas_run_each_job_once_and_both_answer").await else {
         return;
     };
-    let schema = format!("api_{}", uuid::Uuid::new_v4().simple());
-    let admin = sqlx::PgPool::connect(&base).await.expect("connect");
-    sqlx::query(sqlx::AssertSqlSafe(format!("CREATE SCHEMA {schema}")))
-        .execute(&admin)
-        .await
-        .expect("create schema");
-    let sep = if base.contains('?') { '&' } else { '?' };
-    let url = format!("{base}{sep}options[search_path]={schema}");
+    let url = pg.url.clone();
 
     let a = ServeProcess::spawn(&url, &["--lease-seconds", "3"]);
     let b = ServeProcess::spawn(&url, &["--lease-seconds", "3"]);
@@ -123,7 +113,5 @@ async fn two_replicas_run_each_job_once_and_both_answer() {
     assert_eq!(replies[0], replies[1]);
     assert_eq!(a.terminate().code(), Some(0));
     assert_eq!(b.terminate().code(), Some(0));
-    let _ = sqlx::query(sqlx::AssertSqlSafe(format!("DROP SCHEMA {schema} CASCADE")))
-        .execute(&admin)
-        .await;
+    pg.drop_schema().await;
 }

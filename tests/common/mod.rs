@@ -603,3 +603,42 @@ impl Drop for ServeProcess {
         let _ = self.child.wait();
     }
 }
+
+/// A fresh PostgreSQL schema on `TEST_DATABASE_URL` for a test of real server processes, and
+/// the URL that puts them in it. `None` (after printing the skip line naming `test`) when the
+/// variable is not set.
+pub struct PgSchema {
+    admin: sqlx::PgPool,
+    name: String,
+    /// The database URL with `search_path` set to the schema.
+    pub url: String,
+}
+
+impl PgSchema {
+    /// Create the schema, or say that `test` is skipped.
+    pub async fn create(test: &str) -> Option<Self> {
+        let Ok(base) = std::env::var("TEST_DATABASE_URL") else {
+            println!("skipped: {test} (TEST_DATABASE_URL not set)");
+            return None;
+        };
+        let name = format!("api_{}", uuid::Uuid::new_v4().simple());
+        let admin = sqlx::PgPool::connect(&base).await.expect("connect");
+        sqlx::query(sqlx::AssertSqlSafe(format!("CREATE SCHEMA {name}")))
+            .execute(&admin)
+            .await
+            .expect("create schema");
+        let sep = if base.contains('?') { '&' } else { '?' };
+        let url = format!("{base}{sep}options[search_path]={name}");
+        Some(Self { admin, name, url })
+    }
+
+    /// Drop the schema (the servers on it must have stopped).
+    pub async fn drop_schema(self) {
+        let _ = sqlx::query(sqlx::AssertSqlSafe(format!(
+            "DROP SCHEMA {} CASCADE",
+            self.name
+        )))
+        .execute(&self.admin)
+        .await;
+    }
+}
