@@ -13,6 +13,7 @@ pub mod jobs;
 pub mod serve;
 pub mod service;
 pub mod store;
+pub mod tls;
 
 /// Generated gRPC code for `proto/causalnav.proto` (docs/design.md §5.2).
 pub mod proto {

@@ -1,6 +1,7 @@
 //! `causalnav serve`: configuration, logging, the two listeners over one service core, and graceful
 //! shutdown on SIGINT and SIGTERM (docs/design.md §5).
 use std::net::SocketAddr;
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -23,6 +24,7 @@ use crate::jobs::{JobEvent, JobWork, PipelineWork, Runner, RunnerConfig, RunnerH
 use crate::proto::planner_server::PlannerServer;
 use crate::service::{Limits, Metrics, MetricsError, Service};
 use crate::store::{self, StoreError};
+use crate::tls::{self, ServerTls, TlsError, TlsFiles};
 
 /// The log line format.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -61,6 +63,16 @@ pub struct ServeConfig {
         hide_env_values = true
     )]
     pub robot_tokens: Vec<String>,
+    /// PEM certificate chain for TLS on both listeners (with `--tls-key`).
+    #[arg(long, env = "CAUSALNAV_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of `--tls-cert`.
+    #[arg(long, env = "CAUSALNAV_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// PEM CA certificates: gRPC then requires a client certificate issued by one of them
+    /// (mutual TLS for robots). Needs `--tls-cert`.
+    #[arg(long, env = "CAUSALNAV_TLS_CLIENT_CA", requires = "tls_cert")]
+    pub tls_client_ca: Option<PathBuf>,
     /// Accept every request without a token. For local use only.
     #[arg(long, env = "CAUSALNAV_INSECURE_NO_AUTH")]
     pub insecure_no_auth: bool,
@@ -127,6 +139,9 @@ impl ServeConfig {
             grpc_addr: SocketAddr::from(([127, 0, 0, 1], 0)),
             admin_tokens: Vec::new(),
             robot_tokens: Vec::new(),
+            tls_cert: None,
+            tls_key: None,
+            tls_client_ca: None,
             insecure_no_auth: false,
             log_format: LogFormat::Text,
             log: defaults::LOG.into(),
@@ -177,6 +192,9 @@ pub enum ServeError {
         /// What is wrong.
         reason: String,
     },
+    /// The TLS files are unusable.
+    #[error("tls: {0}")]
+    Tls(#[from] TlsError),
     /// A server task panicked.
     #[error("server task failed: {0}")]
     Join(#[from] tokio::task::JoinError),
@@ -210,6 +228,8 @@ pub struct RunningServer {
     grpc: JoinHandle<Result<(), ServeError>>,
     follower: JoinHandle<()>,
     readiness: JoinHandle<()>,
+    /// `https` when both listeners speak TLS, else `http`.
+    scheme: &'static str,
     runner: Option<RunnerHandle>,
     events: Option<JoinHandle<()>>,
     grace: Duration,
@@ -318,6 +338,33 @@ pub async fn start_with_work(
     } else {
         TokenSet::new(&config.admin_tokens, &config.robot_tokens)?
     };
+    let tls = match (&config.tls_cert, &config.tls_key) {
+        (Some(cert), Some(key)) => Some(ServerTls::load(&TlsFiles {
+            cert: cert.clone(),
+            key: key.clone(),
+            client_ca: config.tls_client_ca.clone(),
+        })?),
+        (None, None) if config.tls_client_ca.is_none() => None,
+        _ => {
+            return Err(ServeError::BadConfig {
+                flag: "tls-cert",
+                reason:
+                    "`--tls-cert` and `--tls-key` go together, and `--tls-client-ca` needs both"
+                        .into(),
+            })
+        }
+    };
+    if tls.is_none() && !config.insecure_no_auth {
+        for (name, addr) in [("REST", config.rest_addr), ("gRPC", config.grpc_addr)] {
+            if !addr.ip().is_loopback() {
+                tracing::warn!(
+                    listener = name, %addr,
+                    "!!! bearer tokens will cross the network in plaintext: anyone on the path \
+                     can read and replay them. Give --tls-cert and --tls-key. !!!"
+                );
+            }
+        }
+    }
     let grace = seconds("shutdown-grace-seconds", config.shutdown_grace_seconds)?;
     let lease = seconds("lease-seconds", config.lease_seconds)?;
     if config.policy_refresh_ms == 0 {
@@ -396,14 +443,24 @@ pub async fn start_with_work(
 
     let app = rest::router(service.clone(), tokens.clone()).layer(TraceLayer::new_for_http());
     let rest_stop = shutdown.clone();
+    let (rest_tls, grpc_tls) = match tls {
+        Some(t) => (Some(t.rest), Some(t.grpc)),
+        None => (None, None),
+    };
+    let scheme = if rest_tls.is_some() { "https" } else { "http" };
     let rest = tokio::spawn(async move {
-        axum::serve(rest_listener, app)
-            .with_graceful_shutdown(rest_stop.cancelled_owned())
-            .await
-            .map_err(|source| ServeError::Io {
-                what: "REST server",
-                source,
-            })
+        let served = match rest_tls {
+            Some(acceptor) => tls::serve_rest(rest_listener, acceptor, app, rest_stop).await,
+            None => {
+                axum::serve(rest_listener, app)
+                    .with_graceful_shutdown(rest_stop.cancelled_owned())
+                    .await
+            }
+        };
+        served.map_err(|source| ServeError::Io {
+            what: "REST server",
+            source,
+        })
     });
 
     let (health, health_service) = tonic_health::server::health_reporter();
@@ -434,7 +491,11 @@ pub async fn start_with_work(
         tonic::transport::server::TcpIncoming::from(grpc_listener).with_nodelay(Some(true));
     let grpc_stop = shutdown.clone();
     let grpc = tokio::spawn(async move {
-        let result = tonic::transport::Server::builder()
+        let mut builder = tonic::transport::Server::builder();
+        if let Some(config) = grpc_tls {
+            builder = builder.tls_config(config)?;
+        }
+        let result = builder
             .layer(GrpcMetricsLayer::new(metrics))
             .add_service(health_service)
             .add_service(reflection)
@@ -463,6 +524,7 @@ pub async fn start_with_work(
         grpc,
         follower,
         readiness,
+        scheme,
         runner,
         events,
         grace,
@@ -477,12 +539,12 @@ impl RunningServer {
 
     /// `http://addr` of the REST listener.
     pub fn rest_url(&self) -> String {
-        format!("http://{}", self.rest_addr)
+        format!("{}://{}", self.scheme, self.rest_addr)
     }
 
     /// `http://addr` of the gRPC listener.
     pub fn grpc_url(&self) -> String {
-        format!("http://{}", self.grpc_addr)
+        format!("{}://{}", self.scheme, self.grpc_addr)
     }
 
     /// Graceful shutdown: stop accepting, let in-flight requests finish (up to the grace period;

@@ -1,5 +1,6 @@
 //! `causalnav query` (one action query) and `causalnav loadtest` (an HDR-histogram load generator)
 //! over gRPC — there is no grpcurl on the target machines.
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use clap::{Args, ValueEnum};
@@ -13,7 +14,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::metadata::{Ascii, MetadataValue};
 use tonic::service::interceptor::InterceptedService;
 use tonic::service::Interceptor;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};
 
 use std::collections::HashMap;
 
@@ -63,6 +64,12 @@ pub enum ClientError {
         /// The server's message.
         message: String,
     },
+    /// A TLS file could not be read or the TLS settings are unusable.
+    #[error("tls: {reason}")]
+    Tls {
+        /// What failed.
+        reason: String,
+    },
     /// Every load-test call failed, so there is nothing to report.
     #[error("no call succeeded; first error: {first}")]
     NothingSucceeded {
@@ -96,6 +103,16 @@ pub struct Connection {
     /// The bearer token (robot or admin scope).
     #[arg(long, env = "CAUSALNAV_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
+    /// PEM CA that the server's certificate must chain to (default for `https://`: the
+    /// webpki roots).
+    #[arg(long, env = "CAUSALNAV_TLS_CA")]
+    pub tls_ca: Option<PathBuf>,
+    /// PEM client certificate, for a server that requires mutual TLS (with `--tls-key`).
+    #[arg(long, env = "CAUSALNAV_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of `--tls-cert`.
+    #[arg(long, env = "CAUSALNAV_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
 }
 
 /// Adds `authorization: Bearer <token>` to every call.
@@ -118,6 +135,29 @@ pub type AuthedChannel = InterceptedService<Channel, BearerInterceptor>;
 pub type AuthedClient = PlannerClient<AuthedChannel>;
 
 impl Connection {
+    /// TLS for an `https://` address or when a CA is given; `None` for plaintext.
+    fn client_tls(&self) -> Result<Option<ClientTlsConfig>, ClientError> {
+        if !self.grpc_url.starts_with("https://") && self.tls_ca.is_none() {
+            return Ok(None);
+        }
+        let read = |p: &PathBuf| {
+            std::fs::read(p).map_err(|e| ClientError::Tls {
+                reason: format!("reading {}: {e}", p.display()),
+            })
+        };
+        let _ = tokio_rustls::rustls::crypto::CryptoProvider::install_default(
+            crate::tls::crypto_provider(),
+        );
+        let mut tls = match &self.tls_ca {
+            Some(ca) => ClientTlsConfig::new().ca_certificate(Certificate::from_pem(read(ca)?)),
+            None => ClientTlsConfig::new().with_webpki_roots(),
+        };
+        if let (Some(cert), Some(key)) = (&self.tls_cert, &self.tls_key) {
+            tls = tls.identity(Identity::from_pem(read(cert)?, read(key)?));
+        }
+        Ok(Some(tls))
+    }
+
     /// Open one HTTP/2 connection and wrap it in a client that sends the token on every call.
     pub async fn connect(&self) -> Result<AuthedClient, ClientError> {
         Ok(PlannerClient::new(self.connect_channel().await?))
@@ -131,6 +171,12 @@ impl Connection {
                 reason: e.to_string(),
             })?
             .tcp_nodelay(true);
+        let endpoint = match self.client_tls()? {
+            Some(tls) => endpoint.tls_config(tls).map_err(|e| ClientError::Tls {
+                reason: e.to_string(),
+            })?,
+            None => endpoint,
+        };
         let channel = endpoint
             .connect()
             .await
@@ -603,6 +649,9 @@ mod tests {
             conn: Connection {
                 grpc_url,
                 token: None,
+                tls_ca: None,
+                tls_cert: None,
+                tls_key: None,
             },
             policy: policy.into(),
             rpc,
