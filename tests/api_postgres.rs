@@ -37,25 +37,7 @@ async fn two_replicas_run_each_job_once_and_both_answer() {
                 .await,
         );
     }
-    let jobs = &jobs;
-    let finished = eventually_every(
-        "all six jobs to succeed",
-        Duration::from_secs(600),
-        Duration::from_millis(100),
-        || async move {
-            let mut finished = Vec::new();
-            for job in jobs {
-                let j = ra.job(job).await;
-                if j["status"] != "succeeded" {
-                    assert!(j["status"] == "queued" || j["status"] == "running", "{j}");
-                    return ControlFlow::Continue(j);
-                }
-                finished.push(j);
-            }
-            ControlFlow::Break(finished)
-        },
-    )
-    .await;
+    let finished = ra.wait_all_succeeded(&jobs, Duration::from_secs(600)).await;
     // Exactly once: one claim each, and six distinct versions 1..=6 under the name.
     for j in &finished {
         assert_eq!(j["attempts"], 1, "{j}");

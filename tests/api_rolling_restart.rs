@@ -6,7 +6,6 @@
 mod common;
 
 use std::collections::HashMap;
-use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -163,25 +162,10 @@ async fn a_rolling_restart_under_load_fails_no_request_and_loses_no_job() {
     );
 
     // Every job ends succeeded and published once: the versions are exactly 1..=jobs.
-    let (ra, jobs) = (&a.rest, &jobs);
-    let finished = eventually_every(
-        "every job to succeed",
-        Duration::from_secs(600),
-        Duration::from_millis(100),
-        || async move {
-            let mut finished = Vec::new();
-            for job in jobs {
-                let j = ra.job(job).await;
-                if j["status"] != "succeeded" {
-                    assert!(j["status"] == "queued" || j["status"] == "running", "{j}");
-                    return ControlFlow::Continue(j);
-                }
-                finished.push(j);
-            }
-            ControlFlow::Break(finished)
-        },
-    )
-    .await;
+    let finished = a
+        .rest
+        .wait_all_succeeded(&jobs, Duration::from_secs(600))
+        .await;
     let attempts: Vec<u64> = finished
         .iter()
         .map(|j| j["attempts"].as_u64().unwrap())

@@ -171,6 +171,29 @@ impl RestClient {
         .await
     }
 
+    /// Wait until every job of `jobs` has succeeded (failing at once on a failed or cancelled
+    /// one) and return their final bodies, in order.
+    pub async fn wait_all_succeeded(&self, jobs: &[String], timeout: Duration) -> Vec<Value> {
+        eventually_every(
+            "every job to succeed",
+            timeout,
+            Duration::from_millis(100),
+            || async move {
+                let mut finished = Vec::new();
+                for job in jobs {
+                    let j = self.job(job).await;
+                    if j["status"] != "succeeded" {
+                        assert!(j["status"] == "queued" || j["status"] == "running", "{j}");
+                        return ControlFlow::Continue(j);
+                    }
+                    finished.push(j);
+                }
+                ControlFlow::Break(finished)
+            },
+        )
+        .await
+    }
+
     /// Submit a plan job and wait for it to succeed.
     pub async fn plan(&self, spec: &Value) -> Value {
         let job = self.submit(spec).await;
