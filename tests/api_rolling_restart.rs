@@ -41,8 +41,10 @@ impl Endpoints {
     }
 }
 
-/// The documented retry policy (docs/design.md §5.2): `UNAVAILABLE` is retried on the next
-/// replica, up to 10 attempts 50 ms apart; any other error is a failure.
+/// The documented retry policy (docs/design.md §5.2): `UNAVAILABLE`, and `CANCELLED` (what
+/// tonic reports when a draining replica closes the connection under a call it had not yet
+/// answered), are retried on the next replica, up to 10 attempts 50 ms apart; any other error
+/// is a failure.
 async fn get_action_with_retry(endpoints: &Endpoints, caller: usize) -> Result<(), String> {
     let mut last = String::new();
     for attempt in 0..10 {
@@ -55,14 +57,14 @@ async fn get_action_with_retry(endpoints: &Endpoints, caller: usize) -> Result<(
         };
         match client.get_action(with_token(request, ROBOT)).await {
             Ok(_) => return Ok(()),
-            Err(s) if s.code() == tonic::Code::Unavailable => {
+            Err(s) if matches!(s.code(), tonic::Code::Unavailable | tonic::Code::Cancelled) => {
                 last = s.to_string();
                 tokio::time::sleep(Duration::from_millis(50)).await;
             }
             Err(s) => return Err(s.to_string()),
         }
     }
-    Err(format!("still unavailable after 10 attempts: {last}"))
+    Err(format!("still failing after 10 attempts: {last}"))
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
