@@ -254,3 +254,62 @@ async fn upload_over_the_limit_gets_413_and_stores_nothing() {
     assert_eq!(app.count(&id).await, 0);
     app.finish().await;
 }
+
+/// `/moments` answers per point and action, checks its points once (docs/design.md §2), and its
+/// overlap summary is the share of the reply's own diagnostics per action.
+#[tokio::test]
+async fn moments_report_overlap_per_action_and_refuse_bad_points() {
+    let app = TestApp::start().await;
+    let dataset = app.dataset_with(400, 21).await;
+    // Inside the data and far outside it, where no neighbour is near but k still are.
+    let points = json!([[0.0, 0.0, 0.7], [0.5, -0.5, 0.7], [40.0, 40.0, 0.7]]);
+    let (s, b) = app
+        .post(
+            &format!("/v1/datasets/{dataset}/moments"),
+            &json!({"estimator": {"estimator": "ipw", "k": 16}, "points": points}),
+        )
+        .await;
+    assert_eq!(s, StatusCode::OK, "{b}");
+    let replies = b["points"].as_array().unwrap();
+    assert_eq!(replies.len(), 3);
+    let overlap = b["overlap"].as_array().unwrap();
+    assert_eq!(overlap.len(), 3, "{b}");
+    for (a, o) in overlap.iter().enumerate() {
+        let diag = |p: &Value| p["actions"][a]["diagnostics"].clone();
+        let share = |pred: &dyn Fn(&Value) -> bool| {
+            replies.iter().filter(|p| pred(&diag(p))).count() as f64 / 3.0
+        };
+        assert_eq!(o["pairs"], 3);
+        assert_eq!(o["no_neighbours"], share(&|d| d["n_a"] == 0), "{o}");
+        assert_eq!(
+            o["clipped"],
+            share(&|d| d["n_clipped"].as_u64() > Some(0)),
+            "{o}"
+        );
+    }
+    for (points, field, reason) in [
+        (json!([]), "points", "`points` is empty"),
+        (
+            json!([[0.0, 0.0]]),
+            "points",
+            "`points[0]` has 2 values, expected 3",
+        ),
+        (
+            json!([[0.0, 0.0, 2e12]]),
+            "points",
+            "`points[0][2]` = 2e12 is beyond",
+        ),
+    ] {
+        let (s, b) = app
+            .post(
+                &format!("/v1/datasets/{dataset}/moments"),
+                &json!({"points": points}),
+            )
+            .await;
+        assert_eq!(s, StatusCode::BAD_REQUEST, "{b}");
+        assert_eq!(b["error"]["field"], field, "{b}");
+        let got = b["error"]["reason"].as_str().unwrap();
+        assert!(got.contains(reason), "{got} (wanted {reason})");
+    }
+    app.finish().await;
+}

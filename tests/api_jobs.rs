@@ -56,6 +56,17 @@ async fn lifecycle_queued_running_succeeded_with_rising_progress() {
     assert_eq!(last["artifact"]["version"], 1);
     // The chain is the default evaluation, and the job says how policy iteration ended.
     assert_eq!(last["result"]["evaluation"], "chain");
+    // Overlap per action over the supporting states: one entry per action, shares in [0, 1].
+    let overlap = last["result"]["overlap"].as_array().unwrap();
+    assert_eq!(overlap.len(), 3, "{overlap:?}");
+    for (a, o) in overlap.iter().enumerate() {
+        assert_eq!(o["action"], a);
+        assert!(o["pairs"].as_u64().unwrap() > 0);
+        for share in ["no_neighbours", "low_ess", "clipped"] {
+            let v = o[share].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&v), "{share} = {v}");
+        }
+    }
     let converged = last["result"]["converged"].as_bool().unwrap();
     assert_eq!(converged, last["result"]["termination"] == "policy_stable");
     assert_eq!(last["detail"], last["result"]["detail"]);

@@ -273,7 +273,13 @@ async fn an_estimate_job_stores_the_pipeline_moment_field(t: &TestStore) {
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&stored.field.mu), bits(&expected.mu));
         assert_eq!(bits(&stored.field.sigma), bits(&expected.sigma));
-        assert_eq!(done.result.unwrap()["points"], expected.points);
+        let result = done.result.unwrap();
+        assert_eq!(result["points"], expected.points);
+        // The overlap summary is the one of the field it reports on.
+        assert_eq!(
+            result["overlap"],
+            serde_json::to_value(expected.overlap()).unwrap()
+        );
     }
     handle.shutdown().await;
 }

@@ -145,6 +145,8 @@ impl PipelineWork {
                 .collect::<Vec<_>>(),
             // The chain's hold, out-of-support mass, sparsity and value bounds (§4.8).
             "chain": outcome.chain,
+            // Per action, how much of the support the data covers (docs/design.md §3.4).
+            "overlap": outcome.overlap,
             "transitions": data.len,
         });
         let settings = serde_json::json!({
@@ -215,6 +217,7 @@ impl PipelineWork {
             "undefined": count(|d| !d.defined),
             "unknown": count(|d| d.unknown),
             "psd_projected": count(|d| d.psd_projected),
+            "overlap": field.overlap(),
             "transitions": data.len,
         });
         let settings = serde_json::json!({

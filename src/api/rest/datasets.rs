@@ -14,7 +14,7 @@ use crate::ingest::IngestReport;
 use crate::service::MomentsAnswer;
 use crate::service::{rfc3339, Service};
 use crate::store::DatasetInfo;
-use causalnav_core::estimate::{Diagnostics, EstimatorSettings, Schema, ShiftFrame};
+use causalnav_core::estimate::{ActionOverlap, Diagnostics, EstimatorSettings, Schema, ShiftFrame};
 
 /// Body of `POST /v1/datasets`: a name and the schema of docs/design.md §5.1a.
 #[derive(Debug, Deserialize, ToSchema)]
@@ -168,6 +168,10 @@ pub struct MomentsReply {
     pub frame: ShiftFrame,
     /// Per point.
     pub points: Vec<PointMoments>,
+    /// Per action, the shares of the points without, or with thin, overlap
+    /// (docs/design.md §3.4).
+    #[schema(value_type = Vec<Object>)]
+    pub overlap: Vec<ActionOverlap>,
 }
 
 /// Create a dataset from a schema.
@@ -298,6 +302,7 @@ pub async fn estimate_moments(
         dataset: id.to_string(),
         transitions: info.rows,
         frame: field.frame,
+        overlap: field.overlap(),
         points,
     }))
 }

@@ -37,6 +37,26 @@ pub struct Diagnostics {
     pub defined: bool,
 }
 
+/// Below this effective sample size an estimate rests on too few weighted neighbours to trust
+/// (docs/design.md §3.4, overlap summary).
+pub const LOW_ESS: f64 = 5.0;
+
+/// How well the data overlaps one action across a moment field (docs/design.md §3.4): the
+/// shares of its (point, action) pairs where overlap is missing or thin.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActionOverlap {
+    /// Index of the action.
+    pub action: usize,
+    /// Pairs (one per point) the shares are of.
+    pub pairs: usize,
+    /// Share with no neighbour that took the action (`n_a = 0`).
+    pub no_neighbours: f64,
+    /// Share with neighbours but an effective sample size below [`LOW_ESS`].
+    pub low_ess: f64,
+    /// Share where at least one neighbour's propensity was clipped.
+    pub clipped: f64,
+}
+
 /// μ, σ and diagnostics for `points × actions`, laid out point-major then action.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MomentField {
@@ -57,6 +77,25 @@ pub struct MomentField {
 }
 
 impl MomentField {
+    /// Per action, the shares of pairs without overlap, with thin overlap and with clipped
+    /// propensities.
+    pub fn overlap(&self) -> Vec<ActionOverlap> {
+        let n = self.points;
+        let share = |count: usize| if n == 0 { 0.0 } else { count as f64 / n as f64 };
+        (0..self.actions)
+            .map(|a| {
+                let pairs = || (0..n).map(|p| self.diagnostics(p, a));
+                ActionOverlap {
+                    action: a,
+                    pairs: n,
+                    no_neighbours: share(pairs().filter(|d| d.n_a == 0).count()),
+                    low_ess: share(pairs().filter(|d| d.n_a > 0 && d.ess < LOW_ESS).count()),
+                    clipped: share(pairs().filter(|d| d.n_clipped > 0).count()),
+                }
+            })
+            .collect()
+    }
+
     /// An all-undefined field of the given shape.
     pub fn new(points: usize, actions: usize, dim: usize, frame: ShiftFrame) -> Self {
         Self {
@@ -86,5 +125,47 @@ impl MomentField {
     /// Diagnostics of (point, action).
     pub fn diagnostics(&self, point: usize, action: usize) -> &Diagnostics {
         &self.diagnostics[point * self.actions + action]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn overlap_counts_missing_thin_and_clipped_pairs_per_action() {
+        let mut f = MomentField::new(4, 2, 1, ShiftFrame::World);
+        let set = |f: &mut MomentField, p: usize, a: usize, n_a: u32, ess: f64, n_clipped: u32| {
+            f.diagnostics[p * 2 + a] = Diagnostics {
+                n_a,
+                ess,
+                n_clipped,
+                ..Diagnostics::default()
+            };
+        };
+        // Action 0: one point without neighbours, one thin (ESS 2 < 5), two healthy of which
+        // one had a clipped propensity. Action 1: healthy everywhere.
+        set(&mut f, 0, 0, 0, 0.0, 0);
+        set(&mut f, 1, 0, 3, 2.0, 0);
+        set(&mut f, 2, 0, 20, 15.0, 1);
+        set(&mut f, 3, 0, 20, LOW_ESS, 0);
+        for p in 0..4 {
+            set(&mut f, p, 1, 30, 25.0, 0);
+        }
+        let o = f.overlap();
+        assert_eq!(
+            o[0],
+            ActionOverlap {
+                action: 0,
+                pairs: 4,
+                no_neighbours: 0.25,
+                low_ess: 0.25,
+                clipped: 0.25
+            }
+        );
+        assert_eq!(
+            (o[1].no_neighbours, o[1].low_ess, o[1].clipped),
+            (0.0, 0.0, 0.0)
+        );
     }
 }

@@ -18,7 +18,7 @@ pub mod synthetic;
 pub use dataset::{validate_transition, DataError, Dataset, DatasetBuilder, Transition};
 pub use dr::dr_estimate;
 pub use estimator::{BuildTimings, EstimateError, FieldTimings, MomentEstimator};
-pub use field::{Diagnostics, MomentField, ShiftFrame};
+pub use field::{ActionOverlap, Diagnostics, MomentField, ShiftFrame, LOW_ESS};
 pub use frames::{
     dataset_shifts, rotate_mu_to_body, rotate_mu_to_world, rotate_sigma_to_body,
     rotate_sigma_to_world, wrap_angle,

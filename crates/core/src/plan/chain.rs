@@ -465,6 +465,7 @@ impl Step for ChainStep<'_> {
             initial_assembly_s: self.initial_assembly_s,
             step_scale,
             chain: Some(diagnostics),
+            overlap: self.problem.moments.overlap(),
         })
     }
 }

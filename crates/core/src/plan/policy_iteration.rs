@@ -10,6 +10,7 @@ use super::problem::{PlanProblem, PreparedProblem};
 use super::settings::{Evaluation, ValidPlannerSettings};
 use super::system::{DenseSystem, PhaseTimes, RowChoice};
 use crate::cancel::CancelFlag;
+use crate::estimate::ActionOverlap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
@@ -149,6 +150,8 @@ pub struct PlanOutcome {
     pub step_scale: StepScale,
     /// The chain's diagnostics under the returned policy (chain evaluation only).
     pub chain: Option<ChainDiagnostics>,
+    /// How well the data overlaps each action at the supporting states (docs/design.md §3.4).
+    pub overlap: Vec<ActionOverlap>,
 }
 
 /// One step's displacement against the kernel's lengthscale, per state dimension, under a policy:
@@ -595,6 +598,7 @@ impl Step for CollocationStep<'_> {
             initial_assembly_s: self.initial_assembly_s,
             step_scale,
             chain: None,
+            overlap: self.problem.moments.overlap(),
         })
     }
 }
