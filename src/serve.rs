@@ -252,12 +252,19 @@ async fn readiness_status(service: &Service) -> ServingStatus {
     }
 }
 
-/// Keep gRPC health equal to `/readyz` (docs/design.md §5.2): check `Service::ready` at the
-/// policy cache's refresh cadence and publish changes, until shutdown.
-async fn follow_readiness(service: Service, health: HealthReporter, every: Duration) {
-    let mut tick = tokio::time::interval(every);
+/// Keep gRPC health equal to `/readyz` (docs/design.md §5.2): from the status published at
+/// start, check `Service::ready` at the policy cache's refresh cadence and publish changes,
+/// until shutdown.
+async fn follow_readiness(
+    service: Service,
+    health: HealthReporter,
+    every: Duration,
+    published: ServingStatus,
+) {
+    // The start-up check was just made; the first tick comes one interval later.
+    let mut tick = tokio::time::interval_at(tokio::time::Instant::now() + every, every);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let mut last = None;
+    let mut last = Some(published);
     loop {
         tokio::select! {
             _ = service.shutdown_token().cancelled() => break,
@@ -465,11 +472,13 @@ pub async fn start_with_work(
 
     let (health, health_service) = tonic_health::server::health_reporter();
     // The first check before the listener serves, so health never says more than `/readyz`.
-    set_health(&health, readiness_status(&service).await).await;
+    let initial = readiness_status(&service).await;
+    set_health(&health, initial).await;
     let readiness = tokio::spawn(follow_readiness(
         service.clone(),
         health.clone(),
         Duration::from_millis(config.policy_refresh_ms),
+        initial,
     ));
     // Both reflection protocols: grpcurl and grpcui speak `v1`, many older clients `v1alpha`.
     let reflection_sets = || {
