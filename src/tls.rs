@@ -57,8 +57,18 @@ pub enum TlsError {
 /// negotiate today. rustls 0.23.48 deprecated it for lacking post-quantum key exchange, and
 /// moving to aws-lc-rs is this function and one Cargo feature.
 #[allow(deprecated)]
-pub fn crypto_provider() -> rustls::crypto::CryptoProvider {
+fn crypto_provider() -> rustls::crypto::CryptoProvider {
     rustls::crypto::ring::default_provider()
+}
+
+/// The process-wide rustls provider, installed on first use: tonic builds its server and
+/// client configurations from the process default, our REST acceptor from the returned one.
+pub fn process_provider() -> Arc<rustls::crypto::CryptoProvider> {
+    // Fails only when a provider is already installed, which is then the one returned.
+    let _ = rustls::crypto::CryptoProvider::install_default(crypto_provider());
+    rustls::crypto::CryptoProvider::get_default()
+        .cloned()
+        .unwrap_or_else(|| Arc::new(crypto_provider()))
 }
 
 /// Every CERTIFICATE block of a PEM file, at least one.
@@ -95,9 +105,7 @@ impl ServerTls {
     /// Read and check the files; a broken file stops the server at start, never at the first
     /// handshake.
     pub fn load(files: &TlsFiles) -> Result<Self, TlsError> {
-        let provider = Arc::new(crypto_provider());
-        // tonic builds its own rustls configuration from the process default.
-        let _ = rustls::crypto::CryptoProvider::install_default((*provider).clone());
+        let provider = process_provider();
         let cert_pem = read(&files.cert)?;
         let key_pem = read(&files.key)?;
         let pem_error = |path: &Path, what: String| TlsError::Pem {

@@ -145,9 +145,8 @@ impl Connection {
                 reason: format!("reading {}: {e}", p.display()),
             })
         };
-        let _ = tokio_rustls::rustls::crypto::CryptoProvider::install_default(
-            crate::tls::crypto_provider(),
-        );
+        // tonic's client configuration reads the process default.
+        crate::tls::process_provider();
         let mut tls = match &self.tls_ca {
             Some(ca) => ClientTlsConfig::new().ca_certificate(Certificate::from_pem(read(ca)?)),
             None => ClientTlsConfig::new().with_webpki_roots(),
