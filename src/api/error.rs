@@ -71,11 +71,14 @@ pub enum ApiError {
         /// The configured limit.
         limit_bytes: u64,
     },
-    /// The upload's content type is none of NDJSON, CSV or JSON.
-    #[error("unsupported content type `{content_type}`; use application/x-ndjson, text/csv or application/json")]
+    /// The body's content type is not one the route reads (JSON bodies: `application/json`;
+    /// uploads: NDJSON, CSV or a JSON array).
+    #[error("unsupported content type `{content_type}`; use {expected}")]
     UnsupportedMediaType {
         /// The content type given.
         content_type: String,
+        /// What the route reads, in words.
+        expected: &'static str,
     },
     /// An `Idempotency-Key` was reused with a different request body.
     #[error("idempotency key `{key}` was already used for a different request")]
@@ -244,7 +247,7 @@ impl ApiError {
                 m.insert("got".into(), json!(got));
                 m.insert("limit".into(), json!(limit));
             }
-            ApiError::UnsupportedMediaType { content_type } => {
+            ApiError::UnsupportedMediaType { content_type, .. } => {
                 m.insert("content_type".into(), json!(content_type));
             }
             ApiError::IdempotencyConflict { key } => {
@@ -404,9 +407,10 @@ fn from_ingest(e: IngestError) -> ApiError {
             reason: "the upload contains no transitions".into(),
         },
         IngestError::TooLarge { limit } => ApiError::PayloadTooLarge { limit_bytes: limit },
-        IngestError::UnsupportedMediaType { content_type } => {
-            ApiError::UnsupportedMediaType { content_type }
-        }
+        IngestError::UnsupportedMediaType { content_type } => ApiError::UnsupportedMediaType {
+            content_type,
+            expected: "application/x-ndjson, text/csv or application/json",
+        },
         IngestError::Body(reason) => ApiError::BadRequest {
             field: "body".into(),
             reason,

@@ -1,7 +1,11 @@
 //! The OpenAPI 3.1 document of the REST API, generated from the handlers' `#[utoipa::path]`
 //! attributes (served at `/openapi.json`).
+use utoipa::openapi::content::Content;
+use utoipa::openapi::path::{Operation, ParameterIn};
+use utoipa::openapi::response::Response;
 use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
-use utoipa::{Modify, OpenApi};
+use utoipa::openapi::{Ref, RefOr};
+use utoipa::{Modify, OpenApi, ToSchema};
 
 use super::rest::{datasets, jobs, operations, policies};
 
@@ -18,6 +22,113 @@ impl Modify for BearerScheme {
     }
 }
 
+/// The error body every failure carries (docs/design.md §5.1 "Errors"), as `api::error` writes it.
+#[derive(ToSchema)]
+#[expect(dead_code, reason = "describes the body `api::error` builds as JSON")]
+struct ErrorBody {
+    error: ErrorDetail,
+}
+
+/// The error: a stable code, a message, and details that name the field, row, limit or scope.
+#[derive(ToSchema)]
+#[expect(dead_code, reason = "describes the body `api::error` builds as JSON")]
+struct ErrorDetail {
+    /// `bad_request`, `not_found`, `unauthenticated`, ... (docs/design.md §5.1).
+    code: String,
+    /// What went wrong, in a sentence.
+    message: String,
+}
+
+/// Adds the statuses every route of a kind can answer, each with the error body: 401 and 403
+/// where a token is needed, 400 for a malformed path id, 404 where a path names a resource, 413
+/// and 415 where a body is read, 400 where a query is read, and 500 everywhere. Also gives every declared 4xx/5xx reply
+/// the error body, so that a new route cannot leave one undescribed.
+struct ErrorResponses;
+
+impl ErrorResponses {
+    fn add(op: &mut Operation, status: &str, description: &str) {
+        op.responses
+            .responses
+            .entry(status.to_owned())
+            .or_insert_with(|| RefOr::T(Response::new(description)));
+    }
+
+    fn operation(op: &mut Operation) {
+        if op.security.as_ref().is_some_and(|s| !s.is_empty()) {
+            Self::add(op, "401", "missing or invalid bearer token");
+            Self::add(op, "403", "the token lacks the route's scope");
+        }
+        let in_path = op
+            .parameters
+            .iter()
+            .flatten()
+            .any(|p| p.parameter_in == ParameterIn::Path);
+        if in_path {
+            Self::add(op, "400", "a malformed path parameter");
+            Self::add(op, "404", "no such resource");
+        }
+        let in_query = op
+            .parameters
+            .iter()
+            .flatten()
+            .any(|p| p.parameter_in == ParameterIn::Query);
+        if in_query {
+            Self::add(op, "400", "a malformed or unknown query parameter");
+        }
+        if op.request_body.is_some() {
+            Self::add(op, "400", "the body is malformed or breaks a rule");
+            Self::add(op, "413", "the body exceeds its limit");
+            Self::add(
+                op,
+                "415",
+                "the body's content type is not one the route reads",
+            );
+        }
+        Self::add(
+            op,
+            "500",
+            "internal error (the cause is in the server's log)",
+        );
+        for (status, reply) in op.responses.responses.iter_mut() {
+            let RefOr::T(reply) = reply else { continue };
+            if (status.starts_with('4') || status.starts_with('5')) && reply.content.is_empty() {
+                reply.content.insert(
+                    "application/json".into(),
+                    Content::new(Some(Ref::from_schema_name("ErrorBody"))),
+                );
+            }
+        }
+    }
+}
+
+impl Modify for ErrorResponses {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        for item in openapi.paths.paths.values_mut() {
+            for op in [
+                &mut item.get,
+                &mut item.put,
+                &mut item.post,
+                &mut item.delete,
+                &mut item.patch,
+            ]
+            .into_iter()
+            .flatten()
+            {
+                Self::operation(op);
+            }
+        }
+        let components = openapi.components.get_or_insert_with(Default::default);
+        components.schemas.insert(
+            "ErrorBody".into(),
+            <ErrorBody as utoipa::PartialSchema>::schema(),
+        );
+        components.schemas.insert(
+            "ErrorDetail".into(),
+            <ErrorDetail as utoipa::PartialSchema>::schema(),
+        );
+    }
+}
+
 /// The API description: every REST route with its bodies, replies and scopes.
 #[derive(OpenApi)]
 #[openapi(
@@ -29,7 +140,9 @@ impl Modify for BearerScheme {
         policies::list_policies, policies::get_policy, policies::policy_action,
         operations::healthz, operations::readyz, operations::metrics, operations::openapi,
     ),
-    modifiers(&BearerScheme),
+    // Named only by `GET /v1/jobs`'s query, which utoipa does not collect from.
+    components(schemas(crate::store::JobStatus)),
+    modifiers(&BearerScheme, &ErrorResponses),
     tags(
         (name = "datasets", description = "Datasets and transition uploads (admin scope)"),
         (name = "jobs", description = "Estimate and plan jobs (admin scope)"),

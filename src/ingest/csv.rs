@@ -159,7 +159,8 @@ impl CsvLayout {
                 })
             };
             match *slot {
-                CsvSlot::Episode => tr.episode = text.to_string(),
+                // Verbatim, as NDJSON keeps a JSON string: spaces inside a quoted field are data.
+                CsvSlot::Episode => tr.episode = field.to_string(),
                 CsvSlot::T => {
                     tr.t = text.parse().map_err(|_| {
                         RowError::new(

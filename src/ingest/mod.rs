@@ -127,6 +127,40 @@ pub struct IngestReport {
     pub idempotent_replay: bool,
 }
 
+/// Decode a whole body without a store, fed in the given pieces: the rows `ingest` would store,
+/// or the error it would refuse the upload with (the framing, decoding and per-row checks of
+/// docs/design.md §5.1a and the optional-column rule of §5.1, for a dataset with no rows yet).
+/// For tools, property tests and the fuzz targets, which check that the pieces do not matter.
+pub fn decode_body<'a>(
+    format: UploadFormat,
+    schema: &causalnav_core::estimate::Schema,
+    pieces: impl IntoIterator<Item = &'a [u8]>,
+) -> Result<Vec<Transition>, IngestError> {
+    let mut parser = RecordParser::new(format, schema);
+    let mut optional = OptionalColumns {
+        propensity: None,
+        reward: None,
+    };
+    let mut rows = Vec::new();
+    let mut drain = |parser: &mut RecordParser, rows: &mut Vec<Transition>| {
+        while let Some(tr) = parser.next_transition()? {
+            optional.check(parser.rows, &tr)?;
+            rows.push(tr);
+        }
+        Ok::<(), IngestError>(())
+    };
+    for piece in pieces {
+        parser.feed(piece);
+        drain(&mut parser, &mut rows)?;
+    }
+    parser.end();
+    drain(&mut parser, &mut rows)?;
+    if rows.is_empty() {
+        return Err(IngestError::Empty);
+    }
+    Ok(rows)
+}
+
 /// Whether the optional columns are present, fixed by the dataset's rows or else by the first
 /// row of the upload: a dataset whose propensities cover only some rows could never be used with
 /// logged propensities, so a mismatch is a row error (docs/design.md §5.1).

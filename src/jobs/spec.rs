@@ -23,7 +23,7 @@ pub enum JobSpec {
 }
 
 /// `kind: "estimate"`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct EstimateJob {
     /// The dataset to learn from.
@@ -43,7 +43,7 @@ pub struct EstimateJob {
 }
 
 /// `kind: "plan"`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PlanJob {
     /// The dataset to learn from.
@@ -59,6 +59,43 @@ pub struct PlanJob {
     /// The feature at the supporting states.
     #[serde(default)]
     pub feature: SupportFeature,
+}
+
+/// Each variant wraps a struct that denies unknown fields, so `kind` is merged into its object
+/// (`causalnav_core::openapi::tagged`).
+impl utoipa::PartialSchema for JobSpec {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use causalnav_core::openapi::{one_of, tagged};
+        one_of(
+            "A job to run (docs/design.md §5.1a).",
+            [
+                tagged(
+                    "kind",
+                    "estimate",
+                    "Estimate the moment field at a set of points and store it.",
+                    <EstimateJob as utoipa::PartialSchema>::schema(),
+                ),
+                tagged(
+                    "kind",
+                    "plan",
+                    "Estimate at the supporting states, solve the policy and publish it.",
+                    <PlanJob as utoipa::PartialSchema>::schema(),
+                ),
+            ],
+        )
+    }
+}
+
+impl utoipa::ToSchema for JobSpec {
+    fn schemas(
+        schemas: &mut Vec<(
+            String,
+            utoipa::openapi::RefOr<utoipa::openapi::schema::Schema>,
+        )>,
+    ) {
+        <EstimateJob as utoipa::ToSchema>::schemas(schemas);
+        <PlanJob as utoipa::ToSchema>::schemas(schemas);
+    }
 }
 
 /// A job spec that cannot run on its dataset.

@@ -81,7 +81,6 @@ pub struct PolicyMeta {
     /// Names of the action parameters.
     pub action_params: Vec<String>,
     /// The action set.
-    #[schema(value_type = Vec<Object>)]
     pub actions: Vec<ActionSpec>,
     /// Estimator and planner settings as given to the job.
     #[schema(value_type = Object)]

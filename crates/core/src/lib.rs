@@ -8,6 +8,8 @@ pub mod angle;
 pub mod bench;
 pub mod cancel;
 pub mod estimate;
+#[cfg(feature = "openapi")]
+pub mod openapi;
 pub mod pipeline;
 pub mod plan;
 pub mod points;

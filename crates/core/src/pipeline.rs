@@ -16,6 +16,7 @@ use thiserror::Error;
 
 /// Where the feature at each supporting state comes from (docs/design.md §4.1).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum SupportFeature {
     /// One context vector for every supporting state (e.g. mass = 20).

@@ -7,6 +7,8 @@ use causalnav_core::plan::{
     Termination,
 };
 use causalnav_core::{CancelFlag, PointError, MAX_QUERY_MAGNITUDE};
+use proptest::strategy::Strategy;
+use proptest::{prop_assert, prop_assert_eq, prop_assume};
 
 #[path = "plan_common.rs"]
 mod common;
@@ -522,5 +524,75 @@ fn halton_support_and_derived_lengthscales_plan() {
             2,
             "{evaluation:?}"
         );
+    }
+}
+
+/// A random 2-D problem: an m×m grid on [−half, half]², per-action drift and noise, and some
+/// pairs without an estimate.
+fn random_problem(
+    m: usize,
+    half: f64,
+    moves: &[([f64; 2], f64)],
+    undefined: &[bool],
+) -> PlanProblem {
+    let mut problem = problem_2d(m, half);
+    let n = m * m;
+    let a = problem.actions.len();
+    for p in 0..n {
+        for k in 0..a {
+            let o = p * a + k;
+            let (mu, noise) = moves[k];
+            problem.moments.mu[o * 2..o * 2 + 2].copy_from_slice(&mu);
+            let s = &mut problem.moments.sigma[o * 4..o * 4 + 4];
+            s.copy_from_slice(&[
+                mu[0] * mu[0] + noise,
+                mu[0] * mu[1],
+                mu[0] * mu[1],
+                mu[1] * mu[1] + noise,
+            ]);
+            // Action 0 stays defined everywhere, so every state has a choice.
+            if k > 0 && undefined[o % undefined.len()] {
+                problem.moments.mu[o * 2..o * 2 + 2].fill(f64::NAN);
+                problem.moments.sigma[o * 4..o * 4 + 4].fill(f64::NAN);
+                problem.moments.diagnostics[o].defined = false;
+            }
+        }
+    }
+    problem
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(24))]
+
+    /// Any solved policy encodes to bytes that decode to a policy with the same encoding and
+    /// bit-identical answers, inside and outside its support (docs/design.md §4.11).
+    #[test]
+    fn any_policy_survives_encode_then_decode(
+        m in 3usize..7,
+        half in 1.0f64..4.0,
+        moves in proptest::collection::vec(
+            ((-0.3f64..0.3, -0.3f64..0.3), 0.005f64..0.05).prop_map(|((x, y), v)| ([x, y], v)),
+            5,
+        ),
+        undefined in proptest::collection::vec(proptest::bool::weighted(0.2), 1..16),
+        chain in proptest::bool::ANY,
+        queries in proptest::collection::vec((-6.0f64..6.0, -6.0f64..6.0), 20),
+    ) {
+        let problem = random_problem(m, half, &moves, &undefined);
+        let evaluation = if chain { Evaluation::Chain } else { Evaluation::Collocation };
+        let settings = PlannerSettings { max_iterations: 10, ..settings_2d(evaluation) };
+        let out = plan(&problem, &settings);
+        prop_assume!(out.is_ok(), "the random problem did not plan: {:?}", out.err());
+        let policy = out.expect("checked above").policy;
+        let bytes = policy.to_bytes();
+        let back = Policy::from_bytes(&bytes).expect("a policy's own bytes decode");
+        prop_assert_eq!(back.to_bytes(), bytes);
+        for (x, y) in queries {
+            match (policy.action(&[x, y], &[]), back.action(&[x, y], &[])) {
+                (Ok(p), Ok(q)) => prop_assert!(same_answer(&p, &q), "at ({}, {})", x, y),
+                (Err(p), Err(q)) => prop_assert_eq!(p, q),
+                (p, q) => prop_assert!(false, "at ({}, {}): {:?} vs {:?}", x, y, p, q),
+            }
+        }
     }
 }

@@ -6,6 +6,8 @@ use axum::http::HeaderMap;
 use axum::http::StatusCode;
 use axum::Json;
 use serde::{Deserialize, Serialize};
+use utoipa::openapi::schema::{ObjectBuilder, Type};
+use utoipa::openapi::RefOr;
 use utoipa::ToSchema;
 
 use super::{parse_id, ApiJson};
@@ -17,14 +19,40 @@ use crate::store::DatasetInfo;
 use causalnav_core::estimate::{ActionOverlap, Diagnostics, EstimatorSettings, Schema, ShiftFrame};
 
 /// Body of `POST /v1/datasets`: a name and the schema of docs/design.md §5.1a.
-#[derive(Debug, Deserialize, ToSchema)]
+#[derive(Debug, Deserialize)]
 #[serde(try_from = "serde_json::Map<String, serde_json::Value>")]
 pub struct CreateDataset {
     /// A human name, e.g. `track-logs`.
     pub name: String,
     /// State dimensions, features, action parameters, actions and the optional pose.
-    #[schema(value_type = Object)]
     pub schema: Schema,
+}
+
+/// The body is the `Schema` object with a `name` beside its keys, so its document is `Schema`'s
+/// own, derived from the type serde parses, with that one property added.
+impl utoipa::PartialSchema for CreateDataset {
+    fn schema() -> RefOr<utoipa::openapi::schema::Schema> {
+        let mut body = <Schema as utoipa::PartialSchema>::schema();
+        if let RefOr::T(utoipa::openapi::schema::Schema::Object(object)) = &mut body {
+            object.properties.insert(
+                "name".into(),
+                ObjectBuilder::new()
+                    .schema_type(Type::String)
+                    .min_length(Some(1))
+                    .pattern(Some(r"\S"))
+                    .description(Some("A human name, e.g. `track-logs`; not blank."))
+                    .into(),
+            );
+            object.required.insert(0, "name".into());
+        }
+        body
+    }
+}
+
+impl ToSchema for CreateDataset {
+    fn schemas(schemas: &mut Vec<(String, RefOr<utoipa::openapi::schema::Schema>)>) {
+        <Schema as ToSchema>::schemas(schemas);
+    }
 }
 
 /// The name is taken out and the rest read as a `Schema`, whose unknown fields are errors
@@ -60,7 +88,6 @@ pub struct DatasetView {
     /// Its name.
     pub name: String,
     /// Its schema.
-    #[schema(value_type = Object)]
     pub schema: Schema,
     /// Creation time, RFC 3339.
     pub created_at: String,
@@ -127,9 +154,9 @@ impl From<DatasetInfo> for DatasetView {
 pub struct MomentsRequest {
     /// Estimator settings (docs/design.md §3); defaults apply to missing fields.
     #[serde(default)]
-    #[schema(value_type = Object)]
     pub estimator: EstimatorSettings,
     /// Query points, each `(s, c)`: the state then the feature.
+    #[schema(min_items = 1)]
     pub points: Vec<Vec<f64>>,
 }
 
@@ -138,12 +165,13 @@ pub struct MomentsRequest {
 pub struct ActionMoments {
     /// The action's name.
     pub action: String,
-    /// First moment of the shift (`null` entries where undefined).
+    /// First moment of the shift (`null` entries where undefined: NaN is written as `null`).
+    #[schema(value_type = Vec<Option<f64>>)]
     pub mu: Vec<f64>,
-    /// Raw second moment `E[Δs Δsᵀ]`, row-major d×d.
+    /// Raw second moment `E[Δs Δsᵀ]`, row-major d×d (`null` entries where undefined).
+    #[schema(value_type = Vec<Option<f64>>)]
     pub sigma: Vec<f64>,
     /// The §3.4 diagnostics.
-    #[schema(value_type = Object)]
     pub diagnostics: Diagnostics,
 }
 
@@ -164,13 +192,11 @@ pub struct MomentsReply {
     /// Transitions the estimate used.
     pub transitions: u64,
     /// The frame of μ and σ.
-    #[schema(value_type = String)]
     pub frame: ShiftFrame,
     /// Per point.
     pub points: Vec<PointMoments>,
     /// Per action, the shares of the points without, or with thin, overlap
     /// (docs/design.md §3.4).
-    #[schema(value_type = Vec<Object>)]
     pub overlap: Vec<ActionOverlap>,
 }
 
@@ -198,7 +224,7 @@ pub async fn list_datasets(
 
 /// Show one dataset: counts per action, bounds and size.
 #[utoipa::path(get, path = "/v1/datasets/{id}", tag = "datasets",
-    params(("id" = String, Path, description = "dataset id")),
+    params(("id" = uuid::Uuid, Path, description = "dataset id")),
     responses((status = 200, body = DatasetView), (status = 404, description = "no such dataset")),
     security(("bearer" = ["admin"])))]
 pub async fn get_dataset(
@@ -215,10 +241,14 @@ pub async fn get_dataset(
     path = "/v1/datasets/{id}/transitions",
     tag = "datasets",
     params(
-        ("id" = String, Path, description = "Dataset id"),
+        ("id" = uuid::Uuid, Path, description = "Dataset id"),
         ("Idempotency-Key" = Option<String>, Header, description = "Replays the stored reply of an earlier request with the same key"),
     ),
-    request_body(content = String, description = "NDJSON (application/x-ndjson), CSV with a header row (text/csv) or a JSON array (application/json) of transitions (docs/design.md §5.1a)"),
+    request_body(content(
+            (String = "application/x-ndjson"),
+            (String = "text/csv"),
+            (Vec<Object> = "application/json"),
+        ), description = "NDJSON (application/x-ndjson), CSV with a header row (text/csv) or a JSON array (application/json) of transitions (docs/design.md §5.1a)"),
     responses(
         (status = 201, description = "All rows stored", body = IngestReport),
         (status = 200, description = "Idempotent replay of an earlier request", body = IngestReport),
@@ -259,7 +289,7 @@ pub async fn upload_transitions(
 
 /// Estimate μ, σ and the diagnostics now, for a bounded batch of points.
 #[utoipa::path(post, path = "/v1/datasets/{id}/moments", tag = "datasets",
-    params(("id" = String, Path, description = "dataset id")),
+    params(("id" = uuid::Uuid, Path, description = "dataset id")),
     request_body = MomentsRequest,
     responses((status = 200, body = MomentsReply), (status = 400, description = "invalid settings or points"),
               (status = 404, description = "no such dataset"),

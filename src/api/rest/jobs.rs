@@ -16,34 +16,6 @@ use crate::jobs::JobSpec;
 use crate::service::{rfc3339, Service, ServiceError};
 use crate::store::{JobRecord, JobStatus};
 
-/// Body of `POST /v1/jobs` (docs/design.md §5.1), for the OpenAPI document; the handler parses it as
-/// `jobs::JobSpec`, which rejects unknown fields.
-#[derive(Debug, ToSchema)]
-#[expect(
-    dead_code,
-    reason = "describes the body for the OpenAPI document only; `JobSpec` parses it"
-)]
-pub struct CreateJob {
-    /// `estimate` or `plan`.
-    #[schema(example = "plan")]
-    pub kind: String,
-    /// The dataset id.
-    pub dataset: String,
-    /// Estimator settings (docs/design.md §3); defaults apply to missing fields.
-    #[schema(value_type = Object)]
-    pub estimator: Option<Value>,
-    /// Planner settings (docs/design.md §4); defaults apply to missing fields.
-    #[schema(value_type = Object)]
-    pub planner: Option<Value>,
-    /// The policy name a plan job publishes under (`[A-Za-z0-9._-]`, at most 128 bytes).
-    pub publish_as: Option<String>,
-    /// The feature at the supporting states: `"from_data"` (default) or `{"constant": [..]}`.
-    #[schema(value_type = Object)]
-    pub feature: Option<Value>,
-    /// Estimate jobs only: the query points, each `(s, c)`.
-    pub points: Option<Vec<Vec<f64>>>,
-}
-
 /// A job as `GET /v1/jobs/{id}` shows it.
 #[derive(Debug, Serialize, ToSchema)]
 pub struct JobView {
@@ -83,7 +55,7 @@ pub struct JobView {
     /// How many times a worker claimed it.
     pub attempts: u32,
     /// The spec as submitted.
-    #[schema(value_type = Object)]
+    #[schema(value_type = JobSpec)]
     pub spec: Value,
 }
 
@@ -120,19 +92,29 @@ impl From<JobRecord> for JobView {
 
 /// `GET /v1/jobs` filters.
 #[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
 pub struct JobFilter {
     /// Only jobs in this status.
-    pub status: Option<String>,
-    /// At most this many (default 100, max 1000).
+    pub status: Option<JobStatus>,
+    /// At most this many: 1 to 1000, default 100.
+    #[param(minimum = 1, maximum = 1000)]
     pub limit: Option<u32>,
 }
 
-fn limit_of(filter: &JobFilter) -> u32 {
-    filter.limit.unwrap_or(100).clamp(1, 1000)
+/// The filter's limit, refused outside 1..=1000 rather than clamped, so that a typo is seen.
+fn limit_of(filter: &JobFilter) -> Result<u32, ApiError> {
+    match filter.limit.unwrap_or(100) {
+        n @ 1..=1000 => Ok(n),
+        n => Err(ApiError::BadRequest {
+            field: "limit".into(),
+            reason: format!("{n} is outside 1..=1000"),
+        }),
+    }
 }
 
 /// Enqueue an `estimate` or `plan` job.
-#[utoipa::path(post, path = "/v1/jobs", request_body = CreateJob, tag = "jobs",
+#[utoipa::path(post, path = "/v1/jobs", request_body = JobSpec, tag = "jobs",
     responses((status = 202, body = JobView), (status = 400, description = "invalid job"),
               (status = 404, description = "no such dataset")),
     security(("bearer" = ["admin"])))]
@@ -156,20 +138,13 @@ pub async fn list_jobs(
         field: "query".into(),
         reason: rej.body_text(),
     })?;
-    let status = match &filter.status {
-        Some(s) => Some(JobStatus::parse(s).ok_or_else(|| ApiError::BadRequest {
-            field: "status".into(),
-            reason: format!("`{s}` is not one of queued, running, succeeded, failed, cancelled"),
-        })?),
-        None => None,
-    };
-    let jobs = service.list_jobs(status, limit_of(&filter)).await?;
+    let jobs = service.list_jobs(filter.status, limit_of(&filter)?).await?;
     Ok(Json(jobs.into_iter().map(Into::into).collect()))
 }
 
 /// Show one job: status, progress, stage, timings, error and results.
 #[utoipa::path(get, path = "/v1/jobs/{id}", tag = "jobs",
-    params(("id" = String, Path, description = "job id")),
+    params(("id" = uuid::Uuid, Path, description = "job id")),
     responses((status = 200, body = JobView), (status = 404, description = "no such job")),
     security(("bearer" = ["admin"])))]
 pub async fn get_job(
@@ -182,7 +157,7 @@ pub async fn get_job(
 
 /// Cancel a job: a queued one at once, a running one at its next checkpoint.
 #[utoipa::path(post, path = "/v1/jobs/{id}/cancel", tag = "jobs",
-    params(("id" = String, Path, description = "job id")),
+    params(("id" = uuid::Uuid, Path, description = "job id")),
     responses((status = 200, body = JobView), (status = 404, description = "no such job"),
               (status = 409, description = "the job already finished")),
     security(("bearer" = ["admin"])))]

@@ -40,6 +40,7 @@ where
             Ok(Json(v)) => Ok(ApiJson(v)),
             Err(JsonRejection::MissingJsonContentType(_)) => Err(ApiError::UnsupportedMediaType {
                 content_type: "none or not application/json".into(),
+                expected: "application/json",
             }),
             Err(rej) if rej.status() == StatusCode::PAYLOAD_TOO_LARGE => {
                 Err(ApiError::PayloadTooLarge {

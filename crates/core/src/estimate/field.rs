@@ -3,6 +3,7 @@ use serde::{Deserialize, Serialize};
 
 /// The frame a shift is expressed in (docs/design.md §3.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum ShiftFrame {
     /// World-frame shifts `s_next − s` (angles wrapped).
@@ -14,14 +15,18 @@ pub enum ShiftFrame {
 
 /// Per-(point, action) diagnostics of docs/design.md §3.4 and the `unknown` flag of §4.5.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Diagnostics {
     /// Count of action a in N(u).
     pub n_a: u32,
     /// Effective sample size `(Σw)²/Σw²` of the IPW weights (0 when n_a = 0).
     pub ess: f64,
     /// Minimum ê over the neighbours with action a (NaN when n_a = 0).
+    // NaN is written as JSON `null`, so the document says the value may be null.
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<f64>))]
     pub e_min: f64,
     /// Maximum ê over the neighbours with action a (NaN when n_a = 0).
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<f64>))]
     pub e_max: f64,
     /// Number of neighbours with action a whose ê was clipped.
     pub n_clipped: u32,
@@ -44,6 +49,7 @@ pub const LOW_ESS: f64 = 5.0;
 /// How well the data overlaps one action across a moment field (docs/design.md §3.4): the
 /// shares of its (point, action) pairs where overlap is missing or thin.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ActionOverlap {
     /// Index of the action.
     pub action: usize,

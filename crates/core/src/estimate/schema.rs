@@ -4,6 +4,7 @@ use thiserror::Error;
 
 /// Whether a state dimension is a plain real line or an angle wrapped to (-π, π].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum DimKind {
     /// An ordinary real-valued coordinate.
@@ -14,9 +15,11 @@ pub enum DimKind {
 
 /// One state dimension.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct StateDim {
     /// The dimension's name, used in CSV headers and expressions.
+    #[cfg_attr(feature = "openapi", schema(min_length = 1))]
     pub name: String,
     /// Linear or angle.
     pub kind: DimKind,
@@ -24,17 +27,21 @@ pub struct StateDim {
 
 /// One feature (context) dimension such as friction or mass.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct FeatureDim {
     /// The feature's name.
+    #[cfg_attr(feature = "openapi", schema(min_length = 1))]
     pub name: String,
 }
 
 /// One discrete action with its numeric parameters, e.g. `(v, ω)`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct ActionSpec {
     /// The action's name.
+    #[cfg_attr(feature = "openapi", schema(min_length = 1))]
     pub name: String,
     /// Its parameters, one per `Schema::action_params` entry.
     pub params: Vec<f64>,
@@ -42,6 +49,7 @@ pub struct ActionSpec {
 
 /// Which state dimensions are the planar pose (x, y, heading), by name.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct Pose {
     /// Name of the x dimension.
@@ -54,9 +62,11 @@ pub struct Pose {
 
 /// A dataset's schema (docs/design.md §2, wire form in §5.1a).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct Schema {
     /// State dimensions in order.
+    #[cfg_attr(feature = "openapi", schema(min_items = 1))]
     pub state: Vec<StateDim>,
     /// Feature dimensions in order (may be empty).
     #[serde(default)]
@@ -65,6 +75,7 @@ pub struct Schema {
     #[serde(default)]
     pub action_params: Vec<String>,
     /// The finite action set.
+    #[cfg_attr(feature = "openapi", schema(min_items = 1))]
     pub actions: Vec<ActionSpec>,
     /// Optional pose declaration; with it the default shift frame is the body frame (§3.1).
     #[serde(default, skip_serializing_if = "Option::is_none")]

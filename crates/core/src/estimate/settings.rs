@@ -7,6 +7,7 @@ use thiserror::Error;
 
 /// Which moment estimator to run (docs/design.md §3.4).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum EstimatorKind {
     /// k_reg-nearest-neighbour regression per action (the paper's "RG").
@@ -20,6 +21,7 @@ pub enum EstimatorKind {
 
 /// How IPW and DR normalise their weighted sums (docs/design.md §3.4).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Normalization {
     /// Divide by `Σ w` (self-normalised).
@@ -31,6 +33,7 @@ pub enum Normalization {
 
 /// Where the propensity ê comes from (docs/design.md §3.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum PropensitySource {
     /// Nadaraya–Watson within N(u).
@@ -42,6 +45,7 @@ pub enum PropensitySource {
 
 /// The propensity covariates z (docs/design.md §3.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum PropensityOn {
     /// z = c, the features (the paper's choice).
@@ -53,6 +57,7 @@ pub enum PropensityOn {
 
 /// Unchecked estimator settings as a job states them; defaults per docs/design.md §3.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct EstimatorSettings {
     /// The estimator.

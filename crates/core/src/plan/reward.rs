@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 /// The shape of a goal region.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum GoalShape {
     /// `|s_d − center_d| ≤ tolerance_d` in every named dimension.
@@ -21,6 +22,7 @@ pub enum GoalShape {
 /// A goal: a box or ball around `center` in the named dimensions (angle dimensions compare
 /// wrapped), `arrival` on reaching it (a Dirichlet row), `step_cost` elsewhere.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct GoalReward {
     /// Names of the state dimensions the region is defined in.
@@ -52,6 +54,60 @@ pub enum RewardSpec {
     /// `PlanProblem::logged_reward`, estimated from the logged `r` like μ; NaN = undefined.
     #[default]
     Logged,
+}
+
+/// `goal` wraps a struct that denies unknown fields, so the tag is merged into its object
+/// (`crate::openapi::tagged`).
+#[cfg(feature = "openapi")]
+impl utoipa::PartialSchema for RewardSpec {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use crate::openapi::{one_of, tag_only, tagged};
+        use utoipa::openapi::schema::{ObjectBuilder, Type};
+        let expression = ObjectBuilder::new()
+            .schema_type(Type::Object)
+            .property(
+                "expr",
+                ObjectBuilder::new()
+                    .schema_type(Type::String)
+                    .description(Some("The formula, e.g. `-(x*x + y*y) - 0.1*v*v`.")),
+            )
+            .required("expr")
+            .into();
+        one_of(
+            "The reward a job states (docs/design.md §4.6).",
+            [
+                tagged(
+                    "kind",
+                    "goal",
+                    "A target region.",
+                    <GoalReward as utoipa::PartialSchema>::schema(),
+                ),
+                tagged(
+                    "kind",
+                    "expression",
+                    "A formula over the state, feature and action-parameter names (evalexpr syntax).",
+                    expression,
+                ),
+                tag_only(
+                    "kind",
+                    "logged",
+                    "The logged reward `r`, estimated like μ.",
+                ),
+            ],
+        )
+    }
+}
+
+#[cfg(feature = "openapi")]
+impl utoipa::ToSchema for RewardSpec {
+    fn schemas(
+        schemas: &mut Vec<(
+            String,
+            utoipa::openapi::RefOr<utoipa::openapi::schema::Schema>,
+        )>,
+    ) {
+        <GoalReward as utoipa::ToSchema>::schemas(schemas);
+    }
 }
 
 impl RewardSpec {

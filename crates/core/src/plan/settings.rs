@@ -8,6 +8,7 @@ use thiserror::Error;
 
 /// How supporting states are laid out (§4.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum SupportLayout {
     /// A tensor grid inside the bounds: `shape` points per dimension, or ⌊n^{1/d}⌋ each.
@@ -22,6 +23,7 @@ pub enum SupportLayout {
 
 /// Where and how many supporting states (§4.1).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct SupportSpec {
     /// Grid, Halton or data.
@@ -31,11 +33,27 @@ pub struct SupportSpec {
     /// Grid and data layouts: points per dimension of the grid (overrides `n`).
     pub shape: Option<Vec<usize>>,
     /// Explicit bounds per state dimension; `None` = data bounds widened by `margin`.
+    #[cfg_attr(feature = "openapi", schema(schema_with = bounds_schema))]
     pub bounds: Option<Vec<[f64; 2]>>,
     /// Fraction of the data range added on each side (default 0.25, §4.1).
     pub margin: f64,
     /// Data layout only: cells added around every occupied cell, per side (default 2).
     pub data_margin: usize,
+}
+
+/// `[[lo, hi], ...]` or null: the pairs are arrays of exactly two numbers.
+#[cfg(feature = "openapi")]
+fn bounds_schema() -> utoipa::openapi::schema::Array {
+    use utoipa::openapi::schema::SchemaType;
+    use utoipa::openapi::schema::{ArrayBuilder, ObjectBuilder, Type};
+    let pair = ArrayBuilder::new()
+        .items(ObjectBuilder::new().schema_type(Type::Number))
+        .min_items(Some(2))
+        .max_items(Some(2));
+    ArrayBuilder::new()
+        .schema_type(SchemaType::from_iter([Type::Array, Type::Null]))
+        .items(pair)
+        .build()
 }
 
 impl Default for SupportSpec {
@@ -67,6 +85,7 @@ impl SupportSpec {
 
 /// The kind of pessimism; only the paper's MOReL variant exists (§4.5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum PessimismKind {
     /// MOReL-style HALT: unknown pairs lead to an absorbing state of value `−κ/(1−γ)`.
@@ -78,6 +97,7 @@ pub enum PessimismKind {
 /// estimator (its `unknown_epsilon`/`unknown_n_min`); the planner reads the resulting
 /// `Diagnostics::unknown` flags and uses `kappa`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct Pessimism {
     /// Always `morel`.
@@ -100,6 +120,7 @@ impl Pessimism {
 
 /// How a policy is evaluated (§4.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Evaluation {
     /// The monotone moment-matched semi-Lagrangian Markov chain (§4.8): every evaluation lies
@@ -113,6 +134,7 @@ pub enum Evaluation {
 
 /// The sparse solver of the chain's `(I − γ^k P_π) V = b` (§4.8).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum ChainSolver {
     /// BiCGSTAB preconditioned with ILU(0), warm-started from the last evaluation.
@@ -126,6 +148,7 @@ pub enum ChainSolver {
 
 /// Settings of the chain evaluation (§4.8).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct ChainSettings {
     /// Largest number of control steps an action is held for in one transition (k_max).
@@ -165,6 +188,7 @@ impl Default for ChainSettings {
 
 /// Everything the planner needs besides the problem itself (§4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct PlannerSettings {
     /// Chain (default) or collocation (§4.3, §4.8).

@@ -1,0 +1,181 @@
+//! Writes the committed seed corpora under `fuzz/seeds/<target>/` (docs/design.md §7.1
+//! "Fuzzing"): real uploads in the three formats, schemas, job specs and encoded policies, so
+//! that each target starts from inputs that reach deep into its parser. Run from `fuzz/`:
+//! `cargo run --release --example write_seeds`.
+use causalnav_core::estimate::synthetic::{Logging, SyntheticSpec};
+use causalnav_core::estimate::{Dataset, EstimatorSettings, Transition};
+use causalnav_core::pipeline::{learn_and_plan, SupportFeature};
+use causalnav_core::plan::{Evaluation, PlannerSettings, SupportSpec};
+use causalnav_core::CancelFlag;
+use causalnav_fuzz::{ndjson, schema, transition_json};
+use serde_json::json;
+use std::path::Path;
+use std::sync::Arc;
+
+fn write(target: &str, name: &str, bytes: &[u8]) {
+    let dir = Path::new("seeds").join(target);
+    std::fs::create_dir_all(&dir).expect("create the seed folder");
+    std::fs::write(dir.join(name), bytes).expect("write a seed");
+}
+
+fn csv(rows: &[Transition], with_optional: bool) -> Vec<u8> {
+    let mut out = String::from("episode,t,x,y,heading,friction,action,next_x,next_y,next_heading");
+    if with_optional {
+        out.push_str(",propensity,reward");
+    }
+    out.push('\n');
+    for tr in rows {
+        let mut fields = vec![format!("\"{}\"", tr.episode), tr.t.to_string()];
+        fields.extend(tr.state.iter().map(f64::to_string));
+        fields.extend(tr.feature.iter().map(f64::to_string));
+        fields.push(tr.action.to_string());
+        fields.extend(tr.next_state.iter().map(f64::to_string));
+        if with_optional {
+            fields.push(tr.propensity.unwrap_or(1.0).to_string());
+            fields.push(tr.reward.unwrap_or(0.0).to_string());
+        }
+        out.push_str(&fields.join(","));
+        out.push_str("\r\n");
+    }
+    out.into_bytes()
+}
+
+fn row(data: &Dataset, i: usize) -> Transition {
+    Transition {
+        episode: data.episode[i].clone(),
+        t: data.t[i],
+        state: data.state_row(i).to_vec(),
+        feature: data.feature_row(i).to_vec(),
+        action: data.action[i] as usize,
+        next_state: data.next_state_row(i).to_vec(),
+        propensity: data.propensity.as_ref().map(|b| b[i]),
+        reward: data.reward.as_ref().map(|r| r[i]),
+    }
+}
+
+fn main() {
+    let spec = SyntheticSpec {
+        transitions: 4000,
+        speeds: vec![0.5, 2.0],
+        turn_rates: vec![-1.0, 1.0],
+        logging: Logging::Confounded { strength: 6.0 },
+        noise: 0.05,
+        extent: 6.0,
+        dt: 0.5,
+        seed: 7,
+    };
+    let data = spec
+        .generate()
+        .expect("the synthetic spec is valid")
+        .dataset;
+    let schema = schema();
+    let rows: Vec<Transition> = (0..12).map(|i| row(&data, i)).collect();
+    let bare: Vec<Transition> = rows
+        .iter()
+        .cloned()
+        .map(|mut tr| {
+            tr.propensity = None;
+            tr.reward = None;
+            tr
+        })
+        .collect();
+
+    write("upload_ndjson", "rows", &ndjson(&schema, &rows));
+    write("upload_ndjson", "bare-rows", &ndjson(&schema, &bare));
+    write(
+        "upload_ndjson",
+        "index-and-integer-episode",
+        b"{\"episode\":3,\"t\":0,\"state\":[0,0,3.1],\"feature\":[0.5],\"action\":2,\"next_state\":[0.1,0,-3.1]}\n",
+    );
+    write(
+        "upload_ndjson",
+        "optional-mismatch",
+        &[ndjson(&schema, &rows[..2]), ndjson(&schema, &bare[..2])].concat(),
+    );
+    let array: Vec<_> = rows.iter().map(|tr| transition_json(&schema, tr)).collect();
+    write(
+        "upload_json_array",
+        "rows",
+        json!(array).to_string().as_bytes(),
+    );
+    let pretty = serde_json::to_string_pretty(&json!(&array[..3])).expect("rows serialise");
+    write("upload_json_array", "pretty", pretty.as_bytes());
+    write("upload_json_array", "empty", b"[ ]");
+    write("upload_csv", "rows", &csv(&rows, true));
+    write("upload_csv", "bare-rows", &csv(&bare, false));
+    write(
+        "upload_csv",
+        "quoted-reordered",
+        b"action,episode,t,x,y,heading,friction,next_x,next_y,next_heading\n\"fast-left\",\"a,\"\"b\",1,0,0,0,0.5,1,0,0\n",
+    );
+
+    let schema_json = serde_json::to_vec_pretty(&schema).expect("the schema serialises");
+    write("dataset_schema", "pose", &schema_json);
+    write(
+        "dataset_schema",
+        "plain",
+        br#"{"state":[{"name":"x","kind":"linear"}],"actions":[{"name":"a","params":[]}]}"#,
+    );
+    write(
+        "dataset_schema",
+        "synthetic",
+        &serde_json::to_vec(&data.schema).expect("the schema serialises"),
+    );
+
+    let dataset = "2b8f9c1e-4d3a-4e5f-9a6b-7c8d9e0f1a2b";
+    let plan = json!({"kind": "plan", "dataset": dataset, "publish_as": "track",
+        "estimator": {"estimator": "dr", "k": 48, "k_reg": 12, "propensity_on": "state_feature"},
+        "planner": {"gamma": 0.95, "support": {"layout": "grid", "shape": [8, 8, 8]},
+                    "reward": {"kind": "expression", "expr": "v - 0.1*abs(w) - 0.01*(x*x + y*y)"},
+                    "pessimism": {"epsilon": 0.6, "n_min": 4, "kappa": 2.0},
+                    "chain": {"max_hold": 4, "solver": "gauss_seidel", "clamp": [false, false, false]}},
+        "feature": {"kind": "constant", "value": [0.5]}});
+    write("job_spec", "plan", plan.to_string().as_bytes());
+    let estimate = json!({"kind": "estimate", "dataset": dataset,
+        "estimator": {"estimator": "ipw", "normalization": "horvitz_thompson", "clip": 0.05},
+        "points": [[0.0, 0.0, 0.0, 0.5], [1.0, -1.0, 3.0, 0.2]]});
+    write(
+        "job_spec",
+        "estimate-points",
+        estimate.to_string().as_bytes(),
+    );
+    let support = json!({"kind": "estimate", "dataset": dataset,
+        "planner": {"support": {"layout": "data", "n": 512, "data_margin": 1},
+                    "evaluation": "collocation", "lambda": 0.01},
+        "feature": {"kind": "from_data"}});
+    write(
+        "job_spec",
+        "estimate-support",
+        support.to_string().as_bytes(),
+    );
+
+    let data = Arc::new(data);
+    for (name, evaluation) in [
+        ("chain", Evaluation::Chain),
+        ("collocation", Evaluation::Collocation),
+    ] {
+        let planner = PlannerSettings {
+            evaluation,
+            support: SupportSpec {
+                shape: Some(vec![4, 4, 4]),
+                ..SupportSpec::default()
+            },
+            max_iterations: 10,
+            ..PlannerSettings::default()
+        };
+        let outcome = learn_and_plan(
+            data.clone(),
+            &EstimatorSettings::default(),
+            &planner,
+            &SupportFeature::FromData,
+            None,
+            &|_, _| {},
+            &CancelFlag::never(),
+        )
+        .expect("the seed policy plans");
+        write("policy_decode", name, &outcome.policy.to_bytes());
+    }
+    let v1 = std::fs::read("../crates/core/tests/fixtures/policy-v1.bin")
+        .expect("read the format-1 policy fixture");
+    write("policy_decode", "format-1", &v1);
+}
