@@ -156,8 +156,10 @@ fn main() {
     ] {
         let planner = PlannerSettings {
             evaluation,
+            // Eight states keep a seed near 5 KB, so that mutants decode in well under a
+            // millisecond and a campaign reaches its 10⁶ executions.
             support: SupportSpec {
-                shape: Some(vec![4, 4, 4]),
+                shape: Some(vec![2, 2, 2]),
                 ..SupportSpec::default()
             },
             max_iterations: 10,

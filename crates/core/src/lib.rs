@@ -8,6 +8,7 @@ pub mod angle;
 pub mod bench;
 pub mod cancel;
 pub mod estimate;
+pub mod json_int;
 #[cfg(feature = "openapi")]
 pub mod openapi;
 pub mod pipeline;

@@ -596,3 +596,22 @@ proptest::proptest! {
         }
     }
 }
+
+/// A stored policy whose pose names a state dimension past the state (an input the
+/// `policy_decode` fuzz target found): refused when decoded, where it used to decode and then
+/// panic at its first body-frame query.
+#[test]
+fn a_pose_outside_the_state_is_refused_at_decode() {
+    let bytes = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/policy-pose-out-of-range.bin"
+    ))
+    .unwrap();
+    match Policy::from_bytes(&bytes) {
+        Err(PolicyDecodeError::Invalid(reason)) => {
+            assert!(reason.starts_with("pose (x "), "{reason}")
+        }
+        Err(other) => panic!("refused for another reason: {other}"),
+        Ok(_) => panic!("a pose outside the state decoded"),
+    }
+}

@@ -65,8 +65,10 @@ pub struct EstimatorSettings {
     /// IPW/DR normalisation.
     pub normalization: Normalization,
     /// Neighbourhood size |N(u)| (§3.2).
+    #[serde(deserialize_with = "crate::json_int::usize")]
     pub k: usize,
     /// Neighbours per action for the regression f̂_a, ĝ_a (§3.4).
+    #[serde(deserialize_with = "crate::json_int::usize")]
     pub k_reg: usize,
     /// Estimated or logged propensity (§3.3).
     pub propensity: PropensitySource,
@@ -85,6 +87,7 @@ pub struct EstimatorSettings {
     /// Radius ε of the §4.5 ball, in scaled units (default 0.5, our choice; docs/design.md §4.5).
     pub unknown_epsilon: f64,
     /// `unknown` when fewer than this many transitions of the action lie in the ε-ball (§4.5).
+    #[serde(deserialize_with = "crate::json_int::usize")]
     pub unknown_n_min: usize,
 }
 

@@ -353,6 +353,16 @@ impl Policy {
         if !ok {
             return Err("array shapes disagree".into());
         }
+        // The pose indexes the state on every body-frame query; the fuzzer found a stored pose
+        // pointing past the state, which panicked there instead of failing here.
+        if let Some(pose) = body.pose {
+            let (x, y, h) = (pose.x, pose.y, pose.heading);
+            if x.max(y).max(h) >= d || x == y || x == h || y == h || !body.angle[h] {
+                return Err(format!(
+                    "pose (x {x}, y {y}, heading {h}) does not name distinct state dimensions with an angle heading (state dimension {d})"
+                ));
+            }
+        }
         let reward = CompiledReward::compile(
             &settings.reward,
             &body.state_names,

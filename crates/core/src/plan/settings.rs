@@ -29,8 +29,10 @@ pub struct SupportSpec {
     /// Grid, Halton or data.
     pub layout: SupportLayout,
     /// Target number of supporting states (reference scale: 4096).
+    #[serde(deserialize_with = "crate::json_int::usize")]
     pub n: usize,
     /// Grid and data layouts: points per dimension of the grid (overrides `n`).
+    #[serde(default, deserialize_with = "crate::json_int::option_vec_usize")]
     pub shape: Option<Vec<usize>>,
     /// Explicit bounds per state dimension; `None` = data bounds widened by `margin`.
     #[cfg_attr(feature = "openapi", schema(schema_with = bounds_schema))]
@@ -38,6 +40,7 @@ pub struct SupportSpec {
     /// Fraction of the data range added on each side (default 0.25, §4.1).
     pub margin: f64,
     /// Data layout only: cells added around every occupied cell, per side (default 2).
+    #[serde(deserialize_with = "crate::json_int::usize")]
     pub data_margin: usize,
 }
 
@@ -106,6 +109,7 @@ pub struct Pessimism {
     /// Radius of the ε-ball in scaled u-space.
     pub epsilon: f64,
     /// Minimum count of transitions with action a inside the ball.
+    #[serde(deserialize_with = "crate::json_int::usize")]
     pub n_min: usize,
     /// HALT penalty per step; `V_halt = −κ/(1−γ)`.
     pub kappa: f64,
@@ -152,6 +156,7 @@ pub enum ChainSolver {
 #[serde(default, deny_unknown_fields)]
 pub struct ChainSettings {
     /// Largest number of control steps an action is held for in one transition (k_max).
+    #[serde(deserialize_with = "crate::json_int::usize")]
     pub max_hold: usize,
     /// Value of the absorbing "out" column a transition leaving the support goes to;
     /// `None` = the lowest attainable value, so that leaving is never a free exit.
@@ -169,6 +174,7 @@ pub struct ChainSettings {
     /// Relative residual at which the iterative solvers stop.
     pub solver_tolerance: f64,
     /// Iteration cap of the iterative solvers.
+    #[serde(deserialize_with = "crate::json_int::usize")]
     pub solver_max_iterations: usize,
 }
 
@@ -207,6 +213,7 @@ pub struct PlannerSettings {
     /// Discount γ in (0, 1), per control step.
     pub gamma: f64,
     /// Policy-iteration cap (default 50, §4.4).
+    #[serde(deserialize_with = "crate::json_int::usize")]
     pub max_iterations: usize,
     /// Relative improvement tolerance of policy iteration (§4.4): a state keeps its current
     /// action unless another one raises Q by more than this fraction of |Q|. Guards against
@@ -220,6 +227,7 @@ pub struct PlannerSettings {
     /// Default `tail_radius(KERNEL_TAIL)` ≈ 6.07: the dropped terms are below 1e-8 of the peak.
     pub truncation: f64,
     /// Number of nearest supporting states a query interpolates moments from (§4.7).
+    #[serde(deserialize_with = "crate::json_int::usize")]
     pub interpolation_neighbours: usize,
     /// Collocation: a query farther than this many lengthscales from every supporting state is
     /// out of support.
@@ -230,6 +238,7 @@ pub struct PlannerSettings {
     /// Largest accepted normwise backward error of each solve.
     pub residual_tolerance: f64,
     /// Threads of the planner's compute pool; 0 = one per core.
+    #[serde(deserialize_with = "crate::json_int::usize")]
     pub threads: usize,
 }
 
