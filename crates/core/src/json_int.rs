@@ -22,9 +22,14 @@ impl Visitor<'_> for Integral {
     }
 
     fn visit_f64<E: de::Error>(self, v: f64) -> Result<usize, E> {
-        // 2^53: beyond it an f64 no longer holds every integer, so the value is not exact.
-        if v.fract() == 0.0 && (0.0..=9_007_199_254_740_992.0).contains(&v) {
-            Ok(v as usize)
+        // Every f64 below 2^64 with no fraction is an exact u64. Larger ones exceed every
+        // setting's range, so they saturate and the setting's own rule refuses them by name.
+        if v.fract() == 0.0 && v >= 0.0 {
+            Ok(if v >= 18_446_744_073_709_551_616.0 {
+                usize::MAX
+            } else {
+                v as usize
+            })
         } else {
             Err(E::invalid_value(de::Unexpected::Float(v), &self))
         }
@@ -106,11 +111,12 @@ mod tests {
             Some(vec![2, 3])
         );
         assert_eq!(parse(r#"{"k": 1, "shape": null}"#).unwrap().shape, None);
+        assert_eq!(parse(r#"{"k": 1e300}"#).unwrap().k, usize::MAX);
         for bad in [
             r#"{"k": 16.5}"#,
             r#"{"k": -1}"#,
             r#"{"k": "16"}"#,
-            r#"{"k": 1e300}"#,
+            r#"{"k": -2.0}"#,
         ] {
             let err = parse(bad).unwrap_err();
             assert!(

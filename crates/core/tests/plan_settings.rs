@@ -148,6 +148,15 @@ rule!(
     E::MaxHold { got: 1000, .. }
 );
 rule!(
+    threads_above_the_cap,
+    "threads",
+    |s| s.threads = 588_668_204,
+    E::Threads {
+        got: 588_668_204,
+        max: 256
+    }
+);
+rule!(
     out_value_not_finite,
     "chain.out_value",
     |s| s.chain.out_value = Some(f64::NEG_INFINITY),

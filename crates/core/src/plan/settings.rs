@@ -271,6 +271,10 @@ pub const MAX_SUPPORT: usize = 1 << 20;
 /// Largest accepted `chain.max_hold`.
 pub const MAX_HOLD: usize = 256;
 
+/// Largest accepted `threads`: a pool is spawned per plan, so an unbounded count is a way to
+/// exhaust the server's threads from a job spec.
+pub const MAX_THREADS: usize = 256;
+
 /// A planner setting that breaks a rule; one variant per rule.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum PlannerSettingsError {
@@ -348,6 +352,14 @@ pub enum PlannerSettingsError {
     /// `pessimism.kappa` must be finite.
     #[error("planner settings: `pessimism.kappa` must be finite, got {0}")]
     PessimismKappa(f64),
+    /// `threads` must be at most [`MAX_THREADS`].
+    #[error("planner settings: `threads` must be at most {max} (0 = one per core), got {got}")]
+    Threads {
+        /// The count given.
+        got: usize,
+        /// The cap.
+        max: usize,
+    },
     /// `chain.max_hold` must lie in 1..=MAX_HOLD.
     #[error("planner settings: `chain.max_hold` must lie in 1..={max}, got {got}")]
     MaxHold {
@@ -486,6 +498,12 @@ impl PlannerSettings {
             }
         }
         let c = &self.chain;
+        if self.threads > MAX_THREADS {
+            return Err(E::Threads {
+                got: self.threads,
+                max: MAX_THREADS,
+            });
+        }
         if c.max_hold == 0 || c.max_hold > MAX_HOLD {
             return Err(E::MaxHold {
                 got: c.max_hold,
