@@ -63,18 +63,7 @@ fn assert_same_dataset(got: &Dataset, want: &Dataset) {
 }
 
 fn rows_of(d: &Dataset) -> Vec<Transition> {
-    (0..d.len)
-        .map(|i| Transition {
-            episode: d.episode[i].clone(),
-            t: d.t[i],
-            state: d.state_row(i).to_vec(),
-            feature: d.feature_row(i).to_vec(),
-            action: d.action[i] as usize,
-            next_state: d.next_state_row(i).to_vec(),
-            propensity: d.propensity.as_ref().map(|p| p[i]),
-            reward: d.reward.as_ref().map(|r| r[i]),
-        })
-        .collect()
+    (0..d.len).map(|i| d.transition(i)).collect()
 }
 
 /// Upload the synthetic data as NDJSON (with propensity and reward) and return its id.

@@ -3,7 +3,7 @@
 //! that each target starts from inputs that reach deep into its parser. Run from `fuzz/`:
 //! `cargo run --release --example write_seeds`.
 use causalnav_core::estimate::synthetic::{Logging, SyntheticSpec};
-use causalnav_core::estimate::{Dataset, EstimatorSettings, Transition};
+use causalnav_core::estimate::{EstimatorSettings, Transition};
 use causalnav_core::pipeline::{learn_and_plan, SupportFeature};
 use causalnav_core::plan::{Evaluation, PlannerSettings, SupportSpec};
 use causalnav_core::CancelFlag;
@@ -40,19 +40,6 @@ fn csv(rows: &[Transition], with_optional: bool) -> Vec<u8> {
     out.into_bytes()
 }
 
-fn row(data: &Dataset, i: usize) -> Transition {
-    Transition {
-        episode: data.episode[i].clone(),
-        t: data.t[i],
-        state: data.state_row(i).to_vec(),
-        feature: data.feature_row(i).to_vec(),
-        action: data.action[i] as usize,
-        next_state: data.next_state_row(i).to_vec(),
-        propensity: data.propensity.as_ref().map(|b| b[i]),
-        reward: data.reward.as_ref().map(|r| r[i]),
-    }
-}
-
 fn main() {
     let spec = SyntheticSpec {
         transitions: 4000,
@@ -69,7 +56,7 @@ fn main() {
         .expect("the synthetic spec is valid")
         .dataset;
     let schema = schema();
-    let rows: Vec<Transition> = (0..12).map(|i| row(&data, i)).collect();
+    let rows: Vec<Transition> = (0..12).map(|i| data.transition(i)).collect();
     let bare: Vec<Transition> = rows
         .iter()
         .cloned()

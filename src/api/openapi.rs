@@ -53,26 +53,23 @@ impl ErrorResponses {
             .or_insert_with(|| RefOr::T(Response::new(description)));
     }
 
+    fn reads(op: &Operation, place: ParameterIn) -> bool {
+        op.parameters
+            .iter()
+            .flatten()
+            .any(|p| p.parameter_in == place)
+    }
+
     fn operation(op: &mut Operation) {
         if op.security.as_ref().is_some_and(|s| !s.is_empty()) {
             Self::add(op, "401", "missing or invalid bearer token");
             Self::add(op, "403", "the token lacks the route's scope");
         }
-        let in_path = op
-            .parameters
-            .iter()
-            .flatten()
-            .any(|p| p.parameter_in == ParameterIn::Path);
-        if in_path {
+        if Self::reads(op, ParameterIn::Path) {
             Self::add(op, "400", "a malformed path parameter");
             Self::add(op, "404", "no such resource");
         }
-        let in_query = op
-            .parameters
-            .iter()
-            .flatten()
-            .any(|p| p.parameter_in == ParameterIn::Query);
-        if in_query {
+        if Self::reads(op, ParameterIn::Query) {
             Self::add(op, "400", "a malformed or unknown query parameter");
         }
         if op.request_body.is_some() {

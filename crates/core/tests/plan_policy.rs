@@ -615,3 +615,22 @@ fn a_pose_outside_the_state_is_refused_at_decode() {
         Ok(_) => panic!("a pose outside the state decoded"),
     }
 }
+
+/// A stored policy whose scattered supporting states spread over more cells than a u64 cell
+/// key holds (an input the `policy_decode` fuzz target found): it decodes or fails with an
+/// error, where building the simplex cache used to overflow (a panic with debug assertions, a
+/// walk over ~10¹² cells without), and a decoded one answers at its first supporting state.
+#[test]
+fn a_scattered_support_too_wide_for_the_cell_grid_is_handled() {
+    let bytes = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/policy-wide-scattered-support.bin"
+    ))
+    .unwrap();
+    if let Ok(policy) = Policy::from_bytes(&bytes) {
+        let d = policy.support().len() / policy.len();
+        let first = &policy.support()[..d];
+        let answered = (0..=4).any(|dc| policy.action(first, &vec![0.0; dc]).is_ok());
+        assert!(answered, "no feature length answers at a supporting state");
+    }
+}

@@ -217,6 +217,20 @@ impl Dataset {
         &self.feature[i * d..(i + 1) * d]
     }
 
+    /// Row `i` as a [`Transition`] again (the inverse of [`Dataset::from_transitions`]).
+    pub fn transition(&self, i: usize) -> Transition {
+        Transition {
+            episode: self.episode[i].clone(),
+            t: self.t[i],
+            state: self.state_row(i).to_vec(),
+            feature: self.feature_row(i).to_vec(),
+            action: self.action[i] as usize,
+            next_state: self.next_state_row(i).to_vec(),
+            propensity: self.propensity.as_ref().map(|b| b[i]),
+            reward: self.reward.as_ref().map(|r| r[i]),
+        }
+    }
+
     /// Count of transitions per action.
     pub fn action_counts(&self) -> Vec<usize> {
         let mut c = vec![0; self.schema.action_count()];

@@ -532,8 +532,19 @@ impl Scattered {
                     });
                 let margin = (REACH + 1) as f64 * CELL;
                 cache.origin[k] = lo - margin;
-                cache.count[k] = ((hi - lo + 2.0 * margin) / CELL).ceil() as i64 + 1;
+                cache.count[k] =
+                    (((hi - lo + 2.0 * margin) / CELL).ceil() as i64).saturating_add(1);
             }
+        }
+        // A spread of supporting states too wide for one u64 cell key (only a damaged stored
+        // policy gets here; the fuzzer made one) leaves the cache empty: every query then takes
+        // the LP path, which is exact, only slower.
+        if cache.count[..d]
+            .iter()
+            .try_fold(1u64, |p, &c| p.checked_mul(c as u64))
+            .is_none()
+        {
+            return SimplexCache::default();
         }
         // The same cell size in every dimension is assumed below; periodic axes round it.
         let cell_size: Vec<f64> = (0..d)
@@ -666,6 +677,35 @@ impl Scattered {
             let last: Vec<i64> = (0..d)
                 .map(|k| ((hi[k] - cache.origin[k]) / cell_size[k]).floor() as i64)
                 .collect();
+            // A box wider than the occupied cells are many is matched against those cells
+            // instead of walked: the same cells either way, but a simplex spanning far-apart
+            // states (a damaged policy, found by the fuzzer) no longer walks ~10¹² empty cells.
+            let box_cells = (0..d).fold(0f64, |p, k| {
+                p.max(1.0) * (last[k] - first[k] + 1).max(0) as f64
+            });
+            if box_cells > occupied.len() as f64 {
+                let mut inside: Vec<u64> = occupied
+                    .iter()
+                    .copied()
+                    .filter(|&key| {
+                        let cell = decode(key);
+                        (0..d).all(|k| {
+                            if cache.periodic[k] {
+                                last[k] - first[k] + 1 >= cache.count[k]
+                                    || (cell[k] - first[k]).rem_euclid(cache.count[k])
+                                        <= last[k] - first[k]
+                            } else {
+                                first[k] <= cell[k] && cell[k] <= last[k]
+                            }
+                        })
+                    })
+                    .collect();
+                inside.sort_unstable();
+                for key in inside {
+                    lists.entry(key).or_default().push(sid as u32);
+                }
+                continue;
+            }
             let mut cell = first.clone();
             'cells: loop {
                 if let Some(key) = cache.key(&cell) {
