@@ -41,8 +41,9 @@ struct ErrorDetail {
 
 /// Adds the statuses every route of a kind can answer, each with the error body: 401 and 403
 /// where a token is needed, 400 for a malformed path id, 404 where a path names a resource, 413
-/// and 415 where a body is read, 400 where a query is read, and 500 and 503 everywhere. Also gives every declared 4xx/5xx reply
-/// the error body, so that a new route cannot leave one undescribed.
+/// and 415 where a body is read, 400 where a query is read, and 500 and 503 everywhere. Also
+/// gives every declared 4xx/5xx reply the error body, so that a new route cannot leave one
+/// undescribed.
 struct ErrorResponses;
 
 impl ErrorResponses {
@@ -85,6 +86,11 @@ impl ErrorResponses {
             op,
             "500",
             "internal error (the cause is in the server's log)",
+        );
+        Self::add(
+            op,
+            "503",
+            "the store is unreachable or the server is shutting down",
         );
         for (status, reply) in op.responses.responses.iter_mut() {
             let RefOr::T(reply) = reply else { continue };
