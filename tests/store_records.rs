@@ -3,7 +3,7 @@
 mod store_support;
 
 use causalnav::store::*;
-use causalnav_core::estimate::{Diagnostics, MomentField, ShiftFrame};
+use causalnav_core::estimate::{Diagnostics, MomentField, Overlap, ShiftFrame};
 use std::collections::BTreeSet;
 use std::sync::Arc;
 use store_support::*;
@@ -186,7 +186,13 @@ async fn moment_fields_round_trip(t: &TestStore) {
             psd_projected: i % 2 == 0,
             unknown: false,
             defined: true,
+            overlap: Overlap::classify(i as u32, 1.5),
         };
+    }
+    // Finite, so that `==` compares them (NaN entries round-trip bit for bit too: the store's
+    // own blob tests).
+    for (i, se) in field.mu_se.iter_mut().enumerate() {
+        *se = i as f64 * 0.01;
     }
     let points = vec![0.0, 1.0, 0.5, 0.9, 2.0, 3.0, -0.5, 0.1];
     let id = t

@@ -491,7 +491,7 @@ fn artifact_for(id: Uuid, spec: &JobSpec, out: WorkOutput) -> Result<JobOutcome,
             job: Some(id),
             points,
             settings,
-            field,
+            field: *field,
         }),
     };
     Ok(JobOutcome::Succeeded {

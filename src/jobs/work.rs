@@ -31,8 +31,8 @@ pub enum WorkArtifact {
         points: Vec<f64>,
         /// The estimator settings used.
         settings: serde_json::Value,
-        /// The field.
-        field: MomentField,
+        /// The field (boxed: it is large next to the other variant).
+        field: Box<MomentField>,
     },
 }
 
@@ -138,6 +138,11 @@ impl PipelineWork {
                 .collect::<Vec<_>>(),
             "final_residual": residual,
             "halted_states": outcome.reports.last().map(|r| r.halted),
+            // The share of supporting states the policy sends to HALT (§4.5).
+            "halted_share": outcome
+                .reports
+                .last()
+                .map(|r| r.halted as f64 / outcome.policy.len().max(1) as f64),
             "solver_iterations_per_evaluation": outcome
                 .reports
                 .iter()
@@ -147,6 +152,7 @@ impl PipelineWork {
             "chain": outcome.chain,
             // Per action, how much of the support the data covers (docs/design.md §3.4).
             "overlap": outcome.overlap,
+            "precision": outcome.precision,
             "transitions": data.len,
         });
         let settings = serde_json::json!({
@@ -218,6 +224,7 @@ impl PipelineWork {
             "unknown": count(|d| d.unknown),
             "psd_projected": count(|d| d.psd_projected),
             "overlap": field.overlap(),
+            "precision": field.precision(),
             "transitions": data.len,
         });
         let settings = serde_json::json!({
@@ -230,7 +237,7 @@ impl PipelineWork {
             artifact: WorkArtifact::MomentField {
                 points,
                 settings,
-                field,
+                field: Box::new(field),
             },
         })
     }

@@ -4,8 +4,8 @@
 use causalnav_core::estimate::{rotate_mu_to_body, rotate_sigma_to_body};
 use causalnav_core::estimate::{
     rotate_mu_to_world, rotate_sigma_to_world, wrap_angle, ActionSpec, Dataset, DimKind,
-    EstimatorKind, EstimatorSettings, MomentEstimator, Normalization, PoseIndex, PropensitySource,
-    Schema, ShiftFrame, StateDim, Transition,
+    EstimatorKind, EstimatorSettings, MomentEstimator, Normalization, Overlap, PoseIndex,
+    PropensitySource, Schema, ShiftFrame, StateDim, Transition,
 };
 use causalnav_core::QueryPoints;
 use rand::rngs::StdRng;
@@ -189,6 +189,130 @@ fn dr_by_hand_and_negative_second_moment_is_projected_and_flagged() {
     // Action 1: f̂_1 = 1 everywhere, one row with w = 1: μ = 1 + (1−1)/3 = 1, σ = 1, PSD.
     assert!((field.mu(0, 1)[0] - 1.0).abs() < 1e-12);
     assert!(!field.diagnostics(0, 1).psd_projected);
+}
+
+/// A 1-D dataset of two actions: a0 at x = 0 and 0.1 (Δ = 0, 10), a1 at x = −1 and 1.1
+/// (Δ = 2, 4), logged propensities.
+fn two_action_line(b: [f64; 4]) -> Arc<Dataset> {
+    let schema = Schema {
+        state: vec![StateDim {
+            name: "x".into(),
+            kind: DimKind::Linear,
+        }],
+        features: vec![],
+        action_params: vec![],
+        actions: vec![
+            ActionSpec {
+                name: "a0".into(),
+                params: vec![],
+            },
+            ActionSpec {
+                name: "a1".into(),
+                params: vec![],
+            },
+        ],
+        pose: None,
+    };
+    let row = |x: f64, a: usize, d: f64, b: f64| Transition {
+        episode: "e".into(),
+        t: 0,
+        state: vec![x],
+        feature: vec![],
+        action: a,
+        next_state: vec![x + d],
+        propensity: Some(b),
+        reward: Some(d),
+    };
+    let rows = [
+        row(0.0, 0, 0.0, b[0]),
+        row(0.1, 0, 10.0, b[1]),
+        row(-1.0, 1, 2.0, b[2]),
+        row(1.1, 1, 4.0, b[3]),
+    ];
+    Arc::new(Dataset::from_transitions(schema, &rows).unwrap())
+}
+
+/// Where no neighbour took the action, DR is the mean of f̂_a over N(u), flagged `overlap:
+/// none` and without a standard error; IPW stays undefined (§3.4, §3.5).
+#[test]
+fn dr_falls_back_to_its_outcome_model_where_no_neighbour_took_the_action() {
+    let data = two_action_line([0.5; 4]);
+    let run = |estimator| {
+        let s = EstimatorSettings {
+            estimator,
+            k: 2,
+            k_reg: 1,
+            propensity: PropensitySource::Logged,
+            scale: Some(vec![1.0]),
+            ..Default::default()
+        }
+        .validate(&data.schema)
+        .unwrap();
+        let est = MomentEstimator::new(Arc::clone(&data), s).unwrap();
+        est.field(&est.query_points(&[0.05]).unwrap()).unwrap()
+    };
+    // N(0.05) = the two a0 rows. f̂_1(0) = Δ of the a1 row at −1 (nearer than 1.1) = 2;
+    // f̂_1(0.1) = Δ of the a1 row at 1.1 = 4. So μ = 3, σ = (4 + 16)/2 = 10.
+    let dr = run(EstimatorKind::Dr);
+    let dg = dr.diagnostics(0, 1);
+    assert!(dg.defined && dg.n_a == 0 && dg.overlap == Overlap::None);
+    assert!((dr.mu(0, 1)[0] - 3.0).abs() < 1e-12);
+    assert!((dr.sigma(0, 1)[0] - 10.0).abs() < 1e-12);
+    assert!(dr.mu_se(0, 1)[0].is_nan());
+    // a0 has both neighbours (ESS 2 < 5: thin); μ = mean f̂_0 + Hájek residual mean = 5.
+    assert_eq!(dr.diagnostics(0, 0).overlap, Overlap::Thin);
+    assert!((dr.mu(0, 0)[0] - 5.0).abs() < 1e-12);
+    let ipw = run(EstimatorKind::Ipw);
+    let dg = ipw.diagnostics(0, 1);
+    assert!(!dg.defined && dg.overlap == Overlap::None);
+    assert!(ipw.mu(0, 1)[0].is_nan() && ipw.mu_se(0, 1)[0].is_nan());
+}
+
+/// With equal weights the Hájek IPW standard error is the plain standard error of a mean,
+/// sd/√n with sd over n − 1 (§3.5): six a-rows with Δ = 0..5 give μ = 2.5 and
+/// se = √(3.5/6). Horvitz–Thompson with b = 0.5 is the mean of ψ = wΔ = 2Δ over N(u), so its SE
+/// is twice that. With four such rows (ESS 4 < 5) there is no standard error.
+#[test]
+fn ipw_standard_errors_reduce_to_the_standard_error_of_a_mean() {
+    let schema = two_action_line([0.5; 4]).schema.clone();
+    let rows: Vec<Transition> = (0..6)
+        .map(|i| Transition {
+            episode: "e".into(),
+            t: i,
+            state: vec![0.01 * i as f64],
+            feature: vec![],
+            action: 0,
+            next_state: vec![0.01 * i as f64 + i as f64],
+            propensity: Some(0.5),
+            reward: Some(0.0),
+        })
+        .collect();
+    let data = Arc::new(Dataset::from_transitions(schema, &rows).unwrap());
+    let run = |normalization, k| {
+        let s = EstimatorSettings {
+            estimator: EstimatorKind::Ipw,
+            normalization,
+            k,
+            propensity: PropensitySource::Logged,
+            scale: Some(vec![1.0]),
+            ..Default::default()
+        }
+        .validate(&data.schema)
+        .unwrap();
+        let est = MomentEstimator::new(Arc::clone(&data), s).unwrap();
+        est.field(&est.query_points(&[0.025]).unwrap()).unwrap()
+    };
+    let se = (3.5f64 / 6.0).sqrt();
+    let hajek = run(Normalization::Hajek, 6);
+    assert!((hajek.mu(0, 0)[0] - 2.5).abs() < 1e-12);
+    assert!((hajek.mu_se(0, 0)[0] - se).abs() < 1e-12);
+    // HT: μ = Σ 2Δ / 6 = 5, and ψ = 2Δ has twice Δ's standard deviation.
+    let ht = run(Normalization::HorvitzThompson, 6);
+    assert!((ht.mu(0, 0)[0] - 5.0).abs() < 1e-12);
+    assert!((ht.mu_se(0, 0)[0] - 2.0 * se).abs() < 1e-12);
+    let thin = run(Normalization::Hajek, 4);
+    assert!(thin.diagnostics(0, 0).defined && thin.diagnostics(0, 0).overlap == Overlap::Thin);
+    assert!(thin.mu_se(0, 0)[0].is_nan());
 }
 
 #[test]

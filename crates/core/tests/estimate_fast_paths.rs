@@ -1,11 +1,11 @@
 //! The batch estimator's optimised paths (the grouped DR outcome cache, the shared ε-ball
-//! query) against a straightforward brute-force computation of docs/design.md §3.2–§3.4 on a small
-//! confounded dataset with a periodic heading.
+//! query) against a straightforward brute-force computation of docs/design.md §3.2–§3.5 on a small
+//! confounded dataset with a periodic heading: moments, the DR fallback and standard errors.
 use causalnav_core::estimate::dataset_shifts;
 use causalnav_core::estimate::synthetic::SyntheticSpec;
 use causalnav_core::estimate::wrapped_dist2;
 use causalnav_core::estimate::{
-    EstimatorKind, EstimatorSettings, MomentEstimator, MomentField, PropensitySource,
+    EstimatorKind, EstimatorSettings, MomentEstimator, MomentField, Overlap, PropensitySource,
 };
 use std::sync::Arc;
 
@@ -71,6 +71,21 @@ impl Reference {
         d.into_iter().take(k).map(|(_, i)| i).collect()
     }
 
+    /// The standard error of f̂_a(x)'s μ (§3.5): sd / √m over its m ≥ 2 rows.
+    fn fhat_se(&self, x: &[f64], a: u32) -> Option<[f64; 3]> {
+        let rows = self.nearest(x, K_REG, Some(a));
+        let (m, mean) = (rows.len() as f64, self.fhat(x, a)?);
+        (rows.len() >= 2).then(|| {
+            std::array::from_fn(|c| {
+                let ss: f64 = rows
+                    .iter()
+                    .map(|&r| (self.moments[r][c] - mean[c]).powi(2))
+                    .sum();
+                (ss / (m - 1.0) / m).sqrt()
+            })
+        })
+    }
+
     /// f̂_a(x): mean moments over the k_reg nearest rows with action a (§3.4).
     fn fhat(&self, x: &[f64], a: u32) -> Option<[f64; 12]> {
         let rows = self.nearest(x, K_REG, Some(a));
@@ -98,6 +113,15 @@ fn assert_moments(field: &MomentField, u: usize, a: usize, want: &[f64; 12], wha
         for (g, w) in field.sigma(u, a).iter().zip(&want[3..]) {
             assert!((g - w).abs() < 1e-10, "{what} σ at ({u}, {a}): {g} vs {w}");
         }
+    }
+}
+
+fn assert_close(got: &[f64], want: &[f64; 3], what: &str) {
+    for (g, w) in got.iter().zip(want) {
+        assert!(
+            (g - w).abs() <= 1e-10 * w.abs().max(1e-3),
+            "{what}: {g} vs {w}"
+        );
     }
 }
 
@@ -156,6 +180,9 @@ fn dr_and_regression_fields_equal_a_brute_force_computation() {
             // Regression at the point.
             if let Some(f) = reference.fhat(&qu, a32) {
                 assert_moments(&rg_field, u, a, &f, "regression");
+                if let Some(se) = reference.fhat_se(&qu, a32) {
+                    assert_close(rg_field.mu_se(u, a), &se, "regression SE");
+                }
                 checked.0 += 1;
             }
             // DR, Hájek, logged propensities: mean f̂ + Σ w (y − f̂) / Σ w.
@@ -164,11 +191,6 @@ fn dr_and_regression_fields_equal_a_brute_force_computation() {
                 .copied()
                 .filter(|&i| reference.actions[i] == a32)
                 .collect();
-            if with_a.is_empty() {
-                assert!(!dr_field.diagnostics(u, a).defined);
-                checked.2 += 1;
-                continue;
-            }
             let fhats: Vec<[f64; 12]> = nbhd
                 .iter()
                 .map(|&i| reference.fhat(reference.point(i), a32).unwrap())
@@ -176,6 +198,15 @@ fn dr_and_regression_fields_equal_a_brute_force_computation() {
             let mut want = [0.0; 12];
             for f in &fhats {
                 want.iter_mut().zip(f).for_each(|(o, v)| *o += v / K as f64);
+            }
+            if with_a.is_empty() {
+                // The DR fallback (§3.4): the outcome-model term alone, flagged, no SE.
+                let dg = dr_field.diagnostics(u, a);
+                assert_eq!(dg.overlap, Overlap::None);
+                assert!(dr_field.mu_se(u, a).iter().all(|x| x.is_nan()));
+                assert_moments(&dr_field, u, a, &want, "dr fallback");
+                checked.2 += 1;
+                continue;
             }
             let sum_w: f64 = with_a.iter().map(|&i| 1.0 / reference.b[i]).sum();
             for (j, &i) in nbhd.iter().enumerate() {
@@ -188,6 +219,43 @@ fn dr_and_regression_fields_equal_a_brute_force_computation() {
                 }
             }
             assert_moments(&dr_field, u, a, &want, "dr");
+            // Its Hájek influence-function SE (§3.5): φ_i = (f̂_i − f̄) + b K w_i (r_i − r̄_w) / Σw,
+            // b² = c (K − 1)/K with the small-sample factor c; none below ESS 5.
+            let s_k = |k: i32| with_a.iter().map(|&i| reference.b[i].powi(-k)).sum::<f64>();
+            let (s1, s2, s3) = (s_k(1), s_k(2), s_k(3));
+            let c = s2 / (s2 - 2.0 * s3 / s1 + s2 * s2 / (s1 * s1));
+            let b = (c * (K - 1) as f64 / K as f64).sqrt();
+            if s1 * s1 / s2 < 5.0 {
+                assert!(dr_field.mu_se(u, a).iter().all(|x| x.is_nan()));
+            } else {
+                let se: [f64; 3] = std::array::from_fn(|c| {
+                    let fbar = fhats.iter().map(|f| f[c]).sum::<f64>() / K as f64;
+                    let r = |j: usize, i: usize| reference.moments[i][c] - fhats[j][c];
+                    let rbar = nbhd
+                        .iter()
+                        .enumerate()
+                        .filter(|&(_, &i)| reference.actions[i] == a32)
+                        .map(|(j, &i)| r(j, i) / reference.b[i])
+                        .sum::<f64>()
+                        / sum_w;
+                    let ss: f64 = nbhd
+                        .iter()
+                        .enumerate()
+                        .map(|(j, &i)| {
+                            let w = if reference.actions[i] == a32 {
+                                1.0 / reference.b[i]
+                            } else {
+                                0.0
+                            };
+                            let phi =
+                                fhats[j][c] - fbar + b * K as f64 * w * (r(j, i) - rbar) / sum_w;
+                            phi * phi
+                        })
+                        .sum();
+                    (ss / (K * (K - 1)) as f64).sqrt()
+                });
+                assert_close(dr_field.mu_se(u, a), &se, "DR SE");
+            }
             checked.1 += 1;
         }
     }

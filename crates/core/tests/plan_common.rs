@@ -1,7 +1,7 @@
 #![allow(clippy::needless_range_loop)]
 //! Shared builders for the planner's integration tests (included with `mod common`).
 #![allow(dead_code)]
-use causalnav_core::estimate::{ActionSpec, Diagnostics, MomentField, ShiftFrame};
+use causalnav_core::estimate::{ActionSpec, Diagnostics, MomentField, Overlap, ShiftFrame};
 use causalnav_core::plan::{
     Evaluation, PlanError, PlanOutcome, PlanProblem, PlannerSettings, PolicyIteration, RewardSpec,
 };
@@ -26,6 +26,7 @@ pub fn known() -> Diagnostics {
         psd_projected: false,
         unknown: false,
         defined: true,
+        overlap: Overlap::Present,
     }
 }
 

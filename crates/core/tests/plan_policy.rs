@@ -422,6 +422,44 @@ fn serialise_round_trip_gives_identical_answers() {
     }
 }
 
+/// A chain policy stored in format 2 (moment fields without overlap classes or standard errors),
+/// written by the code of that time: it is still read, its pairs get the overlap class their
+/// `n_a` and `ess` imply and no standard error, and re-encoded in format 3 it answers bit for
+/// bit as it did when read.
+#[test]
+fn format_two_policies_are_read_with_overlap_classes_and_no_standard_errors() {
+    use causalnav_core::estimate::Overlap;
+    let bytes = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/policy-v2-chain.bin"
+    ))
+    .unwrap();
+    assert_eq!(u16::from_le_bytes([bytes[8], bytes[9]]), 2);
+    let policy = Policy::from_bytes(&bytes).unwrap();
+    assert_eq!(policy.evaluation(), Evaluation::Chain);
+    let m = policy.moments();
+    assert!(m.mu_se.iter().all(|x| x.is_nan()));
+    assert!(m.diagnostics.iter().any(|d| d.overlap == Overlap::Present));
+    for d in &m.diagnostics {
+        assert_eq!(d.overlap, Overlap::classify(d.n_a, d.ess));
+    }
+    let again = Policy::from_bytes(&policy.to_bytes()).unwrap();
+    assert_eq!(
+        u16::from_le_bytes([policy.to_bytes()[8], policy.to_bytes()[9]]),
+        3
+    );
+    assert_eq!(again.to_bytes(), policy.to_bytes());
+    let (d, dc) = (m.dim, policy.support_feature().len() / m.points);
+    for i in 0..m.points {
+        let state = &policy.support()[i * d..(i + 1) * d];
+        let feature = &policy.support_feature()[i * dc..(i + 1) * dc];
+        assert!(same_answer(
+            &again.action(state, feature).unwrap(),
+            &policy.action(state, feature).unwrap()
+        ));
+    }
+}
+
 /// A policy stored in format 1 (before the chain) by the code of that time, with the answers it
 /// gave then: it is still read, as a collocation policy, and answers the same. The same action and
 /// support flag exactly; values and Q to 1e-12 relative, not bit for bit, because the kernel sum's
@@ -466,11 +504,11 @@ fn format_one_policies_are_still_served_as_collocation() {
             .zip(&q)
             .all(|(a, b)| close(*a, *b) || (a.is_nan() && b.is_nan())));
     }
-    // Re-encoded, it is a format-2 policy with the same answers.
+    // Re-encoded, it is a policy of the current format (3) with the same answers.
     let again = Policy::from_bytes(&policy.to_bytes()).unwrap();
     assert_eq!(
         u16::from_le_bytes([again.to_bytes()[8], again.to_bytes()[9]]),
-        2
+        3
     );
     assert!(same_answer(
         &again.action(&[0.4, -0.2], &[]).unwrap(),

@@ -16,7 +16,9 @@ use crate::ingest::IngestReport;
 use crate::service::MomentsAnswer;
 use crate::service::{rfc3339, Service};
 use crate::store::DatasetInfo;
-use causalnav_core::estimate::{ActionOverlap, Diagnostics, EstimatorSettings, Schema, ShiftFrame};
+use causalnav_core::estimate::{
+    ActionOverlap, ActionPrecision, Diagnostics, EstimatorSettings, Schema, ShiftFrame,
+};
 
 /// Body of `POST /v1/datasets`: a name and the schema of docs/design.md §5.1a.
 #[derive(Debug, Deserialize)]
@@ -171,6 +173,9 @@ pub struct ActionMoments {
     /// Raw second moment `E[Δs Δsᵀ]`, row-major d×d (`null` entries where undefined).
     #[schema(value_type = Vec<Option<f64>>)]
     pub sigma: Vec<f64>,
+    /// Standard error of each entry of `mu` (docs/design.md §3.5; `null` where there is none).
+    #[schema(value_type = Vec<Option<f64>>)]
+    pub mu_se: Vec<f64>,
     /// The §3.4 diagnostics.
     pub diagnostics: Diagnostics,
 }
@@ -198,6 +203,8 @@ pub struct MomentsReply {
     /// Per action, the shares of the points without, or with thin, overlap
     /// (docs/design.md §3.4).
     pub overlap: Vec<ActionOverlap>,
+    /// Per action, the median and 90th percentile of μ's standard errors (docs/design.md §3.5).
+    pub precision: Vec<ActionPrecision>,
 }
 
 /// Create a dataset from a schema.
@@ -323,6 +330,7 @@ pub async fn estimate_moments(
                     action: spec.name.clone(),
                     mu: field.mu(p, a).to_vec(),
                     sigma: field.sigma(p, a).to_vec(),
+                    mu_se: field.mu_se(p, a).to_vec(),
                     diagnostics: *field.diagnostics(p, a),
                 })
                 .collect(),
@@ -333,6 +341,7 @@ pub async fn estimate_moments(
         transitions: info.rows,
         frame: field.frame,
         overlap: field.overlap(),
+        precision: field.precision(),
         points,
     }))
 }

@@ -3,7 +3,7 @@
 use crate::store::chunk::{unpack_bounds, unpack_f64, unpack_u64};
 use crate::store::error::StoreError;
 use crate::store::types::*;
-use causalnav_core::estimate::{MomentField, Schema};
+use causalnav_core::estimate::{LegacyMomentField, MomentField, Schema};
 use uuid::Uuid;
 
 /// Parse a stored UUID.
@@ -172,8 +172,7 @@ pub(crate) struct FieldParts {
 impl FieldParts {
     /// Decode into a `StoredMomentField`.
     pub fn decode(self) -> Result<StoredMomentField, StoreError> {
-        let field: MomentField = postcard::from_bytes(&self.field)
-            .map_err(|e| StoreError::corrupt("moment field", e))?;
+        let field = decode_field(&self.field)?;
         let points = unpack_f64("moment field points", &self.points, self.points.len() / 8)?;
         Ok(StoredMomentField {
             id: parse_uuid("moment field id", &self.id)?,
@@ -191,12 +190,101 @@ impl FieldParts {
     }
 }
 
-/// Encode a moment field for its blob column.
+/// The header of a moment-field blob with overlap classes and standard errors
+/// (docs/design.md §3.5). Blobs written before it have no header; they cannot start with these
+/// bytes, because their fourth byte is the frame's variant index (0 or 1).
+const FIELD_HEADER: &[u8; 8] = b"CNFIELD\x02";
+
+/// Encode a moment field for its blob column: the header, then the postcard body.
 pub(crate) fn encode_field(f: &MomentField) -> Result<Vec<u8>, StoreError> {
-    postcard::to_allocvec(f).map_err(|e| StoreError::corrupt("moment field", e))
+    let mut out = FIELD_HEADER.to_vec();
+    let body = postcard::to_allocvec(f).map_err(|e| StoreError::corrupt("moment field", e))?;
+    out.extend_from_slice(&body);
+    Ok(out)
+}
+
+/// Decode a moment-field blob, with its header or as stored before it.
+pub(crate) fn decode_field(blob: &[u8]) -> Result<MomentField, StoreError> {
+    let corrupt = |e: postcard::Error| StoreError::corrupt("moment field", e);
+    match blob.strip_prefix(FIELD_HEADER.as_slice()) {
+        Some(body) => postcard::from_bytes(body).map_err(corrupt),
+        None => postcard::from_bytes::<LegacyMomentField>(blob)
+            .map(MomentField::from)
+            .map_err(corrupt),
+    }
 }
 
 /// Milliseconds in a lease duration, saturating.
 pub(crate) fn lease_ms(lease: std::time::Duration) -> i64 {
     i64::try_from(lease.as_millis()).unwrap_or(i64::MAX / 2)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use causalnav_core::estimate::{Diagnostics, Overlap, ShiftFrame};
+
+    fn field() -> MomentField {
+        let mut f = MomentField::new(2, 2, 1, ShiftFrame::World);
+        f.mu = vec![0.5, -1.0, 2.0, 3.0];
+        f.sigma = vec![1.0, 2.0, 5.0, 10.0];
+        f.mu_se = vec![0.1, f64::NAN, 0.2, 0.3];
+        f.diagnostics[0] = Diagnostics {
+            n_a: 9,
+            ess: 8.0,
+            defined: true,
+            overlap: Overlap::Present,
+            ..Diagnostics::default()
+        };
+        f.diagnostics[3] = Diagnostics {
+            n_a: 2,
+            ess: 1.5,
+            defined: true,
+            overlap: Overlap::Thin,
+            ..Diagnostics::default()
+        };
+        f
+    }
+
+    fn same(a: &MomentField, b: &MomentField) -> bool {
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        bits(&a.mu) == bits(&b.mu)
+            && bits(&a.sigma) == bits(&b.sigma)
+            && bits(&a.mu_se) == bits(&b.mu_se)
+            && a.diagnostics == b.diagnostics
+    }
+
+    #[test]
+    fn a_field_survives_its_blob_bit_for_bit() {
+        let f = field();
+        let blob = encode_field(&f).unwrap();
+        assert!(blob.starts_with(FIELD_HEADER));
+        assert!(same(&decode_field(&blob).unwrap(), &f));
+    }
+
+    #[test]
+    fn a_blob_stored_before_the_header_is_read_with_overlap_classes_and_no_standard_errors() {
+        let f = field();
+        let old = postcard::to_allocvec(&LegacyMomentField::from(&f)).unwrap();
+        let read = decode_field(&old).unwrap();
+        assert_eq!((read.mu, read.sigma), (f.mu, f.sigma));
+        assert!(read.mu_se.iter().all(|x| x.is_nan()));
+        let classes: Vec<_> = read.diagnostics.iter().map(|d| d.overlap).collect();
+        assert_eq!(
+            classes,
+            [
+                Overlap::Present,
+                Overlap::None,
+                Overlap::None,
+                Overlap::Thin
+            ]
+        );
+    }
+
+    #[test]
+    fn a_truncated_blob_is_a_corrupt_moment_field() {
+        let blob = encode_field(&field()).unwrap();
+        let err = decode_field(&blob[..blob.len() - 3]).unwrap_err();
+        assert!(err.to_string().contains("moment field"), "{err}");
+    }
 }

@@ -61,8 +61,10 @@ pub struct EstimatorTiming {
     pub build_seconds: f64,
     /// Where the build time went.
     pub build_stages: BuildTimings,
-    /// One full field: μ, σ and diagnostics for every point × action.
+    /// One full field: μ, σ, μ's standard errors and diagnostics for every point × action.
     pub field_seconds: f64,
+    /// The same field with `standard_errors: false`, timed in the same run (§3.5).
+    pub field_seconds_without_se: f64,
     /// points × actions / field_seconds.
     pub point_actions_per_second: f64,
     /// Where the field time went.
@@ -174,12 +176,22 @@ pub fn run(opts: &EstimateBenchOptions) -> Result<EstimateBenchReport, EstimateB
         let t = Instant::now();
         let (field, field_stages) = est.field_timed(&points, &|_| {}, CancelFlag::never())?;
         let field_seconds = t.elapsed().as_secs_f64();
+        let without_se = EstimatorSettings {
+            standard_errors: false,
+            ..est.settings().settings().clone()
+        }
+        .validate(&data.schema)?;
+        let est_no_se = MomentEstimator::new(Arc::clone(&data), without_se)?;
+        let t = Instant::now();
+        est_no_se.field(&points)?;
+        let field_seconds_without_se = t.elapsed().as_secs_f64();
         let pairs = (field.points * field.actions) as f64;
         results.push(EstimatorTiming {
             estimator: kind,
             build_seconds,
             build_stages: est.build_timings(),
             field_seconds,
+            field_seconds_without_se,
             point_actions_per_second: pairs / field_seconds,
             field_stages,
             peak_rss_mib: peak_rss_mib(),

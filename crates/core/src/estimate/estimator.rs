@@ -1,9 +1,9 @@
 //! The batch moment estimator: a whole field of points × actions in parallel (docs/design.md §3).
 use super::dataset::Dataset;
-use super::dr::dr_estimate;
-use super::field::{Diagnostics, MomentField, ShiftFrame};
+use super::dr::{dr_estimate, dr_standard_error};
+use super::field::{Diagnostics, MomentField, Overlap, ShiftFrame};
 use super::frames::dataset_shifts;
-use super::ipw::{ipw_estimate, WeightStats};
+use super::ipw::{ipw_estimate, ipw_standard_error, WeightStats};
 use super::metric::Metric;
 use super::neighbours::{IndexError, Neighbour, QueryScratch, SpatialIndex};
 use super::propensity::nadaraya_watson;
@@ -170,15 +170,17 @@ impl std::fmt::Debug for MomentEstimator {
     }
 }
 
-/// Per-point outcome estimates before they become a field: `points × actions × p`.
+/// Per-point outcome estimates before they become a field: `points × actions × p`, and the
+/// standard errors of their first `se_len` components, `points × actions × se_len`.
 struct Estimates {
     values: Vec<f64>,
+    se: Vec<f64>,
     diagnostics: Vec<Diagnostics>,
     timings: FieldTimings,
 }
 
 /// The DR outcome-model cache: `slot_of[row]` (u32::MAX = not a neighbour of any point) and
-/// `values[(slot·A + a)·p ..]` = f̂_a at that row (NaN when not needed or a has no data).
+/// `values[(slot·A + a)·p ..]` = f̂_a at that row (NaN when a has no data).
 #[derive(Default)]
 struct OutcomeCache {
     slot_of: Vec<u32>,
@@ -191,8 +193,6 @@ struct GroupBuffers {
     scratch: GroupScratch,
     centre: Vec<f64>,
     targets: Vec<f64>,
-    pos: Vec<usize>,
-    values: Vec<f64>,
 }
 
 /// Reorder `rows` into spatially tight runs of at most `max` rows by median splits on the
@@ -456,12 +456,13 @@ impl MomentEstimator {
     ) -> Result<(MomentField, FieldTimings), EstimateError> {
         let d = self.data.state_dim();
         let p = packed_len(d);
-        let est = self.estimate(points, &self.moments, p, progress, cancel)?;
+        let est = self.estimate(points, &self.moments, p, d, progress, cancel)?;
         let a_count = self.data.schema.action_count();
         let n = est.diagnostics.len() / a_count.max(1);
         let t_psd = Instant::now();
         let mut field = MomentField::new(n, a_count, d, self.frame());
         field.diagnostics = est.diagnostics;
+        field.mu_se = est.se;
         field
             .mu
             .par_chunks_mut(d)
@@ -501,7 +502,7 @@ impl MomentEstimator {
             .reward
             .as_deref()
             .ok_or(EstimateError::NoLoggedReward)?;
-        let est = self.estimate(points, reward, 1, &|_| {}, CancelFlag::never())?;
+        let est = self.estimate(points, reward, 1, 1, &|_| {}, CancelFlag::never())?;
         Ok(est.values)
     }
 
@@ -601,12 +602,14 @@ impl MomentEstimator {
     }
 
     /// Estimate `outcomes` (`p` per dataset row) for every point × action with the configured
-    /// estimator: neighbourhoods, then (DR) the outcome-model cache, then the estimates.
+    /// estimator, and the standard errors of the first `se_len` ≥ 1 components: neighbourhoods,
+    /// then (DR) the outcome-model cache, then the estimates.
     fn estimate(
         &self,
         points: &QueryPoints,
         outcomes: &[f64],
         p: usize,
+        se_len: usize,
         report: &(dyn Fn(f64) + Sync),
         cancel: &CancelFlag,
     ) -> Result<Estimates, EstimateError> {
@@ -666,16 +669,18 @@ impl MomentEstimator {
         let t_stage = Instant::now();
         let clock = CpuClock::default();
         let mut values = vec![f64::NAN; n_pts * a_count * p];
+        let mut se = vec![f64::NAN; n_pts * a_count * se_len];
         let mut diagnostics = vec![Diagnostics::default(); n_pts * a_count];
         let eps2 = s.unknown_epsilon * s.unknown_epsilon;
         let logged = self.data.propensity.as_deref();
         values
             .par_chunks_mut(CHUNK * a_count * p)
             .zip(diagnostics.par_chunks_mut(CHUNK * a_count))
+            .zip(se.par_chunks_mut(CHUNK * a_count * se_len))
             .enumerate()
             .try_for_each_init(
                 || Scratch::new(k, p, self.cov_dims, a_count),
-                |sc, (c, (v_out, d_out))| {
+                |sc, (c, ((v_out, d_out), se_out))| {
                     if cancel.is_cancelled() {
                         return Err(EstimateError::Cancelled);
                     }
@@ -684,17 +689,19 @@ impl MomentEstimator {
                         let u = c * CHUNK + t;
                         let rows = &neigh[u * k..(u + 1) * k];
                         let qu = &qpts[u * q..(u + 1) * q];
+                        let se_here = &mut se_out[t * a_count * se_len..(t + 1) * a_count * se_len];
                         self.point_estimates(
                             qu,
                             rows,
                             radius[u],
                             outcomes,
-                            p,
+                            (p, se_len),
                             (logged, eps2),
                             (&cache.slot_of, &cache.values),
                             sc,
                             &clock,
                             &mut v_out[t * a_count * p..(t + 1) * a_count * p],
+                            se_here,
                             &mut d_out[t * a_count..(t + 1) * a_count],
                         );
                     }
@@ -708,13 +715,15 @@ impl MomentEstimator {
         timings.action_estimates_cpu = CpuClock::seconds(&clock.action_estimates);
         Ok(Estimates {
             values,
+            se,
             diagnostics,
             timings,
         })
     }
 
-    /// The DR outcome-model cache (§3.4): f̂_a at every (neighbour i, action a) that some
-    /// point's DR estimate reads, i.e. i ∈ N(u) and a occurs in N(u).
+    /// The DR outcome-model cache (§3.4): f̂_a at every (neighbour i, action a) with i in some
+    /// N(u). Every action is needed at every neighbour: where a occurs in N(u) for the residual
+    /// correction, where it does not for the fallback (the outcome-model term alone).
     ///
     /// The distinct neighbours are ordered into spatially tight groups, so that one k-d tree
     /// query per (group, action) supplies candidates for all of the group's rows
@@ -731,28 +740,15 @@ impl MomentEstimator {
     ) -> Result<OutcomeCache, EstimateError> {
         let t_group = Instant::now();
         let a_count = self.data.schema.action_count();
-        let k = self.settings.settings().k;
-        let words = a_count.div_ceil(64).max(1);
-        // need[row]: the actions whose f̂ at that row some point reads.
-        let mut need = vec![0u64; self.data.len * words];
-        let mut present = vec![0u64; words];
+        let mut slot_of = vec![u32::MAX; self.data.len];
         let mut distinct: Vec<u32> = Vec::new();
-        for rows in neigh.chunks_exact(k.max(1)) {
-            present.fill(0);
-            for &r in rows {
-                let a = self.data.action[r as usize] as usize;
-                present[a / 64] |= 1 << (a % 64);
-            }
-            for &r in rows {
-                let nr = &mut need[r as usize * words..(r as usize + 1) * words];
-                if nr.iter().all(|&w| w == 0) {
-                    distinct.push(r);
-                }
-                nr.iter_mut().zip(&present).for_each(|(n, &pr)| *n |= pr);
+        for &r in neigh {
+            if slot_of[r as usize] == u32::MAX {
+                slot_of[r as usize] = 0;
+                distinct.push(r);
             }
         }
         let groups = spatial_groups(&self.index, &mut distinct, GROUP);
-        let mut slot_of = vec![u32::MAX; self.data.len];
         for (slot, &r) in distinct.iter().enumerate() {
             slot_of[r as usize] = slot as u32;
         }
@@ -781,8 +777,6 @@ impl MomentEstimator {
                     scratch: gs,
                     centre,
                     targets,
-                    pos,
-                    values: tmp,
                 } = gb;
                 if cancel.is_cancelled() {
                     return Err(EstimateError::Cancelled);
@@ -797,37 +791,26 @@ impl MomentEstimator {
                 }
                 let inv = 1.0 / rows.len() as f64;
                 centre.iter_mut().for_each(|c| *c *= inv);
+                targets.clear();
+                for &r in rows {
+                    targets.extend_from_slice(self.index.point(r));
+                }
                 let (mut n_pairs, mut n_fallbacks) = (0, 0);
                 for a in 0..a_count {
-                    targets.clear();
-                    pos.clear();
-                    for (j, &r) in rows.iter().enumerate() {
-                        if need[r as usize * words + a / 64] & (1 << (a % 64)) != 0 {
-                            targets.extend_from_slice(self.index.point(r));
-                            pos.push(j);
-                        }
-                    }
-                    if pos.is_empty() {
-                        continue;
-                    }
-                    n_pairs += pos.len();
-                    let dst = &mut out[pos[0] * row_len + a * p..];
-                    if pos.len() == rows.len() {
-                        // Every row needs a: write in place, one cache row apart.
-                        n_fallbacks += self
-                            .regression
-                            .predict_group(a, centre, targets, outcomes, p, gs, dst, row_len)
-                            .unwrap_or(0);
-                    } else {
-                        tmp.clear();
-                        tmp.resize(pos.len() * p, f64::NAN);
-                        n_fallbacks += self
-                            .regression
-                            .predict_group(a, centre, targets, outcomes, p, gs, tmp, p)
-                            .unwrap_or(0);
-                        for (&j, v) in pos.iter().zip(tmp.chunks_exact(p)) {
-                            out[j * row_len + a * p..j * row_len + (a + 1) * p].copy_from_slice(v);
-                        }
+                    // Every row needs every action: write in place, one cache row apart.
+                    // An action without data leaves its NaN.
+                    if let Some(f) = self.regression.predict_group(
+                        a,
+                        centre,
+                        targets,
+                        outcomes,
+                        p,
+                        gs,
+                        &mut out[a * p..],
+                        row_len,
+                    ) {
+                        n_pairs += rows.len();
+                        n_fallbacks += f;
                     }
                 }
                 pairs.fetch_add(n_pairs, Ordering::Relaxed);
@@ -841,7 +824,8 @@ impl MomentEstimator {
         Ok(OutcomeCache { slot_of, values })
     }
 
-    /// All actions' estimates and diagnostics at one point with neighbourhood `rows`.
+    /// All actions' estimates, standard errors (§3.5) and diagnostics at one point with
+    /// neighbourhood `rows`.
     #[allow(clippy::too_many_arguments)]
     fn point_estimates(
         &self,
@@ -849,12 +833,13 @@ impl MomentEstimator {
         rows: &[u32],
         radius: f64,
         outcomes: &[f64],
-        p: usize,
+        (p, se_len): (usize, usize),
         (logged, eps2): (Option<&[f64]>, f64),
         (slot_of, cache): (&[u32], &[f64]),
         sc: &mut Scratch,
         clock: &CpuClock,
         v_out: &mut [f64],
+        se_out: &mut [f64],
         d_out: &mut [Diagnostics],
     ) {
         let t0 = Instant::now();
@@ -914,6 +899,7 @@ impl MomentEstimator {
             let a32 = a as u32;
             let stats = WeightStats::new(&sc.acts[..k], &sc.e[..k], &sc.clipped[..k], a32);
             let out = &mut v_out[a * p..(a + 1) * p];
+            let se = &mut se_out[a * se_len..(a + 1) * se_len];
             let defined = match s.estimator {
                 EstimatorKind::Regression => {
                     let defined = self.regression.predict(
@@ -925,6 +911,16 @@ impl MomentEstimator {
                         &mut sc.reg_nbrs,
                         out,
                     );
+                    if defined && s.standard_errors {
+                        self.regression.standard_error(
+                            a,
+                            &sc.reg_nbrs,
+                            outcomes,
+                            p,
+                            &out[..se_len],
+                            se,
+                        );
+                    }
                     // The k_reg nearest a-rows just found decide the ε-ball test too
                     // whenever n_min ≤ k_reg.
                     sc.known[a] = defined
@@ -938,36 +934,29 @@ impl MomentEstimator {
                         );
                     defined
                 }
-                EstimatorKind::Ipw => ipw_estimate(
-                    &sc.y[..k * p],
-                    p,
-                    &sc.acts[..k],
-                    &sc.e[..k],
-                    &stats,
-                    a32,
-                    s.normalization,
-                    out,
-                ),
-                EstimatorKind::Dr => {
-                    if stats.n_a > 0 {
-                        for (j, &r) in rows.iter().enumerate() {
-                            let slot = slot_of[r as usize] as usize;
-                            let src =
-                                &cache[(slot * a_count + a) * p..(slot * a_count + a + 1) * p];
-                            sc.fhat[j * p..(j + 1) * p].copy_from_slice(src);
-                        }
+                EstimatorKind::Ipw => {
+                    let (y, acts, e) = (&sc.y[..k * p], &sc.acts[..k], &sc.e[..k]);
+                    let defined = ipw_estimate(y, p, acts, e, &stats, a32, s.normalization, out);
+                    if defined && s.standard_errors {
+                        let mu = &out[..se_len];
+                        ipw_standard_error(y, p, acts, e, &stats, a32, s.normalization, mu, se);
                     }
-                    dr_estimate(
-                        &sc.y[..k * p],
-                        &sc.fhat[..k * p],
-                        p,
-                        &sc.acts[..k],
-                        &sc.e[..k],
-                        &stats,
-                        a32,
-                        s.normalization,
-                        out,
-                    )
+                    defined
+                }
+                EstimatorKind::Dr => {
+                    for (j, &r) in rows.iter().enumerate() {
+                        let slot = slot_of[r as usize] as usize;
+                        let src = &cache[(slot * a_count + a) * p..(slot * a_count + a + 1) * p];
+                        sc.fhat[j * p..(j + 1) * p].copy_from_slice(src);
+                    }
+                    let (y, fhat) = (&sc.y[..k * p], &sc.fhat[..k * p]);
+                    let (acts, e, norm) = (&sc.acts[..k], &sc.e[..k], s.normalization);
+                    let defined = dr_estimate(y, fhat, p, acts, e, &stats, a32, norm, out);
+                    if defined && s.standard_errors {
+                        let mu = &out[..se_len];
+                        dr_standard_error(y, fhat, p, acts, e, &stats, a32, norm, mu, se);
+                    }
+                    defined
                 }
             };
             *dg = Diagnostics {
@@ -981,6 +970,7 @@ impl MomentEstimator {
                 psd_projected: false,
                 unknown: !sc.known[a],
                 defined,
+                overlap: Overlap::classify(stats.n_a, stats.ess()),
             };
         }
         CpuClock::add(&clock.action_estimates, t2);

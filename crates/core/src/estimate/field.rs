@@ -13,6 +13,34 @@ pub enum ShiftFrame {
     Body,
 }
 
+/// How well N(u) covers one action (docs/design.md §3.4, overlap classes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum Overlap {
+    /// No neighbour in N(u) took the action (`n_a = 0`): IPW is undefined, DR is its outcome
+    /// model alone, Regression rests on rows outside N(u).
+    #[default]
+    None,
+    /// Some neighbours took it, but the effective sample size is below [`LOW_ESS`].
+    Thin,
+    /// At least [`LOW_ESS`] effective neighbours took it.
+    Present,
+}
+
+impl Overlap {
+    /// The class of a pair with `n_a` neighbours of the action and effective sample size `ess`.
+    pub fn classify(n_a: u32, ess: f64) -> Self {
+        if n_a == 0 {
+            Overlap::None
+        } else if ess < LOW_ESS {
+            Overlap::Thin
+        } else {
+            Overlap::Present
+        }
+    }
+}
+
 /// Per-(point, action) diagnostics of docs/design.md §3.4 and the `unknown` flag of §4.5.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -38,8 +66,13 @@ pub struct Diagnostics {
     pub psd_projected: bool,
     /// Fewer than `n_min` transitions with action a within ε of u (§4.5).
     pub unknown: bool,
-    /// The estimate exists (false when no neighbour has action a under IPW/DR).
+    /// The estimate exists (false under IPW when no neighbour has action a, and wherever the
+    /// action has no data at all).
     pub defined: bool,
+    /// How well N(u) covers the action; `none` on a defined DR pair means μ and σ are its
+    /// outcome-model term alone (§3.4, DR fallback).
+    #[serde(default)]
+    pub overlap: Overlap,
 }
 
 /// Below this effective sample size an estimate rests on too few weighted neighbours to trust
@@ -63,6 +96,33 @@ pub struct ActionOverlap {
     pub clipped: f64,
 }
 
+/// How precise one action's μ is across a moment field (docs/design.md §3.5): per state
+/// dimension, the median and the 90th percentile of the standard errors that exist.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct ActionPrecision {
+    /// Index of the action.
+    pub action: usize,
+    /// Pairs (one per point) that have a standard error.
+    pub with_se: usize,
+    /// Per dimension of μ, the median standard error (null when no pair has one).
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<Option<f64>>))]
+    pub median: Vec<f64>,
+    /// Per dimension of μ, the 90th percentile of the standard errors (null when none).
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<Option<f64>>))]
+    pub p90: Vec<f64>,
+}
+
+/// The `q`-quantile (nearest rank) of `v`, sorted in place; NaN when `v` is empty.
+fn quantile(v: &mut [f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_unstable_by(f64::total_cmp);
+    let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
+    v[rank - 1]
+}
+
 /// μ, σ and diagnostics for `points × actions`, laid out point-major then action.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MomentField {
@@ -78,6 +138,9 @@ pub struct MomentField {
     pub mu: Vec<f64>,
     /// Raw second moments `E[Δs Δsᵀ]`, `points × actions × d × d`. NaN where undefined.
     pub sigma: Vec<f64>,
+    /// Standard errors of `mu` (§3.5), `points × actions × d`. NaN where μ is undefined or has
+    /// no standard error (a DR fallback, a single regression neighbour).
+    pub mu_se: Vec<f64>,
     /// Diagnostics, `points × actions`.
     pub diagnostics: Vec<Diagnostics>,
 }
@@ -94,9 +157,35 @@ impl MomentField {
                 ActionOverlap {
                     action: a,
                     pairs: n,
-                    no_neighbours: share(pairs().filter(|d| d.n_a == 0).count()),
-                    low_ess: share(pairs().filter(|d| d.n_a > 0 && d.ess < LOW_ESS).count()),
+                    no_neighbours: share(pairs().filter(|d| d.overlap == Overlap::None).count()),
+                    low_ess: share(pairs().filter(|d| d.overlap == Overlap::Thin).count()),
                     clipped: share(pairs().filter(|d| d.n_clipped > 0).count()),
+                }
+            })
+            .collect()
+    }
+
+    /// Per action, the median and 90th percentile of μ's standard errors per dimension, over
+    /// the pairs that have them.
+    pub fn precision(&self) -> Vec<ActionPrecision> {
+        let d = self.dim;
+        let mut column = Vec::with_capacity(self.points);
+        (0..self.actions)
+            .map(|a| {
+                let has = |p: &usize| self.mu_se(*p, a).iter().all(|x| x.is_finite());
+                let with_se = (0..self.points).filter(has).count();
+                let (mut median, mut p90) = (vec![f64::NAN; d], vec![f64::NAN; d]);
+                for j in 0..d {
+                    column.clear();
+                    column.extend((0..self.points).filter(has).map(|p| self.mu_se(p, a)[j]));
+                    median[j] = quantile(&mut column, 0.5);
+                    p90[j] = quantile(&mut column, 0.9);
+                }
+                ActionPrecision {
+                    action: a,
+                    with_se,
+                    median,
+                    p90,
                 }
             })
             .collect()
@@ -111,6 +200,7 @@ impl MomentField {
             frame,
             mu: vec![f64::NAN; points * actions * dim],
             sigma: vec![f64::NAN; points * actions * dim * dim],
+            mu_se: vec![f64::NAN; points * actions * dim],
             diagnostics: vec![Diagnostics::default(); points * actions],
         }
     }
@@ -119,6 +209,12 @@ impl MomentField {
     pub fn mu(&self, point: usize, action: usize) -> &[f64] {
         let o = (point * self.actions + action) * self.dim;
         &self.mu[o..o + self.dim]
+    }
+
+    /// Standard errors of μ of (point, action) (§3.5).
+    pub fn mu_se(&self, point: usize, action: usize) -> &[f64] {
+        let o = (point * self.actions + action) * self.dim;
+        &self.mu_se[o..o + self.dim]
     }
 
     /// σ of (point, action), row-major d×d.
@@ -146,6 +242,7 @@ mod tests {
                 n_a,
                 ess,
                 n_clipped,
+                overlap: Overlap::classify(n_a, ess),
                 ..Diagnostics::default()
             };
         };
@@ -173,5 +270,22 @@ mod tests {
             (o[1].no_neighbours, o[1].low_ess, o[1].clipped),
             (0.0, 0.0, 0.0)
         );
+    }
+
+    #[test]
+    fn precision_takes_nearest_rank_quantiles_over_pairs_with_a_standard_error() {
+        let mut f = MomentField::new(10, 2, 2, ShiftFrame::World);
+        // Action 0: SEs 1..=9 on dimension 0 and 10× that on dimension 1; point 9 has none.
+        for p in 0..9 {
+            f.mu_se[p * 4] = (p + 1) as f64;
+            f.mu_se[p * 4 + 1] = 10.0 * (p + 1) as f64;
+        }
+        let pr = f.precision();
+        assert_eq!(pr[0].with_se, 9);
+        assert_eq!(pr[0].median, vec![5.0, 50.0]);
+        // ⌈0.9·9⌉ = 9th smallest.
+        assert_eq!(pr[0].p90, vec![9.0, 90.0]);
+        assert_eq!(pr[1].with_se, 0);
+        assert!(pr[1].median.iter().chain(&pr[1].p90).all(|x| x.is_nan()));
     }
 }

@@ -89,6 +89,38 @@ impl RegressionModel {
 }
 
 impl RegressionModel {
+    /// The neighbourhood standard errors of the first `out.len()` components of `mean`, the
+    /// [`Self::predict`] of action `a` whose neighbours `nbrs` still holds (§3.5):
+    /// `sd / √m` over its `m` a-rows, `sd` with `m − 1`. NaN when `m < 2`.
+    pub fn standard_error(
+        &self,
+        a: usize,
+        nbrs: &[Neighbour],
+        outcomes: &[f64],
+        p: usize,
+        mean: &[f64],
+        out: &mut [f64],
+    ) {
+        let (Some(ai), m) = (&self.per_action[a], nbrs.len()) else {
+            out.fill(f64::NAN);
+            return;
+        };
+        if m < 2 {
+            out.fill(f64::NAN);
+            return;
+        }
+        out.fill(0.0);
+        for nb in nbrs {
+            let r = ai.rows[nb.item as usize] as usize;
+            for ((o, &v), &mu) in out.iter_mut().zip(&outcomes[r * p..]).zip(mean) {
+                *o += (v - mu) * (v - mu);
+            }
+        }
+        let mf = m as f64;
+        out.iter_mut()
+            .for_each(|o| *o = (*o / ((mf - 1.0) * mf)).sqrt());
+    }
+
     /// Whether at least `n` rows with action `a` lie within wrapped squared distance `r2` of the
     /// projected point `q`: the ε-ball test of §4.5, decided by the n-th nearest a-row alone,
     /// so a dense ball costs one small k-d tree query instead of a visit to each of its rows.

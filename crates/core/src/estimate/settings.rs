@@ -89,6 +89,8 @@ pub struct EstimatorSettings {
     /// `unknown` when fewer than this many transitions of the action lie in the ε-ball (§4.5).
     #[serde(deserialize_with = "crate::json_int::usize")]
     pub unknown_n_min: usize,
+    /// Compute μ's standard errors (§3.5); `false` leaves them NaN and saves their pass.
+    pub standard_errors: bool,
 }
 
 impl Default for EstimatorSettings {
@@ -107,6 +109,7 @@ impl Default for EstimatorSettings {
             exclude: Vec::new(),
             unknown_epsilon: 0.5,
             unknown_n_min: 5,
+            standard_errors: true,
         }
     }
 }

@@ -466,6 +466,7 @@ impl Step for ChainStep<'_> {
             step_scale,
             chain: Some(diagnostics),
             overlap: self.problem.moments.overlap(),
+            precision: self.problem.moments.precision(),
         })
     }
 }

@@ -33,7 +33,7 @@ pub use policy_iteration::{
 pub use problem::PlanProblem;
 pub use reward::{CompiledReward, GoalReward, GoalShape, RewardSpec};
 pub use settings::{
-    ChainSettings, ChainSolver, Evaluation, Pessimism, PessimismKind, PlannerSettings,
+    ChainSettings, ChainSolver, Evaluation, NoOverlap, Pessimism, PessimismKind, PlannerSettings,
     PlannerSettingsError, SupportLayout, SupportSpec, ValidPlannerSettings, MAX_SUPPORT,
 };
 pub use support::{data_supporting_states, derive_lengthscales, supporting_states};

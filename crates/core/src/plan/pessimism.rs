@@ -12,7 +12,13 @@
 //! HALT rows (which can pull v(s) below `R + γV_halt` and then cascade from row to row) from
 //! flipping that order. The score still ranks the unknown actions among themselves and is their
 //! reported Q value.
-use crate::estimate::MomentField;
+//!
+//! A defined pair without overlap (no neighbour in N(u) took the action; for DR the
+//! outcome-model fallback) follows `no_overlap`: `defined` keeps the rules above, `unknown`
+//! flags it unknown (so without pessimism it is `Unavailable`), `excluded` makes it
+//! `Unavailable` even under pessimism.
+use super::settings::NoOverlap;
+use crate::estimate::{MomentField, Overlap};
 use serde::{Deserialize, Serialize};
 
 /// The planner's view of one (state, action) pair.
@@ -33,13 +39,23 @@ pub fn classify(
     action: usize,
     reward: f64,
     pessimistic: bool,
+    no_overlap: NoOverlap,
 ) -> PairStatus {
     let diag = moments.diagnostics(point, action);
     let defined = diag.defined
         && reward.is_finite()
         && moments.mu(point, action).iter().all(|v| v.is_finite())
         && moments.sigma(point, action).iter().all(|v| v.is_finite());
-    match (pessimistic, defined && !(pessimistic && diag.unknown)) {
+    // Without pessimism the ε-ball flag has no HALT to act on; an overlap flag still excludes.
+    let mut flagged = pessimistic && diag.unknown;
+    if defined && diag.overlap == Overlap::None {
+        match no_overlap {
+            NoOverlap::Defined => {}
+            NoOverlap::Unknown => flagged = true,
+            NoOverlap::Excluded => return PairStatus::Unavailable,
+        }
+    }
+    match (pessimistic, defined && !flagged) {
         (_, true) => PairStatus::Known,
         (true, false) => PairStatus::Unknown,
         (false, false) => PairStatus::Unavailable,
@@ -52,4 +68,60 @@ pub fn classify(
 pub fn unknown_score(reward: f64, kappa: f64, gamma: f64, v_halt: f64, v: f64) -> f64 {
     let r = if reward.is_finite() { reward } else { -kappa };
     r + gamma * (v_halt - v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimate::{Diagnostics, ShiftFrame};
+
+    /// One defined pair with the given overlap class and ε-ball flag.
+    fn pair(overlap: Overlap, unknown: bool) -> MomentField {
+        let mut m = MomentField::new(1, 1, 1, ShiftFrame::World);
+        m.mu[0] = 0.1;
+        m.sigma[0] = 0.2;
+        m.diagnostics[0] = Diagnostics {
+            defined: true,
+            overlap,
+            unknown,
+            ..Diagnostics::default()
+        };
+        m
+    }
+
+    #[test]
+    fn no_overlap_decides_pairs_without_overlap_and_only_those() {
+        use NoOverlap as R;
+        use PairStatus as S;
+        let none = pair(Overlap::None, false);
+        let present = pair(Overlap::Present, false);
+        let flagged = pair(Overlap::Present, true);
+        // (field, pessimism, rule) → status
+        let cases = [
+            (&none, false, R::Defined, S::Known),
+            (&none, true, R::Defined, S::Known),
+            (&none, false, R::Unknown, S::Unavailable),
+            (&none, true, R::Unknown, S::Unknown),
+            (&none, false, R::Excluded, S::Unavailable),
+            (&none, true, R::Excluded, S::Unavailable),
+            (&present, false, R::Excluded, S::Known),
+            (&present, true, R::Unknown, S::Known),
+            // The ε-ball flag acts only under pessimism, whatever the overlap rule.
+            (&flagged, false, R::Unknown, S::Known),
+            (&flagged, true, R::Defined, S::Unknown),
+        ];
+        for (m, pessimistic, rule, want) in cases {
+            assert_eq!(
+                classify(m, 0, 0, 1.0, pessimistic, rule),
+                want,
+                "{:?} pessimism {pessimistic} rule {rule:?}",
+                m.diagnostics[0].overlap
+            );
+        }
+        // An undefined reward is never known, whatever the rule.
+        assert_eq!(
+            classify(&none, 0, 0, f64::NAN, false, R::Defined),
+            S::Unavailable
+        );
+    }
 }

@@ -12,7 +12,7 @@ use super::reward::CompiledReward;
 use super::settings::{Evaluation, PlannerSettings, ValidPlannerSettings};
 use super::transition::Chain;
 use crate::estimate::neighbours::SpatialIndex;
-use crate::estimate::{ActionSpec, MomentField, PoseIndex, ShiftFrame};
+use crate::estimate::{ActionSpec, LegacyMomentField, MomentField, PoseIndex, ShiftFrame};
 use crate::points::QueryPoint;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -22,9 +22,12 @@ use std::f64::consts::PI;
 mod chain_query;
 
 const MAGIC: &[u8; 8] = b"CNPOLICY";
-/// Format 2 (the chain evaluation) stores the evaluation's own data; format 1 (collocation
-/// only, before the chain) is still read and served as a collocation policy.
-const FORMAT_VERSION: u16 = 2;
+/// Format 3 stores moment fields with overlap classes and standard errors (docs/design.md
+/// §3.5). Format 2 (the chain evaluation, moment fields without them) and format 1
+/// (collocation only, before the chain) are still read; format 1 is served as a collocation
+/// policy.
+const FORMAT_VERSION: u16 = 3;
+const FORMAT_V2: u16 = 2;
 const FORMAT_V1: u16 = 1;
 
 /// The answer to `action(state, feature)` (§4.7).
@@ -43,8 +46,9 @@ pub struct ActionAnswer {
 }
 
 /// Everything that is stored; the rest of [`Policy`] is rebuilt from it deterministically.
+/// `M` is the stored moment field: [`LegacyMomentField`] in format 2.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-struct PolicyBody {
+struct PolicyBody<M = MomentField> {
     state_names: Vec<String>,
     angle: Vec<bool>,
     pose: Option<PoseIndex>,
@@ -57,11 +61,36 @@ struct PolicyBody {
     feature_scales: Vec<f64>,
     support: Vec<f64>,
     support_feature: Vec<f64>,
-    moments: MomentField,
+    moments: M,
     status: Vec<PairStatus>,
     reward_at_support: Vec<f64>,
     actions_at_support: Vec<usize>,
     evaluation: EvaluationBody,
+}
+
+impl PolicyBody<LegacyMomentField> {
+    /// The same policy in the current format; its moments gain overlap classes and no
+    /// standard errors.
+    fn upgrade(self) -> PolicyBody {
+        PolicyBody {
+            state_names: self.state_names,
+            angle: self.angle,
+            pose: self.pose,
+            feature_names: self.feature_names,
+            actions: self.actions,
+            action_params: self.action_params,
+            settings_json: self.settings_json,
+            lengthscales: self.lengthscales,
+            feature_scales: self.feature_scales,
+            support: self.support,
+            support_feature: self.support_feature,
+            moments: self.moments.into(),
+            status: self.status,
+            reward_at_support: self.reward_at_support,
+            actions_at_support: self.actions_at_support,
+            evaluation: self.evaluation,
+        }
+    }
 }
 
 /// What each evaluation needs at query time.
@@ -93,7 +122,7 @@ struct PolicyBodyV1 {
     support: Vec<f64>,
     support_feature: Vec<f64>,
     alpha: Vec<f64>,
-    moments: MomentField,
+    moments: LegacyMomentField,
     status: Vec<PairStatus>,
     reward_at_support: Vec<f64>,
     actions_at_support: Vec<usize>,
@@ -101,7 +130,7 @@ struct PolicyBodyV1 {
 
 impl PolicyBodyV1 {
     /// The same policy in format 2; its settings say `evaluation: collocation`.
-    fn upgrade(self) -> Result<PolicyBody, String> {
+    fn upgrade(self) -> Result<PolicyBody<LegacyMomentField>, String> {
         let mut settings: PlannerSettings =
             serde_json::from_str(&self.settings_json).map_err(|e| e.to_string())?;
         settings.evaluation = Evaluation::Collocation;
@@ -340,6 +369,7 @@ impl Policy {
             && body.moments.dim == d
             && body.moments.mu.len() == n * a * d
             && body.moments.sigma.len() == n * a * d * d
+            && body.moments.mu_se.len() == n * a * d
             && body.moments.diagnostics.len() == n * a
             && body.status.len() == n * a
             && body.reward_at_support.len() == n * a
@@ -522,10 +552,14 @@ impl Policy {
         let body_error = |e: postcard::Error| PolicyDecodeError::Body(e.to_string());
         let body: PolicyBody = match version {
             FORMAT_VERSION => postcard::from_bytes(rest).map_err(body_error)?,
+            FORMAT_V2 => postcard::from_bytes::<PolicyBody<LegacyMomentField>>(rest)
+                .map_err(body_error)?
+                .upgrade(),
             FORMAT_V1 => postcard::from_bytes::<PolicyBodyV1>(rest)
                 .map_err(body_error)?
                 .upgrade()
-                .map_err(PolicyDecodeError::Invalid)?,
+                .map_err(PolicyDecodeError::Invalid)?
+                .upgrade(),
             other => return Err(PolicyDecodeError::UnsupportedVersion(other)),
         };
         Self::rebuild(body).map_err(PolicyDecodeError::Invalid)
@@ -534,6 +568,16 @@ impl Policy {
     /// The planner settings the policy was solved with.
     pub fn settings(&self) -> &PlannerSettings {
         &self.settings
+    }
+
+    /// The moment field at the supporting states, as the policy was solved on it.
+    pub fn moments(&self) -> &MomentField {
+        &self.body.moments
+    }
+
+    /// The features at the supporting states, `len() × feature dimension`.
+    pub fn support_feature(&self) -> &[f64] {
+        &self.body.support_feature
     }
 
     /// The action set.

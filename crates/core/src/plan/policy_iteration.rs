@@ -10,7 +10,7 @@ use super::problem::{PlanProblem, PreparedProblem};
 use super::settings::{Evaluation, ValidPlannerSettings};
 use super::system::{DenseSystem, PhaseTimes, RowChoice};
 use crate::cancel::CancelFlag;
-use crate::estimate::ActionOverlap;
+use crate::estimate::{ActionOverlap, ActionPrecision};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
@@ -152,6 +152,8 @@ pub struct PlanOutcome {
     pub chain: Option<ChainDiagnostics>,
     /// How well the data overlaps each action at the supporting states (docs/design.md §3.4).
     pub overlap: Vec<ActionOverlap>,
+    /// How precise each action's μ is at the supporting states (docs/design.md §3.5).
+    pub precision: Vec<ActionPrecision>,
 }
 
 /// One step's displacement against the kernel's lengthscale, per state dimension, under a policy:
@@ -599,6 +601,7 @@ impl Step for CollocationStep<'_> {
             step_scale,
             chain: None,
             overlap: self.problem.moments.overlap(),
+            precision: self.problem.moments.precision(),
         })
     }
 }

@@ -266,7 +266,8 @@ impl PreparedProblem {
         for i in 0..n {
             for act in 0..a {
                 let p = i * a + act;
-                status[p] = classify(m, i, act, reward[p], halt.is_some());
+                let no_overlap = settings.no_overlap;
+                status[p] = classify(m, i, act, reward[p], halt.is_some(), no_overlap);
                 let mu = &mut mu_w[p * d..(p + 1) * d];
                 let sg = &mut sigma_w[p * d * d..(p + 1) * d * d];
                 if status[p] != PairStatus::Known {

@@ -122,6 +122,22 @@ impl Pessimism {
     }
 }
 
+/// How the planner treats a defined pair whose N(u) holds no neighbour that took the action
+/// (`overlap: none`; for DR its outcome-model fallback, docs/design.md §3.4 and §4.5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum NoOverlap {
+    /// Planned with like any defined pair.
+    #[default]
+    Defined,
+    /// Flagged unknown: under pessimism it takes the HALT score; without pessimism there is no
+    /// HALT to send it to, and it is excluded.
+    Unknown,
+    /// Never chosen, with or without pessimism.
+    Excluded,
+}
+
 /// How a policy is evaluated (§4.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -223,6 +239,8 @@ pub struct PlannerSettings {
     pub reward: RewardSpec,
     /// Optional MOReL pessimism (§4.5).
     pub pessimism: Option<Pessimism>,
+    /// Pairs without overlap (`overlap: none`): defined, unknown or excluded (§4.5).
+    pub no_overlap: NoOverlap,
     /// Collocation: kernel sums for ∇v, ∇²v are truncated at this many lengthscales (§4.7).
     /// Default `tail_radius(KERNEL_TAIL)` ≈ 6.07: the dropped terms are below 1e-8 of the peak.
     pub truncation: f64,
@@ -255,6 +273,7 @@ impl Default for PlannerSettings {
             improvement_tolerance: 1e-12,
             reward: RewardSpec::Logged,
             pessimism: None,
+            no_overlap: NoOverlap::default(),
             truncation: tail_radius(KERNEL_TAIL),
             interpolation_neighbours: 8,
             out_of_support_radius: 3.0,
