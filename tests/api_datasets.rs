@@ -255,6 +255,88 @@ async fn upload_over_the_limit_gets_413_and_stores_nothing() {
     app.finish().await;
 }
 
+/// `/moments` with DR and IPW (docs/design.md §3.4–§3.5): a pair without overlap is DR's
+/// outcome-model fallback (defined, no standard error) and undefined under IPW; a pair with ESS
+/// ≥ 5 has a standard error per dimension; `precision` counts exactly the pairs that have one.
+#[tokio::test]
+async fn moments_carry_standard_errors_and_the_dr_fallback() {
+    let app = TestApp::start().await;
+    let dataset = app.dataset_with(400, 21).await;
+    let points: Vec<Value> = (0..12)
+        .map(|i| json!([-1.0 + 0.2 * i as f64, 0.5 - 0.1 * i as f64, 0.7]))
+        .collect();
+    let reply = |estimator: &'static str, k: u64| {
+        let body = json!({"estimator": {"estimator": estimator, "k": k}, "points": points});
+        let app = &app;
+        let path = format!("/v1/datasets/{dataset}/moments");
+        async move {
+            let (s, b) = app.post(&path, &body).await;
+            assert_eq!(s, StatusCode::OK, "{b}");
+            b
+        }
+    };
+    let numbers = |v: &Value| v.as_array().unwrap().iter().all(Value::is_f64);
+    let nulls = |v: &Value| v.as_array().unwrap().iter().all(Value::is_null);
+    // k = 4 among 3 actions leaves some pairs without a neighbour of their action; k = 64
+    // gives every action ESS ≥ 5 somewhere.
+    let (mut fallbacks, mut with_se) = (0, 0);
+    for k in [4, 64] {
+        let dr = reply("dr", k).await;
+        let ipw = reply("ipw", k).await;
+        for (p, (dp, ip)) in dr["points"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(ipw["points"].as_array().unwrap())
+            .enumerate()
+        {
+            for (a, (da, ia)) in dp["actions"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .zip(ip["actions"].as_array().unwrap())
+                .enumerate()
+            {
+                let d = &da["diagnostics"];
+                assert_eq!(
+                    d["overlap"] == "none",
+                    d["n_a"] == 0,
+                    "point {p} action {a}: {d}"
+                );
+                if d["overlap"] == "none" {
+                    fallbacks += 1;
+                    assert_eq!(d["defined"], true, "{d}");
+                    assert!(numbers(&da["mu"]) && nulls(&da["mu_se"]), "{da}");
+                    assert_eq!(ia["diagnostics"]["defined"], false);
+                    assert!(nulls(&ia["mu"]) && nulls(&ia["mu_se"]), "{ia}");
+                } else if d["ess"].as_f64().unwrap() >= 5.0 {
+                    with_se += 1;
+                    assert!(numbers(&da["mu_se"]), "{da}");
+                    assert_eq!(d["overlap"], "present", "{d}");
+                } else {
+                    assert!(nulls(&da["mu_se"]), "{da}");
+                    assert_eq!(d["overlap"], "thin", "{d}");
+                }
+            }
+        }
+        for (a, pr) in dr["precision"].as_array().unwrap().iter().enumerate() {
+            let count = dr["points"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .filter(|p| numbers(&p["actions"][a]["mu_se"]))
+                .count();
+            assert_eq!(pr["with_se"], count, "{pr}");
+            assert_eq!(pr["median"].as_array().unwrap().len(), 2);
+        }
+    }
+    assert!(
+        fallbacks > 0 && with_se > 0,
+        "{fallbacks} fallbacks, {with_se} with SE"
+    );
+    app.finish().await;
+}
+
 /// `/moments` answers per point and action, checks its points once (docs/design.md §2), and its
 /// overlap summary is the share of the reply's own diagnostics per action.
 #[tokio::test]

@@ -3,7 +3,7 @@
 use super::spec::{EstimateJob, JobSpec, PlanJob};
 use causalnav_core::estimate::{Dataset, EstimateError, MomentEstimator, MomentField};
 use causalnav_core::pipeline::{
-    effective_estimator, learn_and_plan, support_field, PipelineError, Stage,
+    learn_and_plan, plan_estimator, support_field, PipelineError, Stage,
 };
 use causalnav_core::plan::Termination;
 use causalnav_core::{CancelFlag, QueryPoints};
@@ -179,7 +179,9 @@ impl PipelineWork {
         let report = |f: f64| progress(Stage::Estimating.as_str(), f);
         let (points, field) = match &job.points {
             Some(rows) => {
-                let valid = effective_estimator(&job.estimator, &job.planner)
+                // The planner's supporting states fix a default pessimism ε (§4.5).
+                let valid = plan_estimator(&data, &job.estimator, &job.planner, None)
+                    .map_err(pipeline_error)?
                     .validate(&data.schema)
                     .map_err(|e| WorkError::Settings(e.to_string()))?;
                 let estimator =

@@ -2,12 +2,14 @@
 //! the moment field at `(s_i, c_i)` → policy iteration. Jobs, the REST moments endpoint and the
 //! experiments all call this, so that every path plans the same way.
 use crate::cancel::CancelFlag;
+use crate::estimate::metric::Metric;
 use crate::estimate::{
     Dataset, EstimateError, EstimatorSettings, MomentEstimator, MomentField, SettingsError,
 };
 use crate::plan::{
-    data_supporting_states, supporting_states, IterationReport, PlanError, PlanOutcome,
-    PlanProblem, PlannerSettings, PolicyIteration, RewardSpec, SupportLayout, SupportSpec,
+    data_supporting_states, support_spacing, supporting_states, IterationReport, PlanError,
+    PlanOutcome, PlanProblem, PlannerSettings, PolicyIteration, RewardSpec, SupportLayout,
+    SupportSpec,
 };
 use crate::points::{check_vector, PointError, QueryPoints};
 use serde::{Deserialize, Serialize};
@@ -67,6 +69,17 @@ pub enum PipelineError {
     /// The given feature, or a supporting state with it, is not a valid query point.
     #[error("support: {0}")]
     Points(#[from] PointError),
+    /// The default pessimism ε (one support spacing in the estimator's units) is degenerate.
+    #[error(
+        "pessimism: the default `epsilon`, one support spacing {spacing:?} in the estimator's \
+         scaled units, is {value}; give `pessimism.epsilon`"
+    )]
+    DefaultEpsilon {
+        /// The support spacing per state dimension.
+        spacing: Vec<f64>,
+        /// The ε it gives.
+        value: f64,
+    },
 }
 
 /// The supporting states and the moment field estimated at them.
@@ -106,15 +119,59 @@ pub fn support_states(data: &Dataset, spec: &SupportSpec) -> Result<Vec<f64>, Pl
     }
 }
 
-/// Estimator settings with the pessimism rule's ε and n_min copied in, so the `unknown` flags
-/// the planner reads are the ones its pessimism names (§4.5).
+/// Estimator settings with the pessimism rule's ε (when it gives one) and n_min copied in, so
+/// the `unknown` flags the planner reads are the ones its pessimism names (§4.5). A rule that
+/// leaves ε to its default is resolved against the supporting states by [`plan_estimator`].
 pub fn effective_estimator(est: &EstimatorSettings, plan: &PlannerSettings) -> EstimatorSettings {
     let mut e = est.clone();
     if let Some(p) = &plan.pessimism {
-        e.unknown_epsilon = p.epsilon;
+        if let Some(eps) = p.epsilon {
+            e.unknown_epsilon = eps;
+        }
         e.unknown_n_min = p.n_min;
     }
     e
+}
+
+/// [`effective_estimator`] with a default ε resolved: one support spacing of the plan's
+/// supporting states (`support`, or laid out here when `None`) in the estimator's scaled
+/// u-space, `‖h_k / scale_k‖` over the state dimensions of the metric (docs/design.md §4.5).
+pub fn plan_estimator(
+    data: &Dataset,
+    est: &EstimatorSettings,
+    plan: &PlannerSettings,
+    support: Option<&[f64]>,
+) -> Result<EstimatorSettings, PipelineError> {
+    let mut e = effective_estimator(est, plan);
+    if plan.pessimism.as_ref().is_some_and(|p| p.epsilon.is_none()) {
+        let metric = Metric::new(data, &e.validate(&data.schema)?);
+        let d = data.state_dim();
+        let laid_out;
+        let support = match support {
+            Some(s) => s,
+            None => {
+                laid_out = support_states(data, &plan.support)?;
+                &laid_out
+            }
+        };
+        let angle = data.schema.angle_mask();
+        let h = support_spacing(support, d, &angle, plan.chain.spacing.as_deref());
+        let eps = metric
+            .included()
+            .iter()
+            .filter(|&&j| j < d)
+            .map(|&j| (h[j] / metric.scales()[j]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        if !(eps.is_finite() && eps > 0.0) {
+            return Err(PipelineError::DefaultEpsilon {
+                spacing: h,
+                value: eps,
+            });
+        }
+        e.unknown_epsilon = eps;
+    }
+    Ok(e)
 }
 
 /// Supporting states, their features and the moment field there.
@@ -128,9 +185,9 @@ pub fn support_field(
 ) -> Result<SupportField, PipelineError> {
     plan.validate().map_err(PlanError::from)?;
     let schema = data.schema.clone();
-    let valid = effective_estimator(est, plan).validate(&schema)?;
-    let estimator = MomentEstimator::new(data.clone(), valid)?;
     let support = support_states(&data, &plan.support)?;
+    let valid = plan_estimator(&data, est, plan, Some(&support))?.validate(&schema)?;
+    let estimator = MomentEstimator::new(data.clone(), valid)?;
     let ds = schema.state_dim();
     let dc = schema.feature_dim();
     let n = support.len() / ds;

@@ -143,3 +143,51 @@ fn learned_policy_heads_for_the_reward_peak() {
         "only {agree}/{total} states head for the peak"
     );
 }
+
+/// A pessimism rule without ε gets one support spacing in the estimator's scaled units
+/// (docs/design.md §4.5): on an 11 × 21 grid over [−5, 5] × [−4, 4] the spacing is (1, 0.4),
+/// so ε = ‖(1/sd_x, 0.4/sd_y)‖ with the metric's scales; the feature does not enter. A given
+/// ε is kept, and a metric without state dimensions has no default to give.
+#[test]
+fn default_pessimism_epsilon_is_one_support_spacing_in_scaled_units() {
+    use causalnav_core::estimate::MomentEstimator;
+    use causalnav_core::pipeline::{plan_estimator, PipelineError};
+    use causalnav_core::plan::{Pessimism, PessimismKind};
+    let data = Arc::new(randomised_logs(2000, 3));
+    let rule = |epsilon| Pessimism {
+        kind: PessimismKind::Morel,
+        epsilon,
+        n_min: 3,
+        kappa: 1.0,
+    };
+    let plan = PlannerSettings {
+        support: SupportSpec {
+            shape: Some(vec![11, 21]),
+            bounds: Some(vec![[-5.0, 5.0], [-4.0, 4.0]]),
+            ..Default::default()
+        },
+        pessimism: Some(rule(None)),
+        ..Default::default()
+    };
+    let est = EstimatorSettings::default();
+    let resolved = plan_estimator(&data, &est, &plan, None).unwrap();
+    let built = MomentEstimator::new(Arc::clone(&data), est.validate(&data.schema).unwrap());
+    let scales = built.unwrap().metric().scales().to_vec();
+    let want = ((1.0 / scales[0]).powi(2) + (0.4 / scales[1]).powi(2)).sqrt();
+    assert!((resolved.unknown_epsilon - want).abs() < 1e-12 * want);
+    assert_eq!(resolved.unknown_n_min, 3);
+    let given = PlannerSettings {
+        pessimism: Some(rule(Some(0.7))),
+        ..plan.clone()
+    };
+    let kept = plan_estimator(&data, &est, &given, None).unwrap();
+    assert_eq!(kept.unknown_epsilon, 0.7);
+    let states_excluded = EstimatorSettings {
+        exclude: vec!["x".into(), "y".into()],
+        ..Default::default()
+    };
+    assert!(matches!(
+        plan_estimator(&data, &states_excluded, &plan, None),
+        Err(PipelineError::DefaultEpsilon { value, .. }) if value == 0.0
+    ));
+}

@@ -276,7 +276,7 @@ fn pessimistic_problem(evaluation: Evaluation) -> (PlanProblem, PlannerSettings)
     // at the support edge, where the kernel value is least accurate (MOReL's condition on κ).
     settings.pessimism = Some(Pessimism {
         kind: PessimismKind::Morel,
-        epsilon: 0.5,
+        epsilon: Some(0.5),
         n_min: 5,
         kappa: 100.0,
     });

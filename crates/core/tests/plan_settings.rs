@@ -184,7 +184,7 @@ rule!(
 fn pessimism(epsilon: f64, n_min: usize, kappa: f64) -> causalnav_core::plan::Pessimism {
     causalnav_core::plan::Pessimism {
         kind: causalnav_core::plan::PessimismKind::Morel,
-        epsilon,
+        epsilon: Some(epsilon),
         n_min,
         kappa,
     }

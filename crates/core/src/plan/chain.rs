@@ -554,7 +554,7 @@ mod tests {
             reward: RewardSpec::Logged,
             pessimism: pessimistic.then_some(Pessimism {
                 kind: PessimismKind::Morel,
-                epsilon: 0.5,
+                epsilon: Some(0.5),
                 n_min: 5,
                 kappa: 4.0,
             }),

@@ -1167,6 +1167,21 @@ impl SupportLocator {
     }
 }
 
+/// The support spacing per dimension the chain works with (§4.8): `given`, else the lattice's
+/// own spacing when the states are (a subset of) a lattice, else [`box_spacing`].
+pub fn support_spacing(
+    support: &[f64],
+    d: usize,
+    angle: &[bool],
+    given: Option<&[f64]>,
+) -> Vec<f64> {
+    match given {
+        Some(h) => h.to_vec(),
+        None => Lattice::detect(support, d, angle)
+            .map_or_else(|| box_spacing(support, d, angle), |l| l.spacing()),
+    }
+}
+
 /// The mean spacing of N states spread over their bounding box: `range_d / (N^{1/d} − 1)` (a full
 /// turn over `N^{1/d}` on an angle dimension spanning more than half the circle).
 pub fn box_spacing(support: &[f64], d: usize, angle: &[bool]) -> Vec<f64> {

@@ -24,6 +24,7 @@ pub use chain::ChainDiagnostics;
 pub use error::{PlanError, PolicyDecodeError, QueryError};
 pub use frames::body_to_world;
 pub use kernel::{wrap_angle, ArdRbf, ValueDerivatives};
+pub use locate::support_spacing;
 pub use pessimism::PairStatus;
 pub use policy::{ActionAnswer, Policy};
 pub use policy_iteration::{

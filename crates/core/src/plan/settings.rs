@@ -106,8 +106,10 @@ pub struct Pessimism {
     /// Always `morel`.
     #[serde(default)]
     pub kind: PessimismKind,
-    /// Radius of the ε-ball in scaled u-space.
-    pub epsilon: f64,
+    /// Radius of the ε-ball in scaled u-space; `None` = one support spacing in those units,
+    /// the diagonal `‖h_k / scale_k‖` over the state dimensions of the metric (§4.5).
+    #[serde(default)]
+    pub epsilon: Option<f64>,
     /// Minimum count of transitions with action a inside the ball.
     #[serde(deserialize_with = "crate::json_int::usize")]
     pub n_min: usize,
@@ -506,8 +508,8 @@ impl PlannerSettings {
             return Err(E::ResidualTolerance(self.residual_tolerance));
         }
         if let Some(p) = &self.pessimism {
-            if !(p.epsilon.is_finite() && p.epsilon > 0.0) {
-                return Err(E::PessimismEpsilon(p.epsilon));
+            if let Some(eps) = p.epsilon.filter(|e| !(e.is_finite() && *e > 0.0)) {
+                return Err(E::PessimismEpsilon(eps));
             }
             if p.n_min == 0 {
                 return Err(E::PessimismCountZero);

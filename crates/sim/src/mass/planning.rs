@@ -82,7 +82,8 @@ impl PlanningSettings {
             estimator: EstimatorSettings::default(),
             pessimism: Pessimism {
                 kind: PessimismKind::Morel,
-                epsilon: 0.5,
+                // One support spacing in the estimator's units (the default, §4.5).
+                epsilon: None,
                 n_min: 5,
                 // V_halt = −κ/(1−γ) equals the crash penalty: an unknown pair is as bad as a crash.
                 kappa: -course.crash_penalty * (1.0 - gamma),
