@@ -305,7 +305,11 @@ async fn moments_carry_standard_errors_and_the_dr_fallback() {
                 );
                 if d["overlap"] == "none" {
                     fallbacks += 1;
-                    assert_eq!(d["defined"], true, "{d}");
+                    assert_eq!(
+                        (&d["defined"], &d["fallback"]),
+                        (&json!(true), &json!(true)),
+                        "{d}"
+                    );
                     assert!(numbers(&da["mu"]) && nulls(&da["mu_se"]), "{da}");
                     assert_eq!(ia["diagnostics"]["defined"], false);
                     assert!(nulls(&ia["mu"]) && nulls(&ia["mu_se"]), "{ia}");

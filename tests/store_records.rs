@@ -187,6 +187,7 @@ async fn moment_fields_round_trip(t: &TestStore) {
             unknown: false,
             defined: true,
             overlap: Overlap::classify(i as u32, 1.5),
+            fallback: i == 0,
         };
     }
     // Finite, so that `==` compares them (NaN entries round-trip bit for bit too: the store's

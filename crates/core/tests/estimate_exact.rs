@@ -131,41 +131,12 @@ fn ipw_with_k_equal_n_and_logged_propensities_is_the_weighted_mean() {
 /// μ = 5 + (10(0−5) + 1(10−5))/3 = −10,  σ = 50 + (10(0−50) + 1(100−50))/3 = −100 < 0.
 #[test]
 fn dr_by_hand_and_negative_second_moment_is_projected_and_flagged() {
-    let schema = Schema {
-        state: vec![StateDim {
-            name: "x".into(),
-            kind: DimKind::Linear,
-        }],
-        features: vec![],
-        action_params: vec![],
-        actions: vec![
-            ActionSpec {
-                name: "a0".into(),
-                params: vec![],
-            },
-            ActionSpec {
-                name: "a1".into(),
-                params: vec![],
-            },
-        ],
-        pose: None,
-    };
-    let row = |x: f64, a: usize, d: f64, b: f64| Transition {
-        episode: "e".into(),
-        t: 0,
-        state: vec![x],
-        feature: vec![],
-        action: a,
-        next_state: vec![x + d],
-        propensity: Some(b),
-        reward: Some(d),
-    };
     let rows = [
-        row(0.0, 0, 0.0, 0.1),
-        row(0.1, 0, 10.0, 1.0),
-        row(5.0, 1, 1.0, 1.0),
+        line_row(0.0, 0, 0.0, 0.1),
+        line_row(0.1, 0, 10.0, 1.0),
+        line_row(5.0, 1, 1.0, 1.0),
     ];
-    let data = Arc::new(Dataset::from_transitions(schema, &rows).unwrap());
+    let data = Arc::new(Dataset::from_transitions(line_schema(), &rows).unwrap());
     let settings = EstimatorSettings {
         estimator: EstimatorKind::Dr,
         normalization: Normalization::HorvitzThompson,
@@ -191,10 +162,9 @@ fn dr_by_hand_and_negative_second_moment_is_projected_and_flagged() {
     assert!(!field.diagnostics(0, 1).psd_projected);
 }
 
-/// A 1-D dataset of two actions: a0 at x = 0 and 0.1 (Δ = 0, 10), a1 at x = −1 and 1.1
-/// (Δ = 2, 4), logged propensities.
-fn two_action_line(b: [f64; 4]) -> Arc<Dataset> {
-    let schema = Schema {
+/// One linear state x and two actions, a0 and a1.
+fn line_schema() -> Schema {
+    Schema {
         state: vec![StateDim {
             name: "x".into(),
             kind: DimKind::Linear,
@@ -212,8 +182,12 @@ fn two_action_line(b: [f64; 4]) -> Arc<Dataset> {
             },
         ],
         pose: None,
-    };
-    let row = |x: f64, a: usize, d: f64, b: f64| Transition {
+    }
+}
+
+/// A `line_schema` row at x with action a, shift (and reward) d and logged propensity b.
+fn line_row(x: f64, a: usize, d: f64, b: f64) -> Transition {
+    Transition {
         episode: "e".into(),
         t: 0,
         state: vec![x],
@@ -222,14 +196,19 @@ fn two_action_line(b: [f64; 4]) -> Arc<Dataset> {
         next_state: vec![x + d],
         propensity: Some(b),
         reward: Some(d),
-    };
+    }
+}
+
+/// A 1-D dataset of two actions: a0 at x = 0 and 0.1 (Δ = 0, 10), a1 at x = −1 and 1.1
+/// (Δ = 2, 4), logged propensities.
+fn two_action_line(b: [f64; 4]) -> Arc<Dataset> {
     let rows = [
-        row(0.0, 0, 0.0, b[0]),
-        row(0.1, 0, 10.0, b[1]),
-        row(-1.0, 1, 2.0, b[2]),
-        row(1.1, 1, 4.0, b[3]),
+        line_row(0.0, 0, 0.0, b[0]),
+        line_row(0.1, 0, 10.0, b[1]),
+        line_row(-1.0, 1, 2.0, b[2]),
+        line_row(1.1, 1, 4.0, b[3]),
     ];
-    Arc::new(Dataset::from_transitions(schema, &rows).unwrap())
+    Arc::new(Dataset::from_transitions(line_schema(), &rows).unwrap())
 }
 
 /// Where no neighbour took the action, DR is the mean of f̂_a over N(u), flagged `overlap:
@@ -255,7 +234,7 @@ fn dr_falls_back_to_its_outcome_model_where_no_neighbour_took_the_action() {
     // f̂_1(0.1) = Δ of the a1 row at 1.1 = 4. So μ = 3, σ = (4 + 16)/2 = 10.
     let dr = run(EstimatorKind::Dr);
     let dg = dr.diagnostics(0, 1);
-    assert!(dg.defined && dg.n_a == 0 && dg.overlap == Overlap::None);
+    assert!(dg.defined && dg.n_a == 0 && dg.overlap == Overlap::None && dg.fallback);
     assert!((dr.mu(0, 1)[0] - 3.0).abs() < 1e-12);
     assert!((dr.sigma(0, 1)[0] - 10.0).abs() < 1e-12);
     assert!(dr.mu_se(0, 1)[0].is_nan());
@@ -264,7 +243,7 @@ fn dr_falls_back_to_its_outcome_model_where_no_neighbour_took_the_action() {
     assert!((dr.mu(0, 0)[0] - 5.0).abs() < 1e-12);
     let ipw = run(EstimatorKind::Ipw);
     let dg = ipw.diagnostics(0, 1);
-    assert!(!dg.defined && dg.overlap == Overlap::None);
+    assert!(!dg.defined && dg.overlap == Overlap::None && !dg.fallback);
     assert!(ipw.mu(0, 1)[0].is_nan() && ipw.mu_se(0, 1)[0].is_nan());
 }
 
@@ -274,20 +253,10 @@ fn dr_falls_back_to_its_outcome_model_where_no_neighbour_took_the_action() {
 /// is twice that. With four such rows (ESS 4 < 5) there is no standard error.
 #[test]
 fn ipw_standard_errors_reduce_to_the_standard_error_of_a_mean() {
-    let schema = two_action_line([0.5; 4]).schema.clone();
     let rows: Vec<Transition> = (0..6)
-        .map(|i| Transition {
-            episode: "e".into(),
-            t: i,
-            state: vec![0.01 * i as f64],
-            feature: vec![],
-            action: 0,
-            next_state: vec![0.01 * i as f64 + i as f64],
-            propensity: Some(0.5),
-            reward: Some(0.0),
-        })
+        .map(|i| line_row(0.01 * i as f64, 0, i as f64, 0.5))
         .collect();
-    let data = Arc::new(Dataset::from_transitions(schema, &rows).unwrap());
+    let data = Arc::new(Dataset::from_transitions(line_schema(), &rows).unwrap());
     let run = |normalization, k| {
         let s = EstimatorSettings {
             estimator: EstimatorKind::Ipw,

@@ -202,7 +202,7 @@ fn dr_and_regression_fields_equal_a_brute_force_computation() {
             if with_a.is_empty() {
                 // The DR fallback (§3.4): the outcome-model term alone, flagged, no SE.
                 let dg = dr_field.diagnostics(u, a);
-                assert_eq!(dg.overlap, Overlap::None);
+                assert!(dg.overlap == Overlap::None && dg.fallback);
                 assert!(dr_field.mu_se(u, a).iter().all(|x| x.is_nan()));
                 assert_moments(&dr_field, u, a, &want, "dr fallback");
                 checked.2 += 1;

@@ -27,6 +27,7 @@ pub fn known() -> Diagnostics {
         unknown: false,
         defined: true,
         overlap: Overlap::Present,
+        fallback: false,
     }
 }
 

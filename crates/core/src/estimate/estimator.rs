@@ -971,6 +971,7 @@ impl MomentEstimator {
                 unknown: !sc.known[a],
                 defined,
                 overlap: Overlap::classify(stats.n_a, stats.ess()),
+                fallback: defined && s.estimator == EstimatorKind::Dr && stats.n_a == 0,
             };
         }
         CpuClock::add(&clock.action_estimates, t2);

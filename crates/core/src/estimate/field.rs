@@ -69,10 +69,13 @@ pub struct Diagnostics {
     /// The estimate exists (false under IPW when no neighbour has action a, and wherever the
     /// action has no data at all).
     pub defined: bool,
-    /// How well N(u) covers the action; `none` on a defined DR pair means μ and σ are its
-    /// outcome-model term alone (§3.4, DR fallback).
+    /// How well N(u) covers the action (§3.4).
     #[serde(default)]
     pub overlap: Overlap,
+    /// μ and σ are DR's outcome-model term alone: no neighbour in N(u) took the action
+    /// (§3.4, DR fallback). Never set for IPW or Regression.
+    #[serde(default)]
+    pub fallback: bool,
 }
 
 /// Below this effective sample size an estimate rests on too few weighted neighbours to trust

@@ -50,6 +50,9 @@ impl From<LegacyMomentField> for MomentField {
                 unknown: d.unknown,
                 defined: d.defined,
                 overlap: Overlap::classify(d.n_a, d.ess),
+                // DR was undefined where no neighbour took the action, so nothing stored then
+                // is a fallback.
+                fallback: false,
             })
             .collect();
         MomentField {

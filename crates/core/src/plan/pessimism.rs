@@ -13,12 +13,12 @@
 //! flipping that order. The score still ranks the unknown actions among themselves and is their
 //! reported Q value.
 //!
-//! A defined pair without overlap (no neighbour in N(u) took the action; for DR the
-//! outcome-model fallback) follows `no_overlap`: `defined` keeps the rules above, `unknown`
-//! flags it unknown (so without pessimism it is `Unavailable`), `excluded` makes it
-//! `Unavailable` even under pessimism.
+//! A DR fallback pair (no neighbour in N(u) took the action, so μ and σ are the outcome-model
+//! term alone) follows `no_overlap`: `defined` keeps the rules above, `unknown` flags it
+//! unknown (so without pessimism it is `Unavailable`), `excluded` makes it `Unavailable` even
+//! under pessimism.
 use super::settings::NoOverlap;
-use crate::estimate::{MomentField, Overlap};
+use crate::estimate::MomentField;
 use serde::{Deserialize, Serialize};
 
 /// The planner's view of one (state, action) pair.
@@ -48,7 +48,7 @@ pub fn classify(
         && moments.sigma(point, action).iter().all(|v| v.is_finite());
     // Without pessimism the ε-ball flag has no HALT to act on; an overlap flag still excludes.
     let mut flagged = pessimistic && diag.unknown;
-    if defined && diag.overlap == Overlap::None {
+    if defined && diag.fallback {
         match no_overlap {
             NoOverlap::Defined => {}
             NoOverlap::Unknown => flagged = true,
@@ -73,9 +73,10 @@ pub fn unknown_score(reward: f64, kappa: f64, gamma: f64, v_halt: f64, v: f64) -
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimate::{Diagnostics, ShiftFrame};
+    use crate::estimate::{Diagnostics, Overlap, ShiftFrame};
 
-    /// One defined pair with the given overlap class and ε-ball flag.
+    /// One defined pair with the given overlap class and ε-ball flag; a pair without overlap
+    /// is a DR fallback.
     fn pair(overlap: Overlap, unknown: bool) -> MomentField {
         let mut m = MomentField::new(1, 1, 1, ShiftFrame::World);
         m.mu[0] = 0.1;
@@ -83,6 +84,7 @@ mod tests {
         m.diagnostics[0] = Diagnostics {
             defined: true,
             overlap,
+            fallback: overlap == Overlap::None,
             unknown,
             ..Diagnostics::default()
         };
@@ -90,12 +92,15 @@ mod tests {
     }
 
     #[test]
-    fn no_overlap_decides_pairs_without_overlap_and_only_those() {
+    fn no_overlap_decides_dr_fallbacks_and_only_those() {
         use NoOverlap as R;
         use PairStatus as S;
         let none = pair(Overlap::None, false);
         let present = pair(Overlap::Present, false);
         let flagged = pair(Overlap::Present, true);
+        // Regression without overlap: not a fallback, so the rule leaves it alone.
+        let mut regression = pair(Overlap::None, false);
+        regression.diagnostics[0].fallback = false;
         // (field, pessimism, rule) → status
         let cases = [
             (&none, false, R::Defined, S::Known),
@@ -109,6 +114,8 @@ mod tests {
             // The ε-ball flag acts only under pessimism, whatever the overlap rule.
             (&flagged, false, R::Unknown, S::Known),
             (&flagged, true, R::Defined, S::Unknown),
+            (&regression, false, R::Excluded, S::Known),
+            (&regression, true, R::Unknown, S::Known),
         ];
         for (m, pessimistic, rule, want) in cases {
             assert_eq!(

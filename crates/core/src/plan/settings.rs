@@ -124,17 +124,17 @@ impl Pessimism {
     }
 }
 
-/// How the planner treats a defined pair whose N(u) holds no neighbour that took the action
-/// (`overlap: none`; for DR its outcome-model fallback, docs/design.md §3.4 and §4.5).
+/// How the planner treats a DR fallback pair: no neighbour in N(u) took the action, so μ and
+/// σ are the outcome-model term alone (`fallback` in the diagnostics; docs/design.md §3.4, §4.5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum NoOverlap {
     /// Planned with like any defined pair.
-    #[default]
     Defined,
     /// Flagged unknown: under pessimism it takes the HALT score; without pessimism there is no
     /// HALT to send it to, and it is excluded.
+    #[default]
     Unknown,
     /// Never chosen, with or without pessimism.
     Excluded,
@@ -241,7 +241,7 @@ pub struct PlannerSettings {
     pub reward: RewardSpec,
     /// Optional MOReL pessimism (§4.5).
     pub pessimism: Option<Pessimism>,
-    /// Pairs without overlap (`overlap: none`): defined, unknown or excluded (§4.5).
+    /// DR fallback pairs: defined, unknown (default) or excluded (§4.5).
     pub no_overlap: NoOverlap,
     /// Collocation: kernel sums for ∇v, ∇²v are truncated at this many lengthscales (§4.7).
     /// Default `tail_radius(KERNEL_TAIL)` ≈ 6.07: the dropped terms are below 1e-8 of the peak.

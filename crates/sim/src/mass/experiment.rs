@@ -421,6 +421,13 @@ pub struct PlanRecord {
     pub step_over_lengthscale: Vec<f64>,
     /// Share of the on-road supporting states that the policy halts at (MOReL, §4.5).
     pub halted_share: f64,
+    /// Share of the on-road supporting states where the logs are thin: fewer than n_min logged
+    /// transitions of any action within the known test's ε (MOReL only).
+    #[serde(default)]
+    pub thin_share: f64,
+    /// Share of the halted states that are thin (MOReL with halts only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub halted_where_thin: Option<f64>,
     /// The chain's diagnostics under the policy; absent under collocation.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub chain: Option<ChainRecord>,
@@ -580,6 +587,8 @@ fn plan_record(replicate: usize, mass: f64, method: &str, p: &Planned) -> PlanRe
         iterations: p.iterations,
         step_over_lengthscale: p.step_scale.rms.clone(),
         halted_share: p.halted as f64 / p.on_road.max(1) as f64,
+        thin_share: p.thin as f64 / p.on_road.max(1) as f64,
+        halted_where_thin: (p.halted > 0).then(|| p.halted_thin as f64 / p.halted as f64),
         chain: p.chain.as_ref().map(ChainRecord::from),
     }
 }

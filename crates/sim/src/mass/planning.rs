@@ -7,13 +7,13 @@
 //! lengthscales, ridge λ). Supporting states off the road are terminal rows at the crash penalty,
 //! as in the simulator.
 use super::course::RingCourse;
-use causalnav_core::estimate::{Dataset, EstimatorKind, EstimatorSettings};
-use causalnav_core::pipeline::{learn_and_plan, PipelineError, SupportFeature};
+use causalnav_core::estimate::{Dataset, EstimatorKind, EstimatorSettings, MomentEstimator};
+use causalnav_core::pipeline::{learn_and_plan, plan_estimator, PipelineError, SupportFeature};
 use causalnav_core::plan::{
     PairStatus, Pessimism, PessimismKind, PlannerSettings, Policy, RewardSpec, SupportLayout,
     SupportSpec, Termination,
 };
-use causalnav_core::CancelFlag;
+use causalnav_core::{CancelFlag, QueryPoints};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use thiserror::Error;
@@ -166,8 +166,48 @@ pub struct Planned {
     pub halted: usize,
     /// On-road supporting states.
     pub on_road: usize,
+    /// On-road supporting states where the logs are thin: fewer than n_min logged transitions,
+    /// of any action, within the known test's ε (§4.5); 0 without pessimism.
+    pub thin: usize,
+    /// Halted states among the thin ones.
+    pub halted_thin: usize,
     /// The chain's diagnostics under the policy (chain evaluation only).
     pub chain: Option<causalnav_core::plan::ChainDiagnostics>,
+}
+
+/// Per on-road supporting state, whether the logs are thin there: its n_min-th nearest logged
+/// transition, of any action, lies beyond the known test's ε in the estimator's metric (§4.5).
+/// Without pessimism, no state is called thin.
+fn thin_states(
+    data: &Arc<Dataset>,
+    est: &EstimatorSettings,
+    planner: &PlannerSettings,
+    settings: &PlanningSettings,
+    on_road: &[usize],
+    mass: f64,
+) -> Result<Vec<bool>, PlanningError> {
+    let Some(rule) = &planner.pessimism else {
+        return Ok(vec![false; on_road.len()]);
+    };
+    let valid = plan_estimator(data, est, planner, None)?
+        .validate(&data.schema)
+        .map_err(PipelineError::from)?;
+    let eps = valid.settings().unknown_epsilon;
+    let estimator = MomentEstimator::new(Arc::clone(data), valid).map_err(PipelineError::from)?;
+    let support = settings.support()?;
+    let states: Vec<f64> = on_road
+        .iter()
+        .flat_map(|&i| support[i * 3..(i + 1) * 3].iter().copied())
+        .collect();
+    let points = QueryPoints::from_parts(&states, &vec![mass; on_road.len()], 3, 1)
+        .map_err(PipelineError::from)?;
+    let hoods = estimator
+        .neighbourhoods(&points)
+        .map_err(PipelineError::from)?;
+    Ok(hoods
+        .iter()
+        .map(|h| h.get(rule.n_min - 1).is_none_or(|&(_, d)| d > eps))
+        .collect())
 }
 
 /// Plan for one `mass` from `data` with estimator `kind`, with or without MOReL pessimism,
@@ -209,7 +249,7 @@ pub fn plan_for_mass(
         .filter(|&i| terminal[i].is_none())
         .collect();
     let outcome = learn_and_plan(
-        data,
+        Arc::clone(&data),
         &est,
         &planner,
         &SupportFeature::Constant { value: vec![mass] },
@@ -222,13 +262,19 @@ pub fn plan_for_mass(
         outcome.policy.actions_at_support(),
         outcome.policy.actions().len(),
     );
-    let halted = on_road
+    let is_halted = |i: usize| status.get(i * a + pi[i]) == Some(&PairStatus::Unknown);
+    let halted = on_road.iter().filter(|&&i| is_halted(i)).count();
+    let thin = thin_states(&data, &est, &planner, settings, &on_road, mass)?;
+    let halted_thin = on_road
         .iter()
-        .filter(|&&i| status.get(i * a + pi[i]) == Some(&PairStatus::Unknown))
+        .zip(&thin)
+        .filter(|&(&i, &t)| t && is_halted(i))
         .count();
     Ok(Planned {
         halted,
         on_road: on_road.len(),
+        thin: thin.iter().filter(|&&t| t).count(),
+        halted_thin,
         iterations: outcome.reports.len(),
         termination: outcome.termination,
         step_scale: outcome.step_scale,
