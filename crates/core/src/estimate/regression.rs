@@ -230,12 +230,13 @@ impl RegressionModel {
             sc.best.clear();
             sc.best
                 .extend(sc.dist2.iter().enumerate().map(|(c, &d2)| (d2, c as u32)));
+            // The row order breaks ties only, so it is looked up only on a tie.
             let by_distance = |x: &(f64, u32), y: &(f64, u32)| {
-                x.0.total_cmp(&y.0).then(
+                x.0.total_cmp(&y.0).then_with(|| {
                     sc.candidates[x.1 as usize]
                         .item
-                        .cmp(&sc.candidates[y.1 as usize].item),
-                )
+                        .cmp(&sc.candidates[y.1 as usize].item)
+                })
             };
             if kk < mc {
                 sc.best.select_nth_unstable_by(kk - 1, by_distance);
