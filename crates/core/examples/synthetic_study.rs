@@ -36,6 +36,14 @@ impl FrictionWeight {
     }
 }
 
+/// The friction weights both metric tables compare.
+const WEIGHTS: [FrictionWeight; 4] = [
+    FrictionWeight::Scale(0.25),
+    FrictionWeight::Scale(1.0),
+    FrictionWeight::Scale(4.0),
+    FrictionWeight::Excluded,
+];
+
 /// Forward-shift errors of one estimator over the pairs every estimator defines without a
 /// fallback: per-action mean error (bias), and squared errors.
 #[derive(Default, Clone)]
@@ -229,15 +237,10 @@ fn main() {
     table(
         "How strongly the confounder enters the metric (100k transitions, slope 6)",
         "friction in the metric",
-        [
-            FrictionWeight::Scale(0.25),
-            FrictionWeight::Scale(1.0),
-            FrictionWeight::Scale(4.0),
-            FrictionWeight::Excluded,
-        ]
-        .iter()
-        .map(|&w| (w.label(), 100_000, 6.0, w, 1.0))
-        .collect(),
+        WEIGHTS
+            .iter()
+            .map(|&w| (w.label(), 100_000, 6.0, w, 1.0))
+            .collect(),
     );
     table(
         "Where the confounding bites: query points with friction below 0.3, slope 12",
@@ -250,15 +253,10 @@ fn main() {
     table(
         "Friction below 0.3, slope 12, 100k transitions, by the confounder's weight",
         "friction in the metric",
-        [
-            FrictionWeight::Scale(0.25),
-            FrictionWeight::Scale(1.0),
-            FrictionWeight::Scale(4.0),
-            FrictionWeight::Excluded,
-        ]
-        .iter()
-        .map(|&w| (w.label(), 100_000, 12.0, w, 0.3))
-        .collect(),
+        WEIGHTS
+            .iter()
+            .map(|&w| (w.label(), 100_000, 12.0, w, 0.3))
+            .collect(),
     );
     eprintln!("total {:.0} s", t0.elapsed().as_secs_f64());
 }

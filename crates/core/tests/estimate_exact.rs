@@ -4,8 +4,8 @@
 use causalnav_core::estimate::{rotate_mu_to_body, rotate_sigma_to_body};
 use causalnav_core::estimate::{
     rotate_mu_to_world, rotate_sigma_to_world, wrap_angle, ActionSpec, Dataset, DimKind,
-    EstimatorKind, EstimatorSettings, MomentEstimator, Normalization, Overlap, PoseIndex,
-    PropensitySource, Schema, ShiftFrame, StateDim, Transition,
+    EstimatorKind, EstimatorSettings, MomentEstimator, MomentField, Normalization, Overlap,
+    PoseIndex, PropensitySource, Schema, ShiftFrame, StateDim, Transition,
 };
 use causalnav_core::QueryPoints;
 use rand::rngs::StdRng;
@@ -199,6 +199,22 @@ fn line_row(x: f64, a: usize, d: f64, b: f64) -> Transition {
     }
 }
 
+/// Logged propensities and raw units (scale 1) on the line.
+fn line_settings() -> EstimatorSettings {
+    EstimatorSettings {
+        propensity: PropensitySource::Logged,
+        scale: Some(vec![1.0]),
+        ..Default::default()
+    }
+}
+
+/// The moment field of `data` under `settings` at the single point x.
+fn line_field(data: &Arc<Dataset>, settings: EstimatorSettings, x: f64) -> MomentField {
+    let valid = settings.validate(&data.schema).unwrap();
+    let est = MomentEstimator::new(Arc::clone(data), valid).unwrap();
+    est.field(&est.query_points(&[x]).unwrap()).unwrap()
+}
+
 /// A 1-D dataset of two actions: a0 at x = 0 and 0.1 (Δ = 0, 10), a1 at x = −1 and 1.1
 /// (Δ = 2, 4), logged propensities.
 fn two_action_line(b: [f64; 4]) -> Arc<Dataset> {
@@ -221,14 +237,9 @@ fn dr_falls_back_to_its_outcome_model_where_no_neighbour_took_the_action() {
             estimator,
             k: 2,
             k_reg: 1,
-            propensity: PropensitySource::Logged,
-            scale: Some(vec![1.0]),
-            ..Default::default()
-        }
-        .validate(&data.schema)
-        .unwrap();
-        let est = MomentEstimator::new(Arc::clone(&data), s).unwrap();
-        est.field(&est.query_points(&[0.05]).unwrap()).unwrap()
+            ..line_settings()
+        };
+        line_field(&data, s, 0.05)
     };
     // N(0.05) = the two a0 rows. f̂_1(0) = Δ of the a1 row at −1 (nearer than 1.1) = 2;
     // f̂_1(0.1) = Δ of the a1 row at 1.1 = 4. So μ = 3, σ = (4 + 16)/2 = 10.
@@ -262,14 +273,9 @@ fn ipw_standard_errors_reduce_to_the_standard_error_of_a_mean() {
             estimator: EstimatorKind::Ipw,
             normalization,
             k,
-            propensity: PropensitySource::Logged,
-            scale: Some(vec![1.0]),
-            ..Default::default()
-        }
-        .validate(&data.schema)
-        .unwrap();
-        let est = MomentEstimator::new(Arc::clone(&data), s).unwrap();
-        est.field(&est.query_points(&[0.025]).unwrap()).unwrap()
+            ..line_settings()
+        };
+        line_field(&data, s, 0.025)
     };
     let se = (3.5f64 / 6.0).sqrt();
     let hajek = run(Normalization::Hajek, 6);
