@@ -167,4 +167,9 @@ fn main() {
     let v1 = std::fs::read("../crates/core/tests/fixtures/policy-v1.bin")
         .expect("read the format-1 policy fixture");
     write("policy_decode", "format-1", &v1);
+    // A format-2 policy (moment fields before overlap classes and standard errors), so the
+    // campaigns keep the upgrade path in reach.
+    let v2 = std::fs::read("../crates/core/tests/fixtures/policy-v2-chain.bin")
+        .expect("read the format-2 policy fixture");
+    write("policy_decode", "format-2", &v2);
 }
