@@ -272,6 +272,8 @@ fn pipeline_error(e: PipelineError) -> WorkError {
     match e {
         PipelineError::Estimate(EstimateError::Cancelled) => WorkError::Cancelled,
         PipelineError::Settings(s) => WorkError::Settings(s.to_string()),
+        // The user's settings leave ε to a default this problem cannot give.
+        e @ PipelineError::DefaultEpsilon { .. } => WorkError::Settings(e.to_string()),
         other => WorkError::Failed(other.to_string()),
     }
 }
