@@ -27,7 +27,7 @@ pub use frames::{
     rotate_sigma_to_world, wrap_angle,
 };
 pub use ipw::{ipw_estimate, ipw_standard_error, WeightStats};
-pub use legacy::{LegacyDiagnostics, LegacyMomentField};
+pub use legacy::LegacyMomentField;
 pub use metric::wrapped_dist2;
 pub use neighbours::{QueryScratch, SpatialIndex};
 pub use schema::{ActionSpec, DimKind, FeatureDim, Pose, PoseIndex, Schema, SchemaError, StateDim};

@@ -182,19 +182,18 @@ fn thin_states(
     data: &Arc<Dataset>,
     est: &EstimatorSettings,
     planner: &PlannerSettings,
-    settings: &PlanningSettings,
+    support: &[f64],
     on_road: &[usize],
     mass: f64,
 ) -> Result<Vec<bool>, PlanningError> {
     let Some(rule) = &planner.pessimism else {
         return Ok(vec![false; on_road.len()]);
     };
-    let valid = plan_estimator(data, est, planner, None)?
+    let valid = plan_estimator(data, est, planner, Some(support))?
         .validate(&data.schema)
         .map_err(PipelineError::from)?;
     let eps = valid.settings().unknown_epsilon;
     let estimator = MomentEstimator::new(Arc::clone(data), valid).map_err(PipelineError::from)?;
-    let support = settings.support()?;
     let states: Vec<f64> = on_road
         .iter()
         .flat_map(|&i| support[i * 3..(i + 1) * 3].iter().copied())
@@ -240,8 +239,8 @@ pub fn plan_for_mass(
         ..PlannerSettings::default()
     };
     // The pipeline lays out the same grid from the same explicit bounds; mark its crash rows.
-    let terminal: Vec<Option<f64>> = settings
-        .support()?
+    let support = settings.support()?;
+    let terminal: Vec<Option<f64>> = support
         .chunks(3)
         .map(|s| course.is_crash_state(s).then_some(course.crash_penalty))
         .collect();
@@ -264,7 +263,7 @@ pub fn plan_for_mass(
     );
     let is_halted = |i: usize| status.get(i * a + pi[i]) == Some(&PairStatus::Unknown);
     let halted = on_road.iter().filter(|&&i| is_halted(i)).count();
-    let thin = thin_states(&data, &est, &planner, settings, &on_road, mass)?;
+    let thin = thin_states(&data, &est, &planner, &support, &on_road, mass)?;
     let halted_thin = on_road
         .iter()
         .zip(&thin)
