@@ -16,9 +16,24 @@ struct Cli {
 enum ExperimentCommand {
     /// The race-track proof-of-concept: reward against ice coverage per estimator.
     RaceTrack {
-        /// CI-sized run (one environment per ice level, 4 trials × 1500 steps, coarser support).
+        /// CI-sized run (one environment per ice level, 4 trials × 1500 steps, coarser support;
+        /// with --study, the CI-sized study).
         #[arg(long)]
         quick: bool,
+        /// The overlap study: veto probabilities 1, 0.9, 0.7; propensity on the feature, on
+        /// state and feature, and logged; five terrains per ice level; CIs over terrains
+        /// (docs/experiments/race-track.md, "Overlap study").
+        #[arg(long)]
+        study: bool,
+        /// Veto probabilities of the safety controller, comma-separated, each in [0, 1].
+        #[arg(long, value_delimiter = ',')]
+        p_veto: Option<Vec<f64>>,
+        /// Propensity models for IPW and DR, comma-separated.
+        #[arg(long, value_enum, value_delimiter = ',')]
+        propensity: Option<Vec<PropensityArg>>,
+        /// Terrain layouts per ice level.
+        #[arg(long)]
+        terrains: Option<usize>,
         /// Master seed for terrains, logs and trials.
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -56,6 +71,27 @@ struct MassArgs {
     evaluation: EvaluationArg,
 }
 
+/// Where IPW and DR take the propensity from (docs/design.md §3.3).
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum PropensityArg {
+    /// Estimated on the feature (the paper).
+    Feature,
+    /// Estimated on state and feature.
+    StateFeature,
+    /// The logged behaviour propensity, exact.
+    Logged,
+}
+
+impl From<PropensityArg> for causalnav_sim::race::PropensityModel {
+    fn from(p: PropensityArg) -> Self {
+        match p {
+            PropensityArg::Feature => Self::Feature,
+            PropensityArg::StateFeature => Self::StateFeature,
+            PropensityArg::Logged => Self::Logged,
+        }
+    }
+}
+
 /// The planner's evaluation (docs/design.md §4.3, §4.8).
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum EvaluationArg {
@@ -79,10 +115,16 @@ fn main() -> ExitCode {
         ExperimentCommand::Mass(a) => run_mass(&a),
         ExperimentCommand::RaceTrack {
             quick,
+            study,
             seed,
             out,
             evaluation,
-        } => match causalnav_sim::race::race_track_command(quick, seed, &out, evaluation.into()) {
+            p_veto,
+            propensity,
+            terrains,
+        } => match race_track(
+            quick, study, seed, &out, evaluation, p_veto, propensity, terrains,
+        ) {
             Ok(_) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("experiment race-track failed: {e}");
@@ -90,6 +132,34 @@ fn main() -> ExitCode {
             }
         },
     }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn race_track(
+    quick: bool,
+    study: bool,
+    seed: u64,
+    out: &std::path::Path,
+    evaluation: EvaluationArg,
+    p_veto: Option<Vec<f64>>,
+    propensity: Option<Vec<PropensityArg>>,
+    terrains: Option<usize>,
+) -> Result<(), causalnav_sim::race::RaceError> {
+    use causalnav_sim::race::{race_track_command, RaceOptions, RacePreset};
+    let preset = match (study, quick) {
+        (false, false) => RacePreset::Full,
+        (false, true) => RacePreset::Quick,
+        (true, false) => RacePreset::Study,
+        (true, true) => RacePreset::StudyQuick,
+    };
+    let options = RaceOptions {
+        seed,
+        evaluation: evaluation.into(),
+        p_veto,
+        propensity: propensity.map(|v| v.into_iter().map(Into::into).collect()),
+        terrains,
+    };
+    race_track_command(preset, &options, out).map(|_| ())
 }
 
 fn run_mass(a: &MassArgs) -> ExitCode {

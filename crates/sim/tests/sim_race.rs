@@ -251,3 +251,59 @@ fn safety_controller_vetoes_what_it_should_in_the_log() {
         }
     }
 }
+
+#[test]
+fn a_soft_veto_logs_unsafe_aggressive_actions_on_ice_with_their_exact_propensity() {
+    let e = env(None, 0.6, 7);
+    let soft = SafetyController {
+        p_veto: 0.7,
+        ..SafetyController::default()
+    };
+    let plan = CollectionPlan {
+        transitions: 3000,
+        max_episode_steps: 200,
+        start: StartSpread {
+            lateral_fraction: 0.75,
+            heading: 0.5,
+        },
+    };
+    let behaviour = EpsilonGreedy {
+        greedy: &UniformDriver,
+        epsilon: 0.3,
+    };
+    let d = collect(
+        &e,
+        &behaviour,
+        Some(&soft),
+        &plan,
+        "soft",
+        &mut StdRng::seed_from_u64(9),
+    )
+    .unwrap();
+    let props = d.propensity.as_ref().unwrap();
+    let (mut unsafe_kept, mut safe_kept) = (0, 0);
+    for i in 0..d.len {
+        let s = d.state_row(i);
+        let pose = [s[0], s[1], s[2]];
+        let mu = d.feature_row(i)[0];
+        let cmd = e.grid.command(d.action[i] as usize);
+        if cmd.is_aggressive() && mu < soft.friction_threshold {
+            if soft.slide_stays_on_track(&e.track, &pose, cmd) {
+                safe_kept += 1;
+                assert!((props[i] - 1.0 / 25.0).abs() < 1e-12);
+            } else {
+                // Ran although the rule called for a veto: its 1/25 times 1 − p_veto.
+                unsafe_kept += 1;
+                assert!(
+                    (props[i] - 0.3 / 25.0).abs() < 1e-12,
+                    "row {i}: {}",
+                    props[i]
+                );
+            }
+        }
+    }
+    assert!(
+        unsafe_kept > 0 && safe_kept > 0,
+        "{unsafe_kept} {safe_kept}"
+    );
+}

@@ -221,15 +221,10 @@ pub fn collect(
                 None => &proposed,
             };
             // Sample the proposal, then veto: the same law as sampling `dist` directly.
+            let proposal = sample_action(&proposed, rng);
             let a = match safety {
-                Some(s) => s.executed(
-                    &env.grid,
-                    &env.track,
-                    &pose,
-                    mu,
-                    sample_action(&proposed, rng),
-                ),
-                None => sample_action(&proposed, rng),
+                Some(s) => s.executed(&env.grid, &env.track, &pose, mu, proposal, rng),
+                None => proposal,
             };
             let step = env.step(&pose, a, rng);
             rows.push(Transition {

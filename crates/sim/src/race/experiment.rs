@@ -1,13 +1,15 @@
 //! The race-track experiment driver: environments, logging, planning with each estimator, trials
 //! and metrics (paper §V "Proof-of-Concept"; docs/design.md §6).
 //!
-//! Per ice level and replicate:
+//! Per ice level and replicate (a terrain layout):
 //! 1. lay out the terrain (seeded), log a **randomised** dataset (uniform actions);
 //! 2. plan on it: the **behaviour policy**, which is also the "Randomized Experiment" method;
-//! 3. log the **observational** dataset with that policy, ε-greedy, through the safety
-//!    controller (logged action = executed action, with its exact propensity);
-//! 4. plan on the observational data with the Regression, IPW and DR moments;
-//! 5. run the trials of every method on the same environment.
+//! 3. per veto probability, log the **observational** dataset with that policy, ε-greedy,
+//!    through the safety controller (logged action = executed action, with its exact
+//!    propensity);
+//! 4. plan on each observational log with the Regression moments, and with IPW and DR under
+//!    each propensity model;
+//! 5. run the trials of every method on the same environment, with the same trial seeds.
 //!
 //! All four plans share the supporting states (a track-aligned grid, §4.1 "given"), the terrain
 //! friction at them (`support_feature`), the kernel, the reward expression and the terminal rows.
@@ -15,14 +17,17 @@ use super::env::{
     collect, run_trial, CollectionPlan, Controller, EpsilonGreedy, Greedy, RaceEnv, StartSpread,
     UniformDriver,
 };
-use super::report::{self, Method, TrialRecord};
+use super::report::{self, Method, PropensityModel, TrialRecord};
 use super::safety::SafetyController;
 use super::terrain::Terrain;
 use super::track::EllipseTrack;
 use super::vehicle::VehicleParams;
 use super::{ActionGrid, RaceError};
 use causalnav_core::estimate::EstimateError;
-use causalnav_core::estimate::{Dataset, EstimatorKind, EstimatorSettings, MomentEstimator};
+use causalnav_core::estimate::{
+    Dataset, EstimatorKind, EstimatorSettings, MomentEstimator, Overlap, PropensityOn,
+    PropensitySource,
+};
 use causalnav_core::pipeline::{problem_for, SupportField};
 use causalnav_core::plan::{
     ChainDiagnostics, ChainSettings, Evaluation, PairStatus, PlanProblem, PlannerSettings, Policy,
@@ -136,8 +141,13 @@ pub struct RaceSettings {
     pub seed: u64,
     /// Ice coverage levels (fraction of terrain cells).
     pub ice_levels: Vec<f64>,
-    /// Environments (terrain, logs and plans) per ice level.
+    /// Environments (terrain layouts, with their logs and plans) per ice level.
     pub replicates: usize,
+    /// Veto probabilities of the safety controller; one observational log per value and
+    /// terrain (this list, not `safety.p_veto`, is what runs).
+    pub p_veto: Vec<f64>,
+    /// Propensity models for IPW and DR; one IPW and one DR plan per model and log.
+    pub propensity_models: Vec<PropensityModel>,
     /// Evaluation trials per method and replicate.
     pub trials_per_replicate: usize,
     /// Steps per trial.
@@ -196,6 +206,8 @@ impl RaceSettings {
             seed,
             ice_levels: vec![0.0, 0.2, 0.4, 0.6, 0.8],
             replicates: 1,
+            p_veto: vec![1.0],
+            propensity_models: vec![PropensityModel::Feature],
             trials_per_replicate: 50,
             steps_per_trial: 20_000,
             random_transitions: 30_000,
@@ -268,6 +280,52 @@ impl RaceSettings {
         }
     }
 
+    /// The overlap study (docs/experiments/race-track.md, "Overlap study"): veto probabilities
+    /// 1, 0.9 and 0.7, the three propensity models, five terrain layouts per ice level; the
+    /// CIs are over terrains. The support is the quick run's (1152 states), the logs 10000
+    /// transitions and the trials 4 × 1500 steps per policy, so that 25 terrains × 22 plans
+    /// fit in 45 minutes on the 2-core machine.
+    pub fn study(seed: u64) -> Self {
+        Self {
+            replicates: 5,
+            p_veto: vec![1.0, 0.9, 0.7],
+            propensity_models: PropensityModel::ALL.to_vec(),
+            trials_per_replicate: 4,
+            steps_per_trial: 1_500,
+            random_transitions: 10_000,
+            biased_transitions: 10_000,
+            ..Self::quick(seed)
+        }
+    }
+
+    /// The CI-sized overlap study: every option of [`RaceSettings::study`] exercised (two veto
+    /// probabilities, the three propensity models, two terrains), at one ice level, on a
+    /// coarser support and short trials.
+    pub fn study_quick(seed: u64) -> Self {
+        Self {
+            ice_levels: vec![0.6],
+            replicates: 2,
+            p_veto: vec![1.0, 0.7],
+            propensity_models: PropensityModel::ALL.to_vec(),
+            trials_per_replicate: 2,
+            steps_per_trial: 500,
+            random_transitions: 3_000,
+            biased_transitions: 3_000,
+            support: TrackSupport {
+                arc_stations: 32,
+                ..Self::quick(seed).support
+            },
+            max_iterations: 15,
+            ..Self::quick(seed)
+        }
+    }
+
+    /// The policies planned per terrain: the Randomized Experiment, then per veto probability
+    /// Regression and IPW and DR per propensity model.
+    pub fn plans_per_terrain(&self) -> usize {
+        1 + self.p_veto.len() * (1 + 2 * self.propensity_models.len())
+    }
+
     /// The track.
     pub fn build_track(&self) -> Result<EllipseTrack, RaceError> {
         Ok(EllipseTrack::new(
@@ -312,17 +370,41 @@ impl Controller for PlannedController<'_> {
     }
 }
 
+/// Overlap of the aggressive actions at ice supporting states (docs/design.md §3.4 classes):
+/// shares of those (state, action) pairs.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct IceOverlap {
+    /// Pairs counted (on-track ice supporting states × aggressive actions).
+    pub pairs: usize,
+    /// Share with no neighbour in N(u) that took the action (`n_a = 0`).
+    pub none: f64,
+    /// Share with neighbours but an effective sample size below 5.
+    pub thin: f64,
+    /// Share where some neighbour's propensity was clipped.
+    pub clipped: f64,
+    /// Share that is a DR fallback (the outcome model alone).
+    pub fallback: f64,
+}
+
 /// What one plan did (for the diagnostics CSV).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlanRecord {
     /// The method.
     pub method: Method,
+    /// Veto probability of the log it planned on (`None`: the randomised log).
+    pub p_veto: Option<f64>,
     /// Ice coverage.
     pub ice: f64,
     /// Replicate.
     pub replicate: usize,
     /// Transitions the moments were estimated from.
     pub transitions: usize,
+    /// Logged rows with an aggressive action on ice.
+    pub logged_aggressive_on_ice: usize,
+    /// Smallest logged propensity among them (NaN when none): the overlap the veto left.
+    pub min_propensity_aggressive_on_ice: f64,
+    /// Overlap classes of the aggressive-on-ice pairs at the supporting states.
+    pub ice_overlap: IceOverlap,
     /// Policy-iteration steps.
     pub iterations: usize,
     /// How the iteration ended.
@@ -338,6 +420,8 @@ pub struct PlanRecord {
     pub aggressive_at_support: f64,
     /// Seconds spent estimating and planning.
     pub seconds: f64,
+    /// Of which estimating the moment field.
+    pub estimate_seconds: f64,
     /// RMS of one step's displacement over the lengthscale per state dimension (§4.3 premise;
     /// a collocation diagnostic, here the lengthscale is one support spacing).
     pub step_over_lengthscale: Vec<f64>,
@@ -354,8 +438,12 @@ pub struct RaceOutcome {
     pub records: Vec<TrialRecord>,
     /// Every plan.
     pub plans: Vec<PlanRecord>,
-    /// The summary per (method, ice).
+    /// The summary per (p_veto, method, ice).
     pub cells: Vec<report::CellSummary>,
+    /// IPW and DR against Regression per (p_veto, ice).
+    pub comparisons: Vec<report::Comparison>,
+    /// The aggressive-on-ice overlap and yaw rate per (p_veto, method, ice).
+    pub overlap: Vec<OverlapRow>,
     /// The printed table.
     pub table: String,
     /// Files written.
@@ -370,13 +458,52 @@ pub struct Planned {
     pub record: PlanRecord,
 }
 
-fn estimator_settings(kind: EstimatorKind) -> EstimatorSettings {
+fn estimator_settings(method: Method) -> EstimatorSettings {
+    let estimator = match method {
+        Method::Regression | Method::Randomized => EstimatorKind::Regression,
+        Method::Ipw(_) => EstimatorKind::Ipw,
+        Method::Dr(_) => EstimatorKind::Dr,
+    };
+    let (propensity, propensity_on) = match method.propensity() {
+        Some(PropensityModel::StateFeature) => {
+            (PropensitySource::Estimated, PropensityOn::StateFeature)
+        }
+        Some(PropensityModel::Logged) => (PropensitySource::Logged, PropensityOn::Feature),
+        Some(PropensityModel::Feature) | None => {
+            (PropensitySource::Estimated, PropensityOn::Feature)
+        }
+    };
     EstimatorSettings {
-        estimator: kind,
+        estimator,
+        propensity,
+        propensity_on,
         // Body-frame shifts are heading-invariant (§3.1, §3.2), so heading leaves the metric.
         exclude: vec!["heading".into()],
         ..EstimatorSettings::default()
     }
+}
+
+/// Which (support state, action) pairs are aggressive actions at ice supporting states.
+fn aggressive_on_ice(env: &RaceEnv, friction: f64, threshold: f64, a: usize) -> bool {
+    friction < threshold && env.grid.command(a).is_aggressive()
+}
+
+/// How many rows of `data` are aggressive actions on ice, and the smallest logged propensity
+/// among them (NaN when there are none or the log has no propensities).
+fn logged_aggressive_on_ice(env: &RaceEnv, data: &Dataset, threshold: f64) -> (usize, f64) {
+    let dc = data.feature_dim();
+    let mut n = 0usize;
+    let mut min = f64::NAN;
+    for i in 0..data.len {
+        let (a, mu) = (data.action[i] as usize, data.feature[i * dc]);
+        if aggressive_on_ice(env, mu, threshold, a) {
+            n += 1;
+            if let Some(b) = data.propensity.as_ref().and_then(|p| p.get(i)) {
+                min = if min.is_nan() { *b } else { min.min(*b) };
+            }
+        }
+    }
+    (n, min)
 }
 
 /// Estimate the moments at the supporting states from `data` with `kind`, then plan (§3, §4).
@@ -387,14 +514,15 @@ pub fn plan_with(
     support: &SupportGrid,
     support_feature: &[f64],
     data: Arc<Dataset>,
-    kind: EstimatorKind,
     method: Method,
+    p_veto: Option<f64>,
     ice: f64,
     replicate: usize,
 ) -> Result<Planned, RaceError> {
     let t0 = Instant::now();
-    let valid = estimator_settings(kind).validate(&data.schema)?;
+    let valid = estimator_settings(method).validate(&data.schema)?;
     let transitions = data.len;
+    let logged = logged_aggressive_on_ice(env, &data, settings.safety.friction_threshold);
     let est = MomentEstimator::new(data, valid)?;
     let (ds, dc) = (est.dataset().state_dim(), est.dataset().feature_dim());
     let points = QueryPoints::from_parts(&support.states, support_feature, ds, dc)
@@ -405,6 +533,7 @@ pub fn plan_with(
         moments: est.field(&points)?,
         logged_reward: None,
     };
+    let estimate_seconds = t0.elapsed().as_secs_f64();
     let terminal = support
         .off_track
         .iter()
@@ -444,12 +573,15 @@ pub fn plan_with(
         &outcome.policy,
         PlanMeta {
             method,
+            p_veto,
             ice,
             replicate,
             transitions,
+            logged,
             iterations: outcome.reports.len(),
             termination: format!("{:?}", outcome.termination),
             seconds: t0.elapsed().as_secs_f64(),
+            estimate_seconds,
             step_over_lengthscale: outcome.step_scale.rms.clone(),
             evaluation: settings.evaluation,
             chain: outcome.chain.clone(),
@@ -463,12 +595,15 @@ pub fn plan_with(
 
 struct PlanMeta {
     method: Method,
+    p_veto: Option<f64>,
     ice: f64,
     replicate: usize,
     transitions: usize,
+    logged: (usize, f64),
     iterations: usize,
     termination: String,
     seconds: f64,
+    estimate_seconds: f64,
     step_over_lengthscale: Vec<f64>,
     evaluation: Evaluation,
     chain: Option<ChainDiagnostics>,
@@ -491,6 +626,7 @@ fn plan_record(
     let (mut ice_aggr, mut ice_aggr_unavail) = (0usize, 0usize);
     let (mut yaw_sum, mut yaw_n) = (0.0, 0usize);
     let (mut on_states, mut aggr_states) = (0usize, 0usize);
+    let (mut none, mut thin, mut clipped, mut fallback) = (0usize, 0usize, 0usize, 0usize);
     let m = &problem.moments;
     for i in 0..support.off_track.len() {
         if support.off_track[i] {
@@ -503,14 +639,18 @@ fn plan_record(
         {
             aggr_states += 1;
         }
-        let on_ice = support_feature[i] < threshold;
         for a in 0..a_n {
             let unavailable = status.get(i * a_n + a) == Some(&PairStatus::Unavailable);
             on_pairs += 1;
             on_unavail += usize::from(unavailable);
-            if on_ice && env.grid.command(a).is_aggressive() {
+            if aggressive_on_ice(env, support_feature[i], threshold, a) {
                 ice_aggr += 1;
                 ice_aggr_unavail += usize::from(unavailable);
+                let d = m.diagnostics(i, a);
+                none += usize::from(d.overlap == Overlap::None);
+                thin += usize::from(d.overlap == Overlap::Thin);
+                clipped += usize::from(d.n_clipped > 0);
+                fallback += usize::from(d.fallback);
                 let dpsi = m.mu(i, a)[2];
                 if !unavailable && dpsi.is_finite() {
                     yaw_sum += dpsi.abs() / settings.vehicle.dt;
@@ -528,9 +668,19 @@ fn plan_record(
     };
     PlanRecord {
         method: meta.method,
+        p_veto: meta.p_veto,
         ice: meta.ice,
         replicate: meta.replicate,
         transitions: meta.transitions,
+        logged_aggressive_on_ice: meta.logged.0,
+        min_propensity_aggressive_on_ice: meta.logged.1,
+        ice_overlap: IceOverlap {
+            pairs: ice_aggr,
+            none: frac(none, ice_aggr),
+            thin: frac(thin, ice_aggr),
+            clipped: frac(clipped, ice_aggr),
+            fallback: frac(fallback, ice_aggr),
+        },
         iterations: meta.iterations,
         termination: meta.termination,
         unavailable: frac(on_unavail, on_pairs),
@@ -542,6 +692,7 @@ fn plan_record(
         },
         aggressive_at_support: frac(aggr_states, on_states),
         seconds: meta.seconds,
+        estimate_seconds: meta.estimate_seconds,
         step_over_lengthscale: meta.step_over_lengthscale,
         evaluation: meta.evaluation,
         chain: meta.chain,
@@ -574,10 +725,12 @@ pub fn true_aggressive_ice_yaw_rate(
 
 fn plans_csv(plans: &[PlanRecord], true_yaw: f64) -> String {
     let mut s = String::from(
-        "method,ice,replicate,transitions,iterations,termination,unavailable,\
+        "method,p_veto,ice,replicate,transitions,iterations,termination,unavailable,\
          unavailable_aggressive_on_ice,aggressive_ice_yaw_rate,true_aggressive_ice_yaw_rate,\
          aggressive_at_support,seconds,step_over_lengthscale_rms,evaluation,chain_mean_hold,\
-         chain_max_hold,chain_out_mass,chain_nonzeros_per_row\n",
+         chain_max_hold,chain_out_mass,chain_nonzeros_per_row,logged_aggressive_on_ice,\
+         min_propensity_aggressive_on_ice,ice_pairs,ice_none,ice_thin,ice_clipped,\
+         ice_fallback,estimate_seconds\n",
     );
     for p in plans {
         let chain = p.chain.as_ref().map_or_else(
@@ -595,8 +748,10 @@ fn plans_csv(plans: &[PlanRecord], true_yaw: f64) -> String {
         };
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.2},{},{evaluation},{chain}",
+            "{},{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.2},{},{evaluation},{chain},\
+             {},{:.6},{},{:.4},{:.4},{:.4},{:.4},{:.2}",
             p.method.label(),
+            p.p_veto.map_or_else(String::new, |v| v.to_string()),
             p.ice,
             p.replicate,
             p.transitions,
@@ -612,18 +767,174 @@ fn plans_csv(plans: &[PlanRecord], true_yaw: f64) -> String {
                 .iter()
                 .map(|r| format!("{r:.3}"))
                 .collect::<Vec<_>>()
-                .join(";")
+                .join(";"),
+            p.logged_aggressive_on_ice,
+            p.min_propensity_aggressive_on_ice,
+            p.ice_overlap.pairs,
+            p.ice_overlap.none,
+            p.ice_overlap.thin,
+            p.ice_overlap.clipped,
+            p.ice_overlap.fallback,
+            p.estimate_seconds,
+        );
+    }
+    s
+}
+
+/// The aggressive-on-ice overlap and the estimated yaw rate of one (p_veto, method, ice),
+/// averaged over its terrains.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OverlapRow {
+    /// The method.
+    pub method: Method,
+    /// Veto probability of its log (`None`: the randomised log).
+    pub p_veto: Option<f64>,
+    /// Ice coverage.
+    pub ice: f64,
+    /// Terrains averaged.
+    pub terrains: usize,
+    /// Logged aggressive-on-ice rows per log.
+    pub logged: f64,
+    /// Smallest logged propensity of an aggressive action on ice, over the terrains' logs.
+    pub min_propensity: f64,
+    /// Mean shares of the aggressive-on-ice pairs per overlap class.
+    pub overlap: IceOverlap,
+    /// Mean share of those pairs the planner had no moments for.
+    pub unavailable: f64,
+    /// Estimated |yaw rate| of aggressive actions at ice states (rad/s), mean ± CI over
+    /// terrains.
+    pub yaw_rate: crate::report::MeanCi,
+    /// The simulator's true value.
+    pub true_yaw_rate: f64,
+}
+
+fn finite_mean(v: impl Iterator<Item = f64>) -> f64 {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for x in v.filter(|x| x.is_finite()) {
+        sum += x;
+        n += 1;
+    }
+    if n == 0 {
+        f64::NAN
+    } else {
+        sum / n as f64
+    }
+}
+
+/// One [`OverlapRow`] per (p_veto, method, ice) present in `plans`, in the plans' order.
+pub fn overlap_summary(plans: &[PlanRecord], true_yaw: f64) -> Vec<OverlapRow> {
+    let key = |p: &PlanRecord| (p.method, p.p_veto.map(f64::to_bits), p.ice.to_bits());
+    let mut keys: Vec<_> = plans.iter().map(key).collect();
+    keys.sort_by(|a, b| {
+        (b.1.map(f64::from_bits).unwrap_or(-1.0))
+            .total_cmp(&a.1.map(f64::from_bits).unwrap_or(-1.0))
+            .then(a.0.cmp(&b.0))
+            .then(f64::from_bits(a.2).total_cmp(&f64::from_bits(b.2)))
+    });
+    keys.dedup();
+    keys.into_iter()
+        .map(|k| {
+            let group: Vec<&PlanRecord> = plans.iter().filter(|p| key(p) == k).collect();
+            let mean = |f: &dyn Fn(&PlanRecord) -> f64| finite_mean(group.iter().map(|p| f(p)));
+            let yaw: Vec<f64> = group
+                .iter()
+                .map(|p| p.aggressive_ice_yaw_rate)
+                .filter(|x| x.is_finite())
+                .collect();
+            OverlapRow {
+                method: k.0,
+                p_veto: k.1.map(f64::from_bits),
+                ice: f64::from_bits(k.2),
+                terrains: group.len(),
+                logged: mean(&|p| p.logged_aggressive_on_ice as f64),
+                min_propensity: group
+                    .iter()
+                    .map(|p| p.min_propensity_aggressive_on_ice)
+                    .filter(|x| x.is_finite())
+                    .fold(f64::NAN, f64::min),
+                overlap: IceOverlap {
+                    pairs: group.iter().map(|p| p.ice_overlap.pairs).sum(),
+                    none: mean(&|p| p.ice_overlap.none),
+                    thin: mean(&|p| p.ice_overlap.thin),
+                    clipped: mean(&|p| p.ice_overlap.clipped),
+                    fallback: mean(&|p| p.ice_overlap.fallback),
+                },
+                unavailable: mean(&|p| p.unavailable_aggressive_on_ice),
+                yaw_rate: crate::report::mean_ci95(&yaw),
+                true_yaw_rate: true_yaw,
+            }
+        })
+        .collect()
+}
+
+fn overlap_csv(rows: &[OverlapRow]) -> String {
+    let mut s = String::from(
+        "method,p_veto,ice,terrains,logged_aggressive_on_ice,min_propensity,pairs,none,thin,\
+         clipped,fallback,unavailable,yaw_rate_mean,yaw_rate_ci95,true_yaw_rate\n",
+    );
+    for r in rows {
+        let _ = writeln!(
+            s,
+            "{},{},{},{},{:.1},{:.6},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
+            r.method.label(),
+            r.p_veto.map_or_else(String::new, |v| v.to_string()),
+            r.ice,
+            r.terrains,
+            r.logged,
+            r.min_propensity,
+            r.overlap.pairs,
+            r.overlap.none,
+            r.overlap.thin,
+            r.overlap.clipped,
+            r.overlap.fallback,
+            r.unavailable,
+            r.yaw_rate.mean,
+            r.yaw_rate.half_width,
+            r.true_yaw_rate
+        );
+    }
+    s
+}
+
+fn overlap_table(rows: &[OverlapRow]) -> String {
+    let mut s = String::new();
+    let _ =
+        writeln!(
+        s,
+        "{:>6} | {:>5} | {:<22} | {:>7} | {:>8} | {:>5} | {:>5} | {:>5} | {:>5} | {:>5} | {:>15}",
+        "p_veto", "ice", "method", "logged", "min b", "none", "thin", "clip", "fallb", "unav.",
+        "yaw rate (true)"
+    );
+    let _ = writeln!(s, "{}", "-".repeat(122));
+    for r in rows.iter().filter(|r| r.ice > 0.0) {
+        let _ = writeln!(
+            s,
+            "{:>6} | {:>4.0}% | {:<22} | {:>7.0} | {:>8.4} | {:>5.2} | {:>5.2} | {:>5.2} | {:>5.2} | {:>5.2} | {:>6.2} ({:.2})",
+            r.p_veto.map_or_else(|| "-".to_string(), |v| v.to_string()),
+            100.0 * r.ice,
+            r.method.label(),
+            r.logged,
+            r.min_propensity,
+            r.overlap.none,
+            r.overlap.thin,
+            r.overlap.clipped,
+            r.overlap.fallback,
+            r.unavailable,
+            r.yaw_rate.mean,
+            r.true_yaw_rate
         );
     }
     s
 }
 
 fn progress_bar(settings: &RaceSettings) -> ProgressBar {
-    let per_env = (4 * settings.trials_per_replicate * settings.steps_per_trial) as u64;
+    let plans = settings.plans_per_terrain() as u64;
+    let per_env = plans * (settings.trials_per_replicate * settings.steps_per_trial) as u64;
     // Weigh each plan like 5% of a replicate's trial steps, so the bar moves during planning.
     let plan_weight = (per_env / 20).max(1);
-    let total =
-        settings.ice_levels.len() as u64 * settings.replicates as u64 * (per_env + 4 * plan_weight);
+    let total = settings.ice_levels.len() as u64
+        * settings.replicates as u64
+        * (per_env + plans * plan_weight);
     if !settings.show_progress {
         return ProgressBar::hidden();
     }
@@ -646,7 +957,9 @@ pub fn run(settings: &RaceSettings, out_dir: &Path) -> Result<RaceOutcome, RaceE
     let grid = ActionGrid::default();
     let support = settings.support.build(&track);
     let bar = progress_bar(settings);
-    let per_env = (4 * settings.trials_per_replicate * settings.steps_per_trial) as u64;
+    let plans_per_terrain = settings.plans_per_terrain() as u64;
+    let per_env =
+        plans_per_terrain * (settings.trials_per_replicate * settings.steps_per_trial) as u64;
     let plan_weight = (per_env / 20).max(1);
     let mut records = Vec::new();
     let mut plans = Vec::new();
@@ -677,7 +990,7 @@ pub fn run(settings: &RaceSettings, out_dir: &Path) -> Result<RaceOutcome, RaceE
                 start: settings.logging_start,
             };
             bar.set_message(format!(
-                "ice {:.0}% rep {rep}: randomised log + plan",
+                "ice {:.0}% terrain {rep}: randomised log + plan",
                 100.0 * ice
             ));
             let random = Arc::new(collect(
@@ -694,83 +1007,100 @@ pub fn run(settings: &RaceSettings, out_dir: &Path) -> Result<RaceOutcome, RaceE
                 &support,
                 &support_feature,
                 random,
-                EstimatorKind::Regression,
                 Method::Randomized,
+                None,
                 ice,
                 rep,
             )?;
             bar.inc(plan_weight);
             bar.set_message(format!(
-                "ice {:.0}% rep {rep}: observational log + plans",
+                "ice {:.0}% terrain {rep}: observational logs",
                 100.0 * ice
             ));
-            let greedy = PlannedController(&behaviour.policy);
-            let biased = Arc::new(collect(
-                &env,
-                &EpsilonGreedy {
-                    greedy: &Greedy(&greedy),
-                    epsilon: settings.behaviour_epsilon,
-                },
-                Some(&settings.safety),
-                &logging(settings.biased_transitions),
-                "observational",
-                &mut StdRng::seed_from_u64(tag(2)),
-            )?);
+            // One log per veto probability, side by side (each is a serial rollout). The first
+            // keeps the stream the single-log run always used.
+            let logs: Result<Vec<Arc<Dataset>>, RaceError> = settings
+                .p_veto
+                .par_iter()
+                .enumerate()
+                .map(|(pi, &p_veto)| {
+                    let greedy = PlannedController(&behaviour.policy);
+                    let safety = SafetyController {
+                        p_veto,
+                        ..settings.safety
+                    };
+                    Ok(Arc::new(collect(
+                        &env,
+                        &EpsilonGreedy {
+                            greedy: &Greedy(&greedy),
+                            epsilon: settings.behaviour_epsilon,
+                        },
+                        Some(&safety),
+                        &logging(settings.biased_transitions),
+                        "observational",
+                        &mut StdRng::seed_from_u64(tag(2 + 1000 * pi as u64)),
+                    )?))
+                })
+                .collect();
             let mut planned = Vec::new();
-            for (kind, method) in [
-                (EstimatorKind::Regression, Method::Regression),
-                (EstimatorKind::Ipw, Method::Ipw),
-                (EstimatorKind::Dr, Method::Dr),
-            ] {
-                planned.push(plan_with(
-                    settings,
-                    &env,
-                    &support,
-                    &support_feature,
-                    biased.clone(),
-                    kind,
-                    method,
-                    ice,
-                    rep,
-                )?);
-                bar.inc(plan_weight);
+            for (&p_veto, biased) in settings.p_veto.iter().zip(logs?) {
+                bar.set_message(format!(
+                    "ice {:.0}% terrain {rep} p_veto {p_veto}: plans",
+                    100.0 * ice
+                ));
+                let mut methods = vec![Method::Regression];
+                methods.extend(settings.propensity_models.iter().map(|&m| Method::Ipw(m)));
+                methods.extend(settings.propensity_models.iter().map(|&m| Method::Dr(m)));
+                for method in methods {
+                    planned.push(plan_with(
+                        settings,
+                        &env,
+                        &support,
+                        &support_feature,
+                        biased.clone(),
+                        method,
+                        Some(p_veto),
+                        ice,
+                        rep,
+                    )?);
+                    bar.inc(plan_weight);
+                }
             }
             planned.push(behaviour);
-            bar.set_message(format!("ice {:.0}% rep {rep}: trials", 100.0 * ice));
-            for p in &planned {
-                let method = p.record.method;
-                let controller = PlannedController(&p.policy);
-                let results: Result<Vec<TrialRecord>, RaceError> = (0..settings
-                    .trials_per_replicate)
-                    .into_par_iter()
-                    .map(|trial| {
-                        let seed = derive_seed(
-                            settings.seed,
-                            &[li as u64, rep as u64, 100 + trial as u64],
-                        );
-                        // Every method meets the same noise and start in trial k.
-                        let mut rng = StdRng::seed_from_u64(seed);
-                        let metrics = run_trial(
-                            &env,
-                            &controller,
-                            settings.steps_per_trial,
-                            settings.trial_start,
-                            &mut rng,
-                            || {},
-                        )?;
-                        bar.inc(settings.steps_per_trial as u64);
-                        Ok(TrialRecord {
-                            method,
-                            ice,
-                            replicate: rep,
-                            trial,
-                            seed,
-                            metrics,
-                        })
+            bar.set_message(format!("ice {:.0}% terrain {rep}: trials", 100.0 * ice));
+            let runs: Vec<(usize, usize)> = (0..planned.len())
+                .flat_map(|k| (0..settings.trials_per_replicate).map(move |t| (k, t)))
+                .collect();
+            // Every (policy, trial) pair is one task, so short trials still fill both cores.
+            let results: Result<Vec<TrialRecord>, RaceError> = runs
+                .into_par_iter()
+                .map(|(k, trial)| {
+                    let p = &planned[k];
+                    let seed =
+                        derive_seed(settings.seed, &[li as u64, rep as u64, 100 + trial as u64]);
+                    // Every method meets the same noise and start in trial k.
+                    let mut rng = StdRng::seed_from_u64(seed);
+                    let metrics = run_trial(
+                        &env,
+                        &PlannedController(&p.policy),
+                        settings.steps_per_trial,
+                        settings.trial_start,
+                        &mut rng,
+                        || {},
+                    )?;
+                    bar.inc(settings.steps_per_trial as u64);
+                    Ok(TrialRecord {
+                        method: p.record.method,
+                        p_veto: p.record.p_veto,
+                        ice,
+                        replicate: rep,
+                        trial,
+                        seed,
+                        metrics,
                     })
-                    .collect();
-                records.extend(results?);
-            }
+                })
+                .collect();
+            records.extend(results?);
             plans.extend(planned.into_iter().map(|p| p.record));
         }
     }
@@ -779,9 +1109,21 @@ pub fn run(settings: &RaceSettings, out_dir: &Path) -> Result<RaceOutcome, RaceE
         (a.method, a.replicate, a.trial)
             .cmp(&(b.method, b.replicate, b.trial))
             .then(a.ice.total_cmp(&b.ice))
+            .then(
+                b.p_veto
+                    .unwrap_or(-1.0)
+                    .total_cmp(&a.p_veto.unwrap_or(-1.0)),
+            )
     });
     let cells = report::summarise(&records, &settings.ice_levels);
-    let table = report::table(&cells, &settings.ice_levels);
+    let comparisons = report::compare(&records, &cells);
+    let mut table = report::table(&cells, &settings.ice_levels);
+    if !comparisons.is_empty() {
+        table.push_str(
+            "\nIPW and DR against Regression (reward; verdict by non-overlapping 95% CIs)\n",
+        );
+        table.push_str(&report::comparison_table(&comparisons));
+    }
     let mut files = Vec::new();
     let mut write = |name: &str, text: &str| -> Result<(), RaceError> {
         files.push(
@@ -801,8 +1143,13 @@ pub fn run(settings: &RaceSettings, out_dir: &Path) -> Result<RaceOutcome, RaceE
         derive_seed(settings.seed, &[u64::MAX]),
     );
     write("plans.csv", &plans_csv(&plans, true_yaw))?;
+    write("comparison.csv", &report::comparison_csv(&comparisons))?;
+    let overlap = overlap_summary(&plans, true_yaw);
+    write("overlap.csv", &overlap_csv(&overlap))?;
+    table.push_str("\nAggressive actions on ice: logged overlap, estimated yaw rate (per plan, mean over terrains)\n");
+    table.push_str(&overlap_table(&overlap));
     for (name, svg) in report::figures(&cells) {
-        write(name, &svg)?;
+        write(&name, &svg)?;
     }
     write("table.txt", &table)?;
     write(
@@ -813,6 +1160,8 @@ pub fn run(settings: &RaceSettings, out_dir: &Path) -> Result<RaceOutcome, RaceE
         records,
         plans,
         cells,
+        comparisons,
+        overlap,
         table,
         files,
     })

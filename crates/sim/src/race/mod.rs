@@ -16,7 +16,7 @@ pub use env::{
     collect, run_trial, CollectionPlan, Controller, Driver, EnvStep, EpsilonGreedy, Greedy,
     RaceEnv, StartSpread, TrialMetrics, UniformDriver,
 };
-pub use report::Method;
+pub use report::{Comparison, Method, PropensityModel, Verdict};
 pub use safety::SafetyController;
 pub use terrain::{Surface, Terrain, TerrainError, MU_CONCRETE, MU_ICE, MU_PEBBLES};
 pub use track::{EllipseTrack, TrackError, TrackPoint};
@@ -50,6 +50,14 @@ pub enum RaceError {
     /// A policy query failed during a trial or logging.
     #[error("policy query: {0}")]
     Query(#[from] QueryError),
+    /// A command-line option is out of range.
+    #[error("option {option}: {reason}")]
+    Option {
+        /// The option.
+        option: &'static str,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// Writing an output file failed.
     #[error("writing {path}: {source}")]
     Io {
@@ -60,25 +68,93 @@ pub enum RaceError {
     },
 }
 
-/// `causalnav experiment race-track [--quick] [--seed S] [--out DIR] [--evaluation E]`: run,
-/// print the table and the written files. `evaluation` picks the planner's evaluation and its
-/// discount ([`experiment::RaceSettings::with_evaluation`]).
-pub fn race_track_command(
-    quick: bool,
-    seed: u64,
-    out: &Path,
-    evaluation: causalnav_core::plan::Evaluation,
-) -> Result<experiment::RaceOutcome, RaceError> {
-    let settings = if quick {
-        experiment::RaceSettings::quick(seed)
-    } else {
-        experiment::RaceSettings::full(seed)
+/// Which preset `causalnav experiment race-track` starts from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RacePreset {
+    /// The paper's run: one terrain per ice level, 50 trials × 20000 steps.
+    Full,
+    /// Its CI-sized version.
+    Quick,
+    /// The overlap study: p_veto × propensity models × five terrains per ice level.
+    Study,
+    /// Its CI-sized version.
+    StudyQuick,
+}
+
+/// The options of `causalnav experiment race-track` beyond the preset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RaceOptions {
+    /// Master seed.
+    pub seed: u64,
+    /// The planner's evaluation and its discount ([`experiment::RaceSettings::with_evaluation`]).
+    pub evaluation: causalnav_core::plan::Evaluation,
+    /// Veto probabilities, each in [0, 1] (default: the preset's).
+    pub p_veto: Option<Vec<f64>>,
+    /// Propensity models for IPW and DR (default: the preset's).
+    pub propensity: Option<Vec<PropensityModel>>,
+    /// Terrain layouts per ice level, at least 1 (default: the preset's).
+    pub terrains: Option<usize>,
+}
+
+/// The settings a preset and options describe, checked.
+pub fn race_settings(
+    preset: RacePreset,
+    options: &RaceOptions,
+) -> Result<experiment::RaceSettings, RaceError> {
+    use experiment::RaceSettings;
+    let seed = options.seed;
+    let mut s = match preset {
+        RacePreset::Full => RaceSettings::full(seed),
+        RacePreset::Quick => RaceSettings::quick(seed),
+        RacePreset::Study => RaceSettings::study(seed),
+        RacePreset::StudyQuick => RaceSettings::study_quick(seed),
     }
-    .with_evaluation(evaluation);
+    .with_evaluation(options.evaluation);
+    if let Some(p) = &options.p_veto {
+        if p.is_empty() || p.iter().any(|v| !(0.0..=1.0).contains(v)) {
+            return Err(RaceError::Option {
+                option: "--p-veto",
+                reason: format!("each value must lie in [0, 1], got {p:?}"),
+            });
+        }
+        s.p_veto = p.clone();
+    }
+    if let Some(m) = &options.propensity {
+        if m.is_empty() {
+            return Err(RaceError::Option {
+                option: "--propensity",
+                reason: "name at least one model".into(),
+            });
+        }
+        s.propensity_models = m.clone();
+    }
+    if let Some(t) = options.terrains {
+        if t == 0 {
+            return Err(RaceError::Option {
+                option: "--terrains",
+                reason: "at least one terrain per ice level".into(),
+            });
+        }
+        s.replicates = t;
+    }
+    Ok(s)
+}
+
+/// `causalnav experiment race-track [--quick | --study [--quick]] [--seed S] [--out DIR]
+/// [--evaluation E] [--p-veto …] [--propensity …] [--terrains N]`: run, print the table and
+/// the written files.
+pub fn race_track_command(
+    preset: RacePreset,
+    options: &RaceOptions,
+    out: &Path,
+) -> Result<experiment::RaceOutcome, RaceError> {
+    let settings = race_settings(preset, options)?;
+    let started = std::time::Instant::now();
     let outcome = experiment::run(&settings, out)?;
     println!("{}", outcome.table);
     for f in &outcome.files {
         println!("wrote {}", f.display());
     }
+    println!("wall time {:.1} s", started.elapsed().as_secs_f64());
     Ok(outcome)
 }

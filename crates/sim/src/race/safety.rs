@@ -6,8 +6,14 @@
 //! track. A vetoed command keeps its yaw rate and drops to the fastest non-aggressive speed. The
 //! logged action is the executed one, so aggressive actions on ice appear in the log only where
 //! they were safe — the selection bias the estimators must undo.
+//!
+//! The veto may be *soft*: it fires with probability `p_veto` (1 is the deterministic
+//! controller). Below 1, an aggressive command on ice without room still runs with probability
+//! `1 − p_veto`, so its logging propensity there is bounded below by
+//! `(1 − p_veto) · P(proposed)` instead of being zero: overlap is thin but present.
 use super::actions::{ActionGrid, Command, AGGRESSIVE_MIN_SPEED};
 use super::track::EllipseTrack;
+use rand::Rng;
 
 /// The veto rule's settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -18,6 +24,8 @@ pub struct SafetyController {
     pub slide_horizon: f64,
     /// Spacing of the points checked along the slide, m.
     pub check_spacing: f64,
+    /// Probability that a veto the rule calls for fires (1: always, the paper's controller).
+    pub p_veto: f64,
 }
 
 impl Default for SafetyController {
@@ -26,6 +34,7 @@ impl Default for SafetyController {
             friction_threshold: 0.3,
             slide_horizon: 1.0,
             check_spacing: 0.5,
+            p_veto: 1.0,
         }
     }
 }
@@ -54,18 +63,19 @@ impl SafetyController {
             && !self.slide_stays_on_track(track, pose, cmd)
     }
 
-    /// The action executed when the behaviour policy proposes `proposed`.
-    pub fn executed(
+    /// The action a veto of `proposed` at `pose` would substitute, or `None` where the rule
+    /// lets it run.
+    pub fn replacement(
         &self,
         grid: &ActionGrid,
         track: &EllipseTrack,
         pose: &[f64; 3],
         mu: f64,
         proposed: usize,
-    ) -> usize {
+    ) -> Option<usize> {
         let cmd = grid.command(proposed);
         if !self.vetoes(track, pose, mu, cmd) {
-            return proposed;
+            return None;
         }
         // The fastest grid speed below the aggressive threshold, same yaw rate.
         let safe_v = grid
@@ -78,7 +88,25 @@ impl SafetyController {
             v: safe_v,
             w: cmd.w,
         })
-        .unwrap_or(proposed)
+        .filter(|&safe| safe != proposed)
+    }
+
+    /// The action executed when the behaviour policy proposes `proposed`. A veto the rule calls
+    /// for fires with probability `p_veto`; the draw is taken only then and only when
+    /// `p_veto < 1`, so the deterministic controller consumes no randomness.
+    pub fn executed(
+        &self,
+        grid: &ActionGrid,
+        track: &EllipseTrack,
+        pose: &[f64; 3],
+        mu: f64,
+        proposed: usize,
+        rng: &mut impl Rng,
+    ) -> usize {
+        match self.replacement(grid, track, pose, mu, proposed) {
+            Some(safe) if self.p_veto >= 1.0 || rng.random::<f64>() < self.p_veto => safe,
+            _ => proposed,
+        }
     }
 
     /// Push a behaviour distribution through the veto: `out[a]` = P(executed = a).
@@ -92,9 +120,16 @@ impl SafetyController {
         out: &mut [f64],
     ) {
         out.iter_mut().for_each(|p| *p = 0.0);
+        let fires = self.p_veto.clamp(0.0, 1.0);
         for (a, &p) in proposed.iter().enumerate() {
             if p > 0.0 {
-                out[self.executed(grid, track, pose, mu, a)] += p;
+                match self.replacement(grid, track, pose, mu, a) {
+                    Some(safe) => {
+                        out[safe] += p * fires;
+                        out[a] += p * (1.0 - fires);
+                    }
+                    None => out[a] += p,
+                }
             }
         }
     }
@@ -104,6 +139,8 @@ impl SafetyController {
 mod tests {
     use super::*;
     use crate::race::terrain::{MU_CONCRETE, MU_ICE, MU_PEBBLES};
+    use rand::rngs::StdRng;
+    use rand::SeedableRng;
     use std::f64::consts::{FRAC_PI_2, PI};
 
     fn setup() -> (ActionGrid, EllipseTrack, SafetyController) {
@@ -117,6 +154,7 @@ mod tests {
     #[test]
     fn vetoes_aggressive_commands_on_ice_without_room() {
         let (grid, track, safety) = setup();
+        let mut rng = StdRng::seed_from_u64(1);
         // At the tight end of the ellipse, near the outer edge: a straight slide leaves at once.
         let pose = track.to_world(0.0, 3.0, 0.0);
         let fast_turn = grid
@@ -133,34 +171,41 @@ mod tests {
             .unwrap();
         assert!(!safety.slide_stays_on_track(&track, &pose, grid.command(fast_turn)));
         assert_eq!(
-            safety.executed(&grid, &track, &pose, MU_ICE, fast_turn),
+            safety.executed(&grid, &track, &pose, MU_ICE, fast_turn, &mut rng),
             replaced
         );
         // Same place on pebbles or concrete: no veto.
         assert_eq!(
-            safety.executed(&grid, &track, &pose, MU_PEBBLES, fast_turn),
+            safety.executed(&grid, &track, &pose, MU_PEBBLES, fast_turn, &mut rng),
             fast_turn
         );
         assert_eq!(
-            safety.executed(&grid, &track, &pose, MU_CONCRETE, fast_turn),
+            safety.executed(&grid, &track, &pose, MU_CONCRETE, fast_turn, &mut rng),
             fast_turn
         );
         // Non-aggressive commands on ice pass, however unsafe.
         for c in [Command { v: 10.0, w: 0.0 }, Command { v: 4.0, w: PI }] {
             let a = grid.index_of(c).unwrap();
-            assert_eq!(safety.executed(&grid, &track, &pose, MU_ICE, a), a);
+            assert_eq!(
+                safety.executed(&grid, &track, &pose, MU_ICE, a, &mut rng),
+                a
+            );
         }
     }
 
     #[test]
     fn allows_aggressive_commands_on_ice_with_room() {
         let (grid, track, safety) = setup();
+        let mut rng = StdRng::seed_from_u64(2);
         // Middle of the long straight side (t = π/2, radius of curvature a²/b = 50 m), aligned:
         // a 6 m slide stays within the band.
         let pose = track.to_world(0.25 * track.lap_length(), 0.0, 0.0);
         let a = grid.index_of(Command { v: 6.0, w: -PI }).unwrap();
         assert!(safety.slide_stays_on_track(&track, &pose, grid.command(a)));
-        assert_eq!(safety.executed(&grid, &track, &pose, MU_ICE, a), a);
+        assert_eq!(
+            safety.executed(&grid, &track, &pose, MU_ICE, a, &mut rng),
+            a
+        );
     }
 
     #[test]
@@ -182,5 +227,56 @@ mod tests {
                 assert!((out[a] - 1.0 / 25.0).abs() < 1e-12);
             }
         }
+    }
+
+    #[test]
+    fn a_soft_veto_leaves_the_aggressive_command_its_share_and_logs_it_exactly() {
+        let (grid, track, hard) = setup();
+        let pose = track.to_world(0.0, 3.0, 0.0);
+        let fast_turn = grid
+            .index_of(Command {
+                v: 8.0,
+                w: FRAC_PI_2,
+            })
+            .unwrap();
+        let replaced = grid
+            .index_of(Command {
+                v: 4.0,
+                w: FRAC_PI_2,
+            })
+            .unwrap();
+        let soft = SafetyController {
+            p_veto: 0.7,
+            ..hard
+        };
+        let uniform = vec![1.0 / grid.len() as f64; grid.len()];
+        let mut out = vec![0.0; grid.len()];
+        soft.executed_distribution(&grid, &track, &pose, MU_ICE, &uniform, &mut out);
+        assert!((out.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        // Every aggressive command keeps 30% of its 1/25; the v = 4 command gets its own 1/25
+        // plus 70% of the three vetoed speeds' mass.
+        assert!((out[fast_turn] - 0.3 / 25.0).abs() < 1e-12);
+        assert!((out[replaced] - (1.0 + 3.0 * 0.7) / 25.0).abs() < 1e-12);
+        // The sampled veto follows the same law.
+        let mut rng = StdRng::seed_from_u64(3);
+        let n = 20_000;
+        let kept = (0..n)
+            .filter(|_| {
+                soft.executed(&grid, &track, &pose, MU_ICE, fast_turn, &mut rng) == fast_turn
+            })
+            .count() as f64
+            / n as f64;
+        let sd = (0.3 * 0.7 / n as f64).sqrt();
+        assert!((kept - 0.3).abs() < 4.0 * sd, "kept {kept}");
+        // Where the rule does not call for a veto, a soft controller draws nothing: the same
+        // stream gives the same next number as an untouched one.
+        let roomy = track.to_world(0.25 * track.lap_length(), 0.0, 0.0);
+        let mut a = StdRng::seed_from_u64(4);
+        let mut b = StdRng::seed_from_u64(4);
+        let _ = soft.executed(&grid, &track, &roomy, MU_ICE, fast_turn, &mut a);
+        assert_eq!(a.random::<u64>(), b.random::<u64>());
+        // The deterministic controller never draws either.
+        let _ = hard.executed(&grid, &track, &pose, MU_ICE, fast_turn, &mut a);
+        assert_eq!(a.random::<u64>(), b.random::<u64>());
     }
 }
