@@ -384,6 +384,51 @@ pub struct IceOverlap {
     pub clipped: f64,
     /// Share that is a DR fallback (the outcome model alone).
     pub fallback: f64,
+    /// Neighbours in N(u) with an aggressive action, per on-track ice supporting state.
+    pub aggressive_neighbours: f64,
+    /// Share of those neighbours that are themselves on ice: below 1, IPW and DR average in
+    /// the outcomes of other surfaces, which no propensity reweighting undoes.
+    pub aggressive_neighbours_on_ice: f64,
+}
+
+/// Per on-track ice supporting state, the neighbours in N(u) that took an aggressive action:
+/// their mean count and the share of them logged on ice.
+fn ice_neighbourhoods(
+    env: &RaceEnv,
+    est: &MomentEstimator,
+    points: &QueryPoints,
+    support: &SupportGrid,
+    support_feature: &[f64],
+    threshold: f64,
+) -> Result<(f64, f64), RaceError> {
+    let data = est.dataset();
+    let dc = data.feature_dim();
+    let nbhd = est.neighbourhoods(points)?;
+    let (mut states, mut aggressive, mut on_ice) = (0usize, 0usize, 0usize);
+    for (i, rows) in nbhd.iter().enumerate() {
+        if support.off_track[i] || support_feature[i] >= threshold {
+            continue;
+        }
+        states += 1;
+        for &(row, _) in rows {
+            let mu = data.feature[row * dc];
+            if env.grid.command(data.action[row] as usize).is_aggressive() {
+                aggressive += 1;
+                on_ice += usize::from(mu < threshold);
+            }
+        }
+    }
+    let per_state = if states == 0 {
+        f64::NAN
+    } else {
+        aggressive as f64 / states as f64
+    };
+    let share = if aggressive == 0 {
+        f64::NAN
+    } else {
+        on_ice as f64 / aggressive as f64
+    };
+    Ok((per_state, share))
 }
 
 /// What one plan did (for the diagnostics CSV).
@@ -416,6 +461,11 @@ pub struct PlanRecord {
     /// Mean estimated yaw rate (Δheading / dt) of aggressive actions at ice supporting states,
     /// over the defined pairs (rad/s): the optimism diagnostic.
     pub aggressive_ice_yaw_rate: f64,
+    /// Mean estimated yaw rate of the same pairs in the commanded direction (rad/s). Unlike
+    /// the |·| above, noise in a thin estimate does not push it up.
+    pub aggressive_ice_yaw_signed: f64,
+    /// RMS error of those estimates against each action's true value (rad/s).
+    pub aggressive_ice_yaw_rmse: f64,
     /// Fraction of on-track supporting states whose planned action is aggressive.
     pub aggressive_at_support: f64,
     /// Seconds spent estimating and planning.
@@ -513,6 +563,7 @@ pub fn plan_with(
     env: &RaceEnv,
     support: &SupportGrid,
     support_feature: &[f64],
+    truth: &[f64],
     data: Arc<Dataset>,
     method: Method,
     p_veto: Option<f64>,
@@ -534,6 +585,14 @@ pub fn plan_with(
         logged_reward: None,
     };
     let estimate_seconds = t0.elapsed().as_secs_f64();
+    let neighbours = ice_neighbourhoods(
+        env,
+        &est,
+        &points,
+        support,
+        support_feature,
+        settings.safety.friction_threshold,
+    )?;
     let terminal = support
         .off_track
         .iter()
@@ -567,6 +626,7 @@ pub fn plan_with(
     let record = plan_record(
         settings,
         env,
+        truth,
         support,
         support_feature,
         &problem,
@@ -578,6 +638,7 @@ pub fn plan_with(
             replicate,
             transitions,
             logged,
+            neighbours,
             iterations: outcome.reports.len(),
             termination: format!("{:?}", outcome.termination),
             seconds: t0.elapsed().as_secs_f64(),
@@ -600,6 +661,7 @@ struct PlanMeta {
     replicate: usize,
     transitions: usize,
     logged: (usize, f64),
+    neighbours: (f64, f64),
     iterations: usize,
     termination: String,
     seconds: f64,
@@ -609,9 +671,11 @@ struct PlanMeta {
     chain: Option<ChainDiagnostics>,
 }
 
+#[allow(clippy::too_many_arguments)]
 fn plan_record(
     settings: &RaceSettings,
     env: &RaceEnv,
+    truth: &[f64],
     support: &SupportGrid,
     support_feature: &[f64],
     problem: &PlanProblem,
@@ -625,6 +689,7 @@ fn plan_record(
     let (mut on_pairs, mut on_unavail) = (0usize, 0usize);
     let (mut ice_aggr, mut ice_aggr_unavail) = (0usize, 0usize);
     let (mut yaw_sum, mut yaw_n) = (0.0, 0usize);
+    let (mut signed_sum, mut sq_sum) = (0.0, 0.0);
     let (mut on_states, mut aggr_states) = (0usize, 0usize);
     let (mut none, mut thin, mut clipped, mut fallback) = (0usize, 0usize, 0usize, 0usize);
     let m = &problem.moments;
@@ -654,6 +719,9 @@ fn plan_record(
                 let dpsi = m.mu(i, a)[2];
                 if !unavailable && dpsi.is_finite() {
                     yaw_sum += dpsi.abs() / settings.vehicle.dt;
+                    let signed = dpsi * env.grid.command(a).w.signum() / settings.vehicle.dt;
+                    signed_sum += signed;
+                    sq_sum += (signed - truth[a]).powi(2);
                     yaw_n += 1;
                 }
             }
@@ -680,6 +748,8 @@ fn plan_record(
             thin: frac(thin, ice_aggr),
             clipped: frac(clipped, ice_aggr),
             fallback: frac(fallback, ice_aggr),
+            aggressive_neighbours: meta.neighbours.0,
+            aggressive_neighbours_on_ice: meta.neighbours.1,
         },
         iterations: meta.iterations,
         termination: meta.termination,
@@ -690,6 +760,16 @@ fn plan_record(
         } else {
             yaw_sum / yaw_n as f64
         },
+        aggressive_ice_yaw_signed: if yaw_n == 0 {
+            f64::NAN
+        } else {
+            signed_sum / yaw_n as f64
+        },
+        aggressive_ice_yaw_rmse: if yaw_n == 0 {
+            f64::NAN
+        } else {
+            (sq_sum / yaw_n as f64).sqrt()
+        },
         aggressive_at_support: frac(aggr_states, on_states),
         seconds: meta.seconds,
         estimate_seconds: meta.estimate_seconds,
@@ -697,6 +777,33 @@ fn plan_record(
         evaluation: meta.evaluation,
         chain: meta.chain,
     }
+}
+
+/// Per action, the true mean yaw rate on ice in the commanded direction (rad/s, Monte Carlo
+/// over `samples` steps; NaN for non-aggressive actions). The body-frame motion depends on the
+/// pose only through the friction, so one value per action holds at every ice state.
+pub fn true_ice_yaw_rates(
+    vehicle: &VehicleParams,
+    grid: &ActionGrid,
+    samples: usize,
+    seed: u64,
+) -> Vec<f64> {
+    let mut rng = StdRng::seed_from_u64(seed);
+    grid.commands()
+        .iter()
+        .map(|&cmd| {
+            if !cmd.is_aggressive() {
+                return f64::NAN;
+            }
+            let mut s = 0.0;
+            for _ in 0..samples {
+                s += vehicle
+                    .step([0.0, 0.0, 0.0], super::terrain::MU_ICE, cmd, &mut rng)
+                    .pose[2];
+            }
+            s / samples as f64 * cmd.w.signum() / vehicle.dt
+        })
+        .collect()
 }
 
 /// The true mean |yaw rate| of aggressive commands on ice under the simulator (rad/s), for
@@ -707,20 +814,9 @@ pub fn true_aggressive_ice_yaw_rate(
     samples: usize,
     seed: u64,
 ) -> f64 {
-    let mut rng = StdRng::seed_from_u64(seed);
-    let mut sum = 0.0;
-    let mut n = 0usize;
-    for &cmd in grid.commands().iter().filter(|c| c.is_aggressive()) {
-        let mut s = 0.0;
-        for _ in 0..samples {
-            s += vehicle
-                .step([0.0, 0.0, 0.0], super::terrain::MU_ICE, cmd, &mut rng)
-                .pose[2];
-        }
-        sum += (s / samples as f64).abs() / vehicle.dt;
-        n += 1;
-    }
-    sum / n.max(1) as f64
+    let rates = true_ice_yaw_rates(vehicle, grid, samples, seed);
+    let aggressive: Vec<f64> = rates.into_iter().filter(|r| r.is_finite()).collect();
+    aggressive.iter().map(|r| r.abs()).sum::<f64>() / aggressive.len().max(1) as f64
 }
 
 fn plans_csv(plans: &[PlanRecord], true_yaw: f64) -> String {
@@ -730,7 +826,8 @@ fn plans_csv(plans: &[PlanRecord], true_yaw: f64) -> String {
          aggressive_at_support,seconds,step_over_lengthscale_rms,evaluation,chain_mean_hold,\
          chain_max_hold,chain_out_mass,chain_nonzeros_per_row,logged_aggressive_on_ice,\
          min_propensity_aggressive_on_ice,ice_pairs,ice_none,ice_thin,ice_clipped,\
-         ice_fallback,estimate_seconds\n",
+         ice_fallback,estimate_seconds,ice_aggressive_neighbours,\
+         ice_aggressive_neighbours_on_ice,aggressive_ice_yaw_signed,aggressive_ice_yaw_rmse\n",
     );
     for p in plans {
         let chain = p.chain.as_ref().map_or_else(
@@ -749,7 +846,7 @@ fn plans_csv(plans: &[PlanRecord], true_yaw: f64) -> String {
         let _ = writeln!(
             s,
             "{},{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.2},{},{evaluation},{chain},\
-             {},{:.6},{},{:.4},{:.4},{:.4},{:.4},{:.2}",
+             {},{:.6},{},{:.4},{:.4},{:.4},{:.4},{:.2},{:.3},{:.4},{:.4},{:.4}",
             p.method.label(),
             p.p_veto.map_or_else(String::new, |v| v.to_string()),
             p.ice,
@@ -776,6 +873,10 @@ fn plans_csv(plans: &[PlanRecord], true_yaw: f64) -> String {
             p.ice_overlap.clipped,
             p.ice_overlap.fallback,
             p.estimate_seconds,
+            p.ice_overlap.aggressive_neighbours,
+            p.ice_overlap.aggressive_neighbours_on_ice,
+            p.aggressive_ice_yaw_signed,
+            p.aggressive_ice_yaw_rmse,
         );
     }
     s
@@ -806,6 +907,10 @@ pub struct OverlapRow {
     pub yaw_rate: crate::report::MeanCi,
     /// The simulator's true value.
     pub true_yaw_rate: f64,
+    /// Estimated yaw rate in the commanded direction (rad/s), mean over terrains.
+    pub yaw_signed: f64,
+    /// RMS error of the estimated yaw rates against the truth (rad/s), mean over terrains.
+    pub yaw_rmse: f64,
 }
 
 fn finite_mean(v: impl Iterator<Item = f64>) -> f64 {
@@ -858,10 +963,16 @@ pub fn overlap_summary(plans: &[PlanRecord], true_yaw: f64) -> Vec<OverlapRow> {
                     thin: mean(&|p| p.ice_overlap.thin),
                     clipped: mean(&|p| p.ice_overlap.clipped),
                     fallback: mean(&|p| p.ice_overlap.fallback),
+                    aggressive_neighbours: mean(&|p| p.ice_overlap.aggressive_neighbours),
+                    aggressive_neighbours_on_ice: mean(&|p| {
+                        p.ice_overlap.aggressive_neighbours_on_ice
+                    }),
                 },
                 unavailable: mean(&|p| p.unavailable_aggressive_on_ice),
                 yaw_rate: crate::report::mean_ci95(&yaw),
                 true_yaw_rate: true_yaw,
+                yaw_signed: mean(&|p| p.aggressive_ice_yaw_signed),
+                yaw_rmse: mean(&|p| p.aggressive_ice_yaw_rmse),
             }
         })
         .collect()
@@ -870,12 +981,13 @@ pub fn overlap_summary(plans: &[PlanRecord], true_yaw: f64) -> Vec<OverlapRow> {
 fn overlap_csv(rows: &[OverlapRow]) -> String {
     let mut s = String::from(
         "method,p_veto,ice,terrains,logged_aggressive_on_ice,min_propensity,pairs,none,thin,\
-         clipped,fallback,unavailable,yaw_rate_mean,yaw_rate_ci95,true_yaw_rate\n",
+         clipped,fallback,unavailable,yaw_rate_mean,yaw_rate_ci95,true_yaw_rate,\
+         aggressive_neighbours,aggressive_neighbours_on_ice,yaw_signed,yaw_rmse\n",
     );
     for r in rows {
         let _ = writeln!(
             s,
-            "{},{},{},{},{:.1},{:.6},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
+            "{},{},{},{},{:.1},{:.6},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.2},{:.4},{:.4},{:.4}",
             r.method.label(),
             r.p_veto.map_or_else(String::new, |v| v.to_string()),
             r.ice,
@@ -890,7 +1002,11 @@ fn overlap_csv(rows: &[OverlapRow]) -> String {
             r.unavailable,
             r.yaw_rate.mean,
             r.yaw_rate.half_width,
-            r.true_yaw_rate
+            r.true_yaw_rate,
+            r.overlap.aggressive_neighbours,
+            r.overlap.aggressive_neighbours_on_ice,
+            r.yaw_signed,
+            r.yaw_rmse
         );
     }
     s
@@ -901,15 +1017,15 @@ fn overlap_table(rows: &[OverlapRow]) -> String {
     let _ =
         writeln!(
         s,
-        "{:>6} | {:>5} | {:<22} | {:>7} | {:>8} | {:>5} | {:>5} | {:>5} | {:>5} | {:>5} | {:>15}",
+        "{:>6} | {:>5} | {:<22} | {:>7} | {:>8} | {:>5} | {:>5} | {:>5} | {:>5} | {:>5} | {:>9} | {:>5} | {:>15}",
         "p_veto", "ice", "method", "logged", "min b", "none", "thin", "clip", "fallb", "unav.",
-        "yaw rate (true)"
+        "nbrs (ice)", "|yaw|", "yaw (true) rmse"
     );
-    let _ = writeln!(s, "{}", "-".repeat(122));
+    let _ = writeln!(s, "{}", "-".repeat(150));
     for r in rows.iter().filter(|r| r.ice > 0.0) {
         let _ = writeln!(
             s,
-            "{:>6} | {:>4.0}% | {:<22} | {:>7.0} | {:>8.4} | {:>5.2} | {:>5.2} | {:>5.2} | {:>5.2} | {:>5.2} | {:>6.2} ({:.2})",
+            "{:>6} | {:>4.0}% | {:<22} | {:>7.0} | {:>8.4} | {:>5.2} | {:>5.2} | {:>5.2} | {:>5.2} | {:>5.2} | {:>4.1} ({:.2}) | {:>5.2} | {:>5.2} ({:.2}) {:.2}",
             r.p_veto.map_or_else(|| "-".to_string(), |v| v.to_string()),
             100.0 * r.ice,
             r.method.label(),
@@ -920,8 +1036,12 @@ fn overlap_table(rows: &[OverlapRow]) -> String {
             r.overlap.clipped,
             r.overlap.fallback,
             r.unavailable,
+            r.overlap.aggressive_neighbours,
+            r.overlap.aggressive_neighbours_on_ice,
             r.yaw_rate.mean,
-            r.true_yaw_rate
+            r.yaw_signed,
+            r.true_yaw_rate,
+            r.yaw_rmse
         );
     }
     s
@@ -956,6 +1076,12 @@ pub fn run(settings: &RaceSettings, out_dir: &Path) -> Result<RaceOutcome, RaceE
     let track = settings.build_track()?;
     let grid = ActionGrid::default();
     let support = settings.support.build(&track);
+    let truth = true_ice_yaw_rates(
+        &settings.vehicle,
+        &grid,
+        2000,
+        derive_seed(settings.seed, &[u64::MAX]),
+    );
     let bar = progress_bar(settings);
     let plans_per_terrain = settings.plans_per_terrain() as u64;
     let per_env =
@@ -1006,6 +1132,7 @@ pub fn run(settings: &RaceSettings, out_dir: &Path) -> Result<RaceOutcome, RaceE
                 &env,
                 &support,
                 &support_feature,
+                &truth,
                 random,
                 Method::Randomized,
                 None,
@@ -1057,6 +1184,7 @@ pub fn run(settings: &RaceSettings, out_dir: &Path) -> Result<RaceOutcome, RaceE
                         &env,
                         &support,
                         &support_feature,
+                        &truth,
                         biased.clone(),
                         method,
                         Some(p_veto),
@@ -1136,12 +1264,9 @@ pub fn run(settings: &RaceSettings, out_dir: &Path) -> Result<RaceOutcome, RaceE
     };
     write("trials.csv", &report::trials_csv(&records))?;
     write("summary.csv", &report::summary_csv(&cells))?;
-    let true_yaw = true_aggressive_ice_yaw_rate(
-        &settings.vehicle,
-        &grid,
-        2000,
-        derive_seed(settings.seed, &[u64::MAX]),
-    );
+    let aggressive_truth: Vec<f64> = truth.iter().copied().filter(|r| r.is_finite()).collect();
+    let true_yaw = aggressive_truth.iter().map(|r| r.abs()).sum::<f64>()
+        / aggressive_truth.len().max(1) as f64;
     write("plans.csv", &plans_csv(&plans, true_yaw))?;
     write("comparison.csv", &report::comparison_csv(&comparisons))?;
     let overlap = overlap_summary(&plans, true_yaw);
