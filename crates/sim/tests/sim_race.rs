@@ -178,10 +178,19 @@ fn trial_accounts_crashes_and_action_statistics() {
 }
 
 fn collect_biased(seed: u64) -> causalnav_core::estimate::Dataset {
+    collect_through(&SafetyController::default(), 60, seed)
+}
+
+/// 3000 transitions on the 60%-ice terrain of seed 7, uniform proposals through `safety`.
+fn collect_through(
+    safety: &SafetyController,
+    max_episode_steps: usize,
+    seed: u64,
+) -> causalnav_core::estimate::Dataset {
     let e = env(None, 0.6, 7);
     let plan = CollectionPlan {
         transitions: 3000,
-        max_episode_steps: 60,
+        max_episode_steps,
         start: StartSpread {
             lateral_fraction: 0.75,
             heading: 0.5,
@@ -194,7 +203,7 @@ fn collect_biased(seed: u64) -> causalnav_core::estimate::Dataset {
     collect(
         &e,
         &behaviour,
-        Some(&SafetyController::default()),
+        Some(safety),
         &plan,
         "b",
         &mut StdRng::seed_from_u64(seed),
@@ -259,27 +268,7 @@ fn a_soft_veto_logs_unsafe_aggressive_actions_on_ice_with_their_exact_propensity
         p_veto: 0.7,
         ..SafetyController::default()
     };
-    let plan = CollectionPlan {
-        transitions: 3000,
-        max_episode_steps: 200,
-        start: StartSpread {
-            lateral_fraction: 0.75,
-            heading: 0.5,
-        },
-    };
-    let behaviour = EpsilonGreedy {
-        greedy: &UniformDriver,
-        epsilon: 0.3,
-    };
-    let d = collect(
-        &e,
-        &behaviour,
-        Some(&soft),
-        &plan,
-        "soft",
-        &mut StdRng::seed_from_u64(9),
-    )
-    .unwrap();
+    let d = collect_through(&soft, 200, 9);
     let props = d.propensity.as_ref().unwrap();
     let (mut unsafe_kept, mut safe_kept) = (0, 0);
     for i in 0..d.len {

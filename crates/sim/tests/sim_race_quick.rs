@@ -96,15 +96,21 @@ fn quick_study_produces_all_files_and_the_overlap_the_veto_allows() {
             assert!((o.fallback - o.none).abs() < 1e-12, "{plan:?}");
         }
     }
-    // The softer veto logs more aggressive rows on ice (same terrains, same behaviour policy).
-    let logged = |p: f64| -> usize {
+    // Only a soft veto lets an unsafe aggressive command on ice run: its rows, at (1 − p)·ε/25,
+    // are below every propensity the hard veto can log.
+    let smallest = |p: f64| -> f64 {
         out.plans
             .iter()
-            .filter(|r| r.method == Method::Regression && r.p_veto == Some(p) && r.ice > 0.0)
-            .map(|r| r.logged_aggressive_on_ice)
-            .sum()
+            .filter(|r| r.p_veto == Some(p) && r.ice > 0.0)
+            .map(|r| r.min_propensity_aggressive_on_ice)
+            .fold(f64::INFINITY, f64::min)
     };
-    assert!(logged(0.7) > logged(1.0), "{} {}", logged(0.7), logged(1.0));
+    assert!(smallest(1.0) >= eps_share - 1e-12);
+    assert!(
+        (smallest(0.7) - 0.3 * eps_share).abs() < 1e-12,
+        "{}",
+        smallest(0.7)
+    );
     for level in &settings.ice_levels {
         assert!(out.table.contains(&format!("{:.0}%", 100.0 * level)));
     }

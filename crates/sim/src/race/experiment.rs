@@ -848,7 +848,7 @@ fn plans_csv(plans: &[PlanRecord], true_yaw: f64) -> String {
             "{},{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.2},{},{evaluation},{chain},\
              {},{:.6},{},{:.4},{:.4},{:.4},{:.4},{:.2},{:.3},{:.4},{:.4},{:.4}",
             p.method.label(),
-            p.p_veto.map_or_else(String::new, |v| v.to_string()),
+            report::p_label(p.p_veto),
             p.ice,
             p.replicate,
             p.transitions,
@@ -989,7 +989,7 @@ fn overlap_csv(rows: &[OverlapRow]) -> String {
             s,
             "{},{},{},{},{:.1},{:.6},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.2},{:.4},{:.4},{:.4}",
             r.method.label(),
-            r.p_veto.map_or_else(String::new, |v| v.to_string()),
+            report::p_label(r.p_veto),
             r.ice,
             r.terrains,
             r.logged,

@@ -227,7 +227,8 @@ pub fn summarise(records: &[TrialRecord], ice_levels: &[f64]) -> Vec<CellSummary
     out
 }
 
-fn p_label(p: Option<f64>) -> String {
+/// A veto probability as CSV writes it (empty for the randomised log).
+pub(crate) fn p_label(p: Option<f64>) -> String {
     p.map_or_else(String::new, |p| format!("{p}"))
 }
 

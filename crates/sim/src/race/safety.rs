@@ -151,24 +151,19 @@ mod tests {
         )
     }
 
+    /// A fast turn (8 m/s, π/2) and what a veto replaces it with (4 m/s, π/2).
+    fn fast_turn_and_replacement(grid: &ActionGrid) -> (usize, usize) {
+        let at = |v: f64| grid.index_of(Command { v, w: FRAC_PI_2 }).unwrap();
+        (at(8.0), at(4.0))
+    }
+
     #[test]
     fn vetoes_aggressive_commands_on_ice_without_room() {
         let (grid, track, safety) = setup();
         let mut rng = StdRng::seed_from_u64(1);
         // At the tight end of the ellipse, near the outer edge: a straight slide leaves at once.
         let pose = track.to_world(0.0, 3.0, 0.0);
-        let fast_turn = grid
-            .index_of(Command {
-                v: 8.0,
-                w: FRAC_PI_2,
-            })
-            .unwrap();
-        let replaced = grid
-            .index_of(Command {
-                v: 4.0,
-                w: FRAC_PI_2,
-            })
-            .unwrap();
+        let (fast_turn, replaced) = fast_turn_and_replacement(&grid);
         assert!(!safety.slide_stays_on_track(&track, &pose, grid.command(fast_turn)));
         assert_eq!(
             safety.executed(&grid, &track, &pose, MU_ICE, fast_turn, &mut rng),
@@ -233,18 +228,7 @@ mod tests {
     fn a_soft_veto_leaves_the_aggressive_command_its_share_and_logs_it_exactly() {
         let (grid, track, hard) = setup();
         let pose = track.to_world(0.0, 3.0, 0.0);
-        let fast_turn = grid
-            .index_of(Command {
-                v: 8.0,
-                w: FRAC_PI_2,
-            })
-            .unwrap();
-        let replaced = grid
-            .index_of(Command {
-                v: 4.0,
-                w: FRAC_PI_2,
-            })
-            .unwrap();
+        let (fast_turn, replaced) = fast_turn_and_replacement(&grid);
         let soft = SafetyController {
             p_veto: 0.7,
             ..hard
