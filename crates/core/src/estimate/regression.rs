@@ -5,7 +5,10 @@ use super::neighbours::{IndexError, Neighbour, QueryScratch, SpatialIndex};
 
 /// Candidates fetched per group and action, as a multiple of k_reg. Larger groups or wider
 /// spreads need more for the exactness test of [`RegressionModel::predict_group`] to pass;
-/// the test decides, this only sets how often it falls back to a query of its own.
+/// the test decides, this only sets how often it falls back to a query of its own. Measured on
+/// `bench estimate` (DR field, 25 actions, 2 threads, 2026-12-21): 2 → 7.5 s (2.5 M own
+/// queries), 4 → 4.2 s (319 k), 8 → 6.3 s (4.4 k): the candidates' distances cost more than
+/// the own queries they save.
 const CANDIDATES_PER_K: usize = 4;
 
 /// Relative slack of that exactness test, far above the rounding of a sum of squares and a
