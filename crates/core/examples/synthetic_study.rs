@@ -18,6 +18,8 @@ const KINDS: [EstimatorKind; 3] = [
 ];
 const POINTS: usize = 1000;
 const SEEDS: [u64; 2] = [11, 12];
+/// Dataset sizes of the size tables.
+const SIZES: [usize; 4] = [20_000, 50_000, 100_000, 200_000];
 
 /// How the friction feature enters the metric: its scale as a multiple of its standard
 /// deviation (the default is 1), or left out.
@@ -221,7 +223,7 @@ fn main() {
     table(
         "Dataset size (confounding slope 6, friction at its standard deviation)",
         "transitions",
-        [20_000, 50_000, 100_000, 200_000]
+        SIZES
             .iter()
             .map(|&n| (format!("{}k", n / 1000), n, 6.0, reference, 1.0))
             .collect(),
@@ -245,7 +247,7 @@ fn main() {
     table(
         "Where the confounding bites: query points with friction below 0.3, slope 12",
         "transitions",
-        [20_000, 50_000, 100_000, 200_000]
+        SIZES
             .iter()
             .map(|&n| (format!("{}k", n / 1000), n, 12.0, reference, 0.3))
             .collect(),

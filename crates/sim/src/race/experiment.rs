@@ -806,19 +806,6 @@ pub fn true_ice_yaw_rates(
         .collect()
 }
 
-/// The true mean |yaw rate| of aggressive commands on ice under the simulator (rad/s), for
-/// comparison with the estimated one in `PlanRecord::aggressive_ice_yaw_rate`.
-pub fn true_aggressive_ice_yaw_rate(
-    vehicle: &VehicleParams,
-    grid: &ActionGrid,
-    samples: usize,
-    seed: u64,
-) -> f64 {
-    let rates = true_ice_yaw_rates(vehicle, grid, samples, seed);
-    let aggressive: Vec<f64> = rates.into_iter().filter(|r| r.is_finite()).collect();
-    aggressive.iter().map(|r| r.abs()).sum::<f64>() / aggressive.len().max(1) as f64
-}
-
 fn plans_csv(plans: &[PlanRecord], true_yaw: f64) -> String {
     let mut s = String::from(
         "method,p_veto,ice,replicate,transitions,iterations,termination,unavailable,\
@@ -1264,9 +1251,8 @@ pub fn run(settings: &RaceSettings, out_dir: &Path) -> Result<RaceOutcome, RaceE
     };
     write("trials.csv", &report::trials_csv(&records))?;
     write("summary.csv", &report::summary_csv(&cells))?;
-    let aggressive_truth: Vec<f64> = truth.iter().copied().filter(|r| r.is_finite()).collect();
-    let true_yaw = aggressive_truth.iter().map(|r| r.abs()).sum::<f64>()
-        / aggressive_truth.len().max(1) as f64;
+    // The mean true |yaw rate| of the aggressive actions (the others are NaN in `truth`).
+    let true_yaw = finite_mean(truth.iter().map(|r| r.abs()));
     write("plans.csv", &plans_csv(&plans, true_yaw))?;
     write("comparison.csv", &report::comparison_csv(&comparisons))?;
     let overlap = overlap_summary(&plans, true_yaw);

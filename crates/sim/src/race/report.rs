@@ -166,10 +166,16 @@ fn p_groups(records: &[TrialRecord]) -> Vec<Option<f64>> {
 
 /// Mean ± CI of `metric` over a cell: over the replicate means when the cell holds more than
 /// one replicate, else over its trials.
-fn cell_ci(cell: &[&TrialRecord], metric: &dyn Fn(&TrialMetrics) -> f64) -> MeanCi {
-    let mut reps: Vec<usize> = cell.iter().map(|r| r.replicate).collect();
+/// The distinct replicates (terrains) among `records`, ascending.
+fn replicates(records: &[&TrialRecord]) -> Vec<usize> {
+    let mut reps: Vec<usize> = records.iter().map(|r| r.replicate).collect();
     reps.sort_unstable();
     reps.dedup();
+    reps
+}
+
+fn cell_ci(cell: &[&TrialRecord], metric: &dyn Fn(&TrialMetrics) -> f64) -> MeanCi {
+    let reps = replicates(cell);
     if reps.len() <= 1 {
         return mean_ci95(&cell.iter().map(|r| metric(&r.metrics)).collect::<Vec<_>>());
     }
@@ -206,9 +212,7 @@ pub fn summarise(records: &[TrialRecord], ice_levels: &[f64]) -> Vec<CellSummary
                 if cell.is_empty() {
                     continue;
                 }
-                let mut terrains: Vec<usize> = cell.iter().map(|r| r.replicate).collect();
-                terrains.sort_unstable();
-                terrains.dedup();
+                let terrains = replicates(&cell);
                 out.push(CellSummary {
                     method,
                     p_veto: p,
@@ -545,9 +549,7 @@ pub fn compare(records: &[TrialRecord], cells: &[CellSummary]) -> Vec<Comparison
                 .collect()
         };
         let (mine, theirs) = (of(c.method), of(Method::Regression));
-        let mut reps: Vec<usize> = mine.iter().map(|r| r.replicate).collect();
-        reps.sort_unstable();
-        reps.dedup();
+        let reps = replicates(&mine);
         let diffs: Vec<f64> = if reps.len() > 1 {
             let mean = |v: &[&TrialRecord], rep: usize| {
                 let x: Vec<f64> = v
