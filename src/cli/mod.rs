@@ -1,8 +1,9 @@
-//! The `causalnav` command line: `serve`, `query`, `loadtest` (docs/design.md §5), `bench` (§7)
-//! and `experiment` (§6, run by the `causalnav-experiment` binary). `client` is the gRPC client
-//! side of `query` and `loadtest`.
+//! The `causalnav` command line: `serve`, `query`, `loadtest`, `upload` (docs/design.md §5),
+//! `bench` (§7) and `experiment` (§6, run by the `causalnav-experiment` binary). `client` is the
+//! gRPC client side of `query` and `loadtest`; `upload` is the REST uploader.
 
 mod client;
+mod upload;
 
 use crate::serve::{self, ServeConfig};
 use causalnav_core::bench::estimate::{run as run_estimate_bench, EstimateBenchOptions};
@@ -11,6 +12,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use client::{run_loadtest, run_query, LoadtestArgs, QueryArgs};
 use serde::Serialize;
 use std::process::ExitCode;
+use upload::{run_upload, UploadArgs};
 
 /// causalnav: de-biased motion models and diffusion-MDP planning.
 #[derive(Debug, Parser)]
@@ -28,6 +30,9 @@ enum Command {
     Query(QueryArgs),
     /// Drive GetAction, GetActions or StreamActions at a fixed concurrency; print JSON figures.
     Loadtest(LoadtestArgs),
+    /// Stream a file of transitions (NDJSON, CSV or a JSON array) into a dataset over REST;
+    /// print the server's report as JSON.
+    Upload(UploadArgs),
     /// Machine-readable benchmarks (JSON on stdout, docs/design.md §7).
     Bench {
         #[command(subcommand)]
@@ -216,6 +221,17 @@ pub fn run() -> ExitCode {
             let r = runtime()
                 .and_then(|rt| rt.block_on(run_loadtest(&args)).map_err(|e| e.to_string()));
             print_json("loadtest", r)
+        }
+        Command::Upload(args) => {
+            let r =
+                runtime().and_then(|rt| rt.block_on(run_upload(&args)).map_err(|e| e.to_string()));
+            match r {
+                Ok(outcome) => {
+                    eprintln!("upload: {}", upload::summary(&outcome));
+                    print_json("upload", Ok::<_, String>(outcome.report))
+                }
+                Err(e) => exit("upload", Err(e)),
+            }
         }
         Command::Experiment { args } => run_experiment(&args),
         Command::Bench {

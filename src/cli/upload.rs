@@ -1,0 +1,393 @@
+//! `causalnav upload`: stream a file of transitions into a dataset over REST, with a progress
+//! bar, an idempotency key derived from the file's content, and the server's refusal printed as
+//! a person reads it (docs/design.md §5.1, "The command-line uploader").
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use clap::{Args, ValueEnum};
+use futures::StreamExt;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use serde_json::Value;
+use sha2::{Digest, Sha256};
+use thiserror::Error;
+use tokio::io::AsyncReadExt;
+use tokio_util::io::ReaderStream;
+
+/// An upload format the server reads (docs/design.md §5.1a).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum FileFormat {
+    /// One JSON object per line (`.ndjson`, `.jsonl`).
+    Ndjson,
+    /// A header row, then one transition per row (`.csv`).
+    Csv,
+    /// One JSON array of transition objects (`.json`).
+    Json,
+}
+
+impl FileFormat {
+    /// The format a file name implies, by its extension.
+    pub fn from_path(path: &Path) -> Option<Self> {
+        let ext = path.extension()?.to_str()?.to_ascii_lowercase();
+        match ext.as_str() {
+            "ndjson" | "jsonl" => Some(Self::Ndjson),
+            "csv" => Some(Self::Csv),
+            "json" => Some(Self::Json),
+            _ => None,
+        }
+    }
+
+    /// The `Content-Type` the upload route reads this format under.
+    pub fn content_type(self) -> &'static str {
+        match self {
+            Self::Ndjson => "application/x-ndjson",
+            Self::Csv => "text/csv",
+            Self::Json => "application/json",
+        }
+    }
+}
+
+/// `causalnav upload FILE --dataset ID`.
+#[derive(Debug, Clone, Args)]
+pub struct UploadArgs {
+    /// The file of transitions: NDJSON (`.ndjson`, `.jsonl`), CSV (`.csv`) or a JSON array
+    /// (`.json`).
+    pub file: PathBuf,
+    /// The dataset to append to (its id, as `POST /v1/datasets` returned it).
+    #[arg(long)]
+    pub dataset: String,
+    /// The REST endpoint.
+    #[arg(
+        long,
+        env = "CAUSALNAV_REST_URL",
+        default_value = "http://127.0.0.1:8080"
+    )]
+    pub rest_url: String,
+    /// The bearer token (admin scope).
+    #[arg(long, env = "CAUSALNAV_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// PEM CA that the server's certificate must chain to (default for `https://`: the
+    /// webpki roots).
+    #[arg(long, env = "CAUSALNAV_TLS_CA")]
+    pub tls_ca: Option<PathBuf>,
+    /// The format, when the file's extension does not say it.
+    #[arg(long, value_enum)]
+    pub format: Option<FileFormat>,
+    /// The `Idempotency-Key` to send. Default: `sha256-` and the hex SHA-256 of the file, so
+    /// that running the same upload twice stores it once.
+    #[arg(long, conflicts_with = "no_idempotency_key")]
+    pub idempotency_key: Option<String>,
+    /// Send no `Idempotency-Key`: every run stores the file's rows again.
+    #[arg(long)]
+    pub no_idempotency_key: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Why an upload did not go through.
+#[derive(Debug, Error)]
+pub enum UploadError {
+    /// The file could not be opened or read.
+    #[error("cannot read {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// Neither `--format` nor the extension names a format.
+    #[error(
+        "cannot tell the format of {path} from its extension; name it with --format \
+         (ndjson, csv or json)"
+    )]
+    UnknownFormat {
+        /// The file.
+        path: PathBuf,
+    },
+    /// The CA file or the client settings are unusable.
+    #[error("tls: {reason}")]
+    Tls {
+        /// What failed.
+        reason: String,
+    },
+    /// The request did not reach the server, or its reply did not arrive.
+    #[error("cannot reach {url}: {reason}")]
+    Transport {
+        /// The upload URL.
+        url: String,
+        /// The transport's error, with its causes.
+        reason: String,
+    },
+    /// The server refused the upload. Uploads are all or nothing, so none of the file's rows
+    /// were stored.
+    #[error("{}", refusal_text(*.status, code, message))]
+    Refused {
+        /// The HTTP status.
+        status: u16,
+        /// The error body's `code`, e.g. `invalid_row`.
+        code: String,
+        /// The error body's `message`, which names the row and column of a bad value.
+        message: String,
+    },
+    /// A success status with a body that is not an upload report.
+    #[error("the server's reply is not an upload report: {0}")]
+    Reply(String),
+}
+
+fn refusal_text(status: u16, code: &str, message: &str) -> String {
+    let hint = match status {
+        401 => "; pass an admin token with --token or CAUSALNAV_TOKEN",
+        403 => "; uploads need a token with the admin scope",
+        409 => "; this key was used for another body: give a new --idempotency-key",
+        _ if (400..500).contains(&status) => "; nothing from this file was stored",
+        _ => "",
+    };
+    format!("the server refused the upload (HTTP {status}, {code}): {message}{hint}")
+}
+
+/// What a finished upload reports: the server's report, and the key it was sent under.
+#[derive(Debug, Clone, PartialEq)]
+pub struct UploadOutcome {
+    /// The server's `IngestReport`, as JSON.
+    pub report: Value,
+    /// The `Idempotency-Key` sent, if any.
+    pub idempotency_key: Option<String>,
+}
+
+/// The default idempotency key of a file: `sha256-` and the hex digest of its bytes, read in
+/// pieces so that a large file is not held in memory.
+pub async fn content_key(path: &Path) -> Result<String, UploadError> {
+    let read_err = |source| UploadError::Read {
+        path: path.to_owned(),
+        source,
+    };
+    let mut file = tokio::fs::File::open(path).await.map_err(read_err)?;
+    let mut hasher = Sha256::new();
+    let mut buf = vec![0u8; 1 << 16];
+    loop {
+        let n = file.read(&mut buf).await.map_err(read_err)?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buf[..n]);
+    }
+    let hex: String = hasher
+        .finalize()
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    Ok(format!("sha256-{hex}"))
+}
+
+/// Records seen so far in the bytes sent: newline-terminated lines, less a CSV header. A JSON
+/// array's records are not counted on the way (its layout need not be one per line).
+struct RecordCount {
+    format: FileFormat,
+    lines: u64,
+}
+
+impl RecordCount {
+    fn add(&mut self, chunk: &[u8]) {
+        self.lines += chunk.iter().filter(|&&b| b == b'\n').count() as u64;
+    }
+
+    fn records(&self) -> Option<u64> {
+        match self.format {
+            FileFormat::Ndjson => Some(self.lines),
+            FileFormat::Csv => Some(self.lines.saturating_sub(1)),
+            FileFormat::Json => None,
+        }
+    }
+}
+
+fn client(args: &UploadArgs) -> Result<reqwest::Client, UploadError> {
+    crate::tls::process_provider();
+    let mut builder = reqwest::Client::builder()
+        .use_rustls_tls()
+        .connect_timeout(Duration::from_secs(10));
+    if let Some(ca) = &args.tls_ca {
+        let pem = std::fs::read(ca).map_err(|e| UploadError::Tls {
+            reason: format!("reading {}: {e}", ca.display()),
+        })?;
+        let cert = reqwest::Certificate::from_pem(&pem).map_err(|e| UploadError::Tls {
+            reason: format!("{}: {e}", ca.display()),
+        })?;
+        builder = builder.add_root_certificate(cert);
+    }
+    builder.build().map_err(|e| UploadError::Tls {
+        reason: e.to_string(),
+    })
+}
+
+/// A transport error's chain of causes, which is where reqwest keeps the useful part
+/// ("connection refused", "invalid peer certificate"); its own text repeats the URL.
+fn with_causes(e: &reqwest::Error) -> String {
+    let mut parts = Vec::new();
+    let mut source = std::error::Error::source(e);
+    while let Some(s) = source {
+        parts.push(s.to_string());
+        source = s.source();
+    }
+    if parts.is_empty() {
+        e.to_string()
+    } else {
+        parts.join(": ")
+    }
+}
+
+/// Run `causalnav upload`: stream the file, show progress, and return the server's report.
+pub async fn run_upload(args: &UploadArgs) -> Result<UploadOutcome, UploadError> {
+    let format = args
+        .format
+        .or_else(|| FileFormat::from_path(&args.file))
+        .ok_or_else(|| UploadError::UnknownFormat {
+            path: args.file.clone(),
+        })?;
+    let read_err = |source| UploadError::Read {
+        path: args.file.clone(),
+        source,
+    };
+    let key = match (&args.idempotency_key, args.no_idempotency_key) {
+        (Some(k), _) => Some(k.clone()),
+        (None, true) => None,
+        (None, false) => Some(content_key(&args.file).await?),
+    };
+    let file = tokio::fs::File::open(&args.file).await.map_err(read_err)?;
+    let size = file.metadata().await.map_err(read_err)?.len();
+    let client = client(args)?;
+
+    let bar = ProgressBar::with_draw_target(
+        Some(size),
+        if args.quiet {
+            ProgressDrawTarget::hidden()
+        } else {
+            ProgressDrawTarget::stderr()
+        },
+    );
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {wide_bar} {bytes}/{total_bytes} ({bytes_per_sec}) {msg}",
+        )
+        .map_err(|e| UploadError::Reply(format!("progress template: {e}")))?,
+    );
+    let progress = bar.clone();
+    let mut count = RecordCount { format, lines: 0 };
+    let body = ReaderStream::with_capacity(file, 1 << 16).map(move |chunk| {
+        if let Ok(bytes) = &chunk {
+            count.add(bytes);
+            progress.inc(bytes.len() as u64);
+            if let Some(n) = count.records() {
+                progress.set_message(format!("{n} rows"));
+            }
+        }
+        chunk
+    });
+
+    let base = args.rest_url.trim_end_matches('/');
+    let url = format!("{base}/v1/datasets/{}/transitions", args.dataset);
+    let mut req = client
+        .post(&url)
+        .header(reqwest::header::CONTENT_TYPE, format.content_type())
+        .body(reqwest::Body::wrap_stream(body));
+    if let Some(t) = &args.token {
+        req = req.bearer_auth(t);
+    }
+    if let Some(k) = &key {
+        req = req.header("idempotency-key", k);
+    }
+    let transport = |e: reqwest::Error| UploadError::Transport {
+        url: url.clone(),
+        reason: with_causes(&e),
+    };
+    let resp = req.send().await.map_err(|e| {
+        bar.abandon();
+        transport(e)
+    })?;
+    let status = resp.status();
+    let text = resp.text().await.map_err(transport)?;
+    bar.finish_and_clear();
+    let body: Value = serde_json::from_str(&text).unwrap_or(Value::Null);
+    if !status.is_success() {
+        let err = &body["error"];
+        return Err(UploadError::Refused {
+            status: status.as_u16(),
+            code: err["code"].as_str().unwrap_or("unknown").to_owned(),
+            message: err["message"]
+                .as_str()
+                .map_or_else(|| text.trim().to_owned(), str::to_owned),
+        });
+    }
+    if body["inserted"].as_u64().is_none() {
+        return Err(UploadError::Reply(text));
+    }
+    Ok(UploadOutcome {
+        report: body,
+        idempotency_key: key,
+    })
+}
+
+/// The line printed to stderr after a successful upload.
+pub fn summary(outcome: &UploadOutcome) -> String {
+    let r = &outcome.report;
+    let total = r["total"].as_u64().unwrap_or(0);
+    if r["idempotent_replay"].as_bool() == Some(true) {
+        format!(
+            "this file was uploaded before (key {}): nothing stored again; the dataset holds \
+             {total} transitions",
+            outcome.idempotency_key.as_deref().unwrap_or("-")
+        )
+    } else {
+        let inserted = r["inserted"].as_u64().unwrap_or(0);
+        format!("stored {inserted} transitions; the dataset holds {total}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn formats_follow_the_extension_case_insensitively() {
+        let f = |p: &str| FileFormat::from_path(Path::new(p));
+        assert_eq!(f("logs/run1.ndjson"), Some(FileFormat::Ndjson));
+        assert_eq!(f("run.JSONL"), Some(FileFormat::Ndjson));
+        assert_eq!(f("run.csv"), Some(FileFormat::Csv));
+        assert_eq!(f("run.json"), Some(FileFormat::Json));
+        assert_eq!(f("run.parquet"), None);
+        assert_eq!(f("run"), None);
+    }
+
+    #[test]
+    fn csv_rows_exclude_the_header_and_json_arrays_are_not_counted() {
+        let mut csv = RecordCount {
+            format: FileFormat::Csv,
+            lines: 0,
+        };
+        csv.add(b"a,b\n1,2\n3,");
+        csv.add(b"4\n");
+        assert_eq!(csv.records(), Some(2));
+        let mut json = RecordCount {
+            format: FileFormat::Json,
+            lines: 0,
+        };
+        json.add(b"[{}\n,{}]\n");
+        assert_eq!(json.records(), None);
+    }
+
+    #[test]
+    fn refusals_say_that_nothing_was_stored_and_what_to_do() {
+        let t = refusal_text(
+            400,
+            "invalid_row",
+            "row 7, column `action`: unknown action `fly`",
+        );
+        assert_eq!(
+            t,
+            "the server refused the upload (HTTP 400, invalid_row): row 7, column `action`: \
+             unknown action `fly`; nothing from this file was stored"
+        );
+        assert!(refusal_text(401, "unauthenticated", "m").ends_with("CAUSALNAV_TOKEN"));
+        assert!(refusal_text(409, "idempotency_conflict", "m").contains("--idempotency-key"));
+        assert!(refusal_text(503, "unavailable", "m").ends_with(": m"));
+    }
+}
