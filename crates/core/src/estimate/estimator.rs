@@ -755,7 +755,10 @@ impl MomentEstimator {
         timings.outcome_grouping_seconds = t_group.elapsed().as_secs_f64();
 
         let row_len = a_count * p;
-        let mut values = vec![f64::NAN; distinct.len() * row_len];
+        // Zeroed memory comes from the allocator untouched, so the groups' workers fault its
+        // pages in, in parallel; a NaN fill here would write the whole cache (hundreds of MB
+        // at the reference scale) on one thread first. Every entry is written below.
+        let mut values = vec![0.0; distinct.len() * row_len];
         let mut chunks: Vec<(&[u32], &mut [f64])> = Vec::with_capacity(groups.len());
         let mut rest = values.as_mut_slice();
         let mut start = 0;
@@ -798,7 +801,7 @@ impl MomentEstimator {
                 let (mut n_pairs, mut n_fallbacks) = (0, 0);
                 for a in 0..a_count {
                     // Every row needs every action: write in place, one cache row apart.
-                    // An action without data leaves its NaN.
+                    // An action without data is NaN.
                     if let Some(f) = self.regression.predict_group(
                         a,
                         centre,
@@ -811,6 +814,10 @@ impl MomentEstimator {
                     ) {
                         n_pairs += rows.len();
                         n_fallbacks += f;
+                    } else {
+                        for row in out.chunks_exact_mut(row_len) {
+                            row[a * p..(a + 1) * p].fill(f64::NAN);
+                        }
                     }
                 }
                 pairs.fetch_add(n_pairs, Ordering::Relaxed);

@@ -165,6 +165,8 @@ pub struct GroupScratch {
     /// Candidate coordinates, coordinate-major (`dims × candidates`) for a vectorised scan.
     coords: Vec<f64>,
     dist2: Vec<f64>,
+    /// The candidates' outcomes, `p` each, in the candidates' order.
+    outcomes: Vec<f64>,
     best: Vec<(f64, u32)>,
     own: Vec<Neighbour>,
 }
@@ -214,6 +216,14 @@ impl RegressionModel {
             sc.coords
                 .extend(sc.candidates.iter().map(|nb| ai.index.point(nb.item)[dim]));
         }
+        // The candidates' outcomes, gathered once: each target then sums k_reg of them from a
+        // buffer in cache instead of from k_reg scattered dataset rows (at the reference scale
+        // 8× fewer scattered reads; docs/design.md §3.4 gives what it measured).
+        sc.outcomes.clear();
+        for nb in &sc.candidates {
+            let r = ai.rows[nb.item as usize] as usize;
+            sc.outcomes.extend_from_slice(&outcomes[r * p..(r + 1) * p]);
+        }
         sc.dist2.clear();
         sc.dist2.resize(mc, 0.0);
         let mut fallbacks = 0;
@@ -251,8 +261,8 @@ impl RegressionModel {
             if (d_k + d_centre) * (1.0 + EXACT_SLACK) < reach {
                 o.fill(0.0);
                 for &(_, c) in sc.best.iter() {
-                    let r = ai.rows[sc.candidates[c as usize].item as usize] as usize;
-                    for (oq, &v) in o.iter_mut().zip(&outcomes[r * p..(r + 1) * p]) {
+                    let c = c as usize;
+                    for (oq, &v) in o.iter_mut().zip(&sc.outcomes[c * p..(c + 1) * p]) {
                         *oq += v;
                     }
                 }
