@@ -264,11 +264,12 @@ pub async fn run_upload(args: &UploadArgs) -> Result<UploadOutcome, UploadError>
             ProgressDrawTarget::stderr()
         },
     );
+    // The template is a constant; were it ever refused, the plain bar still shows progress.
     bar.set_style(
         ProgressStyle::with_template(
             "{spinner} [{elapsed_precise}] {wide_bar} {bytes}/{total_bytes} ({bytes_per_sec}) {msg}",
         )
-        .map_err(|e| UploadError::Reply(format!("progress template: {e}")))?,
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let progress = bar.clone();
     let mut count = RecordCount { format, lines: 0 };
