@@ -8,6 +8,8 @@ use clap::{Args, ValueEnum};
 use futures::StreamExt;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde_json::Value;
+
+use crate::ingest::IngestReport;
 use sha2::{Digest, Sha256};
 use thiserror::Error;
 use tokio::io::AsyncReadExt;
@@ -148,8 +150,8 @@ fn refusal_text(status: u16, code: &str, message: &str) -> String {
 /// What a finished upload reports: the server's report, and the key it was sent under.
 #[derive(Debug, Clone, PartialEq)]
 pub struct UploadOutcome {
-    /// The server's `IngestReport`, as JSON.
-    pub report: Value,
+    /// The server's report.
+    pub report: IngestReport,
     /// The `Idempotency-Key` sent, if any.
     pub idempotency_key: Option<String>,
 }
@@ -171,12 +173,7 @@ pub async fn content_key(path: &Path) -> Result<String, UploadError> {
         }
         hasher.update(&buf[..n]);
     }
-    let hex: String = hasher
-        .finalize()
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect();
-    Ok(format!("sha256-{hex}"))
+    Ok(format!("sha256-{}", crate::ingest::hex_digest(hasher)))
 }
 
 /// Records seen so far in the bytes sent: newline-terminated lines, less a CSV header. A JSON
@@ -318,11 +315,9 @@ pub async fn run_upload(args: &UploadArgs) -> Result<UploadOutcome, UploadError>
                 .map_or_else(|| text.trim().to_owned(), str::to_owned),
         });
     }
-    if body["inserted"].as_u64().is_none() {
-        return Err(UploadError::Reply(text));
-    }
+    let report = serde_json::from_value(body).map_err(|_| UploadError::Reply(text))?;
     Ok(UploadOutcome {
-        report: body,
+        report,
         idempotency_key: key,
     })
 }
@@ -330,16 +325,18 @@ pub async fn run_upload(args: &UploadArgs) -> Result<UploadOutcome, UploadError>
 /// The line printed to stderr after a successful upload.
 pub fn summary(outcome: &UploadOutcome) -> String {
     let r = &outcome.report;
-    let total = r["total"].as_u64().unwrap_or(0);
-    if r["idempotent_replay"].as_bool() == Some(true) {
+    let total = r.total;
+    if r.idempotent_replay {
         format!(
             "this file was uploaded before (key {}): nothing stored again; the dataset holds \
              {total} transitions",
             outcome.idempotency_key.as_deref().unwrap_or("-")
         )
     } else {
-        let inserted = r["inserted"].as_u64().unwrap_or(0);
-        format!("stored {inserted} transitions; the dataset holds {total}")
+        format!(
+            "stored {} transitions; the dataset holds {total}",
+            r.inserted
+        )
     }
 }
 

@@ -106,7 +106,7 @@ impl BodyMeter {
 }
 
 /// Lower-case hex of a finished SHA-256.
-fn hex_digest(h: Sha256) -> String {
+pub(crate) fn hex_digest(h: Sha256) -> String {
     h.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 
