@@ -11,6 +11,8 @@ use std::convert::Infallible;
 use std::fmt::Write as _;
 use std::time::Instant;
 
+pub mod import_mcap;
+
 /// What to upload.
 #[derive(Debug, Clone)]
 pub struct UploadBenchOptions {

@@ -409,13 +409,21 @@ fn from_ingest(e: IngestError) -> ApiError {
         IngestError::TooLarge { limit } => ApiError::PayloadTooLarge { limit_bytes: limit },
         IngestError::UnsupportedMediaType { content_type } => ApiError::UnsupportedMediaType {
             content_type,
-            expected: "application/x-ndjson, text/csv or application/json",
+            expected: "application/x-ndjson, text/csv, application/json or application/x-mcap",
         },
         IngestError::Body(reason) => ApiError::BadRequest {
             field: "body".into(),
             reason,
         },
         IngestError::IdempotencyConflict { key } => ApiError::IdempotencyConflict { key },
+        IngestError::Mapping { field, reason } => ApiError::BadRequest {
+            field: format!("query `{field}`"),
+            reason,
+        },
+        IngestError::File { format, detail } => ApiError::BadRequest {
+            field: format!("body ({format})"),
+            reason: detail,
+        },
         IngestError::Store(s) => from_store(s),
     }
 }

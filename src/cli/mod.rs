@@ -33,6 +33,11 @@ enum Command {
     /// Stream a file of transitions (NDJSON, CSV or a JSON array) into a dataset over REST;
     /// print the server's report as JSON.
     Upload(UploadArgs),
+    /// Import a robot log format through the upload route.
+    Import {
+        #[command(subcommand)]
+        which: ImportCommand,
+    },
     /// Machine-readable benchmarks (JSON on stdout, docs/design.md §7).
     Bench {
         #[command(subcommand)]
@@ -49,6 +54,13 @@ enum Command {
 }
 
 #[derive(Debug, Subcommand)]
+enum ImportCommand {
+    /// A ROS 2 bag (MCAP, CDR messages): pose and command topics resampled at the control
+    /// period into transitions (docs/design.md §5.1d).
+    Mcap(upload::ImportMcapArgs),
+}
+
+#[derive(Debug, Subcommand)]
 enum BenchCommand {
     /// Full moment fields per estimator on synthetic confounded logs.
     Estimate(EstimateArgs),
@@ -56,6 +68,25 @@ enum BenchCommand {
     Plan(PlanBenchArgs),
     /// NDJSON upload into a fresh SQLite file: transitions/s and peak memory.
     Upload(UploadBenchArgs),
+    /// A generated ROS 2 bag imported into SQLite through the MCAP upload path, against the
+    /// NDJSON upload of as many transitions (docs/design.md §5.1d).
+    ImportMcap(McapBenchArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct McapBenchArgs {
+    /// Control ticks to generate (about one transition each).
+    #[arg(long, default_value_t = 1_000_000)]
+    transitions: usize,
+    /// Odometry messages per control period.
+    #[arg(long, default_value_t = 2)]
+    poses_per_period: usize,
+    /// Ticks per episode.
+    #[arg(long, default_value_t = 1000)]
+    episode_ticks: usize,
+    /// Seed.
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
 }
 
 #[derive(Debug, clap::Args)]
@@ -233,6 +264,21 @@ pub fn run() -> ExitCode {
                 Err(e) => exit("upload", Err(e)),
             }
         }
+        Command::Import {
+            which: ImportCommand::Mcap(args),
+        } => {
+            let r = runtime().and_then(|rt| {
+                rt.block_on(upload::run_import_mcap(&args))
+                    .map_err(|e| e.to_string())
+            });
+            match r {
+                Ok(outcome) => {
+                    eprintln!("import: {}", upload::summary(&outcome));
+                    print_json("import", Ok::<_, String>(outcome.report))
+                }
+                Err(e) => exit("import", Err(e)),
+            }
+        }
         Command::Experiment { args } => run_experiment(&args),
         Command::Bench {
             which: BenchCommand::Estimate(a),
@@ -287,6 +333,18 @@ pub fn run() -> ExitCode {
             };
             let r = runtime().and_then(|rt| rt.block_on(crate::bench::run(&opts)));
             print_json("bench upload", r)
+        }
+        Command::Bench {
+            which: BenchCommand::ImportMcap(a),
+        } => {
+            let opts = crate::bench::import_mcap::McapBenchOptions {
+                transitions: a.transitions,
+                poses_per_period: a.poses_per_period,
+                episode_ticks: a.episode_ticks,
+                seed: a.seed,
+            };
+            let r = runtime().and_then(|rt| rt.block_on(crate::bench::import_mcap::run(&opts)));
+            print_json("bench import-mcap", r)
         }
     }
 }

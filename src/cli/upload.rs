@@ -24,6 +24,8 @@ pub enum FileFormat {
     Csv,
     /// One JSON array of transition objects (`.json`).
     Json,
+    /// A ROS 2 bag: MCAP with CDR pose and command messages (`.mcap`, docs/design.md §5.1d).
+    Mcap,
 }
 
 impl FileFormat {
@@ -34,6 +36,7 @@ impl FileFormat {
             "ndjson" | "jsonl" => Some(Self::Ndjson),
             "csv" => Some(Self::Csv),
             "json" => Some(Self::Json),
+            "mcap" => Some(Self::Mcap),
             _ => None,
         }
     }
@@ -44,6 +47,7 @@ impl FileFormat {
             Self::Ndjson => "application/x-ndjson",
             Self::Csv => "text/csv",
             Self::Json => "application/json",
+            Self::Mcap => crate::ingest::MCAP_CONTENT_TYPE,
         }
     }
 }
@@ -51,8 +55,8 @@ impl FileFormat {
 /// `causalnav upload FILE --dataset ID`.
 #[derive(Debug, Clone, Args)]
 pub struct UploadArgs {
-    /// The file of transitions: NDJSON (`.ndjson`, `.jsonl`), CSV (`.csv`) or a JSON array
-    /// (`.json`).
+    /// The file of transitions: NDJSON (`.ndjson`, `.jsonl`), CSV (`.csv`), a JSON array
+    /// (`.json`), or a ROS 2 bag (`.mcap`, read with the default mapping; `import mcap` sets it).
     pub file: PathBuf,
     /// The dataset to append to (its id, as `POST /v1/datasets` returned it).
     #[arg(long)]
@@ -192,7 +196,7 @@ impl RecordCount {
         match self.format {
             FileFormat::Ndjson => Some(self.lines),
             FileFormat::Csv => Some(self.lines.saturating_sub(1)),
-            FileFormat::Json => None,
+            FileFormat::Json | FileFormat::Mcap => None,
         }
     }
 }
@@ -232,8 +236,100 @@ fn with_causes(e: &reqwest::Error) -> String {
     }
 }
 
+/// `causalnav import mcap FILE --dataset ID`: a ROS 2 bag with its mapping (§5.1d).
+#[derive(Debug, Clone, Args)]
+pub struct ImportMcapArgs {
+    /// The file, the dataset and the connection, as for `upload`.
+    #[command(flatten)]
+    pub upload: UploadArgs,
+    /// Topic of the pose (nav_msgs/msg/Odometry or geometry_msgs/msg/PoseStamped).
+    #[arg(long, default_value = "/odom")]
+    pub pose_topic: String,
+    /// Topic of the command (geometry_msgs/msg/Twist or TwistStamped).
+    #[arg(long, default_value = "/cmd_vel")]
+    pub command_topic: String,
+    /// Control period to resample at, in seconds.
+    #[arg(long, default_value_t = 0.1)]
+    pub period: f64,
+    /// A pose gap longer than this starts a new episode, and an older command is stale
+    /// (seconds; default 5 periods).
+    #[arg(long)]
+    pub gap: Option<f64>,
+    /// Largest distance from a command to its nearest action, in action-parameter units.
+    #[arg(long, default_value_t = 0.05)]
+    pub tolerance: f64,
+    /// How far out of log-time order messages may arrive (seconds).
+    #[arg(long, default_value_t = 1.0)]
+    pub reorder: f64,
+    /// Pose field per state dimension, comma-separated (e.g. `x,y,yaw`; default: the
+    /// dimensions' names).
+    #[arg(long)]
+    pub state: Option<String>,
+    /// Twist field per action parameter, comma-separated (e.g. `linear.x,angular.z`;
+    /// default: the parameters' names).
+    #[arg(long)]
+    pub command: Option<String>,
+    /// The feature of every row, comma-separated (required when the schema has features).
+    #[arg(long)]
+    pub feature: Option<String>,
+    /// Episode name prefix (default: the file's stem).
+    #[arg(long)]
+    pub episode: Option<String>,
+}
+
+impl ImportMcapArgs {
+    /// The upload route's query for this mapping (docs/design.md §5.1d).
+    pub fn query(&self) -> Result<String, UploadError> {
+        let q = crate::ingest::McapQuery {
+            pose_topic: Some(self.pose_topic.clone()),
+            command_topic: Some(self.command_topic.clone()),
+            period: Some(self.period),
+            gap: self.gap,
+            tolerance: Some(self.tolerance),
+            reorder: Some(self.reorder),
+            state: self.state.clone(),
+            command: self.command.clone(),
+            feature: self.feature.clone(),
+            episode: Some(
+                self.episode
+                    .clone()
+                    .unwrap_or_else(|| default_episode(&self.upload.file)),
+            ),
+        };
+        serde_urlencoded::to_string(&q).map_err(|e| UploadError::Reply(e.to_string()))
+    }
+}
+
+/// An MCAP file's episodes are named after it unless told otherwise.
+fn default_episode(path: &Path) -> String {
+    path.file_stem()
+        .and_then(|s| s.to_str())
+        .filter(|s| !s.is_empty())
+        .unwrap_or("mcap")
+        .to_owned()
+}
+
+/// Run `causalnav import mcap`: the upload, with the mapping as the route's query.
+pub async fn run_import_mcap(args: &ImportMcapArgs) -> Result<UploadOutcome, UploadError> {
+    let mut upload = args.upload.clone();
+    upload.format = Some(FileFormat::Mcap);
+    run_upload_with_query(&upload, Some(args.query()?)).await
+}
+
 /// Run `causalnav upload`: stream the file, show progress, and return the server's report.
 pub async fn run_upload(args: &UploadArgs) -> Result<UploadOutcome, UploadError> {
+    let format = args.format.or_else(|| FileFormat::from_path(&args.file));
+    // A bag uploaded without `import mcap` still names its episodes after the file.
+    let query = (format == Some(FileFormat::Mcap)).then(|| {
+        serde_urlencoded::to_string([("episode", default_episode(&args.file))]).unwrap_or_default()
+    });
+    run_upload_with_query(args, query).await
+}
+
+async fn run_upload_with_query(
+    args: &UploadArgs,
+    query: Option<String>,
+) -> Result<UploadOutcome, UploadError> {
     let format = args
         .format
         .or_else(|| FileFormat::from_path(&args.file))
@@ -282,7 +378,10 @@ pub async fn run_upload(args: &UploadArgs) -> Result<UploadOutcome, UploadError>
     });
 
     let base = args.rest_url.trim_end_matches('/');
-    let url = format!("{base}/v1/datasets/{}/transitions", args.dataset);
+    let url = match &query {
+        Some(q) if !q.is_empty() => format!("{base}/v1/datasets/{}/transitions?{q}", args.dataset),
+        _ => format!("{base}/v1/datasets/{}/transitions", args.dataset),
+    };
     let mut req = client
         .post(&url)
         .header(reqwest::header::CONTENT_TYPE, format.content_type())
@@ -331,6 +430,19 @@ pub fn summary(outcome: &UploadOutcome) -> String {
             "this file was uploaded before (key {}): nothing stored again; the dataset holds \
              {total} transitions",
             outcome.idempotency_key.as_deref().unwrap_or("-")
+        )
+    } else if let Some(m) = &r.import {
+        format!(
+            "stored {} transitions from {} messages ({} pose, {} command; {} episodes); \
+             left out {} ticks with a command beyond the tolerance and {} without a command; \
+             the dataset holds {total}",
+            r.inserted,
+            m.messages,
+            m.pose_messages,
+            m.command_messages,
+            m.episodes,
+            m.beyond_tolerance,
+            m.without_command
         )
     } else {
         format!(

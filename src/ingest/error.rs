@@ -185,6 +185,22 @@ pub enum IngestError {
         /// The key given.
         key: String,
     },
+    /// The upload's mapping (the MCAP query) is invalid or does not fit the file (400).
+    #[error("mapping `{field}`: {reason}")]
+    Mapping {
+        /// The query parameter at fault.
+        field: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A container file (MCAP) is corrupt or holds messages that cannot be read (400).
+    #[error("{format} file: {detail}")]
+    File {
+        /// The container format.
+        format: &'static str,
+        /// What is wrong, naming the message and topic where there is one.
+        detail: String,
+    },
     /// The store failed or the dataset does not exist.
     #[error(transparent)]
     Store(#[from] StoreError),

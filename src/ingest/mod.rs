@@ -3,14 +3,18 @@
 //! `CHUNK_ROWS`-row chunks that stream into one store transaction. Memory is bounded by one chunk
 //! plus one record, whatever the upload's size; any invalid row rolls the whole upload back.
 //!
-//! `framing` finds records in the byte stream, `json` and `csv` decode one record each, `error`
-//! says why an upload was refused; this file is the loop that ties them to the store.
+//! `framing` finds records in the byte stream, `json` and `csv` decode one record each, `mcap`
+//! turns a ROS 2 bag into transitions (§5.1d), `error` says why an upload was refused; this file
+//! is the loop that ties them to the store.
 mod csv;
 mod error;
 mod framing;
 mod json;
+mod mcap;
+pub mod ros2;
 
 pub use error::{IngestError, RowError, RowReason};
+pub use mcap::{McapImportReport, McapQuery};
 
 use crate::store::{Store, StoreError, TransitionChunk, UploadBegin, UploadTx};
 use bytes::Bytes;
@@ -58,6 +62,117 @@ impl UploadFormat {
             _ => Err(IngestError::UnsupportedMediaType {
                 content_type: raw.to_string(),
             }),
+        }
+    }
+}
+
+/// The content type of an MCAP body (`application/mcap` is read as the same).
+pub const MCAP_CONTENT_TYPE: &str = "application/x-mcap";
+
+/// What an upload body is: one of the record formats, or an MCAP container (§5.1d).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum BodyKind {
+    Records(UploadFormat),
+    Mcap,
+}
+
+impl BodyKind {
+    fn from_content_type(content_type: Option<&str>) -> Result<Self, IngestError> {
+        let essence = content_type
+            .unwrap_or("")
+            .split(';')
+            .next()
+            .unwrap_or("")
+            .trim()
+            .to_ascii_lowercase();
+        match essence.as_str() {
+            MCAP_CONTENT_TYPE | "application/mcap" => Ok(BodyKind::Mcap),
+            _ => UploadFormat::from_content_type(content_type).map(BodyKind::Records),
+        }
+    }
+}
+
+/// The decoder of one upload body: records (NDJSON, CSV, JSON array) or an MCAP container.
+// One lives per request, on its task's stack frame: the variants' sizes do not matter.
+#[allow(clippy::large_enum_variant)]
+enum BodyDecoder<'s> {
+    Records(RecordParser<'s>),
+    Mcap(mcap::McapDecoder<'s>),
+}
+
+impl<'s> BodyDecoder<'s> {
+    /// The decoder for `kind`; the query is read only by MCAP, and refused for the others so a
+    /// misplaced mapping is not ignored.
+    fn new(
+        kind: BodyKind,
+        schema: &'s causalnav_core::estimate::Schema,
+        query: Option<&str>,
+    ) -> Result<Self, IngestError> {
+        let query = query.unwrap_or("");
+        match kind {
+            BodyKind::Records(format) => {
+                if !query.is_empty() {
+                    return Err(IngestError::Mapping {
+                        field: query.split(['=', '&']).next().unwrap_or("").to_owned(),
+                        reason: "query parameters are read only for MCAP uploads".into(),
+                    });
+                }
+                Ok(BodyDecoder::Records(RecordParser::new(format, schema)))
+            }
+            BodyKind::Mcap => {
+                let parsed: McapQuery =
+                    serde_urlencoded::from_str(query).map_err(|e| IngestError::Mapping {
+                        field: "query".into(),
+                        reason: e.to_string(),
+                    })?;
+                let mapping = mcap::McapMapping::resolve(&parsed, schema)?;
+                Ok(BodyDecoder::Mcap(mcap::McapDecoder::new(schema, mapping)))
+            }
+        }
+    }
+
+    fn feed(&mut self, bytes: &[u8]) {
+        match self {
+            BodyDecoder::Records(p) => p.feed(bytes),
+            BodyDecoder::Mcap(m) => m.feed(bytes),
+        }
+    }
+
+    fn end(&mut self) {
+        match self {
+            BodyDecoder::Records(p) => p.end(),
+            BodyDecoder::Mcap(m) => m.end(),
+        }
+    }
+
+    fn next_transition(&mut self) -> Result<Option<Transition>, IngestError> {
+        match self {
+            BodyDecoder::Records(p) => p.next_transition(),
+            BodyDecoder::Mcap(m) => m.next_transition(),
+        }
+    }
+
+    /// Rows decoded so far (1-based row of the last one).
+    fn rows(&self) -> usize {
+        match self {
+            BodyDecoder::Records(p) => p.rows,
+            BodyDecoder::Mcap(m) => m.rows,
+        }
+    }
+
+    /// Mixed into a keyed upload's digest: the same bytes read with another mapping are
+    /// another upload.
+    fn canonical_options(&self) -> Option<String> {
+        match self {
+            BodyDecoder::Records(_) => None,
+            BodyDecoder::Mcap(m) => Some(m.mapping_line()),
+        }
+    }
+
+    fn import_report(&self) -> Option<McapImportReport> {
+        match self {
+            BodyDecoder::Records(_) => None,
+            BodyDecoder::Mcap(m) => Some(m.report()),
         }
     }
 }
@@ -125,6 +240,9 @@ pub struct IngestReport {
     /// True when this reply is the stored reply of an earlier request with the same
     /// `Idempotency-Key` (nothing was stored this time).
     pub idempotent_replay: bool,
+    /// For an MCAP upload: the messages read and the ticks left out (docs/design.md §5.1d).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub import: Option<McapImportReport>,
 }
 
 /// Decode a whole body without a store, fed in the given pieces: the rows `ingest` would store,
@@ -221,18 +339,49 @@ where
     S: Stream<Item = Result<Bytes, E>> + Send,
     E: fmt::Display,
 {
-    let format = UploadFormat::from_content_type(content_type)?;
+    ingest_with_query(
+        store,
+        dataset,
+        content_type,
+        None,
+        body,
+        idempotency_key,
+        limit,
+    )
+    .await
+}
+
+/// [`ingest`] with the upload route's query string, which an MCAP body reads as its mapping
+/// (docs/design.md §5.1d) and the record formats refuse.
+pub async fn ingest_with_query<S, E>(
+    store: &dyn Store,
+    dataset: Uuid,
+    content_type: Option<&str>,
+    query: Option<&str>,
+    body: S,
+    idempotency_key: Option<&str>,
+    limit: u64,
+) -> Result<IngestReport, IngestError>
+where
+    S: Stream<Item = Result<Bytes, E>> + Send,
+    E: fmt::Display,
+{
+    let kind = BodyKind::from_content_type(content_type)?;
     let info = store.get_dataset(dataset).await?;
     let mut optional = OptionalColumns::of_dataset(&info);
     let schema = info.schema;
     let mut body = std::pin::pin!(body);
-    let mut parser = RecordParser::new(format, &schema);
+    let mut parser = BodyDecoder::new(kind, &schema, query)?;
     let mut chunk = TransitionChunk::new(&schema);
     let mut meter = BodyMeter {
         received: 0,
         limit,
         digest: idempotency_key.map(|_| Sha256::new()),
     };
+    if let (Some(h), Some(options)) = (meter.digest.as_mut(), parser.canonical_options()) {
+        h.update(options.as_bytes());
+        h.update([0u8]);
+    }
     // The transaction opens only when the first chunk is full or the body ends, so small
     // uploads hold SQLite's write lock for milliseconds and a client that stalls early holds
     // nothing.
@@ -243,7 +392,7 @@ where
         while !chunk.is_full() {
             match parser.next_transition()? {
                 Some(tr) => {
-                    optional.check(parser.rows, &tr)?;
+                    optional.check(parser.rows(), &tr)?;
                     chunk.push(&tr);
                 }
                 None if ended => {
@@ -304,6 +453,7 @@ where
         total: t.rows_before() + stats.rows,
         inserted_per_action: stats.action_counts.clone(),
         idempotent_replay: false,
+        import: parser.import_report(),
     };
     let stored = StoredReply {
         report: report.clone(),

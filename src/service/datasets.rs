@@ -38,6 +38,7 @@ impl Service {
         &self,
         dataset: Uuid,
         content_type: Option<&str>,
+        query: Option<&str>,
         body: S,
         idempotency_key: Option<&str>,
     ) -> Result<IngestReport, ServiceError>
@@ -45,10 +46,11 @@ impl Service {
         S: Stream<Item = Result<Bytes, E>> + Send,
         E: std::fmt::Display,
     {
-        Ok(ingest::ingest(
+        Ok(ingest::ingest_with_query(
             self.inner.store.as_ref(),
             dataset,
             content_type,
+            query,
             body,
             idempotency_key,
             self.inner.limits.max_upload_bytes,

@@ -1,7 +1,7 @@
 //! `/v1/datasets`: create, list, show, upload transitions, and estimate moments now.
 use std::collections::BTreeMap;
 
-use axum::extract::{Path, State};
+use axum::extract::{Path, RawQuery, State};
 use axum::http::HeaderMap;
 use axum::http::StatusCode;
 use axum::Json;
@@ -12,7 +12,7 @@ use utoipa::ToSchema;
 
 use super::{parse_id, ApiJson};
 use crate::api::ApiError;
-use crate::ingest::IngestReport;
+use crate::ingest::{IngestReport, McapQuery};
 use crate::service::MomentsAnswer;
 use crate::service::{rfc3339, Service};
 use crate::store::DatasetInfo;
@@ -242,7 +242,8 @@ pub async fn get_dataset(
     Ok(Json(service.dataset(id).await?.into()))
 }
 
-/// Stream transitions into a dataset (NDJSON, CSV or a JSON array), all or nothing.
+/// Stream transitions into a dataset (NDJSON, CSV, a JSON array, or a ROS 2 bag as MCAP), all
+/// or nothing.
 #[utoipa::path(
     post,
     path = "/v1/datasets/{id}/transitions",
@@ -250,12 +251,14 @@ pub async fn get_dataset(
     params(
         ("id" = uuid::Uuid, Path, description = "Dataset id"),
         ("Idempotency-Key" = Option<String>, Header, description = "Replays the stored reply of an earlier request with the same key"),
+        McapQuery,
     ),
     request_body(content(
             (String = "application/x-ndjson"),
             (String = "text/csv"),
             (Vec<Object> = "application/json"),
-        ), description = "NDJSON (application/x-ndjson), CSV with a header row (text/csv) or a JSON array (application/json) of transitions (docs/design.md §5.1a)"),
+            (Vec<u8> = "application/x-mcap"),
+        ), description = "NDJSON (application/x-ndjson), CSV with a header row (text/csv) or a JSON array (application/json) of transitions (docs/design.md §5.1a), or an MCAP file of ROS 2 pose and command messages (application/x-mcap), resampled as the query parameters say (§5.1d); the query parameters are for MCAP only"),
     responses(
         (status = 201, description = "All rows stored", body = IngestReport),
         (status = 200, description = "Idempotent replay of an earlier request", body = IngestReport),
@@ -269,6 +272,7 @@ pub async fn get_dataset(
 pub async fn upload_transitions(
     State(service): State<Service>,
     Path(id): Path<String>,
+    RawQuery(query): RawQuery,
     headers: HeaderMap,
     body: axum::body::Body,
 ) -> Result<(StatusCode, Json<IngestReport>), ApiError> {
@@ -284,7 +288,13 @@ pub async fn upload_transitions(
         })?),
     };
     let report = service
-        .upload(dataset, content_type, body.into_data_stream(), key)
+        .upload(
+            dataset,
+            content_type,
+            query.as_deref(),
+            body.into_data_stream(),
+            key,
+        )
         .await?;
     let status = if report.idempotent_replay {
         StatusCode::OK
