@@ -34,8 +34,11 @@ UPLOAD_CONTENT_TYPES = {
     "ndjson": "application/x-ndjson",
     "csv": "text/csv",
     "json": "application/json",
+    "mcap": "application/x-mcap",
 }
-_EXTENSIONS = {".ndjson": "ndjson", ".jsonl": "ndjson", ".csv": "csv", ".json": "json"}
+_EXTENSIONS = {
+    ".ndjson": "ndjson", ".jsonl": "ndjson", ".csv": "csv", ".json": "json", ".mcap": "mcap",
+}
 _PIECE = 64 * 1024
 # Rows per NDJSON or CSV piece when an in-memory table is uploaded: small enough that the
 # encoded body never sits whole in memory, large enough that pandas' and json's per-call cost
@@ -55,7 +58,7 @@ def _format_of(path: str, given: Optional[str]) -> str:
     if ext not in _EXTENSIONS:
         raise ValueError(
             f"cannot tell the format of {path!r} from its extension; "
-            "pass format='ndjson', 'csv' or 'json'"
+            "pass format='ndjson', 'csv', 'json' or 'mcap'"
         )
     return _EXTENSIONS[ext]
 
@@ -259,17 +262,35 @@ class RestClient:
         path: PathLike,
         format: Optional[str] = None,
         idempotency_key: Union[str, None, bool] = True,
+        mapping: Optional[Mapping[str, Any]] = None,
     ) -> UploadReport:
-        """Stream an NDJSON, CSV or JSON-array file into a dataset, in 64 KiB pieces.
+        """Stream an NDJSON, CSV, JSON-array or MCAP (ROS 2 bag) file into a dataset, in 64 KiB
+        pieces.
 
         By default the ``Idempotency-Key`` is the file's SHA-256 (as ``causalnav upload``
         sends it), so uploading the same file twice stores it once and the second report says
         ``idempotent_replay``. Pass a string to choose the key, or ``False`` to send none.
+
+        For a bag, ``mapping`` holds the topics and resampling (``pose_topic``,
+        ``command_topic``, ``period``, ``gap``, ``tolerance``, ``reorder``, ``state``,
+        ``command``, ``feature``, ``episode``; docs/design.md §5.1d); lists may be given for
+        ``state``, ``command`` and ``feature``. Episodes are named after the file by default.
+        The report's ``import`` section (in :attr:`UploadReport.import_summary`) counts the
+        messages read and the ticks left out.
         """
         path = os.fspath(path)
         fmt = _format_of(path, format)
         key = file_key(path) if idempotency_key is True else idempotency_key or None
-        return self._upload(dataset_id, _file_pieces(path), fmt, key)
+        params = None
+        if fmt == "mcap":
+            params = {"episode": os.path.splitext(os.path.basename(path))[0] or "mcap"}
+            for name, value in (mapping or {}).items():
+                if isinstance(value, (list, tuple)):
+                    value = ",".join(str(v) for v in value)
+                params[name] = value
+        elif mapping:
+            raise ValueError("a mapping is read only for MCAP files")
+        return self._upload(dataset_id, _file_pieces(path), fmt, key, params)
 
     def upload_rows(
         self,
@@ -329,13 +350,22 @@ class RestClient:
         return self.upload_rows(dataset_id, data, **kwargs)
 
     def _upload(
-        self, dataset_id: str, pieces: Iterator[bytes], fmt: str, key: Optional[str]
+        self,
+        dataset_id: str,
+        pieces: Iterator[bytes],
+        fmt: str,
+        key: Optional[str],
+        params: Optional[Mapping[str, Any]] = None,
     ) -> UploadReport:
         headers = {"content-type": UPLOAD_CONTENT_TYPES[fmt]}
         if key:
             headers["idempotency-key"] = key
         body = self._request(
-            "POST", f"/v1/datasets/{dataset_id}/transitions", data=pieces, headers=headers
+            "POST",
+            f"/v1/datasets/{dataset_id}/transitions",
+            data=pieces,
+            headers=headers,
+            params=params,
         )
         return UploadReport.from_json(body)
 

@@ -45,6 +45,9 @@ class UploadReport:
     total: int
     inserted_per_action: List[int]
     idempotent_replay: bool
+    #: For an MCAP upload: messages read, ticks, episodes, and the ticks left out
+    #: (``beyond_tolerance``, ``without_command``); ``None`` for the record formats.
+    import_summary: Optional[Dict[str, Any]] = None
 
     @classmethod
     def from_json(cls, body: Dict[str, Any]) -> "UploadReport":
@@ -54,6 +57,7 @@ class UploadReport:
             total=int(body["total"]),
             inserted_per_action=[int(n) for n in body["inserted_per_action"]],
             idempotent_replay=bool(body["idempotent_replay"]),
+            import_summary=body.get("import"),
         )
 
 

@@ -269,3 +269,55 @@ def test_operational_routes(rest):
 def test_the_package_exports_what_it_documents():
     for name in causalnav.__all__:
         assert getattr(causalnav, name).__doc__, name
+
+
+def test_a_ros2_bag_from_an_independent_writer_is_resampled(rest, tmp_path):
+    import mcap_writer
+
+    schema = {
+        "name": "py-bag",
+        "state": [{"name": "x", "kind": "linear"}, {"name": "y", "kind": "linear"},
+                  {"name": "yaw", "kind": "angle"}],
+        "features": [{"name": "grip"}],
+        "action_params": ["v", "w"],
+        "actions": [{"name": "stop", "params": [0.0, 0.0]},
+                    {"name": "forward", "params": [0.5, 0.0]}],
+    }
+    ds = rest.create_dataset(schema)
+    base = 1_700_000_000 * 10**9
+    messages = []
+    # Odometry at 20 Hz for 2 s along y = 0.1 x, yaw 0.2; "forward" before even ticks,
+    # "stop" before odd ones, and one command far from both before tick 7.
+    for i in range(41):
+        t = i / 20
+        if i % 2 == 0:
+            k = i // 2
+            v = 0.5 if k % 2 == 0 else 0.0
+            if k == 7:
+                v = 3.0
+            messages.append(("/cmd_vel", "geometry_msgs/msg/Twist", base + i * 50_000_000 - 1_000_000,
+                             mcap_writer.twist(v, 0.0)))
+        messages.append(("/odom", "nav_msgs/msg/Odometry", base + i * 50_000_000,
+                         mcap_writer.odometry(t, 0.5 * t, 0.05 * t, 0.2, 0.5, 0.0)))
+    path = tmp_path / "yard-run.mcap"
+    mcap_writer.write(str(path), messages)
+    report = rest.upload_file(ds.id, path, mapping={"feature": [0.8], "tolerance": 0.1})
+    # 21 ticks: 20 rows, less the one whose command was 2.5 from the nearest action.
+    assert report.inserted == 19
+    summary = report.import_summary
+    assert (summary["pose_messages"], summary["command_messages"]) == (41, 21)
+    assert (summary["ticks"], summary["beyond_tolerance"], summary["episodes"]) == (21, 1, 1)
+    assert rest.dataset(ds.id).counts_per_action == {"stop": 9, "forward": 10}
+    # The rows carry the interpolated poses: μ of "forward" is the 0.1 s step along the line.
+    reply = rest.moments(ds.id, [[0.5, 0.05, 0.2, 0.8]],
+                         estimator={"estimator": "regression", "k": 8, "k_reg": 4})
+    forward = reply["points"][0]["actions"][1]["mu"]
+    np.testing.assert_allclose(forward, [0.05, 0.005, 0.0], atol=1e-9)
+    # The same file again is a replay; with another mapping, a key conflict.
+    assert rest.upload_file(ds.id, path, mapping={"feature": [0.8], "tolerance": 0.1}).idempotent_replay
+    with pytest.raises(Conflict):
+        rest.upload_file(ds.id, path, mapping={"feature": [0.8], "tolerance": 0.2})
+    with pytest.raises(InvalidRequest) as err:
+        rest.upload_file(ds.id, path, mapping={"pose_topic": "/robot/odom", "feature": [0.8]},
+                         idempotency_key=False)
+    assert "no messages on `/robot/odom`" in err.value.message
