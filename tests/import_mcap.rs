@@ -9,7 +9,9 @@ mod store_support;
 use causalnav::ingest::ros2::{
     encode_cdr, Header, Odometry, Pose, PoseStamped, Quaternion, Time, Twist, TwistStamped, Vector3,
 };
-use causalnav::ingest::{ingest_with_query, IngestError, IngestReport, MCAP_CONTENT_TYPE};
+use causalnav::ingest::{
+    ingest_with_query, ImportReport, IngestError, IngestReport, McapImportReport, MCAP_CONTENT_TYPE,
+};
 use causalnav_core::estimate::{ActionSpec, Dataset, DimKind, Schema, StateDim};
 use std::collections::BTreeMap;
 use std::io::Cursor;
@@ -227,6 +229,13 @@ fn chunk_records(body: &[u8]) -> Vec<(usize, usize)> {
     out
 }
 
+fn mcap_report(r: &IngestReport) -> McapImportReport {
+    match &r.import {
+        Some(ImportReport::Mcap(m)) => m.clone(),
+        other => panic!("not an MCAP report: {other:?}"),
+    }
+}
+
 /// Import `body` into a fresh SQLite dataset in `frame`-byte pieces: the report and the rows.
 async fn import(
     body: Vec<u8>,
@@ -313,7 +322,7 @@ async fn odometry_and_twist_resample_to_the_ticks_exactly() {
         assert_eq!(report.inserted, 20, "21 ticks over 2 s give 20 transitions");
         assert_eq!(ds.len, 20);
         assert_rows(&ds, &expected_rows(21, "run-1", 0), 0);
-        let m = report.import.expect("an MCAP report");
+        let m = mcap_report(&report);
         assert_eq!(
             (m.pose_messages, m.command_messages, m.messages),
             (101, 21, 122)
@@ -373,7 +382,7 @@ async fn a_pose_gap_starts_a_new_episode() {
     // No pose in (0.9, 1.5): 0.6 s, over the default gap of 5 periods (0.5 s).
     let body = bag(&drive(Kinds::OdometryTwist, 2.5, Some((0.9, 1.5))), 4096);
     let (report, ds) = import(body, "episode=run", 4096).await.expect("import");
-    let m = report.import.expect("report");
+    let m = mcap_report(&report);
     assert_eq!(m.episodes, 2);
     // Episode 1: ticks 0.0..=0.9 (10 ticks, 9 rows); episode 2 restarts the tick grid at the
     // first pose after the gap (1.5) and runs to 2.5 (11 ticks, 10 rows).
@@ -397,7 +406,7 @@ async fn commands_beyond_the_tolerance_are_counted_and_not_stored() {
     let (report, ds) = import(bag(&messages, 4096), "episode=run", 4096)
         .await
         .expect("import");
-    let m = report.import.expect("report");
+    let m = mcap_report(&report);
     assert_eq!(m.beyond_tolerance, 1);
     assert_eq!(
         report.inserted, 19,

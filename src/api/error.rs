@@ -409,7 +409,7 @@ fn from_ingest(e: IngestError) -> ApiError {
         IngestError::TooLarge { limit } => ApiError::PayloadTooLarge { limit_bytes: limit },
         IngestError::UnsupportedMediaType { content_type } => ApiError::UnsupportedMediaType {
             content_type,
-            expected: "application/x-ndjson, text/csv, application/json or application/x-mcap",
+            expected: "application/x-ndjson, text/csv, application/json, application/x-mcap or application/vnd.apache.parquet",
         },
         IngestError::Body(reason) => ApiError::BadRequest {
             field: "body".into(),

@@ -58,6 +58,9 @@ enum ImportCommand {
     /// A ROS 2 bag (MCAP, CDR messages): pose and command topics resampled at the control
     /// period into transitions (docs/design.md §5.1d).
     Mcap(upload::ImportMcapArgs),
+    /// A Parquet file of frames (the LeRobot layout) or transitions, by a column mapping
+    /// (docs/design.md §5.1e).
+    Parquet(upload::ImportParquetArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -269,6 +272,21 @@ pub fn run() -> ExitCode {
         } => {
             let r = runtime().and_then(|rt| {
                 rt.block_on(upload::run_import_mcap(&args))
+                    .map_err(|e| e.to_string())
+            });
+            match r {
+                Ok(outcome) => {
+                    eprintln!("import: {}", upload::summary(&outcome));
+                    print_json("import", Ok::<_, String>(outcome.report))
+                }
+                Err(e) => exit("import", Err(e)),
+            }
+        }
+        Command::Import {
+            which: ImportCommand::Parquet(args),
+        } => {
+            let r = runtime().and_then(|rt| {
+                rt.block_on(upload::run_import_parquet(&args))
                     .map_err(|e| e.to_string())
             });
             match r {

@@ -26,6 +26,8 @@ pub enum FileFormat {
     Json,
     /// A ROS 2 bag: MCAP with CDR pose and command messages (`.mcap`, docs/design.md §5.1d).
     Mcap,
+    /// A Parquet file of frames or transitions (`.parquet`, docs/design.md §5.1e).
+    Parquet,
 }
 
 impl FileFormat {
@@ -37,6 +39,7 @@ impl FileFormat {
             "csv" => Some(Self::Csv),
             "json" => Some(Self::Json),
             "mcap" => Some(Self::Mcap),
+            "parquet" | "pq" => Some(Self::Parquet),
             _ => None,
         }
     }
@@ -48,6 +51,7 @@ impl FileFormat {
             Self::Csv => "text/csv",
             Self::Json => "application/json",
             Self::Mcap => crate::ingest::MCAP_CONTENT_TYPE,
+            Self::Parquet => crate::ingest::PARQUET_CONTENT_TYPE,
         }
     }
 }
@@ -196,7 +200,7 @@ impl RecordCount {
         match self.format {
             FileFormat::Ndjson => Some(self.lines),
             FileFormat::Csv => Some(self.lines.saturating_sub(1)),
-            FileFormat::Json | FileFormat::Mcap => None,
+            FileFormat::Json | FileFormat::Mcap | FileFormat::Parquet => None,
         }
     }
 }
@@ -307,6 +311,66 @@ fn default_episode(path: &Path) -> String {
         .filter(|s| !s.is_empty())
         .unwrap_or("mcap")
         .to_owned()
+}
+
+/// `causalnav import parquet FILE --dataset ID`: frames or transitions in columns (§5.1e).
+#[derive(Debug, Clone, Args)]
+pub struct ImportParquetArgs {
+    /// The file, the dataset and the connection, as for `upload`.
+    #[command(flatten)]
+    pub upload: UploadArgs,
+    /// State columns, comma-separated; a list column gives all its entries (default
+    /// `observation.state`, else the state names).
+    #[arg(long)]
+    pub state: Option<String>,
+    /// Next-state columns: rows are transitions. Without them rows are frames, each paired
+    /// with the next frame of its episode.
+    #[arg(long)]
+    pub next_state: Option<String>,
+    /// Feature columns (default: the feature names).
+    #[arg(long)]
+    pub feature: Option<String>,
+    /// Column of the action as an index or a name.
+    #[arg(long, conflicts_with = "action_params")]
+    pub action: Option<String>,
+    /// Action-parameter columns, matched to the nearest action.
+    #[arg(long)]
+    pub action_params: Option<String>,
+    /// Largest distance from logged action parameters to their action.
+    #[arg(long)]
+    pub tolerance: Option<f64>,
+    /// Episode column (default `episode_index`, else `episode`).
+    #[arg(long)]
+    pub episode: Option<String>,
+    /// Step column (default `frame_index`, else `t`).
+    #[arg(long)]
+    pub step: Option<String>,
+    /// Propensity column (default `propensity` if present).
+    #[arg(long)]
+    pub propensity: Option<String>,
+    /// Reward column (default `reward` if present).
+    #[arg(long)]
+    pub reward: Option<String>,
+}
+
+/// Run `causalnav import parquet`: the upload, with the column mapping as the route's query.
+pub async fn run_import_parquet(args: &ImportParquetArgs) -> Result<UploadOutcome, UploadError> {
+    let q = crate::ingest::ParquetQuery {
+        state: args.state.clone(),
+        next_state: args.next_state.clone(),
+        feature: args.feature.clone(),
+        action: args.action.clone(),
+        action_params: args.action_params.clone(),
+        tolerance: args.tolerance,
+        episode: args.episode.clone(),
+        step: args.step.clone(),
+        propensity: args.propensity.clone(),
+        reward: args.reward.clone(),
+    };
+    let query = serde_urlencoded::to_string(&q).map_err(|e| UploadError::Reply(e.to_string()))?;
+    let mut upload = args.upload.clone();
+    upload.format = Some(FileFormat::Parquet);
+    run_upload_with_query(&upload, Some(query)).await
 }
 
 /// Run `causalnav import mcap`: the upload, with the mapping as the route's query.
@@ -431,7 +495,14 @@ pub fn summary(outcome: &UploadOutcome) -> String {
              {total} transitions",
             outcome.idempotency_key.as_deref().unwrap_or("-")
         )
-    } else if let Some(m) = &r.import {
+    } else if let Some(crate::ingest::ImportReport::Parquet(p)) = &r.import {
+        format!(
+            "stored {} transitions from {} rows ({} layout, {} episodes); left out {} rows \
+             with action parameters beyond the tolerance and {} frames followed by a step gap; \
+             the dataset holds {total}",
+            r.inserted, p.rows, p.layout, p.episodes, p.beyond_tolerance, p.step_gaps
+        )
+    } else if let Some(crate::ingest::ImportReport::Mcap(m)) = &r.import {
         format!(
             "stored {} transitions from {} messages ({} pose, {} command; {} episodes); \
              left out {} ticks with a command beyond the tolerance and {} without a command; \

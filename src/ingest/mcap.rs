@@ -20,9 +20,8 @@ const MAX_MCAP_RECORD: usize = 256 << 20;
 
 /// The upload route's query for an MCAP body: which topics hold what, and how to resample.
 /// Every field is optional; the defaults are those of docs/design.md §5.1d.
-#[derive(Debug, Default, Clone, Deserialize, Serialize, PartialEq, utoipa::IntoParams)]
+#[derive(Debug, Default, Clone, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
-#[into_params(parameter_in = Query)]
 pub struct McapQuery {
     /// Topic of the pose: nav_msgs/msg/Odometry or geometry_msgs/msg/PoseStamped (default `/odom`).
     pub pose_topic: Option<String>,

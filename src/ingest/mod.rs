@@ -11,10 +11,12 @@ mod error;
 mod framing;
 mod json;
 mod mcap;
+mod parquet;
 pub mod ros2;
 
 pub use error::{IngestError, RowError, RowReason};
 pub use mcap::{McapImportReport, McapQuery};
+pub use parquet::{ParquetImportReport, ParquetQuery};
 
 use crate::store::{Store, StoreError, TransitionChunk, UploadBegin, UploadTx};
 use bytes::Bytes;
@@ -69,11 +71,26 @@ impl UploadFormat {
 /// The content type of an MCAP body (`application/mcap` is read as the same).
 pub const MCAP_CONTENT_TYPE: &str = "application/x-mcap";
 
-/// What an upload body is: one of the record formats, or an MCAP container (§5.1d).
+/// The content type of a Parquet body (`application/x-parquet` is read as the same).
+pub const PARQUET_CONTENT_TYPE: &str = "application/vnd.apache.parquet";
+
+/// What an upload body is: one of the record formats, an MCAP container (§5.1d) or a Parquet
+/// file (§5.1e).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum BodyKind {
     Records(UploadFormat),
     Mcap,
+    Parquet,
+}
+
+/// What a container import read and left out, in the upload's report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(tag = "format", rename_all = "snake_case")]
+pub enum ImportReport {
+    /// A ROS 2 bag (§5.1d).
+    Mcap(McapImportReport),
+    /// A Parquet file (§5.1e).
+    Parquet(ParquetImportReport),
 }
 
 impl BodyKind {
@@ -87,6 +104,7 @@ impl BodyKind {
             .to_ascii_lowercase();
         match essence.as_str() {
             MCAP_CONTENT_TYPE | "application/mcap" => Ok(BodyKind::Mcap),
+            PARQUET_CONTENT_TYPE | "application/x-parquet" => Ok(BodyKind::Parquet),
             _ => UploadFormat::from_content_type(content_type).map(BodyKind::Records),
         }
     }
@@ -98,11 +116,12 @@ impl BodyKind {
 enum BodyDecoder<'s> {
     Records(RecordParser<'s>),
     Mcap(mcap::McapDecoder<'s>),
+    Parquet(parquet::ParquetDecoder<'s>),
 }
 
 impl<'s> BodyDecoder<'s> {
-    /// The decoder for `kind`; the query is read only by MCAP, and refused for the others so a
-    /// misplaced mapping is not ignored.
+    /// The decoder for `kind`; the query is read only by MCAP and Parquet, and refused for the
+    /// record formats so a misplaced mapping is not ignored.
     fn new(
         kind: BodyKind,
         schema: &'s causalnav_core::estimate::Schema,
@@ -114,7 +133,8 @@ impl<'s> BodyDecoder<'s> {
                 if !query.is_empty() {
                     return Err(IngestError::Mapping {
                         field: query.split(['=', '&']).next().unwrap_or("").to_owned(),
-                        reason: "query parameters are read only for MCAP uploads".into(),
+                        reason: "query parameters are read only for MCAP and Parquet uploads"
+                            .into(),
                     });
                 }
                 Ok(BodyDecoder::Records(RecordParser::new(format, schema)))
@@ -128,6 +148,16 @@ impl<'s> BodyDecoder<'s> {
                 let mapping = mcap::McapMapping::resolve(&parsed, schema)?;
                 Ok(BodyDecoder::Mcap(mcap::McapDecoder::new(schema, mapping)))
             }
+            BodyKind::Parquet => {
+                let parsed: ParquetQuery =
+                    serde_urlencoded::from_str(query).map_err(|e| IngestError::Mapping {
+                        field: "query".into(),
+                        reason: e.to_string(),
+                    })?;
+                Ok(BodyDecoder::Parquet(parquet::ParquetDecoder::new(
+                    schema, parsed,
+                )?))
+            }
         }
     }
 
@@ -135,6 +165,7 @@ impl<'s> BodyDecoder<'s> {
         match self {
             BodyDecoder::Records(p) => p.feed(bytes),
             BodyDecoder::Mcap(m) => m.feed(bytes),
+            BodyDecoder::Parquet(q) => q.feed(bytes),
         }
     }
 
@@ -142,6 +173,7 @@ impl<'s> BodyDecoder<'s> {
         match self {
             BodyDecoder::Records(p) => p.end(),
             BodyDecoder::Mcap(m) => m.end(),
+            BodyDecoder::Parquet(q) => q.end(),
         }
     }
 
@@ -149,6 +181,7 @@ impl<'s> BodyDecoder<'s> {
         match self {
             BodyDecoder::Records(p) => p.next_transition(),
             BodyDecoder::Mcap(m) => m.next_transition(),
+            BodyDecoder::Parquet(q) => q.next_transition(),
         }
     }
 
@@ -157,6 +190,7 @@ impl<'s> BodyDecoder<'s> {
         match self {
             BodyDecoder::Records(p) => p.rows,
             BodyDecoder::Mcap(m) => m.rows,
+            BodyDecoder::Parquet(q) => q.rows,
         }
     }
 
@@ -166,13 +200,15 @@ impl<'s> BodyDecoder<'s> {
         match self {
             BodyDecoder::Records(_) => None,
             BodyDecoder::Mcap(m) => Some(m.mapping_line()),
+            BodyDecoder::Parquet(q) => Some(q.mapping_line()),
         }
     }
 
-    fn import_report(&self) -> Option<McapImportReport> {
+    fn import_report(&self) -> Option<ImportReport> {
         match self {
             BodyDecoder::Records(_) => None,
-            BodyDecoder::Mcap(m) => Some(m.report()),
+            BodyDecoder::Mcap(m) => Some(ImportReport::Mcap(m.report())),
+            BodyDecoder::Parquet(q) => Some(ImportReport::Parquet(q.report())),
         }
     }
 }
@@ -240,9 +276,10 @@ pub struct IngestReport {
     /// True when this reply is the stored reply of an earlier request with the same
     /// `Idempotency-Key` (nothing was stored this time).
     pub idempotent_replay: bool,
-    /// For an MCAP upload: the messages read and the ticks left out (docs/design.md §5.1d).
+    /// For an MCAP or Parquet upload: what was read and what was left out, with the format
+    /// (docs/design.md §5.1d, §5.1e).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub import: Option<McapImportReport>,
+    pub import: Option<ImportReport>,
 }
 
 /// Decode a whole body without a store, fed in the given pieces: the rows `ingest` would store,

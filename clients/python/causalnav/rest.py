@@ -35,9 +35,11 @@ UPLOAD_CONTENT_TYPES = {
     "csv": "text/csv",
     "json": "application/json",
     "mcap": "application/x-mcap",
+    "parquet": "application/vnd.apache.parquet",
 }
 _EXTENSIONS = {
     ".ndjson": "ndjson", ".jsonl": "ndjson", ".csv": "csv", ".json": "json", ".mcap": "mcap",
+    ".parquet": "parquet",
 }
 _PIECE = 64 * 1024
 # Rows per NDJSON or CSV piece when an in-memory table is uploaded: small enough that the
@@ -58,7 +60,7 @@ def _format_of(path: str, given: Optional[str]) -> str:
     if ext not in _EXTENSIONS:
         raise ValueError(
             f"cannot tell the format of {path!r} from its extension; "
-            "pass format='ndjson', 'csv', 'json' or 'mcap'"
+            "pass format='ndjson', 'csv', 'json', 'mcap' or 'parquet'"
         )
     return _EXTENSIONS[ext]
 
@@ -264,8 +266,8 @@ class RestClient:
         idempotency_key: Union[str, None, bool] = True,
         mapping: Optional[Mapping[str, Any]] = None,
     ) -> UploadReport:
-        """Stream an NDJSON, CSV, JSON-array or MCAP (ROS 2 bag) file into a dataset, in 64 KiB
-        pieces.
+        """Stream an NDJSON, CSV, JSON-array, MCAP (ROS 2 bag) or Parquet file into a dataset,
+        in 64 KiB pieces.
 
         By default the ``Idempotency-Key`` is the file's SHA-256 (as ``causalnav upload``
         sends it), so uploading the same file twice stores it once and the second report says
@@ -275,21 +277,26 @@ class RestClient:
         ``command_topic``, ``period``, ``gap``, ``tolerance``, ``reorder``, ``state``,
         ``command``, ``feature``, ``episode``; docs/design.md §5.1d); lists may be given for
         ``state``, ``command`` and ``feature``. Episodes are named after the file by default.
-        The report's ``import`` section (in :attr:`UploadReport.import_summary`) counts the
-        messages read and the ticks left out.
+        For Parquet, ``mapping`` names the columns (``state``, ``next_state``, ``feature``,
+        ``action`` or ``action_params``, ``episode``, ``step``, ``propensity``, ``reward``,
+        ``tolerance``; §5.1e); by default the LeRobot layout is read (``episode_index``,
+        ``frame_index``, ``observation.state``, ``action``). The report's ``import`` section (in
+        :attr:`UploadReport.import_summary`) says what was read and what was left out.
         """
         path = os.fspath(path)
         fmt = _format_of(path, format)
         key = file_key(path) if idempotency_key is True else idempotency_key or None
         params = None
-        if fmt == "mcap":
-            params = {"episode": os.path.splitext(os.path.basename(path))[0] or "mcap"}
+        if fmt in ("mcap", "parquet"):
+            params = {}
+            if fmt == "mcap":
+                params["episode"] = os.path.splitext(os.path.basename(path))[0] or "mcap"
             for name, value in (mapping or {}).items():
                 if isinstance(value, (list, tuple)):
                     value = ",".join(str(v) for v in value)
                 params[name] = value
         elif mapping:
-            raise ValueError("a mapping is read only for MCAP files")
+            raise ValueError("a mapping is read only for MCAP and Parquet files")
         return self._upload(dataset_id, _file_pieces(path), fmt, key, params)
 
     def upload_rows(

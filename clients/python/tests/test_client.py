@@ -321,3 +321,45 @@ def test_a_ros2_bag_from_an_independent_writer_is_resampled(rest, tmp_path):
         rest.upload_file(ds.id, path, mapping={"pose_topic": "/robot/odom", "feature": [0.8]},
                          idempotency_key=False)
     assert "no messages on `/robot/odom`" in err.value.message
+
+
+def test_a_lerobot_parquet_file_written_by_pyarrow_becomes_transitions(rest, tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    ds = rest.create_dataset(SCHEMA, name="py-parquet")
+    names = [a["name"] for a in SCHEMA["actions"]]
+    rng = np.random.default_rng(11)
+    frames = []
+    for episode in range(3):
+        state = np.zeros(2)
+        for frame in range(40):
+            a = int(rng.integers(len(PARAMS)))
+            frames.append((episode, frame, state.astype(np.float32), a))
+            state = state + STEP * PARAMS[a]
+    table = pa.table({
+        "episode_index": pa.array([f[0] for f in frames], pa.int64()),
+        "frame_index": pa.array([f[1] for f in frames], pa.int64()),
+        "observation.state": pa.FixedSizeListArray.from_arrays(
+            pa.array(np.concatenate([f[2] for f in frames]), pa.float32()), 2),
+        "action": pa.FixedSizeListArray.from_arrays(
+            pa.array(np.concatenate([PARAMS[f[3]] for f in frames]), pa.float32()), 2),
+        "friction": pa.array([0.6] * len(frames), pa.float64()),
+    })
+    path = tmp_path / "episodes.parquet"
+    pq.write_table(table, path, row_group_size=50)
+    report = rest.upload_file(ds.id, path)
+    # 40 frames per episode pair into 39 transitions.
+    assert report.inserted == 3 * 39
+    summary = report.import_summary
+    assert (summary["format"], summary["layout"], summary["episodes"]) == ("parquet", "frames", 3)
+    per_action = [0] * len(PARAMS)
+    for f in frames:
+        if f[1] < 39:
+            per_action[f[3]] += 1
+    assert rest.dataset(ds.id).counts_per_action == dict(zip(names, per_action))
+    # Each transition's shift is exactly STEP * params of its action.
+    reply = rest.moments(ds.id, [[0.0, 0.0, 0.6]], estimator={"estimator": "regression"})
+    for i, moments in enumerate(reply["points"][0]["actions"]):
+        if per_action[i]:
+            np.testing.assert_allclose(moments["mu"], STEP * PARAMS[i], atol=1e-6)

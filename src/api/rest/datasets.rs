@@ -12,7 +12,7 @@ use utoipa::ToSchema;
 
 use super::{parse_id, ApiJson};
 use crate::api::ApiError;
-use crate::ingest::{IngestReport, McapQuery};
+use crate::ingest::IngestReport;
 use crate::service::MomentsAnswer;
 use crate::service::{rfc3339, Service};
 use crate::store::DatasetInfo;
@@ -242,8 +242,50 @@ pub async fn get_dataset(
     Ok(Json(service.dataset(id).await?.into()))
 }
 
-/// Stream transitions into a dataset (NDJSON, CSV, a JSON array, or a ROS 2 bag as MCAP), all
-/// or nothing.
+/// The upload route's query, for the document: the union of `ingest::McapQuery` (§5.1d) and
+/// `ingest::ParquetQuery` (§5.1e), which share `state`, `feature`, `episode` and `tolerance`.
+/// Each format parses its own, refusing the other's keys.
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+#[allow(dead_code)] // Read by utoipa only; the ingest parses the query itself.
+pub struct UploadQuery {
+    /// MCAP: the pose topic (default `/odom`).
+    pose_topic: Option<String>,
+    /// MCAP: the command topic (default `/cmd_vel`).
+    command_topic: Option<String>,
+    /// MCAP: the control period in seconds (default 0.1).
+    period: Option<f64>,
+    /// MCAP: a longer pose gap starts an episode; an older command is stale (default 5 periods).
+    gap: Option<f64>,
+    /// MCAP: how far out of log-time order messages may come, seconds (default 1).
+    reorder: Option<f64>,
+    /// MCAP: twist field per action parameter (`linear.x,angular.z`).
+    command: Option<String>,
+    /// Both: largest distance from a command or logged action parameters to the action
+    /// (default 0.05).
+    tolerance: Option<f64>,
+    /// MCAP: pose field per state dimension (`x,y,yaw`); Parquet: state columns.
+    state: Option<String>,
+    /// MCAP: the feature values of every row; Parquet: feature columns.
+    feature: Option<String>,
+    /// MCAP: the episode name prefix; Parquet: the episode column.
+    episode: Option<String>,
+    /// Parquet: next-state columns (rows are transitions; otherwise frames).
+    next_state: Option<String>,
+    /// Parquet: the action column (an index or a name).
+    action: Option<String>,
+    /// Parquet: action-parameter columns, matched to the nearest action.
+    action_params: Option<String>,
+    /// Parquet: the step column.
+    step: Option<String>,
+    /// Parquet: the propensity column.
+    propensity: Option<String>,
+    /// Parquet: the reward column.
+    reward: Option<String>,
+}
+
+/// Stream transitions into a dataset (NDJSON, CSV, a JSON array, a ROS 2 bag as MCAP, or a
+/// Parquet file), all or nothing.
 #[utoipa::path(
     post,
     path = "/v1/datasets/{id}/transitions",
@@ -251,14 +293,15 @@ pub async fn get_dataset(
     params(
         ("id" = uuid::Uuid, Path, description = "Dataset id"),
         ("Idempotency-Key" = Option<String>, Header, description = "Replays the stored reply of an earlier request with the same key"),
-        McapQuery,
+        UploadQuery,
     ),
     request_body(content(
             (String = "application/x-ndjson"),
             (String = "text/csv"),
             (Vec<Object> = "application/json"),
             (Vec<u8> = "application/x-mcap"),
-        ), description = "NDJSON (application/x-ndjson), CSV with a header row (text/csv) or a JSON array (application/json) of transitions (docs/design.md §5.1a), or an MCAP file of ROS 2 pose and command messages (application/x-mcap), resampled as the query parameters say (§5.1d); the query parameters are for MCAP only"),
+            (Vec<u8> = "application/vnd.apache.parquet"),
+        ), description = "NDJSON (application/x-ndjson), CSV with a header row (text/csv) or a JSON array (application/json) of transitions (docs/design.md §5.1a); an MCAP file of ROS 2 pose and command messages (application/x-mcap), resampled as the query parameters say (§5.1d); or a Parquet file of frames or transitions (application/vnd.apache.parquet) with a column mapping in the query (§5.1e). The query parameters are for MCAP and Parquet only"),
     responses(
         (status = 201, description = "All rows stored", body = IngestReport),
         (status = 200, description = "Idempotent replay of an earlier request", body = IngestReport),
