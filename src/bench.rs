@@ -12,6 +12,7 @@ use std::fmt::Write as _;
 use std::time::Instant;
 
 pub mod import_mcap;
+pub mod import_parquet;
 
 /// What to upload.
 #[derive(Debug, Clone)]

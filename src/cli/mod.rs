@@ -74,6 +74,25 @@ enum BenchCommand {
     /// A generated ROS 2 bag imported into SQLite through the MCAP upload path, against the
     /// NDJSON upload of as many transitions (docs/design.md §5.1d).
     ImportMcap(McapBenchArgs),
+    /// A generated LeRobot-layout Parquet file imported into SQLite through the Parquet upload
+    /// path, against the NDJSON upload of as many transitions (docs/design.md §5.1e).
+    ImportParquet(ParquetBenchArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct ParquetBenchArgs {
+    /// Frames to generate (about one transition each).
+    #[arg(long, default_value_t = 1_000_000)]
+    frames: usize,
+    /// Frames per episode.
+    #[arg(long, default_value_t = 1000)]
+    episode_frames: usize,
+    /// Rows per row group.
+    #[arg(long, default_value_t = 131_072)]
+    row_group_rows: usize,
+    /// Seed.
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
 }
 
 #[derive(Debug, clap::Args)]
@@ -363,6 +382,18 @@ pub fn run() -> ExitCode {
             };
             let r = runtime().and_then(|rt| rt.block_on(crate::bench::import_mcap::run(&opts)));
             print_json("bench import-mcap", r)
+        }
+        Command::Bench {
+            which: BenchCommand::ImportParquet(a),
+        } => {
+            let opts = crate::bench::import_parquet::ParquetBenchOptions {
+                frames: a.frames,
+                episode_frames: a.episode_frames,
+                row_group_rows: a.row_group_rows,
+                seed: a.seed,
+            };
+            let r = runtime().and_then(|rt| rt.block_on(crate::bench::import_parquet::run(&opts)));
+            print_json("bench import-parquet", r)
         }
     }
 }
