@@ -4,7 +4,7 @@ Needs a running server (a release build: `cargo run --release -- serve --insecur
 Plans a 4096-state policy on the quickstart logs, then times, in interleaved rounds:
 
 - ``session``: ``ActionSession.action``, one state per round trip on one stream (a control loop);
-- ``window``: ``ActionSession.actions`` with 64 states in flight on one stream;
+- ``many``: ``ActionSession.actions``, the states fed to a stream straight from the list;
 - ``batch``: ``PlannerClient.actions`` (``GetActions``, 1024 states per call);
 - ``unary``: ``PlannerClient.action`` (``GetAction``), one call per state;
 - ``rust-stream``: the baseline, ``causalnav loadtest --rpc stream --concurrency 1`` (the Rust
@@ -71,9 +71,9 @@ def main() -> None:
             for state in states:
                 s.action(state, [0.6])
 
-    def window() -> None:
+    def many() -> None:
         with client.session(policy) as s:
-            for _ in s.actions(states, features, window=64):
+            for _ in s.actions(states, features):
                 pass
 
     def batch() -> None:
@@ -94,7 +94,7 @@ def main() -> None:
             env=env, capture_output=True, text=True, check=True)
         return float(json.loads(out.stdout)["qps"])
 
-    modes = {"session": (session, len(states)), "window": (window, len(states)),
+    modes = {"session": (session, len(states)), "many": (many, len(states)),
              "batch": (batch, len(states)), "unary": (unary, len(states) // 4)}
     rates = {name: [] for name in modes}
     if args.cli:

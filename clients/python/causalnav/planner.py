@@ -74,6 +74,19 @@ def _action_of(reply: Any) -> Action:
     )
 
 
+def _checked(reply: Any, request_id: str) -> Action:
+    """A stream reply as an answer: it must carry its request's id, and an error raises."""
+    if reply.request_id != request_id:
+        raise TransportError(
+            "transport", f"stream reply {reply.request_id!r} for request {request_id!r}"
+        )
+    if reply.HasField("error"):
+        err = reply.error
+        name = _STATUS_NAMES.get(err.code, str(err.code))
+        raise error_class(err.reason)(err.reason, err.message, {}, name)
+    return _action_of(reply)
+
+
 def _request(policy: str, state: Sequence[float], feature: Sequence[float], request_id: str = ""):
     return pb.ActionRequest(policy=policy, state=state, feature=feature, request_id=request_id)
 
@@ -203,17 +216,17 @@ class ActionSession:
     """One long-lived ``StreamActions`` stream (docs/design.md §5.2).
 
     :meth:`action` sends one state and returns its answer (lockstep, as a control loop runs).
-    :meth:`actions` keeps up to ``window`` states in flight on the same stream, for throughput
-    when the states are known ahead. A message the server cannot answer raises its error for
-    that call only; the stream stays open, as the server keeps it open.
+    :meth:`actions` answers many states known ahead on a stream of their own, fed straight from
+    the list, for throughput. A message the server cannot answer raises its error for that call
+    only; the session's stream stays open, as the server keeps it open.
     """
 
     def __init__(self, stub: Any, policy: str, metadata: Tuple[Tuple[str, str], ...]) -> None:
         self.policy = policy
+        self._stub = stub
+        self._metadata = metadata
         self._outbox: "queue.SimpleQueue[Any]" = queue.SimpleQueue()
-        self._replies = stub.StreamActions(
-            iter(self._outbox.get, _END), metadata=metadata
-        )
+        self._replies = stub.StreamActions(iter(self._outbox.get, _END), metadata=metadata)
         self._next_id = 0
         self._lock = threading.Lock()
         self._closed = False
@@ -244,15 +257,7 @@ class ActionSession:
             raise TransportError("transport", "the server ended the stream") from None
         except grpc.RpcError as e:
             raise _error_from_rpc(e) from None
-        if reply.request_id != request_id:
-            raise TransportError(
-                "transport", f"stream reply {reply.request_id!r} for request {request_id!r}"
-            )
-        if reply.HasField("error"):
-            err = reply.error
-            name = _STATUS_NAMES.get(err.code, str(err.code))
-            raise error_class(err.reason)(err.reason, err.message, {}, name)
-        return _action_of(reply)
+        return _checked(reply, request_id)
 
     def action(self, state: Sequence[float], feature: Sequence[float] = ()) -> Action:
         """The action at one state, over the open stream."""
@@ -265,32 +270,29 @@ class ActionSession:
         self,
         states: Sequence[Sequence[float]],
         features: Optional[Sequence[Sequence[float]]] = None,
-        window: int = 64,
     ) -> Iterator[Action]:
-        """Answers for many states in order, with up to ``window`` requests in flight.
+        """Answers for many states, in order, streamed as they arrive.
 
-        A state the server cannot answer raises its error when its answer is reached; the
-        answers before it have been yielded.
+        They go on a second stream of this session's policy, fed by grpcio straight from the
+        list: no request waits for a reply, and HTTP/2 flow control bounds what is in flight.
+        That is 1.5–1.6 times the throughput of feeding the session's own stream (design
+        §5.1c). A state the server cannot answer raises its error when its answer is reached,
+        after the answers before it; the rest of that stream is then cancelled.
         """
         if self._closed:
             raise ValueError("the session is closed")
         if features is not None and len(features) != len(states):
             raise ValueError(f"{len(features)} features for {len(states)} states")
-        with self._lock:
-            pending: List[str] = []
-            sent = 0
-            try:
-                while sent < len(states) or pending:
-                    while sent < len(states) and len(pending) < window:
-                        feature = () if features is None else features[sent]
-                        pending.append(self._send(states[sent], feature))
-                        sent += 1
-                    yield self._receive(pending.pop(0))
-            finally:
-                # Replies still owed to an abandoned iteration would be read by the next call
-                # as its own; drain them so the stream stays in step.
-                for request_id in pending:
-                    try:
-                        self._receive(request_id)
-                    except CausalnavError:
-                        pass
+        policy = self.policy
+        requests = (
+            _request(policy, s, () if features is None else features[i], str(i))
+            for i, s in enumerate(states)
+        )
+        call = self._stub.StreamActions(requests, metadata=self._metadata)
+        try:
+            for i, reply in enumerate(call):
+                yield _checked(reply, str(i))
+        except grpc.RpcError as e:
+            raise _error_from_rpc(e) from None
+        finally:
+            call.cancel()

@@ -205,12 +205,12 @@ def test_grpc_and_rest_actions_agree(planned, planner, server):
     assert planner.actions("py-track", states, features, batch_size=5) == batch
 
 
-def test_stream_session_in_lockstep_and_windowed(planned, planner):
+def test_stream_session_in_lockstep_and_many_at_once(planned, planner):
     states = [[x, 0.3] for x in np.linspace(-1.5, 1.5, 50)]
     expected = planner.actions("py-track", states, [[0.6]] * len(states))
     with planner.session("py-track") as session:
         lockstep = [session.action(s, [0.6]) for s in states]
-        windowed = list(session.actions(states, [[0.6]] * len(states), window=16))
+        windowed = list(session.actions(states, [[0.6]] * len(states)))
     strip = lambda a: (a.action, a.value, a.q_values, a.policy_version)
     assert [strip(a) for a in lockstep] == [strip(a) for a in expected]
     assert [strip(a) for a in windowed] == [strip(a) for a in expected]
@@ -222,12 +222,12 @@ def test_a_bad_message_fails_alone_and_the_stream_goes_on(planned, planner):
             session.action([1.0, 2.0, 3.0], [0.6])
         assert err.value.code == "invalid_query" and err.value.status == "INVALID_ARGUMENT"
         assert session.action([0.0, 0.0], [0.6]).policy_version >= 1
-        # In a window: the answers before the bad state arrive, its error is raised, the
-        # replies still owed are drained, and the stream is still in step afterwards.
+        # Many at once: the answers before the bad state arrive, then its error is raised, and
+        # the session's own stream is still in step afterwards.
         states = [[0.1, 0.1], [0.2, 0.2], [9.0], [0.3, 0.3], [0.4, 0.4]]
         answered = []
         with pytest.raises(InvalidRequest):
-            for answer in session.actions(states, [[0.6]] * 5, window=4):
+            for answer in session.actions(states, [[0.6]] * 5):
                 answered.append(answer)
         assert len(answered) == 2
         # A reply out of step would carry another request's id and raise TransportError.
