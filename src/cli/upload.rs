@@ -529,12 +529,23 @@ mod tests {
 
     #[test]
     fn formats_follow_the_extension_case_insensitively() {
+        // The container formats' content types are the ingest's own.
+        assert_eq!(
+            FileFormat::Mcap.content_type(),
+            crate::ingest::MCAP_CONTENT_TYPE
+        );
+        assert_eq!(
+            FileFormat::Parquet.content_type(),
+            crate::ingest::PARQUET_CONTENT_TYPE
+        );
         let f = |p: &str| FileFormat::from_path(Path::new(p));
         assert_eq!(f("logs/run1.ndjson"), Some(FileFormat::Ndjson));
         assert_eq!(f("run.JSONL"), Some(FileFormat::Ndjson));
         assert_eq!(f("run.csv"), Some(FileFormat::Csv));
         assert_eq!(f("run.json"), Some(FileFormat::Json));
-        assert_eq!(f("run.parquet"), None);
+        assert_eq!(f("bag/run.MCAP"), Some(FileFormat::Mcap));
+        assert_eq!(f("run.parquet"), Some(FileFormat::Parquet));
+        assert_eq!(f("run.txt"), None);
         assert_eq!(f("run"), None);
     }
 
