@@ -220,3 +220,73 @@ pub async fn run(opts: &UploadBenchOptions) -> Result<UploadReport, String> {
         database_mib,
     })
 }
+
+/// A container file's import from disk into a fresh SQLite dataset of the reference schema
+/// (docs/design.md §5.1d, §5.1e), timed with its peak memory, and the NDJSON upload of as many
+/// rows in the same run as the baseline.
+struct FileImport {
+    transitions: u64,
+    import_s: f64,
+    peak_rss_mib: Option<f64>,
+    peak_rss_reset: bool,
+    ndjson_rows_per_s: f64,
+}
+
+/// Import `file` (inside `dir`, which is removed before the baseline opens its own) and check
+/// that it stored `expected` transitions.
+async fn import_file(
+    dir: ScratchDir,
+    file: &std::path::Path,
+    content_type: &str,
+    query: &str,
+    expected: u64,
+    seed: u64,
+) -> Result<FileImport, String> {
+    let url = format!("sqlite:{}", dir.0.join("bench.db").display());
+    let store = store::connect(&url).await.map_err(|e| e.to_string())?;
+    let info = store
+        .create_dataset("bench", &reference_schema())
+        .await
+        .map_err(|e| e.to_string())?;
+    let peak_rss_reset = causalnav_core::bench::reset_peak_rss();
+    let t = Instant::now();
+    let f = tokio::fs::File::open(file)
+        .await
+        .map_err(|e| e.to_string())?;
+    let body = tokio_util::io::ReaderStream::with_capacity(f, 1 << 16);
+    let report = crate::ingest::ingest_with_query(
+        store.as_ref(),
+        info.id,
+        Some(content_type),
+        Some(query),
+        body,
+        None,
+        u64::MAX,
+    )
+    .await
+    .map_err(|e| e.to_string())?;
+    let import_s = t.elapsed().as_secs_f64();
+    let peak_rss_mib = causalnav_core::bench::peak_rss_mib();
+    if report.inserted != expected {
+        return Err(format!(
+            "stored {} transitions, expected {expected}: {:?}",
+            report.inserted, report.import
+        ));
+    }
+    drop(store);
+    drop(dir);
+    let ndjson = run(&UploadBenchOptions {
+        rows: report.inserted as usize,
+        chunk_bytes: 64 * 1024,
+        seed,
+        format: UploadFormat::Ndjson,
+    })
+    .await?;
+    Ok(FileImport {
+        transitions: report.inserted,
+        import_s,
+        peak_rss_mib,
+        peak_rss_reset,
+        ndjson_rows_per_s: ndjson.rows_per_s,
+    })
+}

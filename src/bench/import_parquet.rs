@@ -2,9 +2,8 @@
 //! read from disk through the upload route's Parquet path into a fresh SQLite file
 //! (docs/design.md §5.1e), with peak memory, against the NDJSON upload of as many transitions in
 //! the same run.
-use super::{reference_schema, ScratchDir, UploadBenchOptions};
-use crate::ingest::{ingest_with_query, UploadFormat, PARQUET_CONTENT_TYPE};
-use crate::store;
+use super::{reference_schema, ScratchDir};
+use crate::ingest::PARQUET_CONTENT_TYPE;
 use arrow_array::builder::{FixedSizeListBuilder, Float32Builder};
 use arrow_array::{ArrayRef, Float64Array, Int64Array, RecordBatch};
 use rand::rngs::StdRng;
@@ -132,61 +131,28 @@ pub async fn run(opts: &ParquetBenchOptions) -> Result<ParquetBenchReport, Strin
     let generate_s = t.elapsed().as_secs_f64();
     let file_bytes = std::fs::metadata(&path).map_err(|e| e.to_string())?.len();
 
-    let url = format!("sqlite:{}", dir.0.join("bench.db").display());
-    let store = store::connect(&url).await.map_err(|e| e.to_string())?;
-    let info = store
-        .create_dataset("bench", &reference_schema())
-        .await
-        .map_err(|e| e.to_string())?;
-    let peak_rss_reset = causalnav_core::bench::reset_peak_rss();
-    let t = Instant::now();
-    let file = tokio::fs::File::open(&path)
-        .await
-        .map_err(|e| e.to_string())?;
-    let body = tokio_util::io::ReaderStream::with_capacity(file, 1 << 16);
-    let report = ingest_with_query(
-        store.as_ref(),
-        info.id,
-        Some(PARQUET_CONTENT_TYPE),
-        Some("feature=friction&tolerance=0.02"),
-        body,
-        None,
-        u64::MAX,
-    )
-    .await
-    .map_err(|e| e.to_string())?;
-    let import_s = t.elapsed().as_secs_f64();
-    let peak_rss_mib = causalnav_core::bench::peak_rss_mib();
     let episodes = opts.frames.div_ceil(opts.episode_frames) as u64;
     let expected = opts.frames as u64 - episodes;
-    if report.inserted != expected {
-        return Err(format!(
-            "stored {} transitions, expected {expected}: {:?}",
-            report.inserted, report.import
-        ));
-    }
-    // The baseline opens its own scratch directory under the same name.
-    drop(store);
-    drop(dir);
-
-    let ndjson = super::run(&UploadBenchOptions {
-        rows: report.inserted as usize,
-        chunk_bytes: 64 * 1024,
-        seed: opts.seed,
-        format: UploadFormat::Ndjson,
-    })
+    let done = super::import_file(
+        dir,
+        &path,
+        PARQUET_CONTENT_TYPE,
+        "feature=friction&tolerance=0.02",
+        expected,
+        opts.seed,
+    )
     .await?;
-    let transitions_per_s = report.inserted as f64 / import_s;
+    let transitions_per_s = done.transitions as f64 / done.import_s;
     Ok(ParquetBenchReport {
-        transitions: report.inserted,
+        transitions: done.transitions,
         frames: opts.frames as u64,
         file_mib: file_bytes as f64 / (1024.0 * 1024.0),
         generate_s,
-        import_s,
+        import_s: done.import_s,
         transitions_per_s,
-        peak_rss_mib,
-        peak_rss_reset,
-        ndjson_transitions_per_s: ndjson.rows_per_s,
-        over_ndjson: transitions_per_s / ndjson.rows_per_s,
+        peak_rss_mib: done.peak_rss_mib,
+        peak_rss_reset: done.peak_rss_reset,
+        ndjson_transitions_per_s: done.ndjson_rows_per_s,
+        over_ndjson: transitions_per_s / done.ndjson_rows_per_s,
     })
 }

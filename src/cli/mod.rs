@@ -278,13 +278,7 @@ pub fn run() -> ExitCode {
         Command::Upload(args) => {
             let r =
                 runtime().and_then(|rt| rt.block_on(run_upload(&args)).map_err(|e| e.to_string()));
-            match r {
-                Ok(outcome) => {
-                    eprintln!("upload: {}", upload::summary(&outcome));
-                    print_json("upload", Ok::<_, String>(outcome.report))
-                }
-                Err(e) => exit("upload", Err(e)),
-            }
+            print_upload("upload", r)
         }
         Command::Import {
             which: ImportCommand::Mcap(args),
@@ -293,13 +287,7 @@ pub fn run() -> ExitCode {
                 rt.block_on(upload::run_import_mcap(&args))
                     .map_err(|e| e.to_string())
             });
-            match r {
-                Ok(outcome) => {
-                    eprintln!("import: {}", upload::summary(&outcome));
-                    print_json("import", Ok::<_, String>(outcome.report))
-                }
-                Err(e) => exit("import", Err(e)),
-            }
+            print_upload("import", r)
         }
         Command::Import {
             which: ImportCommand::Parquet(args),
@@ -308,13 +296,7 @@ pub fn run() -> ExitCode {
                 rt.block_on(upload::run_import_parquet(&args))
                     .map_err(|e| e.to_string())
             });
-            match r {
-                Ok(outcome) => {
-                    eprintln!("import: {}", upload::summary(&outcome));
-                    print_json("import", Ok::<_, String>(outcome.report))
-                }
-                Err(e) => exit("import", Err(e)),
-            }
+            print_upload("import", r)
         }
         Command::Experiment { args } => run_experiment(&args),
         Command::Bench {
@@ -395,6 +377,17 @@ pub fn run() -> ExitCode {
             let r = runtime().and_then(|rt| rt.block_on(crate::bench::import_parquet::run(&opts)));
             print_json("bench import-parquet", r)
         }
+    }
+}
+
+/// An upload's outcome: its sentence on stderr and its report as JSON, or the refusal.
+fn print_upload(what: &str, r: Result<upload::UploadOutcome, String>) -> ExitCode {
+    match r {
+        Ok(outcome) => {
+            eprintln!("{what}: {}", upload::summary(&outcome));
+            print_json(what, Ok::<_, String>(outcome.report))
+        }
+        Err(e) => exit(what, Err(e)),
     }
 }
 

@@ -110,6 +110,14 @@ impl BodyKind {
     }
 }
 
+/// A container format's mapping from the route's query; unknown keys are refused by name.
+fn mapping_query<T: serde::de::DeserializeOwned>(query: &str) -> Result<T, IngestError> {
+    serde_urlencoded::from_str(query).map_err(|e| IngestError::Mapping {
+        field: "query".into(),
+        reason: e.to_string(),
+    })
+}
+
 /// The decoder of one upload body: records (NDJSON, CSV, JSON array) or an MCAP container.
 // One lives per request, on its task's stack frame: the variants' sizes do not matter.
 #[allow(clippy::large_enum_variant)]
@@ -140,24 +148,13 @@ impl<'s> BodyDecoder<'s> {
                 Ok(BodyDecoder::Records(RecordParser::new(format, schema)))
             }
             BodyKind::Mcap => {
-                let parsed: McapQuery =
-                    serde_urlencoded::from_str(query).map_err(|e| IngestError::Mapping {
-                        field: "query".into(),
-                        reason: e.to_string(),
-                    })?;
-                let mapping = mcap::McapMapping::resolve(&parsed, schema)?;
+                let mapping = mcap::McapMapping::resolve(&mapping_query(query)?, schema)?;
                 Ok(BodyDecoder::Mcap(mcap::McapDecoder::new(schema, mapping)))
             }
-            BodyKind::Parquet => {
-                let parsed: ParquetQuery =
-                    serde_urlencoded::from_str(query).map_err(|e| IngestError::Mapping {
-                        field: "query".into(),
-                        reason: e.to_string(),
-                    })?;
-                Ok(BodyDecoder::Parquet(parquet::ParquetDecoder::new(
-                    schema, parsed,
-                )?))
-            }
+            BodyKind::Parquet => Ok(BodyDecoder::Parquet(parquet::ParquetDecoder::new(
+                schema,
+                mapping_query(query)?,
+            )?)),
         }
     }
 
@@ -388,8 +385,8 @@ where
     .await
 }
 
-/// [`ingest`] with the upload route's query string, which an MCAP body reads as its mapping
-/// (docs/design.md §5.1d) and the record formats refuse.
+/// [`ingest`] with the upload route's query string, which MCAP and Parquet bodies read as their
+/// mapping (docs/design.md §5.1d, §5.1e) and the record formats refuse.
 pub async fn ingest_with_query<S, E>(
     store: &dyn Store,
     dataset: Uuid,
