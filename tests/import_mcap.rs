@@ -242,28 +242,8 @@ async fn import(
     query: &str,
     frame: usize,
 ) -> Result<(IngestReport, Dataset), IngestError> {
-    let t = TestStore::sqlite().await;
-    let info = t
-        .store
-        .create_dataset("bag", &schema())
-        .await
-        .expect("create");
-    let pieces: Vec<Result<bytes::Bytes, std::io::Error>> = body
-        .chunks(frame)
-        .map(|c| Ok(bytes::Bytes::copy_from_slice(c)))
-        .collect();
-    let result = ingest_with_query(
-        t.store.as_ref(),
-        info.id,
-        Some(MCAP_CONTENT_TYPE),
-        Some(query),
-        futures::stream::iter(pieces),
-        None,
-        u64::MAX,
-    )
-    .await;
-    let loaded = t.store.load_dataset(info.id).await.expect("load");
-    t.cleanup().await;
+    let (result, loaded) =
+        store_support::ingest_in_pieces(&schema(), MCAP_CONTENT_TYPE, query, &body, frame).await;
     result.map(|r| (r, loaded))
 }
 

@@ -8,12 +8,9 @@ mod store_support;
 
 use arrow_array::builder::{FixedSizeListBuilder, Float32Builder};
 use arrow_array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
-use causalnav::ingest::{
-    ingest_with_query, ImportReport, IngestError, IngestReport, PARQUET_CONTENT_TYPE,
-};
+use causalnav::ingest::{ImportReport, IngestError, IngestReport, PARQUET_CONTENT_TYPE};
 use causalnav_core::estimate::{ActionSpec, Dataset, DimKind, FeatureDim, Schema, StateDim};
 use std::sync::Arc;
-use store_support::TestStore;
 
 fn schema() -> Schema {
     Schema {
@@ -134,29 +131,7 @@ fn lerobot(f: &Frames) -> Vec<u8> {
 }
 
 async fn import(body: Vec<u8>, query: &str) -> (Result<IngestReport, IngestError>, Dataset) {
-    let t = TestStore::sqlite().await;
-    let info = t
-        .store
-        .create_dataset("pq", &schema())
-        .await
-        .expect("create");
-    let pieces: Vec<Result<bytes::Bytes, std::io::Error>> = body
-        .chunks(1000)
-        .map(|c| Ok(bytes::Bytes::copy_from_slice(c)))
-        .collect();
-    let result = ingest_with_query(
-        t.store.as_ref(),
-        info.id,
-        Some(PARQUET_CONTENT_TYPE),
-        Some(query),
-        futures::stream::iter(pieces),
-        None,
-        u64::MAX,
-    )
-    .await;
-    let loaded = t.store.load_dataset(info.id).await.expect("load");
-    t.cleanup().await;
-    (result, loaded)
+    store_support::ingest_in_pieces(&schema(), PARQUET_CONTENT_TYPE, query, &body, 1000).await
 }
 
 fn parquet_report(r: &IngestReport) -> causalnav::ingest::ParquetImportReport {

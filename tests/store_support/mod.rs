@@ -269,3 +269,41 @@ pub fn body_stream(
         .collect();
     futures::stream::iter(frames)
 }
+
+/// Upload `body` in `frame`-byte pieces, with the upload route's `query`, into a fresh SQLite
+/// dataset of `schema`: the ingest's result, and the rows the store holds after it (none when
+/// it refused the upload).
+pub async fn ingest_in_pieces(
+    schema: &Schema,
+    content_type: &str,
+    query: &str,
+    body: &[u8],
+    frame: usize,
+) -> (
+    Result<causalnav::ingest::IngestReport, causalnav::ingest::IngestError>,
+    causalnav_core::estimate::Dataset,
+) {
+    let t = TestStore::sqlite().await;
+    let info = t
+        .store
+        .create_dataset("import", schema)
+        .await
+        .expect("create");
+    let pieces: Vec<Result<bytes::Bytes, std::io::Error>> = body
+        .chunks(frame)
+        .map(|c| Ok(bytes::Bytes::copy_from_slice(c)))
+        .collect();
+    let result = causalnav::ingest::ingest_with_query(
+        t.store.as_ref(),
+        info.id,
+        Some(content_type),
+        Some(query),
+        futures::stream::iter(pieces),
+        None,
+        u64::MAX,
+    )
+    .await;
+    let loaded = t.store.load_dataset(info.id).await.expect("load");
+    t.cleanup().await;
+    (result, loaded)
+}
