@@ -4,8 +4,8 @@
 //! plus one record, whatever the upload's size; any invalid row rolls the whole upload back.
 //!
 //! `framing` finds records in the byte stream, `json` and `csv` decode one record each, `mcap`
-//! turns a ROS 2 bag into transitions (§5.1d), `error` says why an upload was refused; this file
-//! is the loop that ties them to the store.
+//! turns a ROS 2 bag into transitions (§5.1d) and `parquet` a Parquet file (§5.1e), `error` says
+//! why an upload was refused; this file is the loop that ties them to the store.
 mod csv;
 mod error;
 mod framing;
@@ -118,7 +118,8 @@ fn mapping_query<T: serde::de::DeserializeOwned>(query: &str) -> Result<T, Inges
     })
 }
 
-/// The decoder of one upload body: records (NDJSON, CSV, JSON array) or an MCAP container.
+/// The decoder of one upload body: records (NDJSON, CSV, JSON array), an MCAP container or a
+/// Parquet file.
 // One lives per request, on its task's stack frame: the variants' sizes do not matter.
 #[allow(clippy::large_enum_variant)]
 enum BodyDecoder<'s> {
