@@ -174,12 +174,7 @@ pub async fn run(opts: &UploadBenchOptions) -> Result<UploadReport, String> {
 
     let dir = ScratchDir::new()?;
     let path = dir.0.join("bench.db");
-    let url = format!("sqlite:{}", path.display());
-    let store = store::connect(&url).await.map_err(|e| e.to_string())?;
-    let info = store
-        .create_dataset("bench", &reference_schema())
-        .await
-        .map_err(|e| e.to_string())?;
+    let (store, info) = bench_dataset(&path).await?;
     let peak_rss_reset = causalnav_core::bench::reset_peak_rss();
     let t = Instant::now();
     let report = ingest(
@@ -221,6 +216,19 @@ pub async fn run(opts: &UploadBenchOptions) -> Result<UploadReport, String> {
     })
 }
 
+/// A new SQLite file at `path` holding one empty dataset of the reference schema.
+async fn bench_dataset(
+    path: &std::path::Path,
+) -> Result<(std::sync::Arc<dyn store::Store>, store::DatasetInfo), String> {
+    let url = format!("sqlite:{}", path.display());
+    let store = store::connect(&url).await.map_err(|e| e.to_string())?;
+    let info = store
+        .create_dataset("bench", &reference_schema())
+        .await
+        .map_err(|e| e.to_string())?;
+    Ok((store, info))
+}
+
 /// A container file's import from disk into a fresh SQLite dataset of the reference schema
 /// (docs/design.md §5.1d, §5.1e), timed with its peak memory, and the NDJSON upload of as many
 /// rows in the same run as the baseline.
@@ -242,12 +250,7 @@ async fn import_file(
     expected: u64,
     seed: u64,
 ) -> Result<FileImport, String> {
-    let url = format!("sqlite:{}", dir.0.join("bench.db").display());
-    let store = store::connect(&url).await.map_err(|e| e.to_string())?;
-    let info = store
-        .create_dataset("bench", &reference_schema())
-        .await
-        .map_err(|e| e.to_string())?;
+    let (store, info) = bench_dataset(&dir.0.join("bench.db")).await?;
     let peak_rss_reset = causalnav_core::bench::reset_peak_rss();
     let t = Instant::now();
     let f = tokio::fs::File::open(file)
