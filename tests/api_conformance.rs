@@ -80,6 +80,9 @@ async fn schemathesis_finds_no_failure_on_any_route() {
         .args(["--url", &app.rest.base])
         .args(["--header", &format!("Authorization: Bearer {ADMIN}")])
         .args(["--max-examples", MAX_EXAMPLES])
+        // The unfiltered job stream never ends by design (docs/design.md §5.5), so no request
+        // to it completes; tests/api_dashboard.rs checks it, and its one-job form, directly.
+        .args(["--exclude-path", "/v1/jobs/events"])
         .args(["--seed", "20261220"])
         .args(["--workers", "2"])
         .args(["--request-timeout", "30"])

@@ -7,7 +7,7 @@ use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
 use utoipa::openapi::{Ref, RefOr};
 use utoipa::{Modify, OpenApi, ToSchema};
 
-use super::rest::{datasets, jobs, operations, policies};
+use super::rest::{dashboard, datasets, jobs, operations, policies};
 
 /// Adds the bearer-token security scheme the handlers refer to (docs/design.md §5.3).
 struct BearerScheme;
@@ -138,10 +138,12 @@ impl Modify for ErrorResponses {
     info(title = "causalnav", description = "De-biased motion models and diffusion-MDP policies as a service (docs/design.md §5)."),
     paths(
         datasets::create_dataset, datasets::list_datasets, datasets::get_dataset,
-        datasets::upload_transitions, datasets::estimate_moments,
-        jobs::create_job, jobs::list_jobs, jobs::get_job, jobs::cancel_job,
+        datasets::upload_transitions, datasets::estimate_moments, datasets::dataset_coverage,
+        jobs::create_job, jobs::list_jobs, jobs::get_job, jobs::cancel_job, jobs::job_events,
         policies::list_policies, policies::get_policy, policies::policy_action,
+        policies::policy_slice,
         operations::healthz, operations::readyz, operations::metrics, operations::openapi,
+        dashboard::ui_page, dashboard::ui_asset,
     ),
     // Named only by `GET /v1/jobs`'s query, which utoipa does not collect from.
     components(schemas(crate::store::JobStatus)),
@@ -151,6 +153,7 @@ impl Modify for ErrorResponses {
         (name = "jobs", description = "Estimate and plan jobs (admin scope)"),
         (name = "policies", description = "Published policies and action queries"),
         (name = "operations", description = "Health, readiness, metrics, this document"),
+        (name = "dashboard", description = "The dashboard page at /ui and its assets (no data; the page calls /v1 with an admin token)"),
     )
 )]
 pub struct ApiDoc;

@@ -127,6 +127,9 @@ impl PipelineWork {
             "detail": outcome.termination.detail(iterations),
             "iterations": iterations,
             "changed_per_iteration": changed,
+            // Every iteration's report (changes, residual, value range, step, solver work and
+            // times), which the dashboard plots (docs/design.md §5.5).
+            "history": outcome.reports,
             // Evaluations outside the attainable value bounds, rejected by the planner (§4.4).
             "rejected_evaluations": outcome.reports.iter().filter(|r| !r.in_bounds).count(),
             // One step's displacement in lengthscales: the §4.3 expansion's premise (≪ 1).

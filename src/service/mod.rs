@@ -17,11 +17,16 @@ mod jobs;
 mod metrics;
 mod moments;
 mod policies;
+mod slices;
 
 pub use error::ServiceError;
+pub use jobs::{JOB_WATCH_PERIOD, WATCHED_JOBS};
 pub use metrics::{Metrics, MetricsError};
 pub use moments::{EstimatorCache, MomentsAnswer};
 pub use policies::{ActionOutcome, PolicyCache, PolicyMeta, PolicyRef, ServedPolicy};
+pub use slices::{
+    Coverage, CoverageCells, PolicySlice, SliceAxis, SliceRequest, MAX_COVERAGE_POINTS, MAX_GRID,
+};
 
 /// Request-size limits, all configurable (`serve --help`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

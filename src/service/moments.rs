@@ -73,27 +73,7 @@ impl Service {
         let points =
             QueryPoints::from_rows(points, info.schema.state_dim(), info.schema.feature_dim())
                 .map_err(ServiceError::Points)?;
-        let valid = settings.validate(&info.schema)?;
-        let key = (
-            id,
-            info.rows,
-            serde_json::to_string(settings).unwrap_or_default(),
-        );
-        let cache = &self.inner.estimators;
-        let estimator = match cache.get(&key) {
-            Some(e) => e,
-            None => {
-                let data = Arc::new(self.inner.store.load_dataset(id).await?);
-                let e = tokio::task::spawn_blocking(move || MomentEstimator::new(data, valid))
-                    .await
-                    .map_err(|e| ServiceError::Internal {
-                        reason: format!("estimator worker: {e}"),
-                    })??;
-                let e = Arc::new(e);
-                cache.put(key, e.clone());
-                e
-            }
-        };
+        let (info, estimator) = self.estimator(id, settings).await?;
         let field = tokio::task::spawn_blocking(move || estimator.field(&points))
             .await
             .map_err(|e| ServiceError::Internal {
@@ -103,5 +83,34 @@ impl Service {
             dataset: info,
             field,
         })
+    }
+
+    /// The estimator for dataset `id` under `settings`: the cached one while the dataset's row
+    /// count is unchanged, otherwise built now off the async workers.
+    pub(crate) async fn estimator(
+        &self,
+        id: Uuid,
+        settings: &EstimatorSettings,
+    ) -> Result<(DatasetInfo, Arc<MomentEstimator>), ServiceError> {
+        let info = self.inner.store.get_dataset(id).await?;
+        let valid = settings.validate(&info.schema)?;
+        let key = (
+            id,
+            info.rows,
+            serde_json::to_string(settings).unwrap_or_default(),
+        );
+        let cache = &self.inner.estimators;
+        if let Some(e) = cache.get(&key) {
+            return Ok((info, e));
+        }
+        let data = Arc::new(self.inner.store.load_dataset(id).await?);
+        let e = tokio::task::spawn_blocking(move || MomentEstimator::new(data, valid))
+            .await
+            .map_err(|e| ServiceError::Internal {
+                reason: format!("estimator worker: {e}"),
+            })??;
+        let e = Arc::new(e);
+        cache.put(key, e.clone());
+        Ok((info, e))
     }
 }

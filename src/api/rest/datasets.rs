@@ -1,23 +1,25 @@
 //! `/v1/datasets`: create, list, show, upload transitions, and estimate moments now.
 use std::collections::BTreeMap;
 
-use axum::extract::{Path, RawQuery, State};
+use axum::extract::rejection::QueryRejection;
+use axum::extract::{Path, Query, RawQuery, State};
 use axum::http::HeaderMap;
 use axum::http::StatusCode;
 use axum::Json;
 use serde::{Deserialize, Serialize};
 use utoipa::openapi::schema::{ObjectBuilder, Type};
 use utoipa::openapi::RefOr;
-use utoipa::ToSchema;
+use utoipa::{IntoParams, ToSchema};
 
-use super::{parse_id, ApiJson};
+use super::{parse_id, parse_numbers, query_of, ApiJson};
 use crate::api::ApiError;
 use crate::ingest::IngestReport;
-use crate::service::MomentsAnswer;
 use crate::service::{rfc3339, Service};
+use crate::service::{Coverage, MomentsAnswer, SliceRequest};
 use crate::store::DatasetInfo;
 use causalnav_core::estimate::{
-    ActionOverlap, ActionPrecision, Diagnostics, EstimatorSettings, Schema, ShiftFrame,
+    ActionOverlap, ActionPrecision, Diagnostics, EstimatorKind, EstimatorSettings, Schema,
+    ShiftFrame,
 };
 
 /// Body of `POST /v1/datasets`: a name and the schema of docs/design.md §5.1a.
@@ -397,4 +399,57 @@ pub async fn estimate_moments(
         precision: field.precision(),
         points,
     }))
+}
+
+/// `GET /v1/datasets/{id}/coverage` query: the slice and how many logged states to sample.
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct CoverageQuery {
+    /// State dimension along x (default 0).
+    pub x: Option<usize>,
+    /// State dimension along y (default 1).
+    pub y: Option<usize>,
+    /// Cells per side, 2 to 64 (default 24).
+    #[param(minimum = 2, maximum = 64)]
+    pub grid: Option<usize>,
+    /// A full `(s, c)` point, comma-separated, fixing the dimensions not shown (default: the
+    /// midpoint of the dataset's bounds).
+    pub at: Option<String>,
+    /// Logged states to sample, at most 20000 (default 2000).
+    #[param(maximum = 20000)]
+    pub points: Option<usize>,
+    /// The estimator whose `defined` flags the cells carry: `regression`, `ipw` (default) or `dr`.
+    #[param(value_type = Option<String>)]
+    pub estimator: Option<EstimatorKind>,
+}
+
+/// Where the logs cover a 2-D slice of the state space: sampled logged states by action, and per
+/// grid cell each action's effective sample size and whether its estimate is defined or
+/// unknown (docs/design.md §5.5).
+#[utoipa::path(get, path = "/v1/datasets/{id}/coverage", tag = "datasets",
+    params(("id" = uuid::Uuid, Path, description = "dataset id"), CoverageQuery),
+    responses((status = 200, body = Coverage), (status = 404, description = "no such dataset"),
+              (status = 422, description = "the dataset cannot support this estimate")),
+    security(("bearer" = ["admin"])))]
+pub async fn dataset_coverage(
+    State(service): State<Service>,
+    Path(id): Path<String>,
+    query: Result<Query<CoverageQuery>, QueryRejection>,
+) -> Result<Json<Coverage>, ApiError> {
+    let id = parse_id("id", &id)?;
+    let q = query_of(query)?;
+    let req = SliceRequest {
+        x: q.x.unwrap_or(0),
+        y: q.y.unwrap_or(1),
+        grid: q.grid.unwrap_or(24),
+        at: q
+            .at
+            .as_deref()
+            .map(|t| parse_numbers("at", t))
+            .transpose()?,
+    };
+    let estimator = q.estimator.unwrap_or(EstimatorKind::Ipw);
+    let points = q.points.unwrap_or(2000);
+    Ok(Json(service.coverage(id, &req, estimator, points).await?))
 }

@@ -4,13 +4,18 @@ use axum::extract::Query;
 use serde_json::Value;
 use utoipa::IntoParams;
 
+use std::convert::Infallible;
+use std::time::Duration;
+
 use axum::extract::{Path, State};
 use axum::http::StatusCode;
+use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::Json;
+use futures::{Stream, StreamExt};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use super::{parse_id, ApiJson};
+use super::{parse_id, query_of, ApiJson};
 use crate::api::ApiError;
 use crate::jobs::JobSpec;
 use crate::service::{rfc3339, Service, ServiceError};
@@ -167,4 +172,59 @@ pub async fn cancel_job(
 ) -> Result<Json<JobView>, ApiError> {
     let id = parse_id("id", &id)?;
     Ok(Json(service.cancel_job(id).await?.into()))
+}
+
+/// `GET /v1/jobs/events` query.
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct WatchFilter {
+    /// Follow this job only; the stream then ends once it is terminal.
+    pub job: Option<String>,
+}
+
+/// Live job updates as server-sent events: each `job` event carries a `JobView`, once for every
+/// followed job at connect (the 100 newest, or the one named) and again whenever its status,
+/// stage, progress or cancel flag changes. The store is read every 200 ms; a comment line keeps
+/// the connection alive every 15 s. An `error` event carries a store failure, and ends the stream.
+#[utoipa::path(get, path = "/v1/jobs/events", tag = "jobs", params(WatchFilter),
+    responses((status = 200, content_type = "text/event-stream", body = JobView,
+               description = "`event: job` lines, each `data:` a JobView"),
+              (status = 404, description = "no such job")),
+    security(("bearer" = ["admin"])))]
+pub async fn job_events(
+    State(service): State<Service>,
+    filter: Result<Query<WatchFilter>, QueryRejection>,
+) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
+    let filter = query_of(filter)?;
+    let job = filter
+        .job
+        .as_deref()
+        .map(|j| parse_id("job", j))
+        .transpose()?;
+    if let Some(id) = job {
+        // A job that does not exist is a 404 now, not an event on a stream that looked fine.
+        service.job(id).await?;
+    }
+    let events = service.watch_jobs(job).flat_map(|batch| {
+        let events: Vec<Result<Event, Infallible>> = match batch {
+            Ok(jobs) => jobs
+                .into_iter()
+                .map(|j| {
+                    let view = JobView::from(j);
+                    Ok(Event::default()
+                        .event("job")
+                        .json_data(&view)
+                        .unwrap_or_else(|e| Event::default().event("error").data(e.to_string())))
+                })
+                .collect(),
+            Err(e) => vec![Ok(Event::default().event("error").data(e.to_string()))],
+        };
+        futures::stream::iter(events)
+    });
+    Ok(Sse::new(events).keep_alive(
+        KeepAlive::new()
+            .interval(Duration::from_secs(15))
+            .text("keep-alive"),
+    ))
 }

@@ -7,6 +7,7 @@ use axum::middleware;
 use axum::routing::{get, post};
 use axum::{Json, Router};
 use serde::de::DeserializeOwned;
+use tower_http::compression::CompressionLayer;
 use uuid::Uuid;
 
 use super::auth::{require_scope, RouteAuth, Scope, TokenSet};
@@ -14,15 +15,20 @@ use super::error::ApiError;
 use super::metrics::track_http;
 use crate::service::Service;
 
+pub mod dashboard;
 pub mod datasets;
 pub mod jobs;
 pub mod operations;
 pub mod policies;
 
-use datasets::{create_dataset, estimate_moments, get_dataset, list_datasets, upload_transitions};
-use jobs::{cancel_job, create_job, get_job, list_jobs};
+use dashboard::{ui_asset, ui_page};
+use datasets::{
+    create_dataset, dataset_coverage, estimate_moments, get_dataset, list_datasets,
+    upload_transitions,
+};
+use jobs::{cancel_job, create_job, get_job, job_events, list_jobs};
 use operations::{healthz, metrics, openapi, readyz};
-use policies::{get_policy, list_policies, policy_action};
+use policies::{get_policy, list_policies, policy_action, policy_slice};
 
 /// A JSON body extractor whose rejections (bad syntax, wrong types, missing content type) are
 /// `ApiError`s, so they too get the §5.1 error body.
@@ -66,6 +72,30 @@ pub fn parse_id(field: &str, text: &str) -> Result<Uuid, ApiError> {
     })
 }
 
+/// Parse a comma-separated list of numbers from a query parameter, naming it on failure.
+pub fn parse_numbers(field: &str, text: &str) -> Result<Vec<f64>, ApiError> {
+    text.split(',')
+        .enumerate()
+        .map(|(k, v)| {
+            v.trim().parse::<f64>().map_err(|_| ApiError::BadRequest {
+                field: field.to_owned(),
+                reason: format!("value {k} (`{v}`) is not a number"),
+            })
+        })
+        .collect()
+}
+
+/// Unwrap a query extraction, making its rejection a 400 that names the query.
+pub fn query_of<T>(
+    q: Result<axum::extract::Query<T>, axum::extract::rejection::QueryRejection>,
+) -> Result<T, ApiError> {
+    q.map(|axum::extract::Query(v)| v)
+        .map_err(|rej| ApiError::BadRequest {
+            field: "query".into(),
+            reason: rej.body_text(),
+        })
+}
+
 /// Any path no route matches, answered with the §5.1 error body rather than an empty 404.
 async fn wrong_method(method: axum::http::Method) -> ApiError {
     ApiError::MethodNotAllowed {
@@ -93,11 +123,14 @@ pub fn router(service: Service, tokens: TokenSet) -> Router {
             post(upload_transitions).layer(DefaultBodyLimit::disable()),
         )
         .route("/v1/datasets/{id}/moments", post(estimate_moments))
+        .route("/v1/datasets/{id}/coverage", get(dataset_coverage))
         .route("/v1/jobs", post(create_job).get(list_jobs))
+        .route("/v1/jobs/events", get(job_events))
         .route("/v1/jobs/{id}", get(get_job))
         .route("/v1/jobs/{id}/cancel", post(cancel_job))
         .route("/v1/policies", get(list_policies))
         .route("/v1/policies/{name}", get(get_policy))
+        .route("/v1/policies/{name}/slice", get(policy_slice))
         .route_layer(middleware::from_fn_with_state(
             RouteAuth {
                 tokens: tokens.clone(),
@@ -118,7 +151,11 @@ pub fn router(service: Service, tokens: TokenSet) -> Router {
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
-        .route("/openapi.json", get(openapi));
+        .route("/openapi.json", get(openapi))
+        // The dashboard's page and assets hold no data; every call they make carries a token.
+        .route("/ui", get(ui_page))
+        .route("/ui/", get(ui_page))
+        .route("/ui/{asset}", get(ui_asset));
     Router::new()
         .merge(admin)
         .merge(robot)
@@ -126,6 +163,9 @@ pub fn router(service: Service, tokens: TokenSet) -> Router {
         .fallback(unknown_route)
         .method_not_allowed_fallback(wrong_method)
         .layer(DefaultBodyLimit::max(JSON_BODY_LIMIT))
+        // gzip for clients that ask (a browser always does): a 64 × 64 policy slice shrinks
+        // several-fold. tower-http's default predicate leaves event streams and small bodies alone.
+        .layer(CompressionLayer::new())
         .route_layer(middleware::from_fn_with_state(
             service.metrics().clone(),
             track_http,

@@ -1,15 +1,16 @@
 //! `/v1/policies`: list, show, and the REST form of `GetAction`.
 use serde_json::Value;
 
-use axum::extract::{Path, State};
+use axum::extract::rejection::QueryRejection;
+use axum::extract::{Path, Query, State};
 use axum::Json;
 use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
+use utoipa::{IntoParams, ToSchema};
 
-use super::ApiJson;
+use super::{parse_numbers, query_of, ApiJson};
 use crate::api::ApiError;
 use crate::service::{rfc3339, Service};
-use crate::service::{ActionOutcome, PolicyRef};
+use crate::service::{ActionOutcome, PolicyRef, PolicySlice, SliceRequest};
 use crate::store::{PolicyVersion, PolicyVersionInfo};
 
 /// A policy version as listed.
@@ -123,4 +124,52 @@ pub async fn policy_action(
         .with_label_values(&["rest"])
         .inc();
     Ok(Json(out))
+}
+
+/// `GET /v1/policies/{name}/slice` query.
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct SliceQuery {
+    /// Slice this version instead of the current one.
+    pub version: Option<u64>,
+    /// State dimension along x (default 0).
+    pub x: Option<usize>,
+    /// State dimension along y (default 1).
+    pub y: Option<usize>,
+    /// Cells per side, 2 to 64 (default 64).
+    #[param(minimum = 2, maximum = 64)]
+    pub grid: Option<usize>,
+    /// A full `(s, c)` point, comma-separated, fixing the dimensions not shown (default: the
+    /// midpoint of the support, and its mean feature).
+    pub at: Option<String>,
+}
+
+/// The policy's value and chosen action on a grid over two state dimensions of its support, with
+/// the cells outside the support or without a finite answer marked (docs/design.md §5.5).
+#[utoipa::path(get, path = "/v1/policies/{name}/slice", tag = "policies",
+    params(("name" = String, Path, description = "policy name, or name@version"), SliceQuery),
+    responses((status = 200, body = PolicySlice), (status = 404, description = "no such policy")),
+    security(("bearer" = ["admin"])))]
+pub async fn policy_slice(
+    State(service): State<Service>,
+    Path(name): Path<String>,
+    query: Result<Query<SliceQuery>, QueryRejection>,
+) -> Result<Json<PolicySlice>, ApiError> {
+    let q = query_of(query)?;
+    let mut r = PolicyRef::parse(&name, "name")?;
+    if q.version.is_some() {
+        r.version = q.version;
+    }
+    let req = SliceRequest {
+        x: q.x.unwrap_or(0),
+        y: q.y.unwrap_or(1),
+        grid: q.grid.unwrap_or(64),
+        at: q
+            .at
+            .as_deref()
+            .map(|t| parse_numbers("at", t))
+            .transpose()?,
+    };
+    Ok(Json(service.policy_slice(&r, &req).await?))
 }
