@@ -15,7 +15,7 @@ mod common;
 
 use std::time::{Duration, Instant};
 
-use browser::Browser;
+use browser::{epoch_ms, Browser};
 use common::*;
 use serde_json::{json, Value};
 
@@ -26,19 +26,6 @@ fn median(mut v: Vec<f64>) -> f64 {
     } else {
         v[v.len() / 2]
     }
-}
-
-/// Milliseconds since the epoch of the server's `YYYY-MM-DDTHH:MM:SS.mmmZ`.
-fn epoch_ms(t: &str) -> i64 {
-    let num = |r: std::ops::Range<usize>| t[r].parse::<i64>().expect("a time field");
-    let (y, m, d) = (num(0..4), num(5..7), num(8..10));
-    let (hh, mm, ss, ms) = (num(11..13), num(14..16), num(17..19), num(20..23));
-    let (y, m) = if m <= 2 { (y - 1, m + 9) } else { (y, m - 3) };
-    let era = y.div_euclid(400);
-    let yoe = y - era * 400;
-    let doe = yoe * 365 + yoe / 4 - yoe / 100 + (153 * m + 2) / 5 + d - 1;
-    let days = era * 146097 + doe - 719468;
-    ((days * 24 + hh) * 60 + mm) * 60_000 + ss * 1000 + ms
 }
 
 async fn bench(runs: usize) -> Value {
@@ -104,7 +91,7 @@ async fn bench(runs: usize) -> Value {
             loop {
                 let j = app.job(&job).await;
                 if j["status"] == "succeeded" {
-                    return (chrono_now_ms(), j);
+                    return (wall_clock_ms(), j);
                 }
                 tokio::time::sleep(Duration::from_millis(50)).await;
             }
@@ -117,7 +104,7 @@ async fn bench(runs: usize) -> Value {
             .await
             .as_f64()
             .unwrap_or(f64::NAN);
-        let finished = epoch_ms(j["finished_at"].as_str().unwrap()) as f64;
+        let finished = epoch_ms(j["finished_at"].as_str().unwrap()).unwrap_or(0) as f64;
         page.push(shown - finished);
         poller.push(seen_ms as f64 - finished);
     }
@@ -135,7 +122,7 @@ async fn bench(runs: usize) -> Value {
     })
 }
 
-fn chrono_now_ms() -> i64 {
+fn wall_clock_ms() -> i64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_millis() as i64)

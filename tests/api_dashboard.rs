@@ -61,6 +61,20 @@ async fn the_page_and_its_assets_are_served_without_a_token() {
         total < 150_000,
         "the page and its assets weigh {total} bytes"
     );
+    // The page's routes are in the API document like every other.
+    let (_, doc) = open.get("/openapi.json").await;
+    for path in [
+        "/ui",
+        "/ui/{asset}",
+        "/v1/datasets/{id}/coverage",
+        "/v1/policies/{name}/slice",
+        "/v1/jobs/events",
+    ] {
+        assert!(
+            doc["paths"][path]["get"].is_object(),
+            "{path} is not in /openapi.json"
+        );
+    }
     let (s, body) = open.get("/ui/secrets.json").await;
     assert_eq!(s, StatusCode::NOT_FOUND);
     assert_eq!(body["error"]["code"], "not_found", "{body}");

@@ -8,7 +8,7 @@ mod common;
 
 use std::time::Duration;
 
-use browser::Browser;
+use browser::{epoch_ms, Browser};
 use common::*;
 use serde_json::{json, Value};
 
@@ -39,27 +39,6 @@ async fn console_errors(b: &Browser, allowed: &[&str]) -> Vec<String> {
         .filter(|(level, msg)| level == "SEVERE" && !allowed.iter().any(|a| msg.contains(a)))
         .map(|(_, msg)| msg)
         .collect()
-}
-
-/// Milliseconds since the epoch of a UTC RFC 3339 time with optional fraction (days from the
-/// civil date by the usual era arithmetic).
-fn epoch_ms(t: &str) -> Option<i64> {
-    let num = |r: std::ops::Range<usize>| t.get(r)?.parse::<i64>().ok();
-    let (y, m, d) = (num(0..4)?, num(5..7)?, num(8..10)?);
-    let (hh, mm, ss) = (num(11..13)?, num(14..16)?, num(17..19)?);
-    let frac = t
-        .get(19..)
-        .and_then(|r| r.strip_prefix('.'))
-        .map(|r| r.trim_end_matches('Z'))
-        .map(|r| format!("{r:0<3}")[..3].parse::<i64>().unwrap_or(0))
-        .unwrap_or(0);
-    let (y, m) = if m <= 2 { (y - 1, m + 9) } else { (y, m - 3) };
-    let era = y.div_euclid(400);
-    let yoe = y - era * 400;
-    let doy = (153 * m + 2) / 5 + d - 1;
-    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
-    let days = era * 146097 + doe - 719468;
-    Some(((days * 24 + hh) * 60 + mm) * 60_000 + ss * 1000 + frac)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -211,15 +190,11 @@ async fn every_dashboard_page_in_chromium() {
     b.scroll_to("svg.history-plot").await;
     b.screenshot("job-history").await;
 
-    // A second version of the policy, for the diff.
-    let second = app
-        .plan(&plan_spec(
-            &dataset,
-            "track",
-            256,
-            "-((x - 1)*(x - 1) + y*y)",
-        ))
-        .await;
+    // A second version of the policy, for the diff: another goal, and pessimism, so that the
+    // support's rim beyond the logged states is unknown and masked.
+    let mut v2_spec = plan_spec(&dataset, "track", 256, "-((x - 1)*(x - 1) + y*y)");
+    v2_spec["planner"]["pessimism"] = json!({"n_min": 5, "kappa": 1.0});
+    let second = app.plan(&v2_spec).await;
     assert_eq!(second["status"], "succeeded");
 
     // Policies.
@@ -266,6 +241,7 @@ async fn every_dashboard_page_in_chromium() {
             .filter(|m| m.as_bool() == Some(true))
             .count()
     };
+    assert!(masked(&v2) > 0, "pessimism masks the rim beyond the data");
     assert_eq!(
         b.count("svg#policy-map rect.cell.masked-out, svg#policy-map rect.cell.masked-unknown")
             .await,

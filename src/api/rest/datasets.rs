@@ -415,12 +415,12 @@ pub struct CoverageQuery {
     pub grid: Option<usize>,
     /// A full `(s, c)` point, comma-separated, fixing the dimensions not shown (default: the
     /// midpoint of the dataset's bounds).
+    #[param(pattern = r"^[^,]+(,[^,]+)*$")]
     pub at: Option<String>,
     /// Logged states to sample, at most 20000 (default 2000).
     #[param(maximum = 20000)]
     pub points: Option<usize>,
     /// The estimator whose `defined` flags the cells carry: `regression`, `ipw` (default) or `dr`.
-    #[param(value_type = Option<String>)]
     pub estimator: Option<EstimatorKind>,
 }
 

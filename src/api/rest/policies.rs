@@ -142,6 +142,7 @@ pub struct SliceQuery {
     pub grid: Option<usize>,
     /// A full `(s, c)` point, comma-separated, fixing the dimensions not shown (default: the
     /// midpoint of the support, and its mean feature).
+    #[param(pattern = r"^[^,]+(,[^,]+)*$")]
     pub at: Option<String>,
 }
 

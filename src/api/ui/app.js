@@ -1105,7 +1105,7 @@ function sliceSection(view, name, versions, cur, signal, early) {
   }
   const maskLegend = (a) => {
     const nOut = a.out_of_support.filter(Boolean).length; const nUnk = a.action.filter((x, k) => x == null && !a.out_of_support[k]).length;
-    return [['hatch', null, `out of support (${nOut})`], ['unknown', null, `no finite answer (${nUnk})`], ['support', null, 'supporting state']];
+    return [['hatch', null, `out of support or unknown under pessimism (${nOut})`], ['unknown', null, `no finite answer (${nUnk})`], ['support', null, 'supporting state']];
   };
   const partialLegend = (a) => {
     const n = (a.partial || []).filter(Boolean).length;
@@ -1131,10 +1131,10 @@ function sliceSection(view, name, versions, cur, signal, early) {
     const nUnkV = a.value.filter((v, k) => v == null && !a.out_of_support[k]).length;
   const nUnkA = a.action.filter((x, k) => x == null && !a.out_of_support[k]).length;
     const axisText = `${a.x.name} (${fmt(a.x.min)} to ${fmt(a.x.max)}) by ${a.y.name} (${fmt(a.y.min)} to ${fmt(a.y.max)}), ${G} by ${G} cells`;
-    vfig.label(`Value of policy ${a.name} v${a.version} over ${axisText}: from ${fmt(lo)} to ${fmt(hi)}; ${nOut} cells out of support, ${nUnkV} without a finite value; ${support.length} supporting states.`);
+    vfig.label(`Value of policy ${a.name} v${a.version} over ${axisText}: from ${fmt(lo)} to ${fmt(hi)}; ${nOut} cells out of support or unknown under pessimism, ${nUnkV} without a finite value; ${support.length} supporting states.`);
     const counts = acts.map(() => 0);
     for (const x of a.action) if (x != null && counts[x] != null) counts[x]++;
-    pfig.label(`Action chosen by policy ${a.name} v${a.version} over ${axisText}: ${acts.map((x, i) => `${x.name} ${counts[i]} cells`).join(', ')}; ${nOut} out of support, ${nUnkA} without a finite answer, ${nPartial} where some action has no score.`);
+    pfig.label(`Action chosen by policy ${a.name} v${a.version} over ${axisText}: ${acts.map((x, i) => `${x.name} ${counts[i]} cells`).join(', ')}; ${nOut} out of support or unknown under pessimism, ${nUnkA} without a finite answer, ${nPartial} where some action has no score.`);
     vfig.legend.replaceChildren();
     colourBar(vfig.legend, { lo, hi, label: 'value' });
     vfig.legend.append(swatchList(maskLegend(a)));
