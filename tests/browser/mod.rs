@@ -146,35 +146,47 @@ impl Browser {
         .unwrap_or(0) as usize
     }
 
-    /// Wait until `css` matches exactly `n` elements; fail with what it matched instead.
-    pub async fn wait_count(&self, css: &str, n: usize, timeout: Duration) {
+    /// Poll `probe` every 50 ms until it answers `Ok`; after `timeout`, fail with its last
+    /// `Err` (what the page showed instead) and the errors the page caught.
+    async fn poll<T, F, Fut>(&self, timeout: Duration, probe: F) -> T
+    where
+        F: Fn() -> Fut,
+        Fut: std::future::Future<Output = Result<T, String>>,
+    {
         let deadline = Instant::now() + timeout;
         loop {
-            let got = self.count(css).await;
-            if got == n {
-                return;
+            match probe().await {
+                Ok(v) => return v,
+                Err(what) if Instant::now() > deadline => {
+                    let errors = self.page_errors().await;
+                    panic!("{what} after {timeout:?}; page errors: {errors:?}");
+                }
+                Err(_) => tokio::time::sleep(Duration::from_millis(50)).await,
             }
-            if Instant::now() > deadline {
-                let errors = self.page_errors().await;
-                panic!("`{css}` matched {got} elements, not {n}, after {timeout:?}; page errors: {errors:?}");
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
         }
+    }
+
+    /// Wait until `css` matches exactly `n` elements; fail with what it matched instead.
+    pub async fn wait_count(&self, css: &str, n: usize, timeout: Duration) {
+        self.poll(timeout, || async move {
+            match self.count(css).await {
+                got if got == n => Ok(()),
+                got => Err(format!("`{css}` matched {got} elements, not {n},")),
+            }
+        })
+        .await
     }
 
     /// The first element matching `css`, waiting for it.
     pub async fn wait_for(&self, css: &str, timeout: Duration) -> Element {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some(e) = self.all(css).await.into_iter().next() {
-                return e;
-            }
-            if Instant::now() > deadline {
-                let errors = self.page_errors().await;
-                panic!("no `{css}` after {timeout:?}; page errors: {errors:?}");
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
+        self.poll(timeout, || async move {
+            self.all(css)
+                .await
+                .into_iter()
+                .next()
+                .ok_or_else(|| format!("no `{css}`"))
+        })
+        .await
     }
 
     /// The text of the first element matching `css` ("" when there is none).
@@ -191,18 +203,13 @@ impl Browser {
 
     /// Wait until the text of `css` is `want`.
     pub async fn wait_text(&self, css: &str, want: &str, timeout: Duration) {
-        let deadline = Instant::now() + timeout;
-        loop {
-            let got = self.text(css).await;
-            if got == want {
-                return;
+        self.poll(timeout, || async move {
+            match self.text(css).await {
+                got if got == want => Ok(()),
+                got => Err(format!("`{css}` reads {got:?}, not {want:?},")),
             }
-            if Instant::now() > deadline {
-                let errors = self.page_errors().await;
-                panic!("`{css}` reads {got:?}, not {want:?}, after {timeout:?}; page errors: {errors:?}");
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
+        })
+        .await
     }
 
     /// Scroll the first element matching `css` to the top of the window.

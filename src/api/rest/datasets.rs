@@ -11,11 +11,11 @@ use utoipa::openapi::schema::{ObjectBuilder, Type};
 use utoipa::openapi::RefOr;
 use utoipa::{IntoParams, ToSchema};
 
-use super::{parse_id, parse_numbers, query_of, ApiJson};
+use super::{parse_id, query_of, slice_request, ApiJson};
 use crate::api::ApiError;
 use crate::ingest::IngestReport;
 use crate::service::{rfc3339, Service};
-use crate::service::{Coverage, MomentsAnswer, SliceRequest};
+use crate::service::{Coverage, MomentsAnswer};
 use crate::store::DatasetInfo;
 use causalnav_core::estimate::{
     ActionOverlap, ActionPrecision, Diagnostics, EstimatorKind, EstimatorSettings, Schema,
@@ -439,16 +439,7 @@ pub async fn dataset_coverage(
 ) -> Result<Json<Coverage>, ApiError> {
     let id = parse_id("id", &id)?;
     let q = query_of(query)?;
-    let req = SliceRequest {
-        x: q.x.unwrap_or(0),
-        y: q.y.unwrap_or(1),
-        grid: q.grid.unwrap_or(24),
-        at: q
-            .at
-            .as_deref()
-            .map(|t| parse_numbers("at", t))
-            .transpose()?,
-    };
+    let req = slice_request(q.x, q.y, q.grid, q.at.as_deref(), 24)?;
     let estimator = q.estimator.unwrap_or(EstimatorKind::Ipw);
     let points = q.points.unwrap_or(2000);
     Ok(Json(service.coverage(id, &req, estimator, points).await?))

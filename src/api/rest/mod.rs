@@ -85,6 +85,23 @@ pub fn parse_numbers(field: &str, text: &str) -> Result<Vec<f64>, ApiError> {
         .collect()
 }
 
+/// A slice request from its query parameters (docs/design.md §5.5): dimensions 0 and 1 unless
+/// chosen, `default_grid` cells per side, and `at` parsed from its comma-separated form.
+pub fn slice_request(
+    x: Option<usize>,
+    y: Option<usize>,
+    grid: Option<usize>,
+    at: Option<&str>,
+    default_grid: usize,
+) -> Result<crate::service::SliceRequest, ApiError> {
+    Ok(crate::service::SliceRequest {
+        x: x.unwrap_or(0),
+        y: y.unwrap_or(1),
+        grid: grid.unwrap_or(default_grid),
+        at: at.map(|t| parse_numbers("at", t)).transpose()?,
+    })
+}
+
 /// Unwrap a query extraction, making its rejection a 400 that names the query.
 pub fn query_of<T>(
     q: Result<axum::extract::Query<T>, axum::extract::rejection::QueryRejection>,

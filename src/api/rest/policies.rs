@@ -7,10 +7,10 @@ use axum::Json;
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
-use super::{parse_numbers, query_of, ApiJson};
+use super::{query_of, slice_request, ApiJson};
 use crate::api::ApiError;
 use crate::service::{rfc3339, Service};
-use crate::service::{ActionOutcome, PolicyRef, PolicySlice, SliceRequest};
+use crate::service::{ActionOutcome, PolicyRef, PolicySlice};
 use crate::store::{PolicyVersion, PolicyVersionInfo};
 
 /// A policy version as listed.
@@ -162,15 +162,6 @@ pub async fn policy_slice(
     if q.version.is_some() {
         r.version = q.version;
     }
-    let req = SliceRequest {
-        x: q.x.unwrap_or(0),
-        y: q.y.unwrap_or(1),
-        grid: q.grid.unwrap_or(64),
-        at: q
-            .at
-            .as_deref()
-            .map(|t| parse_numbers("at", t))
-            .transpose()?,
-    };
+    let req = slice_request(q.x, q.y, q.grid, q.at.as_deref(), 64)?;
     Ok(Json(service.policy_slice(&r, &req).await?))
 }
