@@ -278,6 +278,18 @@ async fn every_dashboard_page_in_chromium() {
     b.scroll_to("h1").await;
     b.screenshot("policy").await;
 
+    // A failed job: its page says what went wrong (the reward is NaN wherever x < 0).
+    let broken = app
+        .submit(&plan_spec(&dataset, "broken", 64, "-(x*x) + math::ln(x)"))
+        .await;
+    b.open(&format!("{base}/ui#/jobs/{broken}")).await;
+    b.wait_text("#job-status", "failed", Duration::from_secs(120))
+        .await;
+    let said = b.wait_for("#job-error", WAIT).await.text().await.unwrap();
+    assert!(said.contains("evaluated to NaN"), "{said}");
+    assert_eq!(b.count("button#cancel-job:not([disabled])").await, 0);
+    b.screenshot("job-failed").await;
+
     // The moments explorer: three estimators per action at one point.
     b.open(&format!("{base}/ui#/moments/{dataset}")).await;
     b.wait_count("input.moments-coord", 3, WAIT).await;

@@ -94,13 +94,19 @@ impl Service {
                 if w.job.is_some() && rows.iter().all(|j| j.status.is_terminal()) {
                     w.done = true;
                 }
+                // Only the rows of this read are remembered, so a watch open for weeks holds
+                // at most WATCHED_JOBS marks.
+                let mut seen = HashMap::with_capacity(rows.len());
                 let changed: Vec<JobRecord> = rows
                     .into_iter()
                     .filter(|j| {
                         let mark = JobMark::of(j);
-                        w.seen.insert(j.id, mark.clone()) != Some(mark)
+                        let new = w.seen.get(&j.id) != Some(&mark);
+                        seen.insert(j.id, mark);
+                        new
                     })
                     .collect();
+                w.seen = seen;
                 if !changed.is_empty() || std::mem::take(&mut w.first) {
                     return Some((Ok(changed), w));
                 }
