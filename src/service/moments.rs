@@ -73,7 +73,7 @@ impl Service {
         let points =
             QueryPoints::from_rows(points, info.schema.state_dim(), info.schema.feature_dim())
                 .map_err(ServiceError::Points)?;
-        let (info, estimator) = self.estimator(id, settings).await?;
+        let estimator = self.estimator(&info, settings).await?;
         let field = tokio::task::spawn_blocking(move || estimator.field(&points))
             .await
             .map_err(|e| ServiceError::Internal {
@@ -85,14 +85,14 @@ impl Service {
         })
     }
 
-    /// The estimator for dataset `id` under `settings`: the cached one while the dataset's row
-    /// count is unchanged, otherwise built now off the async workers.
+    /// The estimator for the dataset `info` describes, under `settings`: the cached one while
+    /// the dataset's row count is unchanged, otherwise built now off the async workers.
     pub(crate) async fn estimator(
         &self,
-        id: Uuid,
+        info: &DatasetInfo,
         settings: &EstimatorSettings,
-    ) -> Result<(DatasetInfo, Arc<MomentEstimator>), ServiceError> {
-        let info = self.inner.store.get_dataset(id).await?;
+    ) -> Result<Arc<MomentEstimator>, ServiceError> {
+        let id = info.id;
         let valid = settings.validate(&info.schema)?;
         let key = (
             id,
@@ -101,7 +101,7 @@ impl Service {
         );
         let cache = &self.inner.estimators;
         if let Some(e) = cache.get(&key) {
-            return Ok((info, e));
+            return Ok(e);
         }
         let data = Arc::new(self.inner.store.load_dataset(id).await?);
         let e = tokio::task::spawn_blocking(move || MomentEstimator::new(data, valid))
@@ -111,6 +111,6 @@ impl Service {
             })??;
         let e = Arc::new(e);
         cache.put(key, e.clone());
-        Ok((info, e))
+        Ok(e)
     }
 }

@@ -8,7 +8,9 @@ use utoipa::ToSchema;
 use uuid::Uuid;
 
 use super::{PolicyRef, Service, ServiceError};
-use causalnav_core::estimate::{ActionSpec, EstimatorKind, EstimatorSettings};
+use causalnav_core::estimate::{
+    ActionSpec, Diagnostics, EstimatorKind, EstimatorSettings, MomentField,
+};
 use causalnav_core::QueryPoints;
 
 /// The largest grid side: a slice is at most `MAX_GRID²` = 4096 cells, the moments limit.
@@ -216,6 +218,15 @@ fn column_ranges(flat: &[f64], d: usize) -> Vec<[f64; 2]> {
         .collect()
 }
 
+/// One diagnostic of every action, per query point of `field`.
+fn per_cell<T>(field: &MomentField, f: impl Fn(&Diagnostics) -> T) -> Vec<Vec<T>> {
+    field
+        .diagnostics
+        .chunks_exact(field.actions.max(1))
+        .map(|c| c.iter().map(&f).collect())
+        .collect()
+}
+
 fn midpoint([lo, hi]: [f64; 2]) -> f64 {
     0.5 * (lo + hi)
 }
@@ -264,7 +275,7 @@ impl Service {
             standard_errors: false,
             ..EstimatorSettings::default()
         };
-        let (info, est) = self.estimator(id, &settings).await?;
+        let est = self.estimator(&info, &settings).await?;
         let rows = grid_points(req, &x, &y, &at);
         let points =
             QueryPoints::from_rows(&rows, names.len(), dc).map_err(ServiceError::Points)?;
@@ -274,30 +285,11 @@ impl Service {
             .map_err(|e| ServiceError::Internal {
                 reason: format!("estimator worker: {e}"),
             })??;
-        let na = field.actions;
-        let cells_of = |f: &dyn Fn(&causalnav_core::estimate::Diagnostics) -> f64| {
-            field
-                .diagnostics
-                .chunks_exact(na.max(1))
-                .map(|c| c.iter().map(f).collect::<Vec<f64>>())
-                .collect::<Vec<_>>()
-        };
-        let flags = |f: &dyn Fn(&causalnav_core::estimate::Diagnostics) -> bool| {
-            field
-                .diagnostics
-                .chunks_exact(na.max(1))
-                .map(|c| c.iter().map(f).collect::<Vec<bool>>())
-                .collect::<Vec<_>>()
-        };
         let cells = CoverageCells {
-            ess: cells_of(&|d| d.ess),
-            n: field
-                .diagnostics
-                .chunks_exact(na.max(1))
-                .map(|c| c.iter().map(|d| d.n_a).collect())
-                .collect(),
-            defined: flags(&|d| d.defined),
-            unknown: flags(&|d| d.unknown),
+            ess: per_cell(&field, |d| d.ess),
+            n: per_cell(&field, |d| d.n_a),
+            defined: per_cell(&field, |d| d.defined),
+            unknown: per_cell(&field, |d| d.unknown),
         };
         let data = est.dataset();
         // A fixed stride rather than a random draw: the same request draws the same picture.
