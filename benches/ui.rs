@@ -8,9 +8,9 @@
 //!
 //! `cargo bench --bench ui -- [runs]` (default 5). Needs chromium and chromedriver (Debian's
 //! `chromium`, `chromium-driver`). Prints one JSON document.
-#[path = "../tests/browser/mod.rs"]
+#[path = "../tests/integration/browser/mod.rs"]
 mod browser;
-#[path = "../tests/common/mod.rs"]
+#[path = "../tests/integration/common/mod.rs"]
 mod common;
 
 use std::time::{Duration, Instant};

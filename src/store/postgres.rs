@@ -2,7 +2,7 @@
 use super::clock::{Clock, SystemClock};
 use super::error::StoreError;
 use super::sql::statements::{dataset_cols, job_cols};
-use super::sql::{Dialect, SqlStore};
+use super::sql::{migrator, Dialect, SqlStore};
 use super::types::Engine;
 use sqlx::postgres::{PgConnectOptions, PgPoolOptions, PgQueryResult, Postgres};
 use std::str::FromStr;
@@ -24,6 +24,7 @@ impl Dialect for Postgres {
         "SELECT current_version FROM policy_names WHERE name = $1 FOR UPDATE";
     /// `SKIP LOCKED`: concurrent claimers on other replicas pass over a row being claimed, and
     /// the re-check under the row lock excludes a job another claimer just took.
+    const INIT_SQL: &'static str = include_str!("../../migrations/postgres/0001_init.sql");
     const CLAIM: &'static str = concat!(
         "UPDATE jobs SET status = 'running', stage = 'claimed', lease_owner = $1, ",
         "lease_expires_ms = $2, attempts = attempts + 1, started_ms = COALESCE(started_ms, $3), ",
@@ -67,7 +68,7 @@ impl SqlStore<Postgres> {
             .max_connections(8)
             .connect_with(options)
             .await?;
-        sqlx::migrate!("migrations/postgres").run(&pool).await?;
+        migrator::<Postgres>().run(&pool).await?;
         Ok(Self::from_pool(pool, clock))
     }
 }

@@ -2,7 +2,7 @@
 use super::clock::{Clock, SystemClock};
 use super::error::StoreError;
 use super::sql::statements::{dataset_cols, job_cols};
-use super::sql::{Dialect, SqlStore};
+use super::sql::{migrator, Dialect, SqlStore};
 use super::types::Engine;
 use sqlx::sqlite::{
     Sqlite, SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteQueryResult,
@@ -21,6 +21,7 @@ impl Dialect for Sqlite {
     const LOCK_DATASET: &'static str =
         concat!("SELECT ", dataset_cols!(), " FROM datasets WHERE id = $1");
     const LOCK_NAME: &'static str = "SELECT current_version FROM policy_names WHERE name = $1";
+    const INIT_SQL: &'static str = include_str!("../../migrations/sqlite/0001_init.sql");
     const CLAIM: &'static str = concat!(
         "UPDATE jobs SET status = 'running', stage = 'claimed', lease_owner = $1, ",
         "lease_expires_ms = $2, attempts = attempts + 1, started_ms = COALESCE(started_ms, $3), ",
@@ -64,7 +65,7 @@ impl SqlStore<Sqlite> {
             .max_connections(max)
             .connect_with(options)
             .await?;
-        sqlx::migrate!("migrations/sqlite").run(&pool).await?;
+        migrator::<Sqlite>().run(&pool).await?;
         Ok(Self::from_pool(pool, clock))
     }
 }

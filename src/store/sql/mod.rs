@@ -40,8 +40,28 @@ pub trait Dialect: Database<Arguments: IntoArguments<Self>> {
     /// `$2` at time `$3`, `RETURNING` the job's columns.
     const CLAIM: &'static str;
 
+    /// The engine's schema (`migrations/<engine>/0001_init.sql`), compiled into the binary.
+    const INIT_SQL: &'static str;
+
     /// How many rows a statement changed; sqlx has no engine-independent accessor.
     fn rows_affected(result: &Self::QueryResult) -> u64;
+}
+
+/// The engine's migrations, built at run time from the SQL compiled into the binary rather
+/// than by `sqlx::migrate!`: that macro would make every build compile both SQL drivers (and
+/// SQLite's C source) a second time, for the host. The version, the description and the
+/// checksum (SHA-384 of the SQL) are the ones the macro records for `0001_init.sql`, so stores
+/// created by earlier builds open unchanged.
+pub fn migrator<DB: Dialect>() -> sqlx::migrate::Migrator {
+    use sqlx::migrate::{Migration, MigrationType, Migrator};
+    use sqlx::SqlSafeStr;
+    Migrator::with_migrations(vec![Migration::new(
+        1,
+        "init".into(),
+        MigrationType::Simple,
+        DB::INIT_SQL.into_sql_str(),
+        false,
+    )])
 }
 
 /// A Rust type the store binds as a parameter and reads back from a column on engine `DB`.
@@ -280,5 +300,41 @@ where
             .execute(&mut **tx)
             .await?;
         Ok(id)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::migrator;
+    use sqlx::migrate::Migrator;
+    use std::path::Path;
+
+    /// The compiled-in migrations are exactly what sqlx resolves from `migrations/<engine>`
+    /// (version, description, checksum): a store an earlier build created opens unchanged.
+    async fn matches_directory<DB: super::Dialect>(dir: &str) {
+        let from_dir = Migrator::new(Path::new(env!("CARGO_MANIFEST_DIR")).join(dir))
+            .await
+            .unwrap();
+        let built = migrator::<DB>();
+        let key = |m: &Migrator| -> Vec<_> {
+            m.iter()
+                .map(|x| {
+                    (
+                        x.version,
+                        x.description.to_string(),
+                        x.checksum.to_vec(),
+                        x.no_tx,
+                    )
+                })
+                .collect()
+        };
+        assert_eq!(key(&built), key(&from_dir));
+        assert!(!key(&built).is_empty());
+    }
+
+    #[tokio::test]
+    async fn compiled_in_migrations_match_the_migration_directories() {
+        matches_directory::<sqlx::Sqlite>("migrations/sqlite").await;
+        matches_directory::<sqlx::Postgres>("migrations/postgres").await;
     }
 }

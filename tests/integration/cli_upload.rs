@@ -1,7 +1,7 @@
 //! `causalnav upload` against a real server on ephemeral ports (docs/design.md §5.1, "The
 //! command-line uploader"): every format stored in full, a re-run replayed by the content key,
 //! and refusals printed with the row and column and nothing stored.
-mod common;
+use crate::common;
 
 use common::*;
 use serde_json::Value;

@@ -3,8 +3,8 @@
 //! and compared with the transitions they describe: both pose types, out-of-order messages,
 //! episode gaps, commands beyond the tolerance, a missing topic, a corrupt chunk, and
 //! `causalnav import mcap` against a real server.
-mod common;
-mod store_support;
+use crate::common;
+use crate::store_support;
 
 use causalnav::ingest::ros2::{
     encode_cdr, Header, Odometry, Pose, PoseStamped, Quaternion, Time, Twist, TwistStamped, Vector3,

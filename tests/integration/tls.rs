@@ -1,7 +1,7 @@
 //! TLS on both listeners and mutual TLS on gRPC (docs/design.md §5.3), with a CA and
 //! certificates made at run time: a TLS client gets through, a plaintext client does not, and
 //! under mutual TLS a client certificate from another CA (or none) is refused.
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 

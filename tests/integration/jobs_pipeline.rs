@@ -2,10 +2,9 @@
 //! uploaded through the streaming ingest: the published policy and the stored moment field equal
 //! what the pipeline computes in-process on the same data and settings, and progress rises
 //! through the estimating and planning stages. SQLite and (with TEST_DATABASE_URL) PostgreSQL.
-#[path = "common/eventually.rs"]
-mod eventually;
-mod store_support;
+use crate::store_support;
 
+use crate::common::eventually::*;
 use causalnav::ingest::ingest;
 use causalnav::jobs::*;
 use causalnav::store::*;
@@ -14,7 +13,6 @@ use causalnav_core::estimate::{Dataset, Transition};
 use causalnav_core::pipeline::{learn_and_plan, support_field, Stage};
 use causalnav_core::plan::Policy;
 use causalnav_core::{CancelFlag, QueryPoints};
-use eventually::*;
 use std::cell::RefCell;
 use std::ops::ControlFlow;
 use std::sync::Arc;

@@ -6,7 +6,7 @@
 //!
 //! schemathesis is a Python package; `.ci/run` installs it and names its `st` executable in
 //! `SCHEMATHESIS`. Without that variable the test says it was skipped.
-mod common;
+use crate::common;
 
 use common::*;
 use serde_json::Value;

@@ -1,7 +1,7 @@
 //! The shared test helpers can fail: `eventually` gives up at its timeout naming what it awaited
 //! and what it last saw, and a `TestApp` whose test ends with a job still queued fails, at
 //! `finish()`, when dropped, and after a restart hand-over.
-mod common;
+use crate::common;
 
 use std::ops::ControlFlow;
 use std::time::Duration;

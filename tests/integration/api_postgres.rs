@@ -1,7 +1,7 @@
 //! Two `causalnav serve` processes on one PostgreSQL database (docs/design.md §5): every job runs exactly
 //! once, and both replicas answer queries for the published policies.
 //! Needs `TEST_DATABASE_URL` (`.ci/run` sets it); otherwise prints a skip line.
-mod common;
+use crate::common;
 
 use std::ops::ControlFlow;
 use std::time::Duration;

@@ -1,7 +1,7 @@
 //! The routes behind the dashboard (docs/design.md §5.5) through the real server: the embedded
 //! page and assets, a dataset's coverage slice, a policy's slice against its own action answers,
 //! the live job stream, and each one's refusals by field.
-mod common;
+use crate::common;
 
 use std::time::{Duration, Instant};
 

@@ -1,6 +1,6 @@
 //! Graceful shutdown (docs/design.md §5): an open `StreamActions` stream ends cleanly (status OK) when the
 //! server stops, instead of holding shutdown open or failing the robot's stream.
-mod common;
+use crate::common;
 
 use causalnav::proto::ActionRequest;
 use common::*;

@@ -1,6 +1,6 @@
 //! Bearer-token auth on both protocols (docs/design.md §5.3): 401/UNAUTHENTICATED for missing or wrong
 //! tokens, 403/PERMISSION_DENIED for an under-scoped one; operational routes stay open.
-mod common;
+use crate::common;
 
 use causalnav::proto::{ActionRequest, PolicyRequest};
 use common::*;

@@ -1,7 +1,7 @@
 //! Fleet queries over real HTTP/2 (docs/design.md §5.2): GetAction, GetActions and StreamActions answer
 //! exactly what the in-process `Policy::action` answers, and a version published under a running
 //! stream takes effect between messages with no failed reply.
-mod common;
+use crate::common;
 
 use std::collections::HashMap;
 use std::time::Duration;

@@ -2,7 +2,7 @@
 //! concurrent claimers, hand-back, progress and cancellation flags, and publication that only
 //! the lease holder can make. SQLite and (with TEST_DATABASE_URL) PostgreSQL. Leases expire by
 //! advancing the test's clock, never by sleeping.
-mod store_support;
+use crate::store_support;
 
 use causalnav::store::*;
 use std::collections::HashMap;

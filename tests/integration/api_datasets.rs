@@ -1,6 +1,6 @@
 //! Datasets and uploads over real HTTP (docs/design.md §5.1): three formats, atomic rejection with row and
 //! column, idempotent retry, the size limit.
-mod common;
+use crate::common;
 
 use common::*;
 use reqwest::{Method, StatusCode};

@@ -1,7 +1,7 @@
 //! Property test of the upload path (docs/design.md §5.1, §5.1a): any valid rows, written in any
 //! of the three formats and sent in frames of any size, come back from the store as exactly the
 //! dataset they describe (exact numbers, episodes with quotes, commas and non-ASCII text).
-mod store_support;
+use crate::store_support;
 
 use causalnav::ingest::ingest;
 use causalnav_core::estimate::{Dataset, Transition};

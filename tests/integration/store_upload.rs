@@ -1,7 +1,7 @@
 //! Streaming uploads into the store (docs/design.md §5.1): round trips in all three formats, malformed
 //! rows rejected atomically with row and column, idempotent retries and the size limit. Every
 //! test runs on SQLite and, with TEST_DATABASE_URL, on PostgreSQL.
-mod store_support;
+use crate::store_support;
 
 use causalnav::ingest::{ingest, IngestError, RowReason};
 use causalnav::store::{Store, StoreError};

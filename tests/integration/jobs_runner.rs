@@ -2,15 +2,13 @@
 //! failures, graceful hand-back on shutdown, reclaim after a dead worker, and two runners that
 //! never run the same job. The numerical step is a scripted `JobWork` here so the timing of
 //! each mechanism is controlled; `jobs_pipeline.rs` runs the real estimate/plan work.
-#[path = "common/eventually.rs"]
-mod eventually;
-mod store_support;
+use crate::store_support;
 
+use crate::common::eventually::*;
 use causalnav::jobs::*;
 use causalnav::store::*;
 use causalnav_core::estimate::Dataset;
 use causalnav_core::{CancelFlag, PointError};
-use eventually::*;
 use std::cell::RefCell;
 use std::ops::ControlFlow;
 use std::sync::{Arc, Mutex};

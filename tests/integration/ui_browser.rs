@@ -3,8 +3,8 @@
 //! live progress, the maps' cell counts against the API's own numbers, the cancel button, labels
 //! on every control, and a clean console are checked; a screenshot of each page is written to
 //! `target/ui-screenshots/`. Without a chromedriver the test says it was skipped.
-mod browser;
-mod common;
+use crate::browser;
+use crate::common;
 
 use std::time::Duration;
 

@@ -2,7 +2,7 @@
 //! real clients (reqwest for REST through [`RestClient`], the generated tonic client for gRPC).
 #![allow(dead_code)]
 
-mod eventually;
+pub mod eventually;
 
 use std::cell::RefCell;
 use std::ops::{ControlFlow, Deref};

@@ -1,7 +1,7 @@
 //! Durability (docs/design.md §5.4): a graceful restart on the same SQLite file gives the same answers,
 //! and a SIGKILLed server's running plan job completes after a restart with a short lease, with
 //! nothing acknowledged before the kill lost.
-mod common;
+use crate::common;
 
 use std::time::Duration;
 

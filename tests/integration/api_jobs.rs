@@ -1,6 +1,6 @@
 //! The job lifecycle over REST (docs/design.md §5.1, §5.4): queued → running → succeeded with rising
 //! progress and a published policy; cancellation; a failure with a clear error.
-mod common;
+use crate::common;
 
 use std::time::Duration;
 

@@ -1,6 +1,6 @@
 //! Datasets, policy versions, moment fields and job rows in the store, on SQLite and (with
 //! TEST_DATABASE_URL) PostgreSQL.
-mod store_support;
+use crate::store_support;
 
 use causalnav::store::*;
 use causalnav_core::estimate::{Diagnostics, MomentField, Overlap, ShiftFrame};

@@ -3,7 +3,7 @@
 //! while robots keep querying and jobs keep running. A client that retries `UNAVAILABLE` on the
 //! other replica, as the design documents, sees no failed request, and every job publishes
 //! exactly once. Needs `TEST_DATABASE_URL` (`.ci/run` sets it); otherwise prints a skip line.
-mod common;
+use crate::common;
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};

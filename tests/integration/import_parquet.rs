@@ -3,8 +3,8 @@
 //! `action`) and in a transition layout, read back from the store and compared value by value;
 //! a wrong column type, a missing column, action parameters beyond the tolerance, a file that is
 //! not Parquet (nothing stored), and `causalnav import parquet` against a real server.
-mod common;
-mod store_support;
+use crate::common;
+use crate::store_support;
 
 use arrow_array::builder::{FixedSizeListBuilder, Float32Builder};
 use arrow_array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};

@@ -1,5 +1,5 @@
 //! The standard gRPC health service and server reflection answer (docs/design.md §5.2), without a token.
-mod common;
+use crate::common;
 
 use common::*;
 use futures::StreamExt;
