@@ -14,6 +14,7 @@ pub mod openapi;
 pub mod pipeline;
 pub mod plan;
 pub mod points;
+pub mod terrain;
 
 pub use cancel::CancelFlag;
 pub use points::{PointError, QueryPoint, QueryPoints, MAX_QUERY_MAGNITUDE};
