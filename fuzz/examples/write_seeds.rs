@@ -156,7 +156,7 @@ fn main() {
             data.clone(),
             &EstimatorSettings::default(),
             &planner,
-            &SupportFeature::FromData,
+            &SupportFeature::FromData {},
             None,
             &|_, _| {},
             &CancelFlag::never(),

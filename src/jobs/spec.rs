@@ -247,7 +247,7 @@ mod tests {
         let JobSpec::Plan(p) = &spec else {
             panic!("expected a plan spec");
         };
-        assert_eq!(p.feature, SupportFeature::FromData);
+        assert_eq!(p.feature, SupportFeature::FromData {});
         assert_eq!(spec.kind(), JobKind::Plan);
         assert_eq!(JobSpec::from_json(&spec.to_json()).unwrap(), spec);
         let typo = json!({"kind": "plan", "dataset": id, "publishAs": "x"});
@@ -262,6 +262,55 @@ mod tests {
         };
         assert_eq!(e.feature, SupportFeature::Constant { value: vec![2.0] });
         assert_eq!(e.estimator.k, 8);
+    }
+
+    #[test]
+    fn unknown_fields_beside_a_tag_are_refused_in_every_variant() {
+        let id = Uuid::new_v4();
+        let plan = |extra: serde_json::Value| {
+            let mut v = json!({"kind": "plan", "dataset": id, "publish_as": "track"});
+            v.as_object_mut()
+                .unwrap()
+                .extend(extra.as_object().unwrap().clone());
+            JobSpec::from_json(&v)
+        };
+        for (extra, field) in [
+            (
+                json!({"feature": {"kind": "from_data", "radius": 2}}),
+                "radius",
+            ),
+            (
+                json!({"feature": {"kind": "constant", "value": [1.0], "valu": [2.0]}}),
+                "valu",
+            ),
+            (
+                json!({"planner": {"reward": {"kind": "logged", "scale": 2}}}),
+                "scale",
+            ),
+            (
+                json!({"planner": {"reward": {"kind": "expression", "expr": "x", "weight": 2}}}),
+                "weight",
+            ),
+        ] {
+            match plan(extra.clone()) {
+                Err(SpecError::Shape(msg)) => {
+                    assert!(
+                        msg.contains(&format!("unknown field `{field}`")),
+                        "{extra}: {msg}"
+                    )
+                }
+                other => panic!("{extra} was not refused: {other:?}"),
+            }
+        }
+        // The same objects without the extra field are accepted and round-trip.
+        let ok = plan(json!({"feature": {"kind": "from_data"},
+            "planner": {"reward": {"kind": "logged"}}}))
+        .unwrap();
+        assert_eq!(JobSpec::from_json(&ok.to_json()).unwrap(), ok);
+        assert_eq!(
+            serde_json::to_value(SupportFeature::default()).unwrap(),
+            json!({"kind": "from_data"})
+        );
     }
 
     #[test]

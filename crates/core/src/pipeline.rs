@@ -17,9 +17,11 @@ use std::sync::Arc;
 use thiserror::Error;
 
 /// Where the feature at each supporting state comes from (docs/design.md §4.1).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+/// `from_data` has braces so that unknown fields beside its tag are refused (see
+/// [`RewardSpec`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(tag = "kind", rename_all = "snake_case")]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum SupportFeature {
     /// One context vector for every supporting state (e.g. mass = 20).
     Constant {
@@ -27,11 +29,16 @@ pub enum SupportFeature {
         value: Vec<f64>,
     },
     /// The kernel-weighted mean feature of the nearest data.
-    #[default]
-    FromData,
+    FromData {},
     /// Given by the caller per supporting state, row-major N × dc (library use: terrain maps).
     #[serde(skip)]
     Given(Vec<f64>),
+}
+
+impl Default for SupportFeature {
+    fn default() -> Self {
+        Self::FromData {}
+    }
 }
 
 /// The stage a pipeline run is in, for job progress.
@@ -196,14 +203,14 @@ pub fn support_field(
             check_vector("feature.value", value, dc)?;
             value.iter().copied().cycle().take(n * dc).collect()
         }
-        SupportFeature::FromData => estimator.mean_feature_near(&support)?,
+        SupportFeature::FromData {} => estimator.mean_feature_near(&support)?,
         SupportFeature::Given(v) => v.clone(),
     };
     let points = QueryPoints::from_parts(&support, &support_feature, ds, dc)?;
     let report = |f: f64| progress(Stage::Estimating, f);
     let moments = estimator.field_with(&points, &report, cancel)?;
     let logged_reward = match plan.reward {
-        RewardSpec::Logged => Some(estimator.reward_field(&points)?),
+        RewardSpec::Logged {} => Some(estimator.reward_field(&points)?),
         _ => None,
     };
     Ok(SupportField {

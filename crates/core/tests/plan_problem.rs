@@ -101,7 +101,7 @@ fn problem_shape_and_reward_errors_name_the_field() {
         Err(PlanError::Reward(_))
     ));
     let logged = PlannerSettings {
-        reward: RewardSpec::Logged,
+        reward: RewardSpec::Logged {},
         ..settings_1d("s")
     };
     assert!(matches!(run(&problem, &logged), Err(PlanError::Reward(_))));
@@ -128,7 +128,7 @@ fn logged_and_expression_rewards_agree() {
     let expr = plan(&problem, &settings_1d("-(s*s)")).unwrap();
     problem.logged_reward = Some(support.iter().map(|s| -s * s).collect());
     let logged = PlannerSettings {
-        reward: RewardSpec::Logged,
+        reward: RewardSpec::Logged {},
         ..settings_1d("-(s*s)")
     };
     let lg = plan(&problem, &logged).unwrap();

@@ -551,7 +551,7 @@ mod tests {
         let settings = PlannerSettings {
             gamma: 0.95,
             max_iterations: 200,
-            reward: RewardSpec::Logged,
+            reward: RewardSpec::Logged {},
             pessimism: pessimistic.then_some(Pessimism {
                 kind: PessimismKind::Morel,
                 epsilon: Some(0.5),

@@ -41,8 +41,12 @@ pub struct GoalReward {
 }
 
 /// The reward a job states (§4.6).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
-#[serde(tag = "kind", rename_all = "snake_case")]
+///
+/// Every variant has braces, `logged` too: serde's internally tagged enums refuse unknown fields
+/// only in struct variants, and a unit variant would accept `{"kind": "logged", "scale": 2}`
+/// without a word.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum RewardSpec {
     /// A target region; see [`GoalReward`].
     Goal(GoalReward),
@@ -52,8 +56,13 @@ pub enum RewardSpec {
         expr: String,
     },
     /// `PlanProblem::logged_reward`, estimated from the logged `r` like μ; NaN = undefined.
-    #[default]
-    Logged,
+    Logged {},
+}
+
+impl Default for RewardSpec {
+    fn default() -> Self {
+        Self::Logged {}
+    }
 }
 
 /// `goal` wraps a struct that denies unknown fields, so the tag is merged into its object
@@ -143,7 +152,7 @@ impl RewardSpec {
                 }
                 Ok(())
             }
-            RewardSpec::Logged => Ok(()),
+            RewardSpec::Logged {} => Ok(()),
         }
     }
 }
@@ -436,7 +445,7 @@ impl CompiledReward {
                     program,
                 })
             }
-            RewardSpec::Logged => Ok(CompiledReward::Logged),
+            RewardSpec::Logged {} => Ok(CompiledReward::Logged),
         }
     }
 

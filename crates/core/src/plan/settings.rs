@@ -273,7 +273,7 @@ impl Default for PlannerSettings {
             gamma: 0.9,
             max_iterations: 50,
             improvement_tolerance: 1e-12,
-            reward: RewardSpec::Logged,
+            reward: RewardSpec::Logged {},
             pessimism: None,
             no_overlap: NoOverlap::default(),
             truncation: tail_radius(KERNEL_TAIL),

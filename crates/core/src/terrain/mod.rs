@@ -374,16 +374,22 @@ impl ElevationMap {
         let (mut s, mut s2, mut sx, mut sy) = (0.0, 0.0, 0.0, 0.0);
         // Heights relative to the window's first node keep the sums' cancellation small.
         let base = self.h(i0, j0);
+        let cols = self.geometry.cols as usize;
         for b in 0..ny {
-            let dy = b as f64 - my;
-            for a in 0..nx {
-                let dx = a as f64 - mx;
-                let h = self.h(i0 + a, j0 + b) - base;
-                s += h;
-                s2 += h * h;
-                sx += dx * h;
-                sy += dy * h;
+            // One slice per row: the inner loop then runs without per-node index checks,
+            // and y's moment needs only the row's sum.
+            let start = (j0 + b) * cols + i0;
+            let (mut rs, mut rs2, mut rsx) = (0.0, 0.0, 0.0);
+            for (a, &h) in self.heights[start..start + nx].iter().enumerate() {
+                let h = f64::from(h) - base;
+                rs += h;
+                rs2 += h * h;
+                rsx += (a as f64 - mx) * h;
             }
+            s += rs;
+            s2 += rs2;
+            sx += rsx;
+            sy += (b as f64 - my) * rs;
         }
         let n = (nx * ny) as f64;
         // Σdx² over the window: ny · Σ_a (a − mx)² = ny · nx (nx² − 1) / 12.
