@@ -29,15 +29,8 @@ fn lookups(c: &mut Criterion) {
         }
     }
     let map = ElevationMap::new(g, heights).expect("finite heights");
-    let all = [
-        MapFeature::Elevation,
-        MapFeature::GradientX,
-        MapFeature::GradientY,
-        MapFeature::Slope,
-        MapFeature::GradeAlong,
-        MapFeature::GradeAcross,
-        MapFeature::Roughness { half_window: 2 },
-    ];
+    // Roughness last, so that the first six are the features without it.
+    let all = MapFeature::ALL;
     let [x0, x1, y0, y1] = g.extent();
     let mut rng = StdRng::seed_from_u64(4);
     let poses: Vec<[f64; 3]> = (0..4096)

@@ -210,6 +210,19 @@ impl TryFrom<MapFeatureJson> for MapFeature {
 }
 
 impl MapFeature {
+    /// Every feature once, roughness with the default window.
+    pub const ALL: [MapFeature; 7] = [
+        Self::Elevation,
+        Self::GradientX,
+        Self::GradientY,
+        Self::Slope,
+        Self::GradeAlong,
+        Self::GradeAcross,
+        Self::Roughness {
+            half_window: DEFAULT_ROUGHNESS_HALF_WINDOW,
+        },
+    ];
+
     /// Whether the feature depends on the heading as well as the position.
     pub fn needs_heading(&self) -> bool {
         matches!(self, Self::GradeAlong | Self::GradeAcross)

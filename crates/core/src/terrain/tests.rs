@@ -36,15 +36,7 @@ fn on_a_plane_every_feature_is_its_closed_form_up_to_the_edges() {
     let g = geometry(40, 30, 0.25);
     let map = sampled(g, |x, y| a * x + b * y + 1.0);
     let [x0, x1, y0, y1] = g.extent();
-    let feats = [
-        MapFeature::Elevation,
-        MapFeature::GradientX,
-        MapFeature::GradientY,
-        MapFeature::Slope,
-        MapFeature::GradeAlong,
-        MapFeature::GradeAcross,
-        MapFeature::Roughness { half_window: 2 },
-    ];
+    let feats = MapFeature::ALL;
     let mut rng = StdRng::seed_from_u64(1);
     let mut out = [0.0; 7];
     // f32 heights of magnitude ~3 carry ~2e-7 of rounding; differences over 0.25 m amplify it.
