@@ -6,6 +6,7 @@ use causalnav_core::estimate::synthetic::{Logging, SyntheticSpec};
 use causalnav_core::estimate::{EstimatorSettings, Transition};
 use causalnav_core::pipeline::{learn_and_plan, SupportFeature};
 use causalnav_core::plan::{Evaluation, PlannerSettings, SupportSpec};
+use causalnav_core::terrain::{encode_raw, ElevationMap, MapGeometry};
 use causalnav_core::CancelFlag;
 use causalnav_fuzz::{ndjson, schema, transition_json};
 use serde_json::json;
@@ -172,4 +173,49 @@ fn main() {
     let v2 = std::fs::read("../crates/core/tests/fixtures/policy-v2-chain.bin")
         .expect("read the format-2 policy fixture");
     write("policy_decode", "format-2", &v2);
+
+    // Elevation rasters: a small hill in the raw layout and as .npy (float32 and float64); the
+    // first byte picks the format (even = raw) and the piece length (docs/design.md §2.1).
+    let geometry = MapGeometry {
+        origin_x: -1.0,
+        origin_y: 2.0,
+        resolution: 0.5,
+        cols: 6,
+        rows: 5,
+    };
+    let heights: Vec<f32> = (0..30)
+        .map(|n| {
+            let (i, j) = ((n % 6) as f32, (n / 6) as f32);
+            2.0 - 0.1 * ((i - 2.5) * (i - 2.5) + (j - 2.0) * (j - 2.0))
+        })
+        .collect();
+    let map = ElevationMap::new(geometry, heights).expect("the seed map is valid");
+    let seed = |control: u8, body: &[u8]| [&[control][..], body].concat();
+    write("map_raster", "raw-whole", &seed(0x7e, &encode_raw(&map)));
+    write("map_raster", "raw-bytes", &seed(0x00, &encode_raw(&map)));
+    let f4: Vec<u8> = map.heights().iter().flat_map(|h| h.to_le_bytes()).collect();
+    let f8: Vec<u8> = map
+        .heights()
+        .iter()
+        .flat_map(|&h| f64::from(h).to_le_bytes())
+        .collect();
+    write("map_raster", "npy-f4", &seed(0x0b, &npy("<f4", 5, 6, &f4)));
+    write("map_raster", "npy-f8", &seed(0x01, &npy("<f8", 5, 6, &f8)));
+}
+
+/// A version-1 `.npy` file as NumPy writes it: the header dict padded with spaces so that the
+/// data starts at a multiple of 64, and ended by a newline.
+fn npy(descr: &str, rows: u32, cols: u32, body: &[u8]) -> Vec<u8> {
+    let mut header =
+        format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': ({rows}, {cols}), }}")
+            .into_bytes();
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(b' ');
+    }
+    header.push(b'\n');
+    let mut out = b"\x93NUMPY\x01\x00".to_vec();
+    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    out.extend_from_slice(&header);
+    out.extend_from_slice(body);
+    out
 }

@@ -4,6 +4,7 @@ use causalnav::ingest::{decode_body, UploadFormat};
 use causalnav::jobs::JobSpec;
 use causalnav_core::estimate::{Schema, Transition};
 use causalnav_core::plan::Policy;
+use causalnav_core::terrain::{encode_raw, MapFeature, RasterDecoder, RasterFormat};
 use serde_json::{json, Value};
 
 /// The schema every upload and job-spec input is read against: a planar pose (x, y, heading),
@@ -132,3 +133,63 @@ pub fn check_policy(data: &[u8]) {
         }
     }
 }
+
+/// Most nodes a fuzzed raster header may declare: enough for real shapes, small enough that
+/// a header's allocation stays cheap.
+const RASTER_NODES: u64 = 1 << 16;
+
+/// The elevation-raster decoders (docs/design.md §2.1). The first byte picks the format (raw
+/// or `.npy`) and the piece length (1 to 64 bytes); the rest is the body. Whole and split
+/// bodies must agree, map or error; an accepted map re-encodes in the raw layout to itself,
+/// and every feature at its corners and centre is finite (its heights are).
+pub fn check_map_raster(data: &[u8]) {
+    let Some((&first, body)) = data.split_first() else {
+        return;
+    };
+    let format = if first & 1 == 0 {
+        RasterFormat::Raw
+    } else {
+        RasterFormat::Npy {
+            origin_x: -1.0,
+            origin_y: 2.0,
+            resolution: 0.5,
+        }
+    };
+    let step = 1 + usize::from(first >> 1) % 64;
+    let decode = |pieces: &mut dyn Iterator<Item = &[u8]>| {
+        let mut d = RasterDecoder::new(format, RASTER_NODES);
+        for p in pieces {
+            d.push(p)?;
+        }
+        d.finish()
+    };
+    let whole = decode(&mut std::iter::once(body));
+    let split = decode(&mut body.chunks(step));
+    match (&whole, &split) {
+        (Ok(a), Ok(b)) => assert_eq!(a, b, "maps differ when the body is split"),
+        // By message: a NaN height is in both errors, and NaN ≠ NaN.
+        (Err(a), Err(b)) => assert_eq!(
+            a.to_string(),
+            b.to_string(),
+            "errors differ when the body is split"
+        ),
+        (a, b) => panic!("whole body gave {a:?}, split body gave {b:?}"),
+    }
+    let Ok(map) = whole else {
+        return;
+    };
+    let mut again = RasterDecoder::new(RasterFormat::Raw, RASTER_NODES);
+    again
+        .push(&encode_raw(&map))
+        .unwrap_or_else(|e| panic!("a re-encoded map is refused: {e}"));
+    assert_eq!(again.finish().as_ref(), Ok(&map), "map changed in its round trip");
+    let [x0, x1, y0, y1] = map.geometry().extent();
+    let features = MapFeature::ALL;
+    let mut out = [0.0; 7];
+    for (x, y) in [(x0, y0), (x1, y1), (x0, y1), (0.5 * (x0 + x1), 0.5 * (y0 + y1))] {
+        map.features_at(&features, x, y, 0.7, &mut out)
+            .unwrap_or_else(|e| panic!("a point of the extent is refused: {e}"));
+        assert!(out.iter().all(|v| v.is_finite()), "features at ({x}, {y}): {out:?}");
+    }
+}
+

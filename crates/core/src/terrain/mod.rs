@@ -22,6 +22,13 @@ pub const DEFAULT_ROUGHNESS_HALF_WINDOW: usize = 2;
 /// Largest roughness half-width: a 33 × 33 window, 1089 nodes per node.
 pub const MAX_ROUGHNESS_HALF_WINDOW: usize = 16;
 
+/// Node spacings accepted, from a micrometre to a thousand kilometres: within them every
+/// difference quotient of heights up to [`MAX_HEIGHT`] stays far from overflow.
+pub const RESOLUTION_RANGE: std::ops::RangeInclusive<f64> = 1e-6..=1e6;
+
+/// Largest |height| accepted (10⁹: metres, or millimetres written as floats, with room).
+pub const MAX_HEIGHT: f32 = 1e9;
+
 /// Where a map lies: its first node, the node spacing and the node counts (docs/design.md §2.1).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -55,16 +62,22 @@ impl MapGeometry {
     }
 
     /// Check the rules of docs/design.md §2.1: finite origin, positive finite resolution, at
-    /// least 2 × 2 nodes, at most [`MAX_MAP_NODES`], and an extent that stays finite.
+    /// least 2 × 2 nodes, at most [`MAX_MAP_NODES`], an origin within
+    /// ±`MAX_QUERY_MAGNITUDE` and a resolution in [`RESOLUTION_RANGE`] (so every extent and
+    /// difference quotient stays finite).
     pub fn validate(&self) -> Result<(), MapError> {
-        if !(self.origin_x.is_finite() && self.origin_y.is_finite()) {
-            return Err(MapError::Geometry(
-                "`origin_x` and `origin_y` must be finite".into(),
-            ));
-        }
-        if !(self.resolution > 0.0 && self.resolution.is_finite()) {
+        let m = crate::MAX_QUERY_MAGNITUDE;
+        if !(self.origin_x.abs() <= m && self.origin_y.abs() <= m) {
             return Err(MapError::Geometry(format!(
-                "`resolution` must be positive and finite, got {}",
+                "`origin_x` and `origin_y` must be finite and within ±{m:e}, got ({}, {})",
+                self.origin_x, self.origin_y
+            )));
+        }
+        if !RESOLUTION_RANGE.contains(&self.resolution) {
+            return Err(MapError::Geometry(format!(
+                "`resolution` must be in [{:e}, {:e}], got {}",
+                RESOLUTION_RANGE.start(),
+                RESOLUTION_RANGE.end(),
                 self.resolution
             )));
         }
@@ -80,9 +93,6 @@ impl MapGeometry {
                 nodes,
                 max: MAX_MAP_NODES,
             });
-        }
-        if !self.extent().iter().all(|v| v.is_finite()) {
-            return Err(MapError::Geometry("the map's extent is not finite".into()));
         }
         Ok(())
     }
@@ -102,21 +112,31 @@ pub enum MapError {
         /// The cap.
         max: u64,
     },
-    /// The body holds more or fewer heights than the geometry needs.
+    /// The heights given are not the number the geometry needs (a body that ends early).
     #[error("map: expected {expected} heights ({cols} × {rows}), got {got}")]
     WrongSize {
         /// Heights the geometry needs.
         expected: u64,
-        /// Heights the body held (or would hold, for a body that runs on).
+        /// Whole heights given.
         got: u64,
         /// Nodes per row.
         cols: u32,
         /// Rows.
         rows: u32,
     },
-    /// A height is NaN or infinite.
-    #[error("map: the height at column {col}, row {row} is not finite ({value})")]
-    NonFinite {
+    /// The body holds bytes after the last height its geometry needs.
+    #[error("map: the body runs past the {expected} heights ({cols} × {rows}) it declares")]
+    TooLong {
+        /// Heights the geometry needs.
+        expected: u64,
+        /// Nodes per row.
+        cols: u32,
+        /// Rows.
+        rows: u32,
+    },
+    /// A height is NaN, infinite or beyond ±[`MAX_HEIGHT`].
+    #[error("map: the height at column {col}, row {row} is not finite or beyond ±1e9 ({value})")]
+    BadHeight {
         /// Column (x index) of the node.
         col: u32,
         /// Row (y index) of the node.
@@ -291,8 +311,8 @@ impl ElevationMap {
                 rows: geometry.rows,
             });
         }
-        if let Some(n) = heights.iter().position(|h| !h.is_finite()) {
-            return Err(MapError::NonFinite {
+        if let Some(n) = heights.iter().position(|h| !(h.abs() <= MAX_HEIGHT)) {
+            return Err(MapError::BadHeight {
                 col: (n % geometry.cols as usize) as u32,
                 row: (n / geometry.cols as usize) as u32,
                 value: heights[n],
@@ -320,12 +340,11 @@ impl ElevationMap {
     #[inline]
     fn cell(&self, x: f64, y: f64) -> Result<Cell, OutOfMap> {
         let g = &self.geometry;
-        let u = (x - g.origin_x) / g.resolution;
-        let v = (y - g.origin_y) / g.resolution;
-        let (ci, cj) = (f64::from(g.cols - 1), f64::from(g.rows - 1));
-        // `!(a <= b)` rejects NaN with the out-of-range values.
-        if !(u >= 0.0 && u <= ci && v >= 0.0 && v <= cj) {
-            let [x_min, x_max, y_min, y_max] = g.extent();
+        let [x_min, x_max, y_min, y_max] = g.extent();
+        // The test is on the extent itself, as `OutOfMap` reports it: its corners must be
+        // inside even where (x − origin) / res rounds past the last node. `!(a <= b)` rejects
+        // NaN with the out-of-range values.
+        if !(x >= x_min && x <= x_max && y >= y_min && y <= y_max) {
             return Err(OutOfMap {
                 x,
                 y,
@@ -335,6 +354,9 @@ impl ElevationMap {
                 y_max,
             });
         }
+        let (ci, cj) = (f64::from(g.cols - 1), f64::from(g.rows - 1));
+        let u = ((x - g.origin_x) / g.resolution).clamp(0.0, ci);
+        let v = ((y - g.origin_y) / g.resolution).clamp(0.0, cj);
         // The last node belongs to the last cell, so i + 1 always exists.
         let i = (u.floor() as usize).min(g.cols as usize - 2);
         let j = (v.floor() as usize).min(g.rows as usize - 2);

@@ -1,7 +1,8 @@
 //! Streaming decoders of elevation rasters (docs/design.md §2.1): causalnav's raw layout and
-//! NumPy `.npy`. Bytes arrive in pieces of any size; heights are checked as they arrive, so a
-//! NaN is reported at its node and a body that runs past its size stops at the first extra
-//! byte, and the only allocation is the map itself.
+//! NumPy `.npy`. Bytes arrive in pieces of any size. Heights are checked as they arrive, so a
+//! NaN is reported at its node, and a body that runs past its size stops at the first extra
+//! byte. Errors come in the order of the bytes, so however a body is split it fails the same
+//! way (the `map_raster` fuzz target checks this). The only allocation is the map itself.
 use super::{ElevationMap, MapError, MapGeometry};
 
 /// The first 8 bytes of the raw layout.
@@ -94,12 +95,18 @@ impl RasterDecoder {
             self.pending.extend_from_slice(&bytes[..take]);
             bytes = &bytes[take..];
             if self.pending.len() < target {
-                // A wrong magic is refused as soon as it has arrived.
-                if self.format == RasterFormat::Raw
-                    && self.pending.len() >= 8
-                    && self.pending[..8] != RAW_MAGIC
-                {
-                    return Err(bad_raw_magic());
+                // What has arrived of the preamble is checked now, byte for byte as it would
+                // be whole, so that a split body fails exactly as the whole one does.
+                match self.format {
+                    RasterFormat::Raw => {
+                        let n = self.pending.len().min(8);
+                        if self.pending[..n] != RAW_MAGIC[..n] {
+                            return Err(bad_raw_magic());
+                        }
+                    }
+                    RasterFormat::Npy { .. } => {
+                        npy_header_total(&self.pending)?;
+                    }
                 }
                 return Ok(());
             }
@@ -124,6 +131,10 @@ impl RasterDecoder {
         };
         let expected = body.geometry.nodes() as u64;
         let got = body.heights.len() as u64;
+        // A few bytes after the last height, less than one element, still run past it.
+        if got == expected && !body.partial.is_empty() {
+            return Err(body.too_long());
+        }
         if got != expected || !body.partial.is_empty() {
             return Err(MapError::WrongSize {
                 expected,
@@ -144,7 +155,16 @@ impl RasterDecoder {
     fn header_target(&self) -> Result<usize, MapError> {
         match self.format {
             RasterFormat::Raw => Ok(RAW_HEADER),
-            RasterFormat::Npy { .. } => Ok(npy_header_total(&self.pending)?.unwrap_or(12)),
+            // Magic and version first, then the length field (2 bytes in version 1, 4 after),
+            // then the header it announces: never a byte past what is known to be header.
+            RasterFormat::Npy { .. } => match npy_header_total(&self.pending)? {
+                Some(total) => Ok(total),
+                None => Ok(match self.pending.get(6) {
+                    None => 8,
+                    Some(1) => 10,
+                    Some(_) => 12,
+                }),
+            },
         }
     }
 
@@ -244,40 +264,48 @@ impl Body {
         Ok(())
     }
 
+    /// Errors come in the order of the bytes, so that however the body is split the same
+    /// error is reported: a bad height before the end of the heights, then a body that runs on.
     fn take_elements(&mut self, bytes: &[u8]) -> Result<(), MapError> {
         let size = self.element.size();
-        let expected = self.geometry.nodes();
-        let n = bytes.len() / size;
-        if self.heights.len() + n > expected {
-            return Err(MapError::WrongSize {
-                expected: expected as u64,
-                got: (self.heights.len() + n) as u64,
-                cols: self.geometry.cols,
-                rows: self.geometry.rows,
-            });
-        }
         let start = self.heights.len();
+        let room = self.geometry.nodes() - start;
+        let n = bytes.len() / size;
+        let fits = &bytes[..n.min(room) * size];
         match self.element {
             Element::F32 => self.heights.extend(
-                bytes
-                    .chunks_exact(4)
+                fits.chunks_exact(4)
                     .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
             ),
-            Element::F64 => self.heights.extend(bytes.chunks_exact(8).map(|b| {
+            Element::F64 => self.heights.extend(fits.chunks_exact(8).map(|b| {
                 let mut a = [0u8; 8];
                 a.copy_from_slice(b);
                 f64::from_le_bytes(a) as f32
             })),
         }
-        if let Some(k) = self.heights[start..].iter().position(|h| !h.is_finite()) {
+        if let Some(k) = self.heights[start..]
+            .iter()
+            .position(|h| !(h.abs() <= super::MAX_HEIGHT))
+        {
             let n = start + k;
-            return Err(MapError::NonFinite {
+            return Err(MapError::BadHeight {
                 col: (n % self.geometry.cols as usize) as u32,
                 row: (n / self.geometry.cols as usize) as u32,
                 value: self.heights[n],
             });
         }
+        if n > room {
+            return Err(self.too_long());
+        }
         Ok(())
+    }
+
+    fn too_long(&self) -> MapError {
+        MapError::TooLong {
+            expected: self.geometry.nodes() as u64,
+            cols: self.geometry.cols,
+            rows: self.geometry.rows,
+        }
     }
 }
 

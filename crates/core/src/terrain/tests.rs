@@ -182,6 +182,17 @@ fn maps_and_features_with_bad_parameters_are_refused_by_name() {
     let bad = |g: MapGeometry, h: Vec<f32>| ElevationMap::new(g, h).unwrap_err().to_string();
     assert!(bad(geometry(1, 5, 1.0), vec![0.0; 5]).contains("at least 2 × 2"));
     assert!(bad(geometry(3, 3, 0.0), vec![0.0; 9]).contains("`resolution`"));
+    assert!(
+        bad(geometry(3, 3, 1e-300), vec![0.0; 9]).contains("`resolution` must be in [1e-6, 1e6]")
+    );
+    let far = MapGeometry {
+        origin_x: 2e12,
+        ..geometry(3, 3, 1.0)
+    };
+    assert!(bad(far, vec![0.0; 9]).contains("within ±1e12"));
+    let mut tall = vec![0.0; 9];
+    tall[7] = -2e9;
+    assert!(bad(geometry(3, 3, 1.0), tall).contains("column 1, row 2 is not finite or beyond ±1e9"));
     assert!(bad(geometry(3, 3, f64::NAN), vec![0.0; 9]).contains("`resolution`"));
     assert!(bad(geometry(3, 3, 1.0), vec![0.0; 8]).contains("expected 9 heights (3 × 3), got 8"));
     let mut h = vec![0.0; 9];
@@ -314,7 +325,18 @@ fn bad_bodies_are_refused_naming_what_is_wrong() {
         .collect();
     assert!(err(fmt, &npy("<f4", "(2, 3)", false, &body)).contains("column 2, row 0"));
     let ok: Vec<u8> = [0.0f32; 7].iter().flat_map(|h| h.to_le_bytes()).collect();
-    assert!(err(fmt, &npy("<f4", "(2, 3)", false, &ok)).contains("expected 6 heights"));
+    assert!(err(fmt, &npy("<f4", "(2, 3)", false, &ok)).contains("runs past the 6 heights (3 × 2)"));
+    assert!(err(fmt, &npy("<f4", "(2, 3)", false, &ok[..26])).contains("runs past the 6 heights"));
+    // A bad height before the end is reported as such, however long the body runs on.
+    let mut nan_then_more = body.clone();
+    nan_then_more.extend_from_slice(&[0; 12]);
+    for pieces in [&[1usize][..], &[3], &[1000]] {
+        let e = decode(fmt, &npy("<f4", "(2, 3)", false, &nan_then_more), pieces);
+        assert!(
+            matches!(e, Err(MapError::BadHeight { col: 2, row: 0, .. })),
+            "{e:?}"
+        );
+    }
     assert!(err(fmt, &npy("<f4", "(2, 3)", false, &ok[..20])).contains("got 5"));
     assert!(err(fmt, &npy("<f4", "(2, 3)", false, &ok[..22])).contains("expected 6"));
     assert!(err(fmt, &npy("<i4", "(2, 3)", false, &ok)).contains("'<f4'"));
@@ -334,4 +356,74 @@ fn bad_bodies_are_refused_naming_what_is_wrong() {
             max: 1000
         }
     );
+}
+
+/// The decoder's answer, the same for every way of splitting the body (map or error message).
+fn split_invariant(format: RasterFormat, bytes: &[u8]) -> Result<ElevationMap, String> {
+    let whole = decode(format, bytes, &[usize::MAX / 2]).map_err(|e| e.to_string());
+    for pieces in [&[1usize][..], &[2], &[3], &[5, 1], &[7], &[64]] {
+        let split = decode(format, bytes, pieces).map_err(|e| e.to_string());
+        assert_eq!(split, whole, "pieces {pieces:?} of {bytes:?}");
+    }
+    whole
+}
+
+/// The inputs behind the first `map_raster` fuzz findings: each failed differently whole and
+/// split, or refused its own corner.
+#[test]
+fn fuzz_findings_fail_the_same_whole_and_split_and_corners_are_inside() {
+    let npy_fmt = RasterFormat::Npy {
+        origin_x: -1.0,
+        origin_y: 2.0,
+        resolution: 0.5,
+    };
+    // A body that runs past its heights: the same error whatever the split ("got" used to be
+    // the count in whichever piece overran).
+    let g = geometry(6, 5, 0.5);
+    let mut long = encode_raw(&sampled(g, |x, y| x + y));
+    long.extend_from_slice(&[0; 13]);
+    let e = split_invariant(RasterFormat::Raw, &long).unwrap_err();
+    assert!(e.contains("runs past the 30 heights"), "{e}");
+    // A wrong magic in a short body (was: "ended inside the header" whole, the magic split).
+    let e = split_invariant(npy_fmt, b"\x93NUMPX\x01\x00\x40").unwrap_err();
+    assert!(e.contains("\\x93NUMPY"), "{e}");
+    let e = split_invariant(RasterFormat::Raw, b"CNELEV").unwrap_err();
+    assert!(e.contains("ended inside the header"), "{e}");
+    // A version-1 header shorter than the 12 bytes once read ahead for the length field.
+    let e = split_invariant(npy_fmt, b"\x93NUMPY\x01\x00\x01\x00x").unwrap_err();
+    assert!(e.contains("no `descr`"), "{e}");
+    // A NaN before the end reads as the NaN, not as the overrun after it.
+    let mut nan = long.clone();
+    nan[40 + 4 * 7..40 + 4 * 8].copy_from_slice(&f32::NAN.to_le_bytes());
+    let e = split_invariant(RasterFormat::Raw, &nan).unwrap_err();
+    assert!(e.contains("column 1, row 1"), "{e}");
+    // Every corner of the extent is inside the map, however (x − origin) / res rounds (the
+    // finding: origin_y 2.0000000000000013, 5 rows of 0.5).
+    let mut rng = StdRng::seed_from_u64(6);
+    for n in 0..5000 {
+        let g = MapGeometry {
+            origin_x: if n == 0 {
+                -1.0
+            } else {
+                rng.random_range(-1e4..1e4)
+            },
+            origin_y: if n == 0 {
+                2.0000000000000013
+            } else {
+                rng.random_range(-1e4..1e4)
+            },
+            resolution: if n == 0 {
+                0.5
+            } else {
+                rng.random_range(1e-3..10.0)
+            },
+            cols: rng.random_range(2..40),
+            rows: if n == 0 { 5 } else { rng.random_range(2..40) },
+        };
+        let map = ElevationMap::new(g, vec![1.0; g.nodes()]).unwrap();
+        let [x0, x1, y0, y1] = g.extent();
+        for (x, y) in [(x0, y0), (x1, y0), (x0, y1), (x1, y1)] {
+            assert_eq!(map.elevation(x, y), Ok(1.0), "{g:?} at ({x}, {y})");
+        }
+    }
 }
