@@ -322,9 +322,8 @@ async fn every_dashboard_page_in_chromium() {
         .click()
         .await
         .unwrap();
-    b.wait_for("#auth-error", WAIT).await;
-    let said = b.text("#auth-error").await;
-    assert!(said.contains("401"), "{said}");
+    // The alert is in the page from the start, hidden and empty: wait for what it says.
+    b.wait_text_containing("#auth-error", "401", WAIT).await;
     b.screenshot("auth-error").await;
     // The refused calls are the only console errors.
     let errors = console_errors(&b, &["401"]).await;

@@ -212,6 +212,17 @@ impl Browser {
         .await
     }
 
+    /// Wait until the text of `css` contains `part`, and return the whole text.
+    pub async fn wait_text_containing(&self, css: &str, part: &str, timeout: Duration) -> String {
+        self.poll(timeout, || async move {
+            match self.text(css).await {
+                got if got.contains(part) => Ok(got),
+                got => Err(format!("`{css}` reads {got:?}, without {part:?},")),
+            }
+        })
+        .await
+    }
+
     /// Scroll the first element matching `css` to the top of the window.
     pub async fn scroll_to(&self, css: &str) {
         self.eval(
