@@ -49,6 +49,24 @@ pub fn ndjson(schema: &Schema, rows: &[Transition]) -> Vec<u8> {
     out
 }
 
+/// A body decoded whole and decoded in pieces must give the same value, or errors with the
+/// same message (by message: an error may hold a NaN, and NaN ≠ NaN).
+fn assert_split_agrees<T, E>(whole: &Result<T, E>, split: &Result<T, E>)
+where
+    T: PartialEq + std::fmt::Debug,
+    E: std::fmt::Display + std::fmt::Debug,
+{
+    match (whole, split) {
+        (Ok(a), Ok(b)) => assert_eq!(a, b, "the result differs when the body is split"),
+        (Err(a), Err(b)) => assert_eq!(
+            a.to_string(),
+            b.to_string(),
+            "errors differ when the body is split"
+        ),
+        (a, b) => panic!("whole body gave {a:?}, split body gave {b:?}"),
+    }
+}
+
 /// Decode `data` whole and again in pieces whose length the first byte picks (1 to 64 bytes):
 /// the two must agree exactly, rows or error, since a network may split a body anywhere. Rows
 /// that decode are written back as NDJSON and must decode to themselves, so the three decoders
@@ -58,15 +76,7 @@ pub fn check_upload(format: UploadFormat, data: &[u8]) {
     let whole = decode_body(format, &schema, [data]);
     let step = 1 + data.first().map_or(0, |b| usize::from(*b) % 64);
     let pieces = decode_body(format, &schema, data.chunks(step));
-    match (&whole, &pieces) {
-        (Ok(a), Ok(b)) => assert_eq!(a, b, "rows differ when the body is split"),
-        (Err(a), Err(b)) => assert_eq!(
-            a.to_string(),
-            b.to_string(),
-            "errors differ when the body is split"
-        ),
-        (a, b) => panic!("whole body gave {a:?}, split body gave {b:?}"),
-    }
+    assert_split_agrees(&whole, &pieces);
     if let Ok(rows) = whole {
         let again = decode_body(UploadFormat::Ndjson, &schema, [&ndjson(&schema, &rows)[..]])
             .unwrap_or_else(|e| panic!("re-encoded rows are refused: {e}"));
@@ -165,16 +175,7 @@ pub fn check_map_raster(data: &[u8]) {
     };
     let whole = decode(&mut std::iter::once(body));
     let split = decode(&mut body.chunks(step));
-    match (&whole, &split) {
-        (Ok(a), Ok(b)) => assert_eq!(a, b, "maps differ when the body is split"),
-        // By message: a NaN height is in both errors, and NaN ≠ NaN.
-        (Err(a), Err(b)) => assert_eq!(
-            a.to_string(),
-            b.to_string(),
-            "errors differ when the body is split"
-        ),
-        (a, b) => panic!("whole body gave {a:?}, split body gave {b:?}"),
-    }
+    assert_split_agrees(&whole, &split);
     let Ok(map) = whole else {
         return;
     };
