@@ -203,21 +203,32 @@ impl Browser {
 
     /// Wait until the text of `css` is `want`.
     pub async fn wait_text(&self, css: &str, want: &str, timeout: Duration) {
-        self.poll(timeout, || async move {
-            match self.text(css).await {
-                got if got == want => Ok(()),
-                got => Err(format!("`{css}` reads {got:?}, not {want:?},")),
-            }
-        })
-        .await
+        let wanted = format!("not {want:?}");
+        self.wait_text_where(css, &wanted, |got| got == want, timeout)
+            .await;
     }
 
     /// Wait until the text of `css` contains `part`, and return the whole text.
     pub async fn wait_text_containing(&self, css: &str, part: &str, timeout: Duration) -> String {
+        let wanted = format!("without {part:?}");
+        self.wait_text_where(css, &wanted, |got| got.contains(part), timeout)
+            .await
+    }
+
+    /// Wait until the text of `css` passes `ok` (`failing` says how it fails, for the timeout
+    /// message), and return it.
+    async fn wait_text_where(
+        &self,
+        css: &str,
+        failing: &str,
+        ok: impl Fn(&str) -> bool,
+        timeout: Duration,
+    ) -> String {
+        let ok = &ok;
         self.poll(timeout, || async move {
             match self.text(css).await {
-                got if got.contains(part) => Ok(got),
-                got => Err(format!("`{css}` reads {got:?}, without {part:?},")),
+                got if ok(&got) => Ok(got),
+                got => Err(format!("`{css}` reads {got:?}, {failing},")),
             }
         })
         .await

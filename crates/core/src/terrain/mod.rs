@@ -450,11 +450,15 @@ impl ElevationMap {
     /// so that the gradient is continuous across cells (exact on planes and on quadratics
     /// away from the edge).
     pub fn gradient(&self, x: f64, y: f64) -> Result<[f64; 2], OutOfMap> {
-        let c = self.cell(x, y)?;
-        Ok([
-            Self::blend(&c, |i, j| self.node_gx(i, j)),
-            Self::blend(&c, |i, j| self.node_gy(i, j)),
-        ])
+        Ok(self.cell_gradient(&self.cell(x, y)?))
+    }
+
+    #[inline]
+    fn cell_gradient(&self, c: &Cell) -> [f64; 2] {
+        [
+            Self::blend(c, |i, j| self.node_gx(i, j)),
+            Self::blend(c, |i, j| self.node_gy(i, j)),
+        ]
     }
 
     /// Roughness at `(x, y)` over windows of `(2·half_window + 1)²` nodes, interpolated
@@ -482,10 +486,7 @@ impl ElevationMap {
             .iter()
             .any(|f| !matches!(f, MapFeature::Elevation | MapFeature::Roughness { .. }));
         let g = if needs_gradient {
-            [
-                Self::blend(&c, |i, j| self.node_gx(i, j)),
-                Self::blend(&c, |i, j| self.node_gy(i, j)),
-            ]
+            self.cell_gradient(&c)
         } else {
             [0.0; 2]
         };

@@ -94,20 +94,10 @@ impl RasterDecoder {
             let take = target.saturating_sub(self.pending.len()).min(bytes.len());
             self.pending.extend_from_slice(&bytes[..take]);
             bytes = &bytes[take..];
+            // What has arrived of the preamble is checked after every piece, byte for byte as
+            // it would be whole, so that a split body fails exactly as the whole one does.
+            self.header_target()?;
             if self.pending.len() < target {
-                // What has arrived of the preamble is checked now, byte for byte as it would
-                // be whole, so that a split body fails exactly as the whole one does.
-                match self.format {
-                    RasterFormat::Raw => {
-                        let n = self.pending.len().min(8);
-                        if self.pending[..n] != RAW_MAGIC[..n] {
-                            return Err(bad_raw_magic());
-                        }
-                    }
-                    RasterFormat::Npy { .. } => {
-                        npy_header_total(&self.pending)?;
-                    }
-                }
                 return Ok(());
             }
             if let Some(body) = self.try_header()? {
@@ -135,7 +125,7 @@ impl RasterDecoder {
         if got == expected && !body.partial.is_empty() {
             return Err(body.too_long());
         }
-        if got != expected || !body.partial.is_empty() {
+        if got != expected {
             return Err(MapError::WrongSize {
                 expected,
                 got,
@@ -150,11 +140,18 @@ impl RasterDecoder {
         })
     }
 
-    /// How long the header is, as far as the bytes so far tell: a `.npy` preamble's length
-    /// field says where its header ends.
+    /// How long the header is, as far as the bytes so far tell (a `.npy` preamble's length
+    /// field says where its header ends), once the magic and version that have arrived are
+    /// checked.
     fn header_target(&self) -> Result<usize, MapError> {
         match self.format {
-            RasterFormat::Raw => Ok(RAW_HEADER),
+            RasterFormat::Raw => {
+                let n = self.pending.len().min(RAW_MAGIC.len());
+                if self.pending[..n] != RAW_MAGIC[..n] {
+                    return Err(bad_raw_magic());
+                }
+                Ok(RAW_HEADER)
+            }
             // Magic and version first, then the length field (2 bytes in version 1, 4 after),
             // then the header it announces: never a byte past what is known to be header.
             RasterFormat::Npy { .. } => match npy_header_total(&self.pending)? {
@@ -172,11 +169,9 @@ impl RasterDecoder {
         let h = &self.pending;
         let (geometry, element) = match self.format {
             RasterFormat::Raw => {
+                // The magic was checked with every piece (`header_target`).
                 if h.len() < RAW_HEADER {
                     return Ok(None);
-                }
-                if h[..8] != RAW_MAGIC {
-                    return Err(bad_raw_magic());
                 }
                 let u32_at = |o: usize| u32::from_le_bytes([h[o], h[o + 1], h[o + 2], h[o + 3]]);
                 let f64_at = |o: usize| {
