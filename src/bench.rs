@@ -13,6 +13,7 @@ use std::time::Instant;
 
 pub mod import_mcap;
 pub mod import_parquet;
+pub mod map_upload;
 
 /// What to upload.
 #[derive(Debug, Clone)]
@@ -75,9 +76,7 @@ pub fn reference_schema() -> Schema {
             dim("y", DimKind::Linear),
             dim("heading", DimKind::Angle),
         ],
-        features: vec![FeatureDim {
-            name: "friction".into(),
-        }],
+        features: vec![FeatureDim::logged("friction")],
         action_params: vec!["v".into(), "w".into()],
         actions,
         pose: Some(Pose {
@@ -85,6 +84,7 @@ pub fn reference_schema() -> Schema {
             y: "y".into(),
             heading: "heading".into(),
         }),
+        map: None,
     }
 }
 

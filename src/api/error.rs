@@ -17,6 +17,7 @@ use crate::service::ServiceError;
 use crate::store::StoreError;
 use causalnav_core::estimate::{EstimateError, SchemaError};
 use causalnav_core::plan::QueryError;
+use causalnav_core::terrain::MapError;
 
 /// Everything a REST handler or an RPC can fail with.
 #[derive(Debug, Error)]
@@ -63,6 +64,12 @@ pub enum ApiError {
         /// The column, as named in the header or the field.
         column: String,
         /// What is wrong with the value.
+        reason: String,
+    },
+    /// An uploaded elevation map is malformed (docs/design.md §2.1); nothing was stored.
+    #[error("{reason}")]
+    InvalidMap {
+        /// What is wrong, naming the node or the header field.
         reason: String,
     },
     /// The request body is larger than the configured limit.
@@ -147,6 +154,7 @@ impl ApiError {
             ApiError::BadRequest { .. } => "bad_request",
             ApiError::InvalidSchema(_) => "invalid_schema",
             ApiError::InvalidRow { .. } => "invalid_row",
+            ApiError::InvalidMap { .. } => "invalid_map",
             ApiError::PayloadTooLarge { .. } => "payload_too_large",
             ApiError::UnsupportedMediaType { .. } => "unsupported_media_type",
             ApiError::IdempotencyConflict { .. } => "idempotency_conflict",
@@ -170,6 +178,7 @@ impl ApiError {
             ApiError::BadRequest { .. }
             | ApiError::InvalidSchema(_)
             | ApiError::InvalidRow { .. }
+            | ApiError::InvalidMap { .. }
             | ApiError::InvalidQuery { .. } => StatusCode::BAD_REQUEST,
             ApiError::Estimation { .. } | ApiError::Unanswerable { .. } => {
                 StatusCode::UNPROCESSABLE_ENTITY
@@ -196,6 +205,7 @@ impl ApiError {
             ApiError::BadRequest { .. }
             | ApiError::InvalidSchema(_)
             | ApiError::InvalidRow { .. }
+            | ApiError::InvalidMap { .. }
             | ApiError::InvalidQuery { .. }
             | ApiError::UnsupportedMediaType { .. } => tonic::Code::InvalidArgument,
             ApiError::Estimation { .. } | ApiError::Unanswerable { .. } => {
@@ -255,6 +265,7 @@ impl ApiError {
             }
             ApiError::Unauthenticated
             | ApiError::InvalidSchema(_)
+            | ApiError::InvalidMap { .. }
             | ApiError::Conflict { .. }
             | ApiError::InvalidQuery { .. }
             | ApiError::Unanswerable { .. }
@@ -340,6 +351,17 @@ impl From<ServiceError> for ApiError {
                 reason: p.to_string(),
             },
             ServiceError::Schema(s) => ApiError::InvalidSchema(s),
+            ServiceError::Map(m) => from_map(m),
+            ServiceError::PayloadTooLarge { limit_bytes } => {
+                ApiError::PayloadTooLarge { limit_bytes }
+            }
+            ServiceError::UnsupportedMediaType {
+                content_type,
+                expected,
+            } => ApiError::UnsupportedMediaType {
+                content_type,
+                expected,
+            },
             ServiceError::InvalidArgument { field, reason } => {
                 ApiError::BadRequest { field, reason }
             }
@@ -371,6 +393,20 @@ fn from_store(e: StoreError) -> ApiError {
             _ => ApiError::Internal {
                 reason: e.to_string(),
             },
+        },
+    }
+}
+
+/// A refused map: too many nodes is a size limit (413), anything else an invalid map (400).
+fn from_map(e: MapError) -> ApiError {
+    match e {
+        MapError::TooLarge { nodes, max } => ApiError::TooManyItems {
+            field: "nodes",
+            got: usize::try_from(nodes).unwrap_or(usize::MAX),
+            limit: usize::try_from(max).unwrap_or(usize::MAX),
+        },
+        other => ApiError::InvalidMap {
+            reason: other.to_string(),
         },
     }
 }

@@ -7,7 +7,7 @@ use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
 use utoipa::openapi::{Ref, RefOr};
 use utoipa::{Modify, OpenApi, ToSchema};
 
-use super::rest::{dashboard, datasets, jobs, operations, policies};
+use super::rest::{dashboard, datasets, jobs, maps, operations, policies};
 
 /// Adds the bearer-token security scheme the handlers refer to (docs/design.md §5.3).
 struct BearerScheme;
@@ -141,7 +141,7 @@ impl Modify for ErrorResponses {
         datasets::upload_transitions, datasets::estimate_moments, datasets::dataset_coverage,
         jobs::create_job, jobs::list_jobs, jobs::get_job, jobs::cancel_job, jobs::job_events,
         policies::list_policies, policies::get_policy, policies::policy_action,
-        policies::policy_slice,
+        policies::policy_slice, maps::put_map, maps::list_maps, maps::get_map,
         operations::healthz, operations::readyz, operations::metrics, operations::openapi,
         dashboard::ui_page, dashboard::ui_asset,
     ),
@@ -152,6 +152,7 @@ impl Modify for ErrorResponses {
         (name = "datasets", description = "Datasets and transition uploads (admin scope)"),
         (name = "jobs", description = "Estimate and plan jobs (admin scope)"),
         (name = "policies", description = "Published policies and action queries"),
+        (name = "maps", description = "Elevation maps, versioned and immutable (admin scope)"),
         (name = "operations", description = "Health, readiness, metrics, this document"),
         (name = "dashboard", description = "The dashboard page at /ui and its assets (no data; the page calls /v1 with an admin token)"),
     )

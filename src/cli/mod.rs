@@ -77,6 +77,19 @@ enum BenchCommand {
     /// A generated LeRobot-layout Parquet file imported into SQLite through the Parquet upload
     /// path, against the NDJSON upload of as many transitions (docs/design.md §5.1e).
     ImportParquet(ParquetBenchArgs),
+    /// An elevation raster through `PUT /v1/maps/{name}` of a server in this process: time
+    /// and memory growth, against the decoder alone (docs/design.md §5.1f).
+    MapUpload(MapUploadBenchArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct MapUploadBenchArgs {
+    /// Nodes per side of the square raster (4096: 64 MiB of f32).
+    #[arg(long, default_value_t = 4096)]
+    side: u32,
+    /// Bytes per piece the client sends.
+    #[arg(long, default_value_t = 64 * 1024)]
+    piece_bytes: usize,
 }
 
 #[derive(Debug, clap::Args)]
@@ -376,6 +389,16 @@ pub fn run() -> ExitCode {
             };
             let r = runtime().and_then(|rt| rt.block_on(crate::bench::import_parquet::run(&opts)));
             print_json("bench import-parquet", r)
+        }
+        Command::Bench {
+            which: BenchCommand::MapUpload(a),
+        } => {
+            let opts = crate::bench::map_upload::MapUploadBenchOptions {
+                side: a.side,
+                piece_bytes: a.piece_bytes,
+            };
+            let r = runtime().and_then(|rt| rt.block_on(crate::bench::map_upload::run(&opts)));
+            print_json("bench map-upload", r)
         }
     }
 }

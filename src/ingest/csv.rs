@@ -22,6 +22,9 @@ pub(super) struct CsvLayout {
     names: Vec<String>,
     slots: Vec<CsvSlot>,
     fields: CsvFields,
+    /// The header omits the features the map derives (docs/design.md §2.2): rows carry only
+    /// the logged ones, and the map fills the rest.
+    derived_omitted: bool,
 }
 
 impl CsvLayout {
@@ -75,8 +78,36 @@ impl CsvLayout {
             required.push((d.name.clone(), CsvSlot::State(i)));
             required.push((format!("next_{}", d.name), CsvSlot::NextState(i)));
         }
+        // Derived features are all there (checked against the map) or all left to the map.
+        let derived: Vec<(usize, &str)> = schema
+            .features
+            .iter()
+            .enumerate()
+            .filter(|(_, d)| d.map.is_some())
+            .map(|(i, d)| (i, d.name.as_str()))
+            .collect();
+        let present = derived
+            .iter()
+            .filter(|(i, _)| slots.contains(&CsvSlot::Feature(*i)))
+            .count();
+        let derived_omitted = !derived.is_empty() && present == 0;
+        if present != 0 && present != derived.len() {
+            let (_, missing) = derived
+                .iter()
+                .find(|(i, _)| !slots.contains(&CsvSlot::Feature(*i)))
+                .copied()
+                .unwrap_or_default();
+            return Err(IngestError::Header {
+                column: missing.to_string(),
+                reason: "the map-derived feature columns must be all present (checked \
+                         against the map) or all absent (filled from it)"
+                    .into(),
+            });
+        }
         for (i, d) in schema.features.iter().enumerate() {
-            required.push((d.name.clone(), CsvSlot::Feature(i)));
+            if d.map.is_none() || !derived_omitted {
+                required.push((d.name.clone(), CsvSlot::Feature(i)));
+            }
         }
         for (name, slot) in required {
             if !slots.contains(&slot) {
@@ -90,6 +121,7 @@ impl CsvLayout {
             names,
             slots,
             fields,
+            derived_omitted,
         })
     }
 
@@ -199,6 +231,13 @@ impl CsvLayout {
                 CsvSlot::Propensity => tr.propensity = Some(number()?),
                 CsvSlot::Reward => tr.reward = Some(number()?),
             }
+        }
+        if self.derived_omitted {
+            let mut k = 0;
+            tr.feature.retain(|_| {
+                k += 1;
+                schema.features[k - 1].map.is_none()
+            });
         }
         Ok(tr)
     }

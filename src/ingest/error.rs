@@ -73,6 +73,9 @@ pub enum RowReason {
         /// Fields in the row.
         got: usize,
     },
+    /// A map-derived feature cannot be filled or disagrees with the map (docs/design.md §2.2).
+    #[error("{0}")]
+    Derived(causalnav_core::terrain::DerivedError),
     /// The record exceeds `MAX_RECORD_BYTES`.
     #[error("record is longer than {limit} bytes")]
     RecordTooLong {

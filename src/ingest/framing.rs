@@ -3,9 +3,9 @@
 use super::csv::CsvLayout;
 use super::json::decode_json;
 use super::{IngestError, RowError, RowReason, UploadFormat, MAX_RECORD_BYTES};
-use causalnav_core::estimate::{validate_transition, Schema, Transition};
+use causalnav_core::estimate::{Schema, Transition};
 
-/// Splits the byte stream into records and decodes each into a validated `Transition`.
+/// Splits the byte stream into records and decodes each into a `Transition`.
 pub(super) struct RecordParser<'s> {
     format: UploadFormat,
     schema: &'s Schema,
@@ -72,6 +72,7 @@ impl<'s> RecordParser<'s> {
     }
 
     /// The next decoded transition, `None` when more bytes are needed (or the body is done).
+    /// The ingest loop completes its map features and validates it (docs/design.md §2.2).
     pub(super) fn next_transition(&mut self) -> Result<Option<Transition>, IngestError> {
         loop {
             let Some((from, to)) = self.next_record()? else {
@@ -94,7 +95,6 @@ impl<'s> RecordParser<'s> {
                     layout.decode(self.schema, row, record, self.ended && to == self.buf.len())?
                 }
             };
-            validate_transition(self.schema, row, &tr).map_err(|e| RowError::from_data(e, row))?;
             self.rows = row;
             return Ok(Some(tr));
         }

@@ -318,10 +318,11 @@ pub(super) fn decode_json(
         episode: r.episode.ok_or_else(|| missing(JsonField::Episode))?,
         t: r.t.ok_or_else(|| missing(JsonField::T))?,
         state: r.state.ok_or_else(|| missing(JsonField::State))?,
-        // A schema without features needs no `feature` field.
+        // A schema without logged features needs no `feature` field (the map fills the
+        // derived ones, docs/design.md §2.2).
         feature: match r.feature {
             Some(f) => f,
-            None if schema.feature_dim() == 0 => Vec::new(),
+            None if schema.logged_feature_dim() == 0 => Vec::new(),
             None => return Err(missing(JsonField::Feature)),
         },
         action,

@@ -276,7 +276,8 @@ impl McapMapping {
                 .collect::<Result<_, _>>()?,
             _ => Vec::new(),
         };
-        if feature.len() != schema.features.len() {
+        // Every feature, or the logged ones alone when the map derives the rest (§2.2).
+        if feature.len() != schema.features.len() && feature.len() != schema.logged_feature_dim() {
             return Err(mapping_error(
                 "feature",
                 format!(

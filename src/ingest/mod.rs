@@ -18,9 +18,10 @@ pub use error::{IngestError, RowError, RowReason};
 pub use mcap::{McapImportReport, McapQuery};
 pub use parquet::{ParquetImportReport, ParquetQuery};
 
-use crate::store::{Store, StoreError, TransitionChunk, UploadBegin, UploadTx};
+use crate::store::{MapRef, Store, StoreError, TransitionChunk, UploadBegin, UploadTx};
 use bytes::Bytes;
-use causalnav_core::estimate::Transition;
+use causalnav_core::estimate::{validate_transition, Schema, Transition};
+use causalnav_core::terrain::{DerivedError, DerivedFeatures, ElevationMap};
 use framing::RecordParser;
 use futures::{Stream, StreamExt};
 use serde::{Deserialize, Serialize};
@@ -209,6 +210,67 @@ impl<'s> BodyDecoder<'s> {
             BodyDecoder::Parquet(q) => Some(ImportReport::Parquet(q.report())),
         }
     }
+}
+
+/// The features a dataset's schema derives from its map, and the map (docs/design.md §2.2).
+struct MapFill {
+    derived: DerivedFeatures,
+    map: ElevationMap,
+}
+
+impl MapFill {
+    /// The fill of `schema`, loading its pinned map version; `None` when it derives nothing.
+    async fn of(store: &dyn Store, schema: &Schema) -> Result<Option<Self>, IngestError> {
+        let Some(derived) = DerivedFeatures::of(schema) else {
+            return Ok(None);
+        };
+        let pinned = schema.map.as_deref().unwrap_or_default();
+        let r = MapRef::parse(pinned).map_err(|reason| StoreError::Corrupt {
+            what: "dataset schema map",
+            reason,
+        })?;
+        let version = match r.version {
+            Some(v) => v,
+            None => store.get_map(&r.name, None).await?.version,
+        };
+        let map = store.load_map(&r.name, version).await?;
+        Ok(Some(Self { derived, map }))
+    }
+
+    /// Fill or check the derived features of `tr` (row `row`). A state that is not valid is
+    /// left for `validate_transition` to name, since its pose cannot be looked up.
+    fn complete(&self, schema: &Schema, row: usize, tr: &mut Transition) -> Result<(), RowError> {
+        if tr.state.len() != schema.state_dim() || !tr.state.iter().all(|v| v.is_finite()) {
+            return Ok(());
+        }
+        let feature = self
+            .derived
+            .complete(&self.map, &tr.state, &tr.feature)
+            .map_err(|e| {
+                let column = match &e {
+                    DerivedError::Disagrees { feature, .. } => feature.clone(),
+                    DerivedError::OutOfMap(_) => "state".to_owned(),
+                    DerivedError::Length { .. } => "feature".to_owned(),
+                };
+                RowError::new(row, column, RowReason::Derived(e))
+            })?;
+        tr.feature = feature;
+        Ok(())
+    }
+}
+
+/// Every decoded row, whatever its format: its map features filled or checked, then the rules
+/// of docs/design.md §2.
+fn complete_and_validate(
+    schema: &Schema,
+    fill: Option<&MapFill>,
+    row: usize,
+    tr: &mut Transition,
+) -> Result<(), RowError> {
+    if let Some(fill) = fill {
+        fill.complete(schema, row, tr)?;
+    }
+    validate_transition(schema, row, tr).map_err(|e| RowError::from_data(e, row))
 }
 
 /// What is kept under an idempotency key: the reply, and the SHA-256 of the body that produced
@@ -405,6 +467,7 @@ where
     let info = store.get_dataset(dataset).await?;
     let mut optional = OptionalColumns::of_dataset(&info);
     let schema = info.schema;
+    let fill = MapFill::of(store, &schema).await?;
     let mut body = std::pin::pin!(body);
     let mut parser = BodyDecoder::new(kind, &schema, query)?;
     let mut chunk = TransitionChunk::new(&schema);
@@ -426,8 +489,10 @@ where
     while !finished {
         while !chunk.is_full() {
             match parser.next_transition()? {
-                Some(tr) => {
-                    optional.check(parser.rows(), &tr)?;
+                Some(mut tr) => {
+                    let row = parser.rows();
+                    complete_and_validate(&schema, fill.as_ref(), row, &mut tr)?;
+                    optional.check(row, &tr)?;
                     chunk.push(&tr);
                 }
                 None if ended => {

@@ -240,12 +240,27 @@ impl Columns {
         let feature_names: Vec<String> = match &q.feature {
             Some(list) if !list.trim().is_empty() => columns(list),
             Some(_) => Vec::new(),
-            None => schema.features.iter().map(|f| f.name.clone()).collect(),
+            // Every feature by name, except map-derived ones the file lacks: the map fills
+            // those (docs/design.md §2.2).
+            None => schema
+                .features
+                .iter()
+                .filter(|f| f.map.is_none() || file.field_with_name(&f.name).is_ok())
+                .map(|f| f.name.clone())
+                .collect(),
         };
-        let feature = if schema.features.is_empty() && feature_names.is_empty() {
+        let feature = if schema.logged_feature_dim() == 0 && feature_names.is_empty() {
             Vec::new()
         } else {
-            numbers(file, "feature", &feature_names, schema.features.len())?
+            // The columns give every feature, or the logged ones alone.
+            numbers(file, "feature", &feature_names, schema.features.len()).or_else(|full| {
+                if schema.logged_feature_dim() < schema.features.len() {
+                    numbers(file, "feature", &feature_names, schema.logged_feature_dim())
+                        .map_err(|_| full)
+                } else {
+                    Err(full)
+                }
+            })?
         };
         let action =
             match (&q.action, &q.action_params) {

@@ -15,9 +15,7 @@ fn schema() -> Schema {
                 kind: DimKind::Angle,
             },
         ],
-        features: vec![FeatureDim {
-            name: "friction".into(),
-        }],
+        features: vec![FeatureDim::logged("friction")],
         action_params: vec!["v".into()],
         actions: vec![
             ActionSpec {
@@ -30,6 +28,7 @@ fn schema() -> Schema {
             },
         ],
         pose: None,
+        map: None,
     }
 }
 
@@ -42,15 +41,21 @@ fn parse_all(
     let s = schema();
     let mut p = RecordParser::new(format, &s);
     let mut out = Vec::new();
+    // As the ingest loop does: each decoded row is then validated.
+    let mut take = |p: &RecordParser, mut t: Transition| -> Result<(), IngestError> {
+        super::complete_and_validate(&s, None, p.rows, &mut t)?;
+        out.push(t);
+        Ok(())
+    };
     for frame in body.as_bytes().chunks(step.max(1)) {
         p.feed(frame);
         while let Some(t) = p.next_transition()? {
-            out.push(t);
+            take(&p, t)?;
         }
     }
     p.end();
     while let Some(t) = p.next_transition()? {
-        out.push(t);
+        take(&p, t)?;
     }
     Ok(out)
 }

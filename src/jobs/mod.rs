@@ -10,7 +10,7 @@ mod spec;
 mod work;
 
 pub use runner::{JobEvent, JobWaker, Runner, RunnerConfig, RunnerHandle};
-pub use spec::{EstimateJob, JobSpec, PlanJob, SpecError};
+pub use spec::{validate_policy_name, EstimateJob, JobSpec, PlanJob, SpecError};
 pub use work::{JobWork, PipelineWork, ProgressFn, WorkArtifact, WorkError, WorkOutput};
 
 use crate::store::{JobRecord, NewJob, Store, StoreError};

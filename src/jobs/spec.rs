@@ -9,9 +9,6 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 use uuid::Uuid;
 
-/// Longest accepted policy name.
-pub const MAX_POLICY_NAME: usize = 128;
-
 /// A job to run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -214,23 +211,10 @@ impl JobSpec {
 
 /// Policy names are path segments and the `name` of `name@version`, so keep them plain.
 pub fn validate_policy_name(name: &str) -> Result<(), SpecError> {
-    let bad = |reason| SpecError::PolicyName {
+    crate::store::check_name(name).map_err(|reason| SpecError::PolicyName {
         name: name.to_string(),
         reason,
-    };
-    if name.is_empty() {
-        return Err(bad("must not be empty"));
-    }
-    if name.len() > MAX_POLICY_NAME {
-        return Err(bad("longer than 128 bytes"));
-    }
-    if !name
-        .bytes()
-        .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'))
-    {
-        return Err(bad("may contain only A-Z, a-z, 0-9, `.`, `_` and `-`"));
-    }
-    Ok(())
+    })
 }
 
 #[cfg(test)]

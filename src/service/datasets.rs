@@ -5,7 +5,7 @@ use uuid::Uuid;
 
 use super::{Service, ServiceError};
 use crate::ingest::{self, IngestReport};
-use crate::store::DatasetInfo;
+use crate::store::{DatasetInfo, MapRef};
 use causalnav_core::estimate::Schema;
 
 impl Service {
@@ -19,7 +19,15 @@ impl Service {
             return Err(ServiceError::invalid("name", "must not be empty"));
         }
         schema.validate()?;
-        Ok(self.inner.store.create_dataset(name, schema).await?)
+        // A schema that derives features from a map pins the map's version now, so that later
+        // uploads of the map never change what this dataset's rows mean (docs/design.md §2.2).
+        let mut schema = schema.clone();
+        if let Some(text) = &schema.map {
+            let r = MapRef::parse(text).map_err(|e| ServiceError::invalid("map", e))?;
+            let info = self.inner.store.get_map(&r.name, r.version).await?;
+            schema.map = Some(format!("{}@{}", info.name, info.version));
+        }
+        Ok(self.inner.store.create_dataset(name, &schema).await?)
     }
 
     /// Every dataset.

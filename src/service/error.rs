@@ -33,6 +33,23 @@ pub enum ServiceError {
     /// A dataset schema breaks a rule of docs/design.md §2.
     #[error(transparent)]
     Schema(#[from] SchemaError),
+    /// An uploaded elevation map breaks a rule of docs/design.md §2.1; nothing is stored.
+    #[error(transparent)]
+    Map(#[from] causalnav_core::terrain::MapError),
+    /// A streamed body is larger than the configured limit; nothing is stored.
+    #[error("request body exceeds the limit of {limit_bytes} bytes")]
+    PayloadTooLarge {
+        /// The configured limit.
+        limit_bytes: u64,
+    },
+    /// The body's content type is not one the route reads.
+    #[error("unsupported content type `{content_type}`; use {expected}")]
+    UnsupportedMediaType {
+        /// The content type given.
+        content_type: String,
+        /// What the route reads, in words.
+        expected: &'static str,
+    },
     /// The points of a moments request are not valid query points (docs/design.md §2).
     #[error(transparent)]
     Points(PointError),

@@ -1,6 +1,7 @@
 //! The service core: the use-cases both front ends perform (create and read datasets, upload,
-//! estimate moments, submit and cancel jobs, resolve and answer policies), over one store, the
-//! policy cache, the metrics and the limits (docs/design.md §5).
+//! estimate moments, submit and cancel jobs, resolve and answer policies, upload and load
+//! maps), over one store, the policy and map caches, the metrics and the limits (docs/design.md
+//! §5).
 //!
 //! REST handlers and RPCs parse their request, call one method here and map the result; the
 //! logic lives here, and every failure is a [`ServiceError`] with its typed cause.
@@ -14,6 +15,7 @@ use crate::store::Store;
 mod datasets;
 mod error;
 mod jobs;
+mod maps;
 mod metrics;
 mod moments;
 mod policies;
@@ -21,6 +23,7 @@ mod slices;
 
 pub use error::ServiceError;
 pub use jobs::{JOB_WATCH_PERIOD, WATCHED_JOBS};
+pub use maps::{MapCache, NPY_CONTENT_TYPE, RAW_MAP_CONTENT_TYPE};
 pub use metrics::{Metrics, MetricsError};
 pub use moments::{EstimatorCache, MomentsAnswer};
 pub use policies::{ActionOutcome, PolicyCache, PolicyMeta, PolicyRef, ServedPolicy};
@@ -56,6 +59,7 @@ struct ServiceInner {
     store: Arc<dyn Store>,
     policies: PolicyCache,
     estimators: EstimatorCache,
+    maps: MapCache,
     metrics: Metrics,
     limits: Limits,
     required_policies: Vec<String>,
@@ -86,6 +90,7 @@ impl Service {
                 store,
                 policies: PolicyCache::default(),
                 estimators: EstimatorCache::default(),
+                maps: MapCache::default(),
                 metrics,
                 limits,
                 required_policies,

@@ -157,6 +157,29 @@ pub trait PolicyStore: Send + Sync {
     async fn current_versions(&self) -> Result<Vec<(String, PolicyVersion)>, StoreError>;
 }
 
+/// Elevation maps: immutable versions under a name (docs/design.md §5.1f).
+#[async_trait]
+pub trait MapStore: Send + Sync {
+    /// Store `map` as the next version of its name, atomically.
+    async fn put_map(&self, map: NewMap<'_>) -> Result<MapInfo, StoreError>;
+
+    /// The newest version of every map name.
+    async fn list_maps(&self) -> Result<Vec<MapInfo>, StoreError>;
+
+    /// A map version; `None` = the name's newest.
+    async fn get_map(&self, name: &str, version: Option<u32>) -> Result<MapInfo, StoreError>;
+
+    /// Every version of a name, oldest first.
+    async fn list_map_versions(&self, name: &str) -> Result<Vec<MapInfo>, StoreError>;
+
+    /// The heights of one version, reassembled into the map.
+    async fn load_map(
+        &self,
+        name: &str,
+        version: u32,
+    ) -> Result<causalnav_core::terrain::ElevationMap, StoreError>;
+}
+
 /// Estimated moment fields.
 #[async_trait]
 pub trait MomentFieldStore: Send + Sync {
@@ -171,12 +194,12 @@ pub trait MomentFieldStore: Send + Sync {
 /// URL scheme. Code that needs one aggregate can take just that trait; a `dyn Store` calls every
 /// aggregate's methods without importing them.
 pub trait Store:
-    StoreBackend + DatasetStore + JobQueue + PolicyStore + MomentFieldStore + 'static
+    StoreBackend + DatasetStore + JobQueue + PolicyStore + MomentFieldStore + MapStore + 'static
 {
 }
 
 // Any type with every part is a store, so `Arc<dyn Store>` needs no impl of its own per engine.
 impl<T> Store for T where
-    T: StoreBackend + DatasetStore + JobQueue + PolicyStore + MomentFieldStore + 'static
+    T: StoreBackend + DatasetStore + JobQueue + PolicyStore + MomentFieldStore + MapStore + 'static
 {
 }

@@ -518,7 +518,7 @@ mod tests {
                     kind: DimKind::Angle,
                 },
             ],
-            features: vec![FeatureDim { name: "f".into() }],
+            features: vec![FeatureDim::logged("f")],
             action_params: vec![],
             actions: vec![
                 ActionSpec {
@@ -531,6 +531,7 @@ mod tests {
                 },
             ],
             pose: None,
+            map: None,
         }
     }
 

@@ -16,8 +16,8 @@ mod sqlite;
 mod types;
 
 pub use backend::{
-    DatasetStore, JobQueue, MomentFieldStore, PolicyStore, Store, StoreBackend, UploadBegin,
-    UploadTx,
+    DatasetStore, JobQueue, MapStore, MomentFieldStore, PolicyStore, Store, StoreBackend,
+    UploadBegin, UploadTx,
 };
 pub use chunk::{ChunkStats, TransitionChunk, CHUNK_ROWS};
 pub use clock::{now_ms, Clock, ManualClock, SystemClock};

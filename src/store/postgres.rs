@@ -22,9 +22,15 @@ impl Dialect for Postgres {
     /// Serialises publishers of one name, so versions are dense and the pointer moves in order.
     const LOCK_NAME: &'static str =
         "SELECT current_version FROM policy_names WHERE name = $1 FOR UPDATE";
+    /// Serialises uploaders of one map name, as `LOCK_NAME` does for policies.
+    const LOCK_MAP_NAME: &'static str =
+        "SELECT latest_version FROM map_names WHERE name = $1 FOR UPDATE";
+    const MIGRATIONS: [&'static str; 2] = [
+        include_str!("../../migrations/postgres/0001_init.sql"),
+        include_str!("../../migrations/postgres/0002_maps.sql"),
+    ];
     /// `SKIP LOCKED`: concurrent claimers on other replicas pass over a row being claimed, and
     /// the re-check under the row lock excludes a job another claimer just took.
-    const INIT_SQL: &'static str = include_str!("../../migrations/postgres/0001_init.sql");
     const CLAIM: &'static str = concat!(
         "UPDATE jobs SET status = 'running', stage = 'claimed', lease_owner = $1, ",
         "lease_expires_ms = $2, attempts = attempts + 1, started_ms = COALESCE(started_ms, $3), ",

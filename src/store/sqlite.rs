@@ -21,7 +21,11 @@ impl Dialect for Sqlite {
     const LOCK_DATASET: &'static str =
         concat!("SELECT ", dataset_cols!(), " FROM datasets WHERE id = $1");
     const LOCK_NAME: &'static str = "SELECT current_version FROM policy_names WHERE name = $1";
-    const INIT_SQL: &'static str = include_str!("../../migrations/sqlite/0001_init.sql");
+    const MIGRATIONS: [&'static str; 2] = [
+        include_str!("../../migrations/sqlite/0001_init.sql"),
+        include_str!("../../migrations/sqlite/0002_maps.sql"),
+    ];
+    const LOCK_MAP_NAME: &'static str = "SELECT latest_version FROM map_names WHERE name = $1";
     const CLAIM: &'static str = concat!(
         "UPDATE jobs SET status = 'running', stage = 'claimed', lease_owner = $1, ",
         "lease_expires_ms = $2, attempts = attempts + 1, started_ms = COALESCE(started_ms, $3), ",

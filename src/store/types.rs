@@ -412,3 +412,96 @@ mod tests {
         assert_eq!(i64::from(PolicyVersion::new(u32::MAX)), i64::from(u32::MAX));
     }
 }
+
+/// One stored version of an elevation map (docs/design.md §5.1f).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MapInfo {
+    /// The map's name.
+    pub name: String,
+    /// Its version under the name, 1 for the first upload.
+    pub version: u32,
+    /// Where its nodes lie.
+    pub geometry: causalnav_core::terrain::MapGeometry,
+    /// The lowest and highest height.
+    pub height_range: [f64; 2],
+    /// Hex SHA-256 of the uploaded body, so a client can tell which file a version holds.
+    pub sha256: String,
+    /// Bytes of stored heights (4 per node).
+    pub size_bytes: u64,
+    /// Upload time, ms since the epoch.
+    pub created_ms: i64,
+    /// This is the name's newest version, the one a bare name resolves to.
+    pub latest: bool,
+}
+
+/// A map to store as the next version of `name`.
+#[derive(Debug, Clone)]
+pub struct NewMap<'a> {
+    /// The name (the same rule as a policy name).
+    pub name: &'a str,
+    /// The validated map.
+    pub map: &'a causalnav_core::terrain::ElevationMap,
+    /// Hex SHA-256 of the uploaded body.
+    pub sha256: &'a str,
+}
+
+/// Longest policy or map name, in bytes.
+pub const MAX_NAME_BYTES: usize = 128;
+
+/// The rule for every published name (policies, maps): 1–128 bytes of `[A-Za-z0-9._-]`, so a
+/// name is a plain path segment and the `name` of `name@version`. The error says which part of
+/// the rule is broken.
+pub fn check_name(name: &str) -> Result<(), &'static str> {
+    if name.is_empty() {
+        return Err("must not be empty");
+    }
+    if name.len() > MAX_NAME_BYTES {
+        return Err("longer than 128 bytes");
+    }
+    if !name
+        .bytes()
+        .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'))
+    {
+        return Err("may contain only A-Z, a-z, 0-9, `.`, `_` and `-`");
+    }
+    Ok(())
+}
+
+/// A map name with an optional pinned version: `name` or `name@version` (docs/design.md
+/// §5.1f).
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct MapRef {
+    /// The map's name.
+    pub name: String,
+    /// The version; `None` = the newest.
+    pub version: Option<u32>,
+}
+
+impl MapRef {
+    /// Parse `name` or `name@version`; the error says what is wrong.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let (name, version) = match text.rsplit_once('@') {
+            Some((n, v)) => {
+                let v: u32 = v
+                    .parse()
+                    .map_err(|_| "the part after `@` must be a version number".to_owned())?;
+                (n, Some(v))
+            }
+            None => (text, None),
+        };
+        check_name(name).map_err(|reason| format!("map name `{name}` {reason}"))?;
+        Ok(Self {
+            name: name.to_owned(),
+            version,
+        })
+    }
+}
+
+impl std::fmt::Display for MapRef {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.version {
+            Some(v) => write!(f, "{}@{v}", self.name),
+            None => f.write_str(&self.name),
+        }
+    }
+}

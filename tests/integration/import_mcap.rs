@@ -45,6 +45,7 @@ fn schema() -> Schema {
             })
             .collect(),
         pose: None,
+        map: None,
     }
 }
 

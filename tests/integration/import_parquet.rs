@@ -25,9 +25,7 @@ fn schema() -> Schema {
                 },
             })
             .collect(),
-        features: vec![FeatureDim {
-            name: "grip".into(),
-        }],
+        features: vec![FeatureDim::logged("grip")],
         action_params: vec!["v".into(), "w".into()],
         actions: [
             ("stop", 0.0, 0.0),
@@ -41,6 +39,7 @@ fn schema() -> Schema {
         })
         .collect(),
         pose: None,
+        map: None,
     }
 }
 

@@ -12,6 +12,7 @@ mod api_conformance;
 mod api_dashboard;
 mod api_datasets;
 mod api_jobs;
+mod api_maps;
 mod api_postgres;
 mod api_restart;
 mod api_rolling_restart;

@@ -182,6 +182,7 @@ fn line_schema() -> Schema {
             },
         ],
         pose: None,
+        map: None,
     }
 }
 

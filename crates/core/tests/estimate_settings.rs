@@ -148,9 +148,10 @@ fn exclude_everything() {
 fn too_many_metric_dims() {
     let mut s = schema();
     for j in 0..6 {
-        s.features.push(causalnav_core::estimate::FeatureDim {
-            name: format!("f{j}"),
-        });
+        s.features
+            .push(causalnav_core::estimate::FeatureDim::logged(format!(
+                "f{j}"
+            )));
     }
     let e = EstimatorSettings::default().validate(&s).unwrap_err();
     assert_eq!(e, SettingsError::TooManyMetricDims { got: 10, max: 8 });

@@ -26,7 +26,7 @@ fn schema() -> Schema {
                 kind: DimKind::Linear,
             },
         ],
-        features: vec![FeatureDim { name: "c".into() }],
+        features: vec![FeatureDim::logged("c")],
         action_params: vec!["dx".into(), "dy".into()],
         actions: ["stay", "east", "west", "north", "south"]
             .iter()
@@ -37,6 +37,7 @@ fn schema() -> Schema {
             })
             .collect(),
         pose: None,
+        map: None,
     }
 }
 

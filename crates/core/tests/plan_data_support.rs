@@ -61,6 +61,7 @@ fn schema() -> Schema {
             y: "y".into(),
             heading: "heading".into(),
         }),
+        map: None,
     }
 }
 

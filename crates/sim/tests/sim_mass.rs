@@ -141,7 +141,7 @@ fn chain_dataset() -> Dataset {
             name: "s".into(),
             kind: DimKind::Linear,
         }],
-        features: vec![FeatureDim { name: "c".into() }],
+        features: vec![FeatureDim::logged("c")],
         action_params: vec![],
         actions: vec![
             ActionSpec {
@@ -154,6 +154,7 @@ fn chain_dataset() -> Dataset {
             },
         ],
         pose: None,
+        map: None,
     };
     let mut rows = Vec::new();
     let mut push = |s: f64, a: usize, next: f64, r: f64| {

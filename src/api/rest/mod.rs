@@ -4,7 +4,7 @@ use axum::extract::rejection::JsonRejection;
 use axum::extract::{DefaultBodyLimit, FromRequest, Request};
 use axum::http::StatusCode;
 use axum::middleware;
-use axum::routing::{get, post};
+use axum::routing::{get, post, put};
 use axum::{Json, Router};
 use serde::de::DeserializeOwned;
 use tower_http::compression::CompressionLayer;
@@ -18,6 +18,7 @@ use crate::service::Service;
 pub mod dashboard;
 pub mod datasets;
 pub mod jobs;
+pub mod maps;
 pub mod operations;
 pub mod policies;
 
@@ -27,6 +28,7 @@ use datasets::{
     upload_transitions,
 };
 use jobs::{cancel_job, create_job, get_job, job_events, list_jobs};
+use maps::{get_map, list_maps, put_map};
 use operations::{healthz, metrics, openapi, readyz};
 use policies::{get_policy, list_policies, policy_action, policy_slice};
 
@@ -145,6 +147,12 @@ pub fn router(service: Service, tokens: TokenSet) -> Router {
         .route("/v1/jobs/events", get(job_events))
         .route("/v1/jobs/{id}", get(get_job))
         .route("/v1/jobs/{id}/cancel", post(cancel_job))
+        // Map uploads stream and enforce `--max-upload-bytes` themselves, as transition uploads do.
+        .route("/v1/maps", get(list_maps))
+        .route(
+            "/v1/maps/{name}",
+            get(get_map).merge(put(put_map).layer(DefaultBodyLimit::disable())),
+        )
         .route("/v1/policies", get(list_policies))
         .route("/v1/policies/{name}", get(get_policy))
         .route("/v1/policies/{name}/slice", get(policy_slice))

@@ -9,6 +9,7 @@
 mod datasets;
 mod fields;
 mod jobs;
+mod maps;
 mod policies;
 mod rows;
 pub(crate) mod statements;
@@ -40,28 +41,43 @@ pub trait Dialect: Database<Arguments: IntoArguments<Self>> {
     /// `$2` at time `$3`, `RETURNING` the job's columns.
     const CLAIM: &'static str;
 
-    /// The engine's schema (`migrations/<engine>/0001_init.sql`), compiled into the binary.
-    const INIT_SQL: &'static str;
+    /// The engine's migrations (`migrations/<engine>/000N_<name>.sql`, in the order of
+    /// [`MIGRATION_NAMES`]), compiled into the binary.
+    const MIGRATIONS: [&'static str; MIGRATION_NAMES.len()];
+    /// Lock a map name's row (`$1`) against other uploaders of the name.
+    const LOCK_MAP_NAME: &'static str;
 
     /// How many rows a statement changed; sqlx has no engine-independent accessor.
     fn rows_affected(result: &Self::QueryResult) -> u64;
 }
 
+/// The migrations' descriptions, version 1 first: file `000N_<name>.sql` is version N.
+pub const MIGRATION_NAMES: [&str; 2] = ["init", "maps"];
+
 /// The engine's migrations, built at run time from the SQL compiled into the binary rather
 /// than by `sqlx::migrate!`: that macro would make every build compile both SQL drivers (and
-/// SQLite's C source) a second time, for the host. The version, the description and the
-/// checksum (SHA-384 of the SQL) are the ones the macro records for `0001_init.sql`, so stores
-/// created by earlier builds open unchanged.
+/// SQLite's C source) a second time, for the host. The versions, the descriptions and the
+/// checksums (SHA-384 of the SQL) are the ones the macro records for the files, so stores
+/// created by earlier builds open unchanged and take the later migrations.
 pub fn migrator<DB: Dialect>() -> sqlx::migrate::Migrator {
     use sqlx::migrate::{Migration, MigrationType, Migrator};
     use sqlx::SqlSafeStr;
-    Migrator::with_migrations(vec![Migration::new(
-        1,
-        "init".into(),
-        MigrationType::Simple,
-        DB::INIT_SQL.into_sql_str(),
-        false,
-    )])
+    Migrator::with_migrations(
+        MIGRATION_NAMES
+            .iter()
+            .zip(DB::MIGRATIONS)
+            .zip(1..)
+            .map(|((name, sql), version)| {
+                Migration::new(
+                    version,
+                    (*name).into(),
+                    MigrationType::Simple,
+                    sql.into_sql_str(),
+                    false,
+                )
+            })
+            .collect(),
+    )
 }
 
 /// A Rust type the store binds as a parameter and reads back from a column on engine `DB`.

@@ -138,3 +138,34 @@ pub const INSERT_FIELD: &str = "INSERT INTO moment_fields (id, dataset_id, job_i
      settings, field, created_ms) VALUES ($1, $2, $3, $4, $5, $6, $7)";
 pub const GET_FIELD: &str = "SELECT id, dataset_id, job_id, points, settings, field, created_ms \
      FROM moment_fields WHERE id = $1";
+
+macro_rules! map_select {
+    () => {
+        "SELECT v.name, v.version, v.origin_x, v.origin_y, v.resolution, v.cols, v.rows, \
+         v.height_min, v.height_max, v.sha256, v.size_bytes, v.created_ms, \
+         (n.latest_version = v.version) AS is_latest \
+         FROM map_versions v JOIN map_names n ON n.name = v.name "
+    };
+}
+
+pub const ENSURE_MAP_NAME: &str = "INSERT INTO map_names (name, latest_version, updated_ms) \
+     VALUES ($1, 0, $2) ON CONFLICT (name) DO NOTHING";
+pub const INSERT_MAP_VERSION: &str = "INSERT INTO map_versions (name, version, origin_x, \
+     origin_y, resolution, cols, rows, height_min, height_max, sha256, size_bytes, created_ms) \
+     VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12)";
+pub const INSERT_MAP_CHUNK: &str =
+    "INSERT INTO map_chunks (name, version, seq, heights) VALUES ($1, $2, $3, $4)";
+pub const MOVE_MAP_NAME: &str =
+    "UPDATE map_names SET latest_version = $2, updated_ms = $3 WHERE name = $1";
+pub const LIST_LATEST_MAPS: &str = concat!(
+    map_select!(),
+    "WHERE v.version = n.latest_version ORDER BY v.name"
+);
+pub const GET_LATEST_MAP: &str = concat!(
+    map_select!(),
+    "WHERE n.name = $1 AND v.version = n.latest_version"
+);
+pub const GET_MAP_VERSION: &str = concat!(map_select!(), "WHERE v.name = $1 AND v.version = $2");
+pub const LIST_MAP_VERSIONS: &str = concat!(map_select!(), "WHERE v.name = $1 ORDER BY v.version");
+pub const LOAD_MAP_CHUNKS: &str =
+    "SELECT seq, heights FROM map_chunks WHERE name = $1 AND version = $2 ORDER BY seq";

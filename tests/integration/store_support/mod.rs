@@ -156,9 +156,7 @@ pub fn track_schema() -> Schema {
                 kind: DimKind::Angle,
             },
         ],
-        features: vec![FeatureDim {
-            name: "friction".into(),
-        }],
+        features: vec![FeatureDim::logged("friction")],
         action_params: vec!["v".into(), "w".into()],
         actions: [
             ("slow-left", 1.0, -1.0),
@@ -177,6 +175,7 @@ pub fn track_schema() -> Schema {
             y: "y".into(),
             heading: "heading".into(),
         }),
+        map: None,
     }
 }
 

@@ -33,6 +33,21 @@ pub struct FeatureDim {
     /// The feature's name.
     #[cfg_attr(feature = "openapi", schema(min_length = 1))]
     pub name: String,
+    /// Derived from the schema's elevation map at the row's pose instead of logged
+    /// (docs/design.md §2.2).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<crate::terrain::MapFeatureJson>))]
+    pub map: Option<crate::terrain::MapFeature>,
+}
+
+impl FeatureDim {
+    /// A logged feature called `name`.
+    pub fn logged(name: impl Into<String>) -> Self {
+        Self {
+            name: name.into(),
+            map: None,
+        }
+    }
 }
 
 /// One discrete action with its numeric parameters, e.g. `(v, ω)`.
@@ -80,6 +95,10 @@ pub struct Schema {
     /// Optional pose declaration; with it the default shift frame is the body frame (§3.1).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pose: Option<Pose>,
+    /// The elevation map that derived features come from: `name` or `name@version`. The
+    /// service pins the version when the dataset is created (docs/design.md §2.2).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub map: Option<String>,
 }
 
 /// Pose dimensions resolved to state indices.
@@ -139,6 +158,13 @@ pub enum SchemaError {
         role: &'static str,
         /// The name given.
         name: String,
+    },
+    /// A feature derived from a map is unusable: no `map`, no `pose`, or a bad parameter; or
+    /// `map` is set and no feature uses it.
+    #[error("schema: {reason}")]
+    MapFeature {
+        /// What is wrong, naming the feature.
+        reason: String,
     },
     /// The pose's heading is not an angle, or x/y are angles, or two roles share a dimension.
     #[error("schema: invalid pose: {reason}")]
@@ -217,6 +243,7 @@ impl Schema {
                 });
             }
         }
+        self.validate_map_features()?;
         if let Some(pose) = &self.pose {
             let find = |role: &'static str, n: &str| {
                 self.state.iter().position(|d| d.name == n).ok_or_else(|| {
@@ -246,6 +273,51 @@ impl Schema {
                     reason: "x and y must have kind `linear`".into(),
                 });
             }
+        }
+        Ok(())
+    }
+}
+
+impl Schema {
+    /// Indices of the features derived from the map, with what each derives.
+    pub fn map_features(&self) -> impl Iterator<Item = (usize, crate::terrain::MapFeature)> + '_ {
+        self.features
+            .iter()
+            .enumerate()
+            .filter_map(|(k, f)| f.map.map(|m| (k, m)))
+    }
+
+    /// Number of features a row logs itself (the others come from the map).
+    pub fn logged_feature_dim(&self) -> usize {
+        self.features.iter().filter(|f| f.map.is_none()).count()
+    }
+
+    fn validate_map_features(&self) -> Result<(), SchemaError> {
+        let bad = |reason: String| Err(SchemaError::MapFeature { reason });
+        let mut derived = false;
+        for f in &self.features {
+            let Some(m) = f.map else { continue };
+            derived = true;
+            if let Err(e) = m.validate() {
+                return bad(format!("feature `{}`: {e}", f.name));
+            }
+            if self.map.is_none() {
+                return bad(format!(
+                    "feature `{}` is derived from a map, so the schema needs `map` (a map name)",
+                    f.name
+                ));
+            }
+            if self.pose.is_none() {
+                return bad(format!(
+                    "feature `{}` is derived from a map at the robot's pose, so the schema needs `pose`",
+                    f.name
+                ));
+            }
+        }
+        if self.map.is_some() && !derived {
+            return bad(
+                "`map` is set but no feature is derived from it (`features[i].map`)".into(),
+            );
         }
         Ok(())
     }

@@ -153,9 +153,7 @@ impl SyntheticModel {
                     kind: DimKind::Angle,
                 },
             ],
-            features: vec![FeatureDim {
-                name: "friction".into(),
-            }],
+            features: vec![FeatureDim::logged("friction")],
             action_params: vec!["v".into(), "omega".into()],
             actions,
             pose: Some(Pose {
@@ -163,6 +161,7 @@ impl SyntheticModel {
                 y: "y".into(),
                 heading: "heading".into(),
             }),
+            map: None,
         }
     }
 

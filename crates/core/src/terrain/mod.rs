@@ -5,8 +5,10 @@
 //! The map is a regular grid of heights at nodes `(origin_x + i·res, origin_y + j·res)` for
 //! `i < cols`, `j < rows`, stored row by row (row `j` holds every `i` at one `y`) as `f32`, the
 //! precision mapping stacks publish. Every computation here is in `f64`.
+mod derived;
 mod raster;
 
+pub use derived::{DerivedError, DerivedFeatures, DERIVED_TOLERANCE};
 pub use raster::{encode_raw, RasterDecoder, RasterFormat, RAW_MAGIC};
 
 use serde::{Deserialize, Serialize};
@@ -182,7 +184,7 @@ pub enum MapFeature {
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[cfg_attr(feature = "openapi", schema(as = MapFeature))]
 #[serde(deny_unknown_fields)]
-struct MapFeatureJson {
+pub(crate) struct MapFeatureJson {
     /// Which feature.
     kind: MapFeatureKind,
     /// Roughness only: half-width of the window in nodes (default 2, at most 16).
@@ -194,7 +196,7 @@ struct MapFeatureJson {
 #[derive(Debug, Clone, Copy, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
-enum MapFeatureKind {
+pub(crate) enum MapFeatureKind {
     Elevation,
     GradientX,
     GradientY,

@@ -71,9 +71,7 @@ impl RingCourse {
                     kind: DimKind::Linear,
                 },
             ],
-            features: vec![FeatureDim {
-                name: "mass".into(),
-            }],
+            features: vec![FeatureDim::logged("mass")],
             action_params: vec!["throttle".into(), "steer".into()],
             actions: grid
                 .commands
@@ -84,6 +82,7 @@ impl RingCourse {
                 })
                 .collect(),
             pose: None,
+            map: None,
         }
     }
 

@@ -97,9 +97,7 @@ impl RaceEnv {
                 dim("y", DimKind::Linear),
                 dim("heading", DimKind::Angle),
             ],
-            features: vec![FeatureDim {
-                name: "friction".into(),
-            }],
+            features: vec![FeatureDim::logged("friction")],
             action_params: vec!["v".into(), "w".into()],
             actions: self.grid.specs(),
             pose: Some(Pose {
@@ -107,6 +105,7 @@ impl RaceEnv {
                 y: "y".into(),
                 heading: "heading".into(),
             }),
+            map: None,
         }
     }
 }
