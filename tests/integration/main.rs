@@ -16,6 +16,7 @@ mod api_maps;
 mod api_postgres;
 mod api_restart;
 mod api_rolling_restart;
+mod api_terrain;
 mod cli_upload;
 mod grpc_actions;
 mod grpc_health;

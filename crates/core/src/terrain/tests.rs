@@ -427,3 +427,122 @@ fn fuzz_findings_fail_the_same_whole_and_split_and_corners_are_inside() {
         }
     }
 }
+
+/// A pose schema (x, y, heading) whose features are friction (logged), then the grade along the
+/// heading and the elevation (both from the map).
+fn derived_schema() -> crate::estimate::Schema {
+    use crate::estimate::{ActionSpec, DimKind, FeatureDim, Pose, Schema, StateDim};
+    let dim = |name: &str, kind| StateDim {
+        name: name.into(),
+        kind,
+    };
+    Schema {
+        state: vec![
+            dim("x", DimKind::Linear),
+            dim("y", DimKind::Linear),
+            dim("heading", DimKind::Angle),
+        ],
+        features: vec![
+            FeatureDim::logged("friction"),
+            FeatureDim {
+                name: "pitch".into(),
+                map: Some(MapFeature::GradeAlong),
+            },
+            FeatureDim {
+                name: "z".into(),
+                map: Some(MapFeature::Elevation),
+            },
+        ],
+        action_params: vec!["v".into()],
+        actions: vec![ActionSpec {
+            name: "go".into(),
+            params: vec![1.0],
+        }],
+        pose: Some(Pose {
+            x: "x".into(),
+            y: "y".into(),
+            heading: "heading".into(),
+        }),
+        map: Some("hill".into()),
+    }
+}
+
+#[test]
+fn derived_features_fill_the_logged_vector_and_check_a_full_one() {
+    let (a, b) = (0.3f64, -0.2f64);
+    let map = sampled(geometry(40, 30, 0.25), |x, y| a * x + b * y + 1.0);
+    let schema = derived_schema();
+    schema.validate().unwrap();
+    assert_eq!(schema.logged_feature_dim(), 1);
+    let d = DerivedFeatures::of(&schema).unwrap();
+    assert_eq!((d.full_dim(), d.logged_dim()), (3, 1));
+    let (x, y, th) = (1.0, 4.0, 0.6f64);
+    let pitch = a * th.cos() + b * th.sin();
+    let z = a * x + b * y + 1.0;
+    let filled = d.complete(&map, &[x, y, th], &[0.8]).unwrap();
+    assert_eq!(filled.len(), 3);
+    assert_eq!(filled[0], 0.8);
+    assert!(
+        close(filled[1], pitch, 1e-5) && close(filled[2], z, 1e-5),
+        "{filled:?}"
+    );
+    // A full vector within the tolerance is kept as given; beyond it, refused by name.
+    let given = [0.8, pitch + 0.004, z - 0.005];
+    assert_eq!(
+        d.complete(&map, &[x, y, th], &given).unwrap(),
+        given.to_vec()
+    );
+    let far = [0.8, pitch, z + 0.05];
+    match d.complete(&map, &[x, y, th], &far) {
+        Err(DerivedError::Disagrees { feature, .. }) => assert_eq!(feature, "z"),
+        other => panic!("expected a disagreement, got {other:?}"),
+    }
+    assert!(matches!(
+        d.complete(&map, &[x, y, th], &[0.8, 0.1]),
+        Err(DerivedError::Length {
+            got: 2,
+            full: 3,
+            logged: 1
+        })
+    ));
+    // Off the map there is nothing to fill or check.
+    assert!(matches!(
+        d.complete(&map, &[100.0, y, th], &[0.8]),
+        Err(DerivedError::OutOfMap(_))
+    ));
+}
+
+#[test]
+fn schemas_with_map_features_need_a_map_and_a_pose() {
+    use crate::estimate::SchemaError;
+    let mut s = derived_schema();
+    s.map = None;
+    assert!(
+        matches!(s.validate(), Err(SchemaError::MapFeature { ref reason }) if reason.contains("`pitch`") && reason.contains("`map`"))
+    );
+    let mut s = derived_schema();
+    s.pose = None;
+    assert!(
+        matches!(s.validate(), Err(SchemaError::MapFeature { ref reason }) if reason.contains("`pose`"))
+    );
+    let mut s = derived_schema();
+    s.features[1].map = Some(MapFeature::Roughness { half_window: 40 });
+    assert!(
+        matches!(s.validate(), Err(SchemaError::MapFeature { ref reason }) if reason.contains("half_window"))
+    );
+    let mut s = derived_schema();
+    s.features.truncate(1);
+    assert!(
+        matches!(s.validate(), Err(SchemaError::MapFeature { ref reason }) if reason.contains("no feature is derived"))
+    );
+    // The wire form: `map` on a feature is a MapFeature and refuses unknown fields.
+    let f: crate::estimate::FeatureDim = serde_json::from_value(
+        serde_json::json!({"name": "r", "map": {"kind": "roughness", "half_window": 3}}),
+    )
+    .unwrap();
+    assert_eq!(f.map, Some(MapFeature::Roughness { half_window: 3 }));
+    assert!(serde_json::from_value::<crate::estimate::FeatureDim>(
+        serde_json::json!({"name": "r", "map": {"kind": "slope", "scale": 2}})
+    )
+    .is_err());
+}
