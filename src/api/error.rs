@@ -17,7 +17,7 @@ use crate::service::ServiceError;
 use crate::store::StoreError;
 use causalnav_core::estimate::{EstimateError, SchemaError};
 use causalnav_core::plan::QueryError;
-use causalnav_core::terrain::MapError;
+use causalnav_core::terrain::{DerivedError, MapError};
 
 /// Everything a REST handler or an RPC can fail with.
 #[derive(Debug, Error)]
@@ -352,6 +352,13 @@ impl From<ServiceError> for ApiError {
             },
             ServiceError::Schema(s) => ApiError::InvalidSchema(s),
             ServiceError::Map(m) => from_map(m),
+            // Off the map the policy has no features to act on: no answer at this state.
+            ServiceError::Derived(e @ DerivedError::OutOfMap(_)) => ApiError::Unanswerable {
+                reason: e.to_string(),
+            },
+            ServiceError::Derived(e) => ApiError::InvalidQuery {
+                reason: format!("feature {e}"),
+            },
             ServiceError::PayloadTooLarge { limit_bytes } => {
                 ApiError::PayloadTooLarge { limit_bytes }
             }
@@ -416,7 +423,7 @@ fn from_spec(e: SpecError) -> ApiError {
         SpecError::Shape(_) => "body",
         SpecError::PolicyName { .. } => "publish_as",
         SpecError::Points(_) => "points",
-        SpecError::ConstantFeature(_) => "feature",
+        SpecError::ConstantFeature(_) | SpecError::MapFeature(_) => "feature",
         SpecError::Estimator(_) => "estimator",
         SpecError::Planner(_) => "planner",
         SpecError::Reward(_) => "planner.reward",

@@ -4,9 +4,11 @@
 use super::spec::JobSpec;
 use super::work::{JobWork, WorkArtifact, WorkError, WorkOutput};
 use crate::store::{
-    JobKind, JobOutcome, JobRecord, JobStatus, NewArtifact, NewMomentField, NewPolicy,
+    JobKind, JobOutcome, JobRecord, JobStatus, MapRef, NewArtifact, NewMomentField, NewPolicy,
     PolicyVersion, Progress, Store, StoreError,
 };
+use causalnav_core::pipeline::SupportFeature;
+use causalnav_core::terrain::ElevationMap;
 use causalnav_core::CancelFlag;
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::sync::{Arc, Mutex};
@@ -356,6 +358,25 @@ impl Worker {
         self.finish(id, kind, outcome, started).await;
     }
 
+    /// A map version by its pinned reference (`name@version`).
+    async fn load_map(&self, pinned: &str) -> Result<ElevationMap, String> {
+        let r = MapRef::parse(pinned)?;
+        let version = match r.version {
+            Some(v) => v,
+            None => {
+                self.store
+                    .get_map(&r.name, None)
+                    .await
+                    .map_err(|e| e.to_string())?
+                    .version
+            }
+        };
+        self.store
+            .load_map(&r.name, version)
+            .await
+            .map_err(|e| e.to_string())
+    }
+
     /// Load the dataset and run the work off the runtime; on shutdown raise the cancel flag
     /// and give the work `shutdown_grace` to notice.
     async fn execute(&self, id: Uuid, spec: JobSpec, control: Arc<JobControl>) -> Execution {
@@ -378,11 +399,23 @@ impl Worker {
                 ))))
             }
         };
+        // The dataset's pinned map, when the job derives supporting-state features from it.
+        let map = match (spec.feature(), data.schema.map.as_deref()) {
+            (SupportFeature::Map { .. }, Some(pinned)) => match self.load_map(pinned).await {
+                Ok(m) => Some(Arc::new(m)),
+                Err(e) => {
+                    return Execution::Done(Err(WorkError::Failed(format!(
+                        "loading map `{pinned}`: {e}"
+                    ))))
+                }
+            },
+            _ => None,
+        };
         let work = self.work.clone();
         let ctl = control.clone();
         let mut task = tokio::task::spawn_blocking(move || {
             let progress = |stage: &str, f: f64| ctl.set_progress(stage, f);
-            work.run(id, &spec, data, &progress, &ctl.cancel)
+            work.run(id, &spec, data, map, &progress, &ctl.cancel)
         });
         let joined = tokio::select! {
             r = &mut task => r,

@@ -113,6 +113,9 @@ pub enum SpecError {
     /// beyond the query limit (docs/design.md §2).
     #[error("{0}")]
     Points(PointError),
+    /// `feature: {kind: "map"}` on a dataset that derives no feature from a map.
+    #[error("{0}")]
+    MapFeature(String),
     /// The constant feature has the wrong length or a value that is not a valid query value.
     #[error("{0}")]
     ConstantFeature(PointError),
@@ -144,6 +147,14 @@ impl JobSpec {
         match self {
             JobSpec::Estimate(_) => JobKind::Estimate,
             JobSpec::Plan(_) => JobKind::Plan,
+        }
+    }
+
+    /// Where the job's supporting-state features come from.
+    pub fn feature(&self) -> &SupportFeature {
+        match self {
+            JobSpec::Estimate(e) => &e.feature,
+            JobSpec::Plan(p) => &p.feature,
         }
     }
 
@@ -201,9 +212,23 @@ impl JobSpec {
         .map_err(SpecError::Reward)?;
         // The pessimism rule's ε and n_min reach the estimator, so check them together.
         effective_estimator(estimator, planner).validate(schema)?;
-        if let SupportFeature::Constant { value: c } = feature {
-            check_vector("feature.value", c, schema.feature_dim())
-                .map_err(SpecError::ConstantFeature)?;
+        match feature {
+            SupportFeature::Constant { value: c } => {
+                check_vector("feature.value", c, schema.feature_dim())
+                    .map_err(SpecError::ConstantFeature)?;
+            }
+            SupportFeature::Map { value: c } => {
+                if schema.map.is_none() {
+                    return Err(SpecError::MapFeature(
+                        "`kind: map` needs a dataset whose schema derives features from a map \
+                         (`features[i].map` and `map`)"
+                            .into(),
+                    ));
+                }
+                check_vector("feature.value", c, schema.logged_feature_dim())
+                    .map_err(SpecError::ConstantFeature)?;
+            }
+            SupportFeature::FromData {} | SupportFeature::Given(_) => {}
         }
         Ok(())
     }

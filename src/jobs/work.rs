@@ -3,9 +3,10 @@
 use super::spec::{EstimateJob, JobSpec, PlanJob};
 use causalnav_core::estimate::{Dataset, EstimateError, MomentEstimator, MomentField};
 use causalnav_core::pipeline::{
-    learn_and_plan, plan_estimator, support_field, PipelineError, Stage,
+    learn_and_plan, map_support_feature, plan_estimator, support_field, PipelineError, Stage,
 };
 use causalnav_core::plan::Termination;
+use causalnav_core::terrain::ElevationMap;
 use causalnav_core::{CancelFlag, QueryPoints};
 use std::sync::Arc;
 use thiserror::Error;
@@ -62,12 +63,14 @@ pub enum WorkError {
 /// The job's numerical step. `run` is called on a blocking thread (`spawn_blocking`), must check
 /// `cancel` regularly, and reports progress through `progress`.
 pub trait JobWork: Send + Sync + 'static {
-    /// Do the job's work on its dataset.
+    /// Do the job's work on its dataset; `map` is the dataset's pinned elevation map when its
+    /// schema derives features from one (docs/design.md §2.2).
     fn run(
         &self,
         job: Uuid,
         spec: &JobSpec,
         data: Arc<Dataset>,
+        map: Option<Arc<ElevationMap>>,
         progress: ProgressFn<'_>,
         cancel: &CancelFlag,
     ) -> Result<WorkOutput, WorkError>;
@@ -92,6 +95,7 @@ impl PipelineWork {
         &self,
         job: &PlanJob,
         data: Arc<Dataset>,
+        map: Option<&ElevationMap>,
         progress: ProgressFn<'_>,
         cancel: &CancelFlag,
     ) -> Result<WorkOutput, WorkError> {
@@ -102,11 +106,13 @@ impl PipelineWork {
             };
             progress(stage.as_str(), whole);
         };
+        let feature =
+            map_support_feature(&data, &job.planner, &job.feature, map).map_err(pipeline_error)?;
         let outcome = learn_and_plan(
             data.clone(),
             &job.estimator,
             &job.planner,
-            &job.feature,
+            &feature,
             None,
             &report,
             cancel,
@@ -158,10 +164,12 @@ impl PipelineWork {
             "precision": outcome.precision,
             "transitions": data.len,
         });
+        // The map version the features came from, pinned by the dataset (§2.2, §5.1f).
         let settings = serde_json::json!({
             "estimator": job.estimator,
             "planner": job.planner,
             "feature": job.feature,
+            "map": data.schema.map,
         });
         Ok(WorkOutput {
             result,
@@ -176,6 +184,7 @@ impl PipelineWork {
         &self,
         job: &EstimateJob,
         data: Arc<Dataset>,
+        map: Option<&ElevationMap>,
         progress: ProgressFn<'_>,
         cancel: &CancelFlag,
     ) -> Result<WorkOutput, WorkError> {
@@ -198,11 +207,13 @@ impl PipelineWork {
             }
             None => {
                 let staged = |_: Stage, f: f64| report(f);
+                let feature = map_support_feature(&data, &job.planner, &job.feature, map)
+                    .map_err(pipeline_error)?;
                 let sf = support_field(
                     data.clone(),
                     &job.estimator,
                     &job.planner,
-                    &job.feature,
+                    &feature,
                     &staged,
                     cancel,
                 )
@@ -254,12 +265,14 @@ impl JobWork for PipelineWork {
         _job: Uuid,
         spec: &JobSpec,
         data: Arc<Dataset>,
+        map: Option<Arc<ElevationMap>>,
         progress: ProgressFn<'_>,
         cancel: &CancelFlag,
     ) -> Result<WorkOutput, WorkError> {
+        let map = map.as_deref();
         match spec {
-            JobSpec::Plan(p) => self.plan(p, data, progress, cancel),
-            JobSpec::Estimate(e) => self.estimate(e, data, progress, cancel),
+            JobSpec::Plan(p) => self.plan(p, data, map, progress, cancel),
+            JobSpec::Estimate(e) => self.estimate(e, data, map, progress, cancel),
         }
     }
 }
@@ -276,7 +289,9 @@ fn pipeline_error(e: PipelineError) -> WorkError {
         PipelineError::Estimate(EstimateError::Cancelled) => WorkError::Cancelled,
         PipelineError::Settings(s) => WorkError::Settings(s.to_string()),
         // The user's settings leave ε to a default this problem cannot give.
-        e @ PipelineError::DefaultEpsilon { .. } => WorkError::Settings(e.to_string()),
+        e @ (PipelineError::DefaultEpsilon { .. } | PipelineError::MapFeature(_)) => {
+            WorkError::Settings(e.to_string())
+        }
         other => WorkError::Failed(other.to_string()),
     }
 }

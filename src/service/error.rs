@@ -36,6 +36,10 @@ pub enum ServiceError {
     /// An uploaded elevation map breaks a rule of docs/design.md §2.1; nothing is stored.
     #[error(transparent)]
     Map(#[from] causalnav_core::terrain::MapError),
+    /// A query's map-derived features cannot be looked up (off the map, or a feature vector
+    /// of neither length).
+    #[error(transparent)]
+    Derived(causalnav_core::terrain::DerivedError),
     /// A streamed body is larger than the configured limit; nothing is stored.
     #[error("request body exceeds the limit of {limit_bytes} bytes")]
     PayloadTooLarge {

@@ -11,9 +11,10 @@ use serde::Serialize;
 use utoipa::ToSchema;
 
 use super::{rfc3339, Service, ServiceError};
-use crate::store::{PolicyVersion, PolicyVersionInfo, StoreError};
+use crate::store::{MapRef, PolicyVersion, PolicyVersionInfo, StoreError};
 use causalnav_core::estimate::ActionSpec;
 use causalnav_core::plan::Policy;
+use causalnav_core::terrain::{DerivedFeatures, ElevationMap};
 
 /// A parsed policy reference: `name` (the current version) or `name@version`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -85,6 +86,10 @@ pub struct PolicyMeta {
     /// Estimator and planner settings as given to the job.
     #[schema(value_type = Object)]
     pub settings: serde_json::Value,
+    /// The elevation map (`name@version`) its dataset derives features from, if any
+    /// (docs/design.md §2.2): queries may then send the logged features only.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub map: Option<String>,
 }
 
 /// A published policy version ready to answer queries.
@@ -93,6 +98,9 @@ pub struct ServedPolicy {
     pub meta: PolicyMeta,
     /// The solved policy, decoded once per version.
     pub model: Policy,
+    /// The features its dataset derives from a map, and the map, for queries that send only
+    /// the logged features (docs/design.md §2.2).
+    pub terrain: Option<(DerivedFeatures, Arc<ElevationMap>)>,
 }
 
 impl std::fmt::Debug for ServedPolicy {
@@ -129,6 +137,22 @@ impl ServedPolicy {
     /// Answer one query; the policy checks the point (docs/design.md §2) and its errors name
     /// the field.
     pub fn answer(&self, state: &[f64], feature: &[f64]) -> Result<ActionOutcome, ServiceError> {
+        let filled;
+        let feature = match &self.terrain {
+            // The server looks up what the robot left out. A state the policy would refuse is
+            // passed on as it is, for the policy to name the fault.
+            Some((derived, map))
+                if feature.len() == derived.logged_dim()
+                    && state.len() == self.meta.state_names.len()
+                    && state.iter().all(|v| v.is_finite()) =>
+            {
+                filled = derived
+                    .complete(map, state, feature)
+                    .map_err(ServiceError::Derived)?;
+                &filled[..]
+            }
+            _ => feature,
+        };
         let a = self.model.action(state, feature)?;
         let spec = self
             .meta
@@ -307,6 +331,15 @@ impl Service {
                 reason: format!("stored policy {name}@{} is unreadable: {e}", info.version),
             })?;
         let schema = dataset.schema;
+        let terrain = match (DerivedFeatures::of(&schema), schema.map.as_deref()) {
+            (Some(derived), Some(pinned)) => {
+                let r = MapRef::parse(pinned).map_err(|reason| ServiceError::Internal {
+                    reason: format!("dataset {} names map `{pinned}`: {reason}", info.dataset),
+                })?;
+                Some((derived, self.load_map(&r).await?.1))
+            }
+            _ => None,
+        };
         Ok(Arc::new(ServedPolicy {
             meta: PolicyMeta {
                 name: info.name,
@@ -319,8 +352,10 @@ impl Service {
                 action_params: schema.action_params.clone(),
                 actions: schema.actions,
                 settings: info.settings,
+                map: schema.map,
             },
             model,
+            terrain,
         }))
     }
 

@@ -177,3 +177,130 @@ async fn uploads_fill_or_check_map_features_and_keep_their_map_version() {
     }
     app.finish().await;
 }
+
+#[tokio::test]
+async fn plans_on_map_features_and_answers_queries_that_send_only_the_state() {
+    use causalnav::proto::ActionRequest;
+    use causalnav_core::terrain::MapFeature;
+    let app = TestApp::start().await;
+    let map = plane();
+    put_map(&app, "plane", &map).await;
+    let (status, ds) = app.post("/v1/datasets", &terrain_schema("plane")).await;
+    assert_eq!(status, StatusCode::CREATED, "{ds}");
+    let id = ds["id"].as_str().unwrap().to_owned();
+    let body: String = terrain_rows(400).iter().map(|r| format!("{r}\n")).collect();
+    let (status, report) = app.upload(&id, "application/x-ndjson", body, None).await;
+    assert_eq!(status, StatusCode::CREATED, "{report}");
+
+    let spec = |feature: Value| {
+        json!({
+            "kind": "plan", "dataset": id, "publish_as": "hill",
+            "estimator": {"estimator": "regression", "k": 24},
+            "planner": {"support": {"layout": "grid", "shape": [6, 6, 4]}, "gamma": 0.9,
+                        "max_iterations": 10,
+                        "reward": {"kind": "expression", "expr": "-(x*x + y*y)"}},
+            "feature": feature
+        })
+    };
+    // The logged part must have the logged features' length.
+    let (status, body) = app
+        .post(
+            "/v1/jobs",
+            &spec(json!({"kind": "map", "value": [0.6, 0.1]})),
+        )
+        .await;
+    assert_eq!(status, StatusCode::BAD_REQUEST, "{body}");
+    assert_eq!(body["error"]["field"], "feature");
+    let done = app
+        .plan(&spec(json!({"kind": "map", "value": [0.6]})))
+        .await;
+    assert_eq!(done["status"], "succeeded");
+
+    // The version records its map.
+    let (_, policy) = app.get("/v1/policies/hill").await;
+    assert_eq!(policy["current"]["settings"]["map"], "plane@1", "{policy}");
+
+    // A query with the logged feature only gets the answer of one that sends the map's
+    // features itself: the same action and the same scores, bit for bit.
+    let robot = app.token(Some(crate::common::ROBOT));
+    for (k, state) in [[0.5, -1.0, 0.3], [-2.0, 1.5, -2.4], [1.2, 2.2, 3.0]]
+        .iter()
+        .enumerate()
+    {
+        let mut derived = [0.0];
+        map.features_at(
+            &[MapFeature::GradeAlong],
+            state[0],
+            state[1],
+            state[2],
+            &mut derived,
+        )
+        .unwrap();
+        let (s1, short) = robot
+            .post(
+                "/v1/policies/hill/action",
+                &json!({"state": state, "feature": [0.6]}),
+            )
+            .await;
+        let (s2, full) = robot
+            .post(
+                "/v1/policies/hill/action",
+                &json!({"state": state, "feature": [0.6, derived[0]]}),
+            )
+            .await;
+        assert_eq!((s1, s2), (StatusCode::OK, StatusCode::OK), "{short} {full}");
+        assert_eq!(short["action"], full["action"], "state {k}");
+        assert_eq!(short["q_values"], full["q_values"], "state {k}");
+    }
+    // Off the map there is no feature to act on: 422, naming the map's extent.
+    let (status, body) = robot
+        .post(
+            "/v1/policies/hill/action",
+            &json!({"state": [8.0, 0.0, 0.0], "feature": [0.6]}),
+        )
+        .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}");
+    assert!(
+        body["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("outside the map"),
+        "{body}"
+    );
+    // A feature vector of neither length is an invalid query.
+    let (status, body) = robot
+        .post(
+            "/v1/policies/hill/action",
+            &json!({"state": [0.0, 0.0, 0.0], "feature": []}),
+        )
+        .await;
+    assert_eq!(
+        (status, body["error"]["code"].as_str()),
+        (StatusCode::BAD_REQUEST, Some("invalid_query")),
+        "{body}"
+    );
+
+    // gRPC: a robot sends its state and the logged feature only.
+    let mut client = app.planner().await;
+    let reply = client
+        .get_action(crate::common::with_token(
+            ActionRequest {
+                policy: "hill".into(),
+                state: vec![0.5, -1.0, 0.3],
+                feature: vec![0.6],
+                request_id: "r".into(),
+            },
+            crate::common::ROBOT,
+        ))
+        .await
+        .expect("GetAction")
+        .into_inner();
+    let (_, rest) = robot
+        .post(
+            "/v1/policies/hill/action",
+            &json!({"state": [0.5, -1.0, 0.3], "feature": [0.6]}),
+        )
+        .await;
+    assert_eq!(u64::from(reply.action), rest["action"].as_u64().unwrap());
+    app.finish().await;
+}

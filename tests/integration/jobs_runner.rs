@@ -41,6 +41,7 @@ impl JobWork for ScriptedWork {
         job: Uuid,
         spec: &JobSpec,
         data: Arc<Dataset>,
+        _map: Option<Arc<causalnav_core::terrain::ElevationMap>>,
         progress: ProgressFn<'_>,
         cancel: &CancelFlag,
     ) -> Result<WorkOutput, WorkError> {

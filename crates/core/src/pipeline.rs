@@ -12,6 +12,7 @@ use crate::plan::{
     SupportSpec,
 };
 use crate::points::{check_vector, PointError, QueryPoints};
+use crate::terrain::{DerivedFeatures, ElevationMap};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use thiserror::Error;
@@ -30,6 +31,14 @@ pub enum SupportFeature {
     },
     /// The kernel-weighted mean feature of the nearest data.
     FromData {},
+    /// The map-derived features from the dataset's map at each supporting state's pose, and
+    /// one constant `value` for each logged feature (docs/design.md §2.2, §4.1).
+    Map {
+        /// One value per logged (not map-derived) feature, in order; empty when every
+        /// feature comes from the map.
+        #[serde(default)]
+        value: Vec<f64>,
+    },
     /// Given by the caller per supporting state, row-major N × dc (library use: terrain maps).
     #[serde(skip)]
     Given(Vec<f64>),
@@ -76,6 +85,9 @@ pub enum PipelineError {
     /// The given feature, or a supporting state with it, is not a valid query point.
     #[error("support: {0}")]
     Points(#[from] PointError),
+    /// `feature: {kind: "map"}` without the map, or on a schema that derives nothing from one.
+    #[error("feature: {0}")]
+    MapFeature(String),
     /// The default pessimism ε (one support spacing in the estimator's units) is degenerate.
     #[error(
         "pessimism: the default `epsilon`, one support spacing {spacing:?} in the estimator's \
@@ -205,6 +217,11 @@ pub fn support_field(
         }
         SupportFeature::FromData {} => estimator.mean_feature_near(&support)?,
         SupportFeature::Given(v) => v.clone(),
+        SupportFeature::Map { .. } => {
+            return Err(PipelineError::MapFeature(
+                "`map` features need the map: resolve them with `map_support_feature` first".into(),
+            ))
+        }
     };
     let points = QueryPoints::from_parts(&support, &support_feature, ds, dc)?;
     let report = |f: f64| progress(Stage::Estimating, f);
@@ -219,6 +236,42 @@ pub fn support_field(
         moments,
         logged_reward,
     })
+}
+
+/// `feature: {kind: "map", value}` made concrete: the features at each supporting state of
+/// `plan` (the same states [`support_field`] lays out), the derived ones from `map` at the
+/// state's pose and the logged ones from `value` (docs/design.md §2.2). Any other feature
+/// source is returned unchanged. A supporting state off the map is an error that names it.
+pub fn map_support_feature(
+    data: &Dataset,
+    plan: &PlannerSettings,
+    feature: &SupportFeature,
+    map: Option<&ElevationMap>,
+) -> Result<SupportFeature, PipelineError> {
+    let SupportFeature::Map { value } = feature else {
+        return Ok(feature.clone());
+    };
+    let schema = &data.schema;
+    let derived = DerivedFeatures::of(schema).ok_or_else(|| {
+        PipelineError::MapFeature(
+            "`kind: map` needs a dataset whose schema derives features from a map".into(),
+        )
+    })?;
+    let map = map.ok_or_else(|| PipelineError::MapFeature("the map was not loaded".into()))?;
+    check_vector("feature.value", value, derived.logged_dim())?;
+    plan.validate().map_err(PlanError::from)?;
+    let support = support_states(data, &plan.support)?;
+    let ds = schema.state_dim();
+    let mut out = Vec::with_capacity(support.len() / ds.max(1) * derived.full_dim());
+    for (i, s) in support.chunks_exact(ds).enumerate() {
+        let row = derived.complete(map, s, value).map_err(|e| {
+            PipelineError::MapFeature(format!(
+                "supporting state {i} {s:?}: {e}; keep the support inside the map"
+            ))
+        })?;
+        out.extend_from_slice(&row);
+    }
+    Ok(SupportFeature::Given(out))
 }
 
 /// The planning problem for a dataset's schema and an estimated support field.

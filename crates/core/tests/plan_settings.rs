@@ -221,3 +221,31 @@ fn a_misspelt_setting_is_rejected_not_defaulted() {
             .unwrap();
     assert_eq!(ok.support.layout, SupportLayout::Data);
 }
+
+/// A grid count too small for the state's dimension says so, with the smallest count that
+/// works, instead of claiming the count is out of its range.
+#[test]
+fn a_grid_too_sparse_for_its_dimensions_names_the_smallest_count() {
+    use causalnav_core::plan::{supporting_states, PlanError, SupportLayout, SupportSpec};
+    let spec = SupportSpec {
+        layout: SupportLayout::Grid,
+        n: 6,
+        bounds: Some(vec![[0.0, 1.0]; 3]),
+        ..SupportSpec::default()
+    };
+    let err = supporting_states(&spec, &[], &[false; 3]).unwrap_err();
+    assert!(err.to_string().contains("give n ≥ 8"), "{err}");
+    match err {
+        PlanError::Settings(E::GridTooSparse {
+            n: 6,
+            dims: 3,
+            min: 8,
+        }) => {}
+        other => panic!("{other:?}"),
+    }
+    let ok = SupportSpec { n: 8, ..spec };
+    assert_eq!(
+        supporting_states(&ok, &[], &[false; 3]).unwrap().len(),
+        8 * 3
+    );
+}

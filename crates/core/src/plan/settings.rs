@@ -307,6 +307,19 @@ pub enum PlannerSettingsError {
         /// The cap.
         max: usize,
     },
+    /// A grid of `support.n` states has fewer than 2 per dimension (⌊n^{1/d}⌋ < 2).
+    #[error(
+        "planner settings: a grid of `support.n` = {n} states has fewer than 2 per dimension in \
+         {dims} dimensions; give n ≥ {min} or `support.shape`"
+    )]
+    GridTooSparse {
+        /// The count given.
+        n: usize,
+        /// State dimensions.
+        dims: usize,
+        /// The smallest n that gives 2 per dimension (2^d).
+        min: usize,
+    },
     /// `support.shape` entries must be at least 2 and their product at most MAX_SUPPORT.
     #[error("planner settings: `support.shape` needs every entry >= 2 and a product <= {max}, got {got:?}")]
     SupportShape {

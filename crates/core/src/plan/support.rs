@@ -131,9 +131,10 @@ fn grid_shape(spec: &SupportSpec, d: usize) -> Result<Vec<usize>, PlanError> {
     // The tiny epsilon keeps exact powers (e.g. 4096 = 16³) from rounding down.
     let m = ((spec.n as f64).powf(1.0 / d as f64) + 1e-9).floor() as usize;
     if m < 2 {
-        return Err(PlannerSettingsError::SupportCount {
-            got: spec.n,
-            max: MAX_SUPPORT,
+        return Err(PlannerSettingsError::GridTooSparse {
+            n: spec.n,
+            dims: d,
+            min: 1usize << d.min(63),
         }
         .into());
     }
