@@ -13,6 +13,7 @@ use std::time::Instant;
 
 pub mod import_mcap;
 pub mod import_parquet;
+pub mod map_query;
 pub mod map_upload;
 
 /// What to upload.

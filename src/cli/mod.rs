@@ -80,6 +80,19 @@ enum BenchCommand {
     /// An elevation raster through `PUT /v1/maps/{name}` of a server in this process: time
     /// and memory growth, against the decoder alone (docs/design.md §5.1f).
     MapUpload(MapUploadBenchArgs),
+    /// `GetAction` on a policy planned on map features: the robot sending every feature
+    /// against the server looking the map features up (docs/design.md §2.2).
+    MapQuery(MapQueryBenchArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct MapQueryBenchArgs {
+    /// Calls per block; the two modes alternate block by block.
+    #[arg(long, default_value_t = 1000)]
+    block: usize,
+    /// Timed blocks per mode.
+    #[arg(long, default_value_t = 5)]
+    blocks: usize,
 }
 
 #[derive(Debug, clap::Args)]
@@ -399,6 +412,16 @@ pub fn run() -> ExitCode {
             };
             let r = runtime().and_then(|rt| rt.block_on(crate::bench::map_upload::run(&opts)));
             print_json("bench map-upload", r)
+        }
+        Command::Bench {
+            which: BenchCommand::MapQuery(a),
+        } => {
+            let opts = crate::bench::map_query::MapQueryBenchOptions {
+                block: a.block,
+                blocks: a.blocks,
+            };
+            let r = runtime().and_then(|rt| rt.block_on(crate::bench::map_query::run(&opts)));
+            print_json("bench map-query", r)
         }
     }
 }

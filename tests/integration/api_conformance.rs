@@ -57,6 +57,25 @@ async fn schemathesis_finds_no_failure_on_any_route() {
         .plan(&plan_spec(&dataset, "track", 64, "-(x*x + y*y)"))
         .await;
     let job = done["id"].as_str().expect("job id").to_owned();
+    let map = causalnav_core::terrain::ElevationMap::new(
+        causalnav_core::terrain::MapGeometry {
+            origin_x: 0.0,
+            origin_y: 0.0,
+            resolution: 1.0,
+            cols: 4,
+            rows: 3,
+        },
+        vec![0.5; 12],
+    )
+    .expect("a map");
+    let put = app
+        .request(reqwest::Method::PUT, "/v1/maps/yard")
+        .header("content-type", "application/x-causalnav-elevation")
+        .body(causalnav_core::terrain::encode_raw(&map))
+        .send()
+        .await
+        .expect("PUT the map");
+    assert_eq!(put.status(), 201);
 
     let (status, doc) = app.get("/openapi.json").await;
     assert_eq!(status, 200, "{doc}");
@@ -66,6 +85,7 @@ async fn schemathesis_finds_no_failure_on_any_route() {
             ("/v1/datasets/", "id", &dataset),
             ("/v1/jobs/", "id", &job),
             ("/v1/policies/", "name", "track"),
+            ("/v1/maps/", "name", "yard"),
         ],
     );
     let dir = tempfile::tempdir().expect("tempdir");

@@ -241,6 +241,7 @@ fn unicycle_goal_problem(spec: &SupportSpec, gamma: f64) -> (PlanProblem, Planne
             arrival: 0.0,
             step_cost: 1.0,
             shape: GoalShape::Ball,
+            terms: vec![],
         }),
         ..PlannerSettings::default()
     };
@@ -385,6 +386,7 @@ fn far_goal_problem() -> (PlanProblem, PlannerSettings) {
             arrival: 0.0,
             step_cost: 1.0,
             shape: GoalShape::Ball,
+            terms: vec![],
         }),
         ..PlannerSettings::default()
     };

@@ -175,6 +175,7 @@ fn goal_reward_pins_the_region_and_drives_toward_it() {
             arrival: 10.0,
             step_cost: 1.0,
             shape: GoalShape::Box,
+            terms: vec![],
         }),
         ..settings_1d("s")
     };

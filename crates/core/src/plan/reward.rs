@@ -38,6 +38,11 @@ pub struct GoalReward {
     /// Box (default) or ball.
     #[serde(default)]
     pub shape: GoalShape,
+    /// Expression terms added to the reward outside the goal, over the state, feature and
+    /// action-parameter names, e.g. `-2 * math::abs(pitch) * v` to avoid steep climbs at speed
+    /// (docs/design.md §4.6).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub terms: Vec<String>,
 }
 
 /// The reward a job states (§4.6).
@@ -143,6 +148,9 @@ impl RewardSpec {
                     return Err(PlanError::Reward(
                         "goal: `arrival` and `step_cost` must be finite".into(),
                     ));
+                }
+                if let Some(k) = g.terms.iter().position(|t| t.trim().is_empty()) {
+                    return Err(PlanError::Reward(format!("goal: `terms[{k}]` is empty")));
                 }
                 Ok(())
             }
@@ -374,6 +382,8 @@ pub enum CompiledReward {
         step_cost: f64,
         /// Box or ball.
         shape: GoalShape,
+        /// The goal's expression terms, summed and compiled as one expression.
+        terms: Option<Box<CompiledReward>>,
     },
     /// The precompiled operator tree and the variable names it reads.
     Expression {
@@ -407,11 +417,38 @@ impl CompiledReward {
                     })?;
                     dims.push((i, g.center[k], g.tolerance[k], angle[i]));
                 }
+                let mut sum = Vec::with_capacity(g.terms.len());
+                for (k, t) in g.terms.iter().enumerate() {
+                    // Each term on its own first, so an error names the term it is in.
+                    Self::compile(
+                        &RewardSpec::Expression { expr: t.clone() },
+                        state_names,
+                        feature_names,
+                        action_params,
+                        angle,
+                    )
+                    .map_err(|e| PlanError::Reward(format!("goal `terms[{k}]`: {e}")))?;
+                    sum.push(format!("({t})"));
+                }
+                let terms = if sum.is_empty() {
+                    None
+                } else {
+                    Some(Box::new(Self::compile(
+                        &RewardSpec::Expression {
+                            expr: sum.join(" + "),
+                        },
+                        state_names,
+                        feature_names,
+                        action_params,
+                        angle,
+                    )?))
+                };
                 Ok(CompiledReward::Goal {
                     dims,
                     arrival: g.arrival,
                     step_cost: g.step_cost,
                     shape: g.shape,
+                    terms,
                 })
             }
             RewardSpec::Expression { expr } => {
@@ -492,7 +529,20 @@ impl CompiledReward {
     ) -> Result<Option<f64>, String> {
         let v = match self {
             CompiledReward::Logged => return Ok(None),
-            CompiledReward::Goal { step_cost, .. } => return Ok(Some(-step_cost)),
+            CompiledReward::Goal {
+                step_cost, terms, ..
+            } => {
+                let extra = match terms {
+                    Some(t) => t.evaluate_one(state, feature, params)?.unwrap_or(0.0),
+                    None => 0.0,
+                };
+                let v = extra - step_cost;
+                return if v.is_finite() {
+                    Ok(Some(v))
+                } else {
+                    Err(format!("goal terms evaluated to {v}"))
+                };
+            }
             CompiledReward::Expression {
                 program: Some(program),
                 names,
@@ -591,6 +641,49 @@ mod tests {
                 assert_eq!(a, b, "`{expr}` at ({x}, {y}, {c})");
             }
         }
+    }
+
+    fn goal_with(terms: &[&str]) -> Result<CompiledReward, PlanError> {
+        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        CompiledReward::compile(
+            &RewardSpec::Goal(GoalReward {
+                dims: names(&["x"]),
+                center: vec![5.0],
+                tolerance: vec![1.0],
+                arrival: 10.0,
+                step_cost: 0.5,
+                shape: GoalShape::Box,
+                terms: names(terms),
+            }),
+            &names(&["x", "y"]),
+            &names(&["pitch"]),
+            &names(&["v", "w"]),
+            &[false, false],
+        )
+    }
+
+    #[test]
+    fn goal_terms_add_to_the_step_reward_and_name_their_errors() {
+        let plain = goal_with(&[]).unwrap();
+        let composed = goal_with(&["-2 * math::abs(pitch) * v", "-0.1 * w * w"]).unwrap();
+        let (state, pitch, params) = ([0.0, 1.0], [-0.3], [1.5, 2.0]);
+        let base = plain
+            .evaluate_one(&state, &pitch, &params)
+            .unwrap()
+            .unwrap();
+        assert_eq!(base, -0.5);
+        let r = composed
+            .evaluate_one(&state, &pitch, &params)
+            .unwrap()
+            .unwrap();
+        let want = -0.5 - 2.0 * 0.3 * 1.5 - 0.1 * 4.0;
+        assert!((r - want).abs() < 1e-12, "{r} vs {want}");
+        // The goal itself is unchanged: terminal with its arrival value.
+        assert_eq!(composed.terminal_value(&[5.5, 0.0]), Some(10.0));
+        let err = goal_with(&["-v", "-slope * v"]).unwrap_err().to_string();
+        assert!(err.contains("terms[1]") && err.contains("slope"), "{err}");
+        let err = goal_with(&[" "]).unwrap_err().to_string();
+        assert!(err.contains("terms[0]") && err.contains("empty"), "{err}");
     }
 
     #[test]
