@@ -280,6 +280,27 @@ async fn plans_on_map_features_and_answers_queries_that_send_only_the_state() {
         "{body}"
     );
 
+    // A goal composed with a term over a map feature and the speed plans through the server;
+    // a term naming no variable of the dataset is refused at submission, naming the term.
+    let goal = |terms: Value| {
+        let mut s = spec(json!({"kind": "map", "value": [0.6]}));
+        s["publish_as"] = json!("hill-goal");
+        s["planner"]["reward"] = json!({"kind": "goal", "dims": ["x", "y"], "center": [2.0, 2.0],
+            "tolerance": [0.8, 0.8], "arrival": 10.0, "step_cost": 0.1, "terms": terms});
+        s
+    };
+    let (status, body) = app.post("/v1/jobs", &goal(json!(["-v * slope"]))).await;
+    assert_eq!(status, StatusCode::BAD_REQUEST, "{body}");
+    assert!(
+        body["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("terms[0]"),
+        "{body}"
+    );
+    let done = app.plan(&goal(json!(["-2 * math::abs(pitch) * v"]))).await;
+    assert_eq!(done["status"], "succeeded");
+
     // gRPC: a robot sends its state and the logged feature only.
     let mut client = app.planner().await;
     let reply = client
