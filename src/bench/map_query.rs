@@ -76,7 +76,11 @@ fn rows(n: usize) -> String {
         }
         let a = i % 2;
         let v = [0.5, 1.5][a];
-        let (nx, ny) = (x + 0.5 * v * th.cos(), y + 0.5 * v * th.sin());
+        // Kept on the map (the episodes are short; this only trims their rare far ends).
+        let (nx, ny) = (
+            (x + 0.5 * v * th.cos()).clamp(5.0, 123.0),
+            (y + 0.5 * v * th.sin()).clamp(5.0, 123.0),
+        );
         let nth = (th + 0.05 * ((i as f64) * 0.9).sin()).clamp(-3.1, 3.1);
         out.push_str(&format!(
             "{{\"episode\":\"e{}\",\"t\":{},\"state\":[{x},{y},{th}],\"feature\":[0.6],\"action\":{a},\"next_state\":[{nx},{ny},{nth}]}}\n",
@@ -147,7 +151,7 @@ pub async fn run(opts: &MapQueryBenchOptions) -> Result<MapQueryReport, String> 
         "estimator": {"estimator": "regression", "k": 32},
         "planner": {"support": {"layout": "grid", "shape": [12, 12, 8]}, "gamma": 0.9,
                     "max_iterations": 20,
-                    "reward": {"kind": "expression", "expr": "-((x - 40)^2 + (y - 60)^2) / 100"}},
+                    "reward": {"kind": "expression", "expr": "-((x - 64)^2 + (y - 64)^2) / 100"}},
         "feature": {"kind": "map", "value": [0.6]}
     }))
     .map_err(|x| e(&x))?;

@@ -3,7 +3,7 @@
 use super::spec::{EstimateJob, JobSpec, PlanJob};
 use causalnav_core::estimate::{Dataset, EstimateError, MomentEstimator, MomentField};
 use causalnav_core::pipeline::{
-    learn_and_plan, map_support_feature, plan_estimator, support_field, PipelineError, Stage,
+    learn_and_plan, map_support, plan_estimator, support_field, PipelineError, Stage,
 };
 use causalnav_core::plan::Termination;
 use causalnav_core::terrain::ElevationMap;
@@ -106,12 +106,12 @@ impl PipelineWork {
             };
             progress(stage.as_str(), whole);
         };
-        let feature =
-            map_support_feature(&data, &job.planner, &job.feature, map).map_err(pipeline_error)?;
+        let (planner, feature) =
+            map_support(&data, &job.planner, &job.feature, map).map_err(pipeline_error)?;
         let outcome = learn_and_plan(
             data.clone(),
             &job.estimator,
-            &job.planner,
+            &planner,
             &feature,
             None,
             &report,
@@ -164,12 +164,14 @@ impl PipelineWork {
             "precision": outcome.precision,
             "transitions": data.len,
         });
-        // The map version the features came from, pinned by the dataset (§2.2, §5.1f).
+        // The map version the features came from, pinned by the dataset (§2.2, §5.1f), and
+        // the support bounds the map cut them to.
         let settings = serde_json::json!({
             "estimator": job.estimator,
             "planner": job.planner,
             "feature": job.feature,
             "map": data.schema.map,
+            "support_bounds": planner.support.bounds,
         });
         Ok(WorkOutput {
             result,
@@ -207,12 +209,12 @@ impl PipelineWork {
             }
             None => {
                 let staged = |_: Stage, f: f64| report(f);
-                let feature = map_support_feature(&data, &job.planner, &job.feature, map)
-                    .map_err(pipeline_error)?;
+                let (planner, feature) =
+                    map_support(&data, &job.planner, &job.feature, map).map_err(pipeline_error)?;
                 let sf = support_field(
                     data.clone(),
                     &job.estimator,
-                    &job.planner,
+                    &planner,
                     &feature,
                     &staged,
                     cancel,

@@ -219,6 +219,18 @@ async fn plans_on_map_features_and_answers_queries_that_send_only_the_state() {
     // The version records its map.
     let (_, policy) = app.get("/v1/policies/hill").await;
     assert_eq!(policy["current"]["settings"]["map"], "plane@1", "{policy}");
+    // The default support (data bounds ± 25%) is cut to the map's extent in x and y.
+    let bounds = &policy["current"]["settings"]["support_bounds"];
+    for dim in [0, 1] {
+        let (lo, hi) = (
+            bounds[dim][0].as_f64().unwrap(),
+            bounds[dim][1].as_f64().unwrap(),
+        );
+        assert!(
+            (-5.0..=5.0).contains(&lo) && (-5.0..=5.0).contains(&hi),
+            "{bounds}"
+        );
+    }
 
     // A query with the logged feature only gets the answer of one that sends the map's
     // features itself: the same action and the same scores, bit for bit.

@@ -7,9 +7,9 @@ use crate::estimate::{
     Dataset, EstimateError, EstimatorSettings, MomentEstimator, MomentField, SettingsError,
 };
 use crate::plan::{
-    data_supporting_states, support_spacing, supporting_states, IterationReport, PlanError,
-    PlanOutcome, PlanProblem, PlannerSettings, PolicyIteration, RewardSpec, SupportLayout,
-    SupportSpec,
+    data_supporting_states, support_bounds, support_spacing, supporting_states, IterationReport,
+    PlanError, PlanOutcome, PlanProblem, PlannerSettings, PolicyIteration, RewardSpec,
+    SupportLayout, SupportSpec,
 };
 use crate::points::{check_vector, PointError, QueryPoints};
 use crate::terrain::{DerivedFeatures, ElevationMap};
@@ -219,7 +219,7 @@ pub fn support_field(
         SupportFeature::Given(v) => v.clone(),
         SupportFeature::Map { .. } => {
             return Err(PipelineError::MapFeature(
-                "`map` features need the map: resolve them with `map_support_feature` first".into(),
+                "`map` features need the map: resolve them with `map_support` first".into(),
             ))
         }
     };
@@ -238,18 +238,21 @@ pub fn support_field(
     })
 }
 
-/// `feature: {kind: "map", value}` made concrete: the features at each supporting state of
-/// `plan` (the same states [`support_field`] lays out), the derived ones from `map` at the
-/// state's pose and the logged ones from `value` (docs/design.md §2.2). Any other feature
-/// source is returned unchanged. A supporting state off the map is an error that names it.
-pub fn map_support_feature(
+/// `feature: {kind: "map", value}` made concrete (docs/design.md §2.2, §4.1): the planner
+/// settings with the support kept on the map, and the features at each of its supporting
+/// states, the derived ones from `map` at the state's pose and the logged ones from `value`.
+/// Without explicit `support.bounds`, the default bounds (the data's, widened by the margin)
+/// are cut to the map's extent in x and y, since no feature exists beyond it; explicit bounds
+/// are kept, and a supporting state they put off the map is an error that names it. Any other
+/// feature source is returned unchanged with the settings as given.
+pub fn map_support(
     data: &Dataset,
     plan: &PlannerSettings,
     feature: &SupportFeature,
     map: Option<&ElevationMap>,
-) -> Result<SupportFeature, PipelineError> {
+) -> Result<(PlannerSettings, SupportFeature), PipelineError> {
     let SupportFeature::Map { value } = feature else {
-        return Ok(feature.clone());
+        return Ok((plan.clone(), feature.clone()));
     };
     let schema = &data.schema;
     let derived = DerivedFeatures::of(schema).ok_or_else(|| {
@@ -260,18 +263,28 @@ pub fn map_support_feature(
     let map = map.ok_or_else(|| PipelineError::MapFeature("the map was not loaded".into()))?;
     check_vector("feature.value", value, derived.logged_dim())?;
     plan.validate().map_err(PlanError::from)?;
+    let mut plan = plan.clone();
+    if plan.support.bounds.is_none() {
+        let mut bounds = support_bounds(&plan.support, &data_bounds(data), &schema.angle_mask())?;
+        let [x_min, x_max, y_min, y_max] = map.geometry().extent();
+        if let Some(p) = schema.pose_index() {
+            bounds[p.x] = [bounds[p.x][0].max(x_min), bounds[p.x][1].min(x_max)];
+            bounds[p.y] = [bounds[p.y][0].max(y_min), bounds[p.y][1].min(y_max)];
+        }
+        plan.support.bounds = Some(bounds);
+    }
     let support = support_states(data, &plan.support)?;
     let ds = schema.state_dim();
     let mut out = Vec::with_capacity(support.len() / ds.max(1) * derived.full_dim());
     for (i, s) in support.chunks_exact(ds).enumerate() {
         let row = derived.complete(map, s, value).map_err(|e| {
             PipelineError::MapFeature(format!(
-                "supporting state {i} {s:?}: {e}; keep the support inside the map"
+                "supporting state {i} {s:?}: {e}; keep `support.bounds` inside the map"
             ))
         })?;
         out.extend_from_slice(&row);
     }
-    Ok(SupportFeature::Given(out))
+    Ok((plan, SupportFeature::Given(out)))
 }
 
 /// The planning problem for a dataset's schema and an estimated support field.

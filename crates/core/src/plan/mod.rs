@@ -37,4 +37,4 @@ pub use settings::{
     ChainSettings, ChainSolver, Evaluation, NoOverlap, Pessimism, PessimismKind, PlannerSettings,
     PlannerSettingsError, SupportLayout, SupportSpec, ValidPlannerSettings, MAX_SUPPORT,
 };
-pub use support::{data_supporting_states, derive_lengthscales, supporting_states};
+pub use support::{data_supporting_states, derive_lengthscales, support_bounds, supporting_states};

@@ -83,6 +83,20 @@ fn resolve_bounds(
     Ok(out)
 }
 
+/// The `[lo, hi]` per dimension that the supporting states of `spec` span (§4.1): the explicit
+/// bounds, or the data's widened by the margin; a periodic angle is `[−π, π]`. Given back as
+/// explicit `support.bounds`, they lay out the same states.
+pub fn support_bounds(
+    spec: &SupportSpec,
+    data_bounds: &[[f64; 2]],
+    angle: &[bool],
+) -> Result<Vec<[f64; 2]>, PlanError> {
+    Ok(resolve_bounds(spec, data_bounds, angle)?
+        .iter()
+        .map(|iv| [iv.lo, iv.hi])
+        .collect())
+}
+
 fn radical_inverse(mut i: usize, base: usize) -> f64 {
     let inv = 1.0 / base as f64;
     let (mut f, mut r) = (inv, 0.0);
