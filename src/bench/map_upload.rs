@@ -66,14 +66,6 @@ fn terrain(side: u32) -> Result<ElevationMap, String> {
     ElevationMap::new(g, heights).map_err(|e| e.to_string())
 }
 
-/// Resident set now, MiB (Linux `VmRSS`).
-fn rss_mib() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
-    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib / 1024.0)
-}
-
 /// Write the raster to a file, start a server on a fresh SQLite file, and `PUT` the file.
 pub async fn run(opts: &MapUploadBenchOptions) -> Result<MapUploadReport, String> {
     if opts.side < 2 || opts.piece_bytes == 0 {
@@ -102,7 +94,7 @@ pub async fn run(opts: &MapUploadBenchOptions) -> Result<MapUploadReport, String
     let url = format!("{}/v1/maps/bench", server.rest_url());
     let client = reqwest::Client::new();
 
-    let rss_before_mib = rss_mib();
+    let rss_before_mib = causalnav_core::bench::rss_mib();
     let peak_rss_reset = causalnav_core::bench::reset_peak_rss();
     let t = Instant::now();
     let f = tokio::fs::File::open(&file)

@@ -94,16 +94,20 @@ pub enum ImportReport {
     Parquet(ParquetImportReport),
 }
 
+/// A content type's media type alone, lower-cased: `Text/CSV; charset=utf-8` is `text/csv`.
+pub fn media_type(content_type: Option<&str>) -> String {
+    content_type
+        .unwrap_or("")
+        .split(';')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .to_ascii_lowercase()
+}
+
 impl BodyKind {
     fn from_content_type(content_type: Option<&str>) -> Result<Self, IngestError> {
-        let essence = content_type
-            .unwrap_or("")
-            .split(';')
-            .next()
-            .unwrap_or("")
-            .trim()
-            .to_ascii_lowercase();
-        match essence.as_str() {
+        match media_type(content_type).as_str() {
             MCAP_CONTENT_TYPE | "application/mcap" => Ok(BodyKind::Mcap),
             PARQUET_CONTENT_TYPE | "application/x-parquet" => Ok(BodyKind::Parquet),
             _ => UploadFormat::from_content_type(content_type).map(BodyKind::Records),

@@ -28,10 +28,18 @@ struct NpyQuery {
     resolution: f64,
 }
 
-/// Decoded maps by `(name, version)`, so that queries and jobs do not reassemble a map per use.
+/// One decoded map version in the cache.
+struct CachedMap {
+    name: String,
+    version: u32,
+    map: Arc<ElevationMap>,
+}
+
+/// Decoded maps by `(name, version)`, so that queries and jobs do not reassemble a map per use;
+/// the least recently used is dropped first.
 #[derive(Default)]
 pub struct MapCache {
-    entries: Mutex<Vec<((String, u32), Arc<ElevationMap>)>>,
+    entries: Mutex<Vec<CachedMap>>,
 }
 
 impl std::fmt::Debug for MapCache {
@@ -46,20 +54,24 @@ impl MapCache {
         let mut entries = self.entries.lock().ok()?;
         let k = entries
             .iter()
-            .position(|((n, v), _)| n == name && *v == version)?;
+            .position(|e| e.name == name && e.version == version)?;
         let hit = entries.remove(k);
-        let map = hit.1.clone();
+        let map = hit.map.clone();
         entries.push(hit);
         Some(map)
     }
 
     fn put(&self, name: &str, version: u32, map: Arc<ElevationMap>) {
         if let Ok(mut entries) = self.entries.lock() {
-            entries.retain(|((n, v), _)| !(n == name && *v == version));
+            entries.retain(|e| !(e.name == name && e.version == version));
             if entries.len() >= MAP_CACHE_ENTRIES {
                 entries.remove(0);
             }
-            entries.push(((name.to_owned(), version), map));
+            entries.push(CachedMap {
+                name: name.to_owned(),
+                version,
+                map,
+            });
         }
     }
 }
@@ -69,15 +81,8 @@ fn raster_format(
     content_type: Option<&str>,
     query: Option<&str>,
 ) -> Result<RasterFormat, ServiceError> {
-    let essence = content_type
-        .unwrap_or("")
-        .split(';')
-        .next()
-        .unwrap_or("")
-        .trim()
-        .to_ascii_lowercase();
     let query = query.unwrap_or("");
-    match essence.as_str() {
+    match crate::ingest::media_type(content_type).as_str() {
         RAW_MAP_CONTENT_TYPE | "application/octet-stream" => {
             if !query.is_empty() {
                 return Err(ServiceError::invalid(

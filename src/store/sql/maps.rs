@@ -143,7 +143,7 @@ where
         for (k, row) in rows.iter().enumerate() {
             let seq: i64 = row.try_get("seq")?;
             let bytes: Vec<u8> = row.try_get("heights")?;
-            if seq != k as i64 || bytes.len() % 4 != 0 {
+            if seq != k as i64 || !bytes.len().is_multiple_of(4) {
                 return Err(StoreError::corrupt(
                     "map heights",
                     format!("chunk {seq} of {name}@{version} is out of order or not f32s"),
