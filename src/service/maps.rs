@@ -168,7 +168,11 @@ impl Service {
 
     /// One map's newest version and every version, oldest first.
     pub async fn map_versions(&self, name: &str) -> Result<(MapInfo, Vec<MapInfo>), ServiceError> {
-        let r = MapRef::parse(name).map_err(|e| ServiceError::invalid("name", e))?;
+        // A reference that cannot name a map names none: not found, as a missing name is.
+        let r = MapRef::parse(name).map_err(|_| crate::store::StoreError::NotFound {
+            what: "map",
+            id: name.to_owned(),
+        })?;
         let versions = self.inner.store.list_map_versions(&r.name).await?;
         let shown = match r.version {
             None => versions.iter().find(|v| v.latest),

@@ -213,6 +213,15 @@ async fn maps_upload_list_and_describe_through_the_server() {
     );
     let (status, _) = app.get("/v1/maps/nowhere").await;
     assert_eq!(status, StatusCode::NOT_FOUND);
+    // A reference that cannot name a map names none.
+    for bad in ["a%20b", "yard@x"] {
+        let (status, body) = app.get(&format!("/v1/maps/{bad}")).await;
+        assert_eq!(
+            (status, body["error"]["kind"].as_str()),
+            (StatusCode::NOT_FOUND, Some("map")),
+            "{bad}"
+        );
+    }
 
     // What the service loads is what was uploaded, feature for feature.
     let r = MapRef::parse("yard@2").unwrap();
