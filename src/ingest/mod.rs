@@ -350,6 +350,8 @@ pub struct IngestReport {
 /// or the error it would refuse the upload with (the framing, decoding and per-row checks of
 /// docs/design.md §5.1a and the optional-column rule of §5.1, for a dataset with no rows yet).
 /// For tools, property tests and the fuzz targets, which check that the pieces do not matter.
+/// There is no map here, so a schema's map-derived features (§2.2) are not filled: rows must
+/// carry every feature.
 pub fn decode_body<'a>(
     format: UploadFormat,
     schema: &causalnav_core::estimate::Schema,
@@ -362,7 +364,8 @@ pub fn decode_body<'a>(
     };
     let mut rows = Vec::new();
     let mut drain = |parser: &mut RecordParser, rows: &mut Vec<Transition>| {
-        while let Some(tr) = parser.next_transition()? {
+        while let Some(mut tr) = parser.next_transition()? {
+            complete_and_validate(schema, None, parser.rows, &mut tr)?;
             optional.check(parser.rows, &tr)?;
             rows.push(tr);
         }
