@@ -302,3 +302,26 @@ fn content_types_map_to_formats() {
         Err(IngestError::UnsupportedMediaType { .. })
     ));
 }
+
+/// `decode_body` refuses what `ingest` refuses: a row that breaks a rule of §2 is a row error
+/// there too, not a transition handed to the caller.
+#[test]
+fn decode_body_applies_the_row_checks() {
+    let s = schema();
+    let nan = LINE1.replace("\"feature\":[0.9]", "\"feature\":[NaN]");
+    let short = LINE1.replace("\"state\":[0.0,0.5]", "\"state\":[0.0]");
+    for (body, column) in [(nan, "feature"), (short, "state")] {
+        match super::decode_body(UploadFormat::Ndjson, &s, [body.as_bytes()]) {
+            Err(IngestError::Row(e)) => {
+                assert_eq!((e.row, e.column.as_str()), (1, column), "{body}")
+            }
+            other => panic!("expected a row error for {body}, got {other:?}"),
+        }
+    }
+    assert_eq!(
+        super::decode_body(UploadFormat::Ndjson, &s, [LINE1.as_bytes()])
+            .unwrap()
+            .len(),
+        1
+    );
+}
