@@ -581,3 +581,42 @@ async fn import_mcap_through_the_cli_and_rest() {
     );
     app.finish().await;
 }
+
+/// A schema whose only feature is the grade along the heading from a map: the bag carries no
+/// feature, so the map fills it at every tick's pose (docs/design.md §2.2).
+#[tokio::test]
+async fn a_map_derived_feature_is_filled_at_each_ticks_pose() {
+    use causalnav_core::terrain::MapFeature;
+    let mut schema = schema();
+    schema.features = vec![causalnav_core::estimate::FeatureDim {
+        name: "pitch".into(),
+        map: Some(MapFeature::GradeAlong),
+    }];
+    schema.pose = Some(causalnav_core::estimate::Pose {
+        x: "x".into(),
+        y: "y".into(),
+        heading: "yaw".into(),
+    });
+    let map = crate::api_terrain::plane();
+    let body = bag(&drive(Kinds::OdometryTwist, 2.0, None), 4096);
+    let (report, ds) = store_support::ingest_with_map(
+        &schema,
+        Some(&map),
+        MCAP_CONTENT_TYPE,
+        "episode=run",
+        &body,
+        4096,
+    )
+    .await;
+    assert_eq!(report.expect("import").inserted, 20);
+    assert_rows(&ds, &expected_rows(21, "run-1", 0), 0);
+    for k in 0..ds.len {
+        let yaw = ds.state[3 * k + 2];
+        let want = crate::api_terrain::grade(yaw);
+        assert!(
+            (ds.feature[k] - want).abs() < 1e-5,
+            "row {k}: {} vs {want}",
+            ds.feature[k]
+        );
+    }
+}

@@ -348,3 +348,57 @@ async fn import_parquet_through_the_cli_and_rest() {
     assert_eq!(app.rest.count(&dataset).await, 14);
     app.finish().await;
 }
+
+/// Transition rows without the map-derived column: the map fills it, the logged `grip` column
+/// is read by name as before (docs/design.md §2.2).
+#[tokio::test]
+async fn a_map_derived_column_the_file_lacks_is_filled_from_the_map() {
+    use causalnav_core::terrain::MapFeature;
+    let mut schema = schema();
+    schema.features.push(FeatureDim {
+        name: "pitch".into(),
+        map: Some(MapFeature::GradeAlong),
+    });
+    schema.pose = Some(causalnav_core::estimate::Pose {
+        x: "x".into(),
+        y: "y".into(),
+        heading: "yaw".into(),
+    });
+    let n = 4;
+    let col = |v: Vec<f64>| Arc::new(Float64Array::from(v)) as ArrayRef;
+    let yaw: Vec<f64> = (0..n).map(|i| -1.0 + 0.7 * i as f64).collect();
+    let body = parquet_bytes(vec![
+        ("run", Arc::new(StringArray::from(vec!["a"; n])) as ArrayRef),
+        (
+            "t",
+            Arc::new(Int64Array::from(vec![0, 1, 2, 3])) as ArrayRef,
+        ),
+        ("x", col((0..n).map(|i| i as f64).collect())),
+        ("y", col(vec![0.5; n])),
+        ("yaw", col(yaw.clone())),
+        ("nx", col((0..n).map(|i| i as f64 + 0.5).collect())),
+        ("ny", col(vec![0.5; n])),
+        ("nyaw", col(yaw.clone())),
+        ("grip", col(vec![0.75; n])),
+        (
+            "command",
+            Arc::new(StringArray::from(vec!["forward"; n])) as ArrayRef,
+        ),
+    ]);
+    let map = crate::api_terrain::plane();
+    let (report, ds) = store_support::ingest_with_map(
+        &schema,
+        Some(&map),
+        PARQUET_CONTENT_TYPE,
+        "state=x,y,yaw&next_state=nx,ny,nyaw&action=command&episode=run",
+        &body,
+        1000,
+    )
+    .await;
+    assert_eq!(report.expect("import").inserted, 4);
+    for k in 0..n {
+        assert_eq!(ds.feature[2 * k], 0.75);
+        let want = crate::api_terrain::grade(yaw[k]);
+        assert!((ds.feature[2 * k + 1] - want).abs() < 1e-5, "row {k}");
+    }
+}

@@ -4,7 +4,7 @@
 //! clock, not after a sleep.
 #![allow(dead_code)]
 
-use causalnav::store::{ManualClock, PostgresStore, SqliteStore, Store};
+use causalnav::store::{ManualClock, NewMap, PostgresStore, SqliteStore, Store};
 use causalnav_core::estimate::{ActionSpec, DimKind, FeatureDim, Schema, StateDim, Transition};
 use sqlx::postgres::PgConnectOptions;
 use std::str::FromStr;
@@ -282,10 +282,38 @@ pub async fn ingest_in_pieces(
     Result<causalnav::ingest::IngestReport, causalnav::ingest::IngestError>,
     causalnav_core::estimate::Dataset,
 ) {
+    ingest_with_map(schema, None, content_type, query, body, frame).await
+}
+
+/// [`ingest_in_pieces`] into a dataset whose schema derives features from `map`, stored first
+/// as `plane@1` (docs/design.md §2.2).
+pub async fn ingest_with_map(
+    schema: &Schema,
+    map: Option<&causalnav_core::terrain::ElevationMap>,
+    content_type: &str,
+    query: &str,
+    body: &[u8],
+    frame: usize,
+) -> (
+    Result<causalnav::ingest::IngestReport, causalnav::ingest::IngestError>,
+    causalnav_core::estimate::Dataset,
+) {
     let t = TestStore::sqlite().await;
+    let mut schema = schema.clone();
+    if let Some(map) = map {
+        t.store
+            .put_map(NewMap {
+                name: "plane",
+                map,
+                sha256: "-",
+            })
+            .await
+            .expect("put the map");
+        schema.map = Some("plane@1".into());
+    }
     let info = t
         .store
-        .create_dataset("import", schema)
+        .create_dataset("import", &schema)
         .await
         .expect("create");
     let pieces: Vec<Result<bytes::Bytes, std::io::Error>> = body
