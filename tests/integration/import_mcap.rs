@@ -592,11 +592,7 @@ async fn a_map_derived_feature_is_filled_at_each_ticks_pose() {
         name: "pitch".into(),
         map: Some(MapFeature::GradeAlong),
     }];
-    schema.pose = Some(causalnav_core::estimate::Pose {
-        x: "x".into(),
-        y: "y".into(),
-        heading: "yaw".into(),
-    });
+    schema.pose = Some(store_support::xy_yaw_pose());
     let map = crate::api_terrain::plane();
     let body = bag(&drive(Kinds::OdometryTwist, 2.0, None), 4096);
     let (report, ds) = store_support::ingest_with_map(

@@ -359,11 +359,7 @@ async fn a_map_derived_column_the_file_lacks_is_filled_from_the_map() {
         name: "pitch".into(),
         map: Some(MapFeature::GradeAlong),
     });
-    schema.pose = Some(causalnav_core::estimate::Pose {
-        x: "x".into(),
-        y: "y".into(),
-        heading: "yaw".into(),
-    });
+    schema.pose = Some(store_support::xy_yaw_pose());
     let n = 4;
     let col = |v: Vec<f64>| Arc::new(Float64Array::from(v)) as ArrayRef;
     let yaw: Vec<f64> = (0..n).map(|i| -1.0 + 0.7 * i as f64).collect();

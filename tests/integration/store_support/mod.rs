@@ -269,6 +269,21 @@ pub fn body_stream(
     futures::stream::iter(frames)
 }
 
+/// What an import into a fresh dataset gave: the report or the refusal, and the rows stored.
+pub type Imported = (
+    Result<causalnav::ingest::IngestReport, causalnav::ingest::IngestError>,
+    causalnav_core::estimate::Dataset,
+);
+
+/// The pose (x, y, yaw) of the importers' schemas, for the map-derived features.
+pub fn xy_yaw_pose() -> causalnav_core::estimate::Pose {
+    causalnav_core::estimate::Pose {
+        x: "x".into(),
+        y: "y".into(),
+        heading: "yaw".into(),
+    }
+}
+
 /// Upload `body` in `frame`-byte pieces, with the upload route's `query`, into a fresh SQLite
 /// dataset of `schema`: the ingest's result, and the rows the store holds after it (none when
 /// it refused the upload).
@@ -278,10 +293,7 @@ pub async fn ingest_in_pieces(
     query: &str,
     body: &[u8],
     frame: usize,
-) -> (
-    Result<causalnav::ingest::IngestReport, causalnav::ingest::IngestError>,
-    causalnav_core::estimate::Dataset,
-) {
+) -> Imported {
     ingest_with_map(schema, None, content_type, query, body, frame).await
 }
 
@@ -294,10 +306,7 @@ pub async fn ingest_with_map(
     query: &str,
     body: &[u8],
     frame: usize,
-) -> (
-    Result<causalnav::ingest::IngestReport, causalnav::ingest::IngestError>,
-    causalnav_core::estimate::Dataset,
-) {
+) -> Imported {
     let t = TestStore::sqlite().await;
     let mut schema = schema.clone();
     if let Some(map) = map {
