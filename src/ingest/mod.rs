@@ -233,11 +233,7 @@ impl MapFill {
             what: "dataset schema map",
             reason,
         })?;
-        let version = match r.version {
-            Some(v) => v,
-            None => store.get_map(&r.name, None).await?.version,
-        };
-        let map = store.load_map(&r.name, version).await?;
+        let map = store.load_map_ref(&r).await?;
         Ok(Some(Self { derived, map }))
     }
 

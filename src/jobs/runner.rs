@@ -361,20 +361,7 @@ impl Worker {
     /// A map version by its pinned reference (`name@version`).
     async fn load_map(&self, pinned: &str) -> Result<ElevationMap, String> {
         let r = MapRef::parse(pinned)?;
-        let version = match r.version {
-            Some(v) => v,
-            None => {
-                self.store
-                    .get_map(&r.name, None)
-                    .await
-                    .map_err(|e| e.to_string())?
-                    .version
-            }
-        };
-        self.store
-            .load_map(&r.name, version)
-            .await
-            .map_err(|e| e.to_string())
+        self.store.load_map_ref(&r).await.map_err(|e| e.to_string())
     }
 
     /// Load the dataset and run the work off the runtime; on shutdown raise the cancel flag

@@ -178,6 +178,18 @@ pub trait MapStore: Send + Sync {
         name: &str,
         version: u32,
     ) -> Result<causalnav_core::terrain::ElevationMap, StoreError>;
+
+    /// The map a reference names (`name@version`, or `name` for the newest), reassembled.
+    async fn load_map_ref(
+        &self,
+        r: &MapRef,
+    ) -> Result<causalnav_core::terrain::ElevationMap, StoreError> {
+        let version = match r.version {
+            Some(v) => v,
+            None => self.get_map(&r.name, None).await?.version,
+        };
+        self.load_map(&r.name, version).await
+    }
 }
 
 /// Estimated moment fields.
