@@ -497,6 +497,7 @@ fn from_estimate(e: EstimateError) -> ApiError {
         | EstimateError::TooFewTransitions { .. }
         | EstimateError::NoLoggedPropensity
         | EstimateError::NoLoggedReward
+        | EstimateError::NoFailures
         | EstimateError::NoStateMetricDims => ApiError::Estimation { reason },
         EstimateError::Index(_) => ApiError::Internal { reason },
         EstimateError::Cancelled => ApiError::Unavailable { reason },

@@ -279,6 +279,9 @@ pub struct ImportMcapArgs {
     /// Episode name prefix (default: the file's stem).
     #[arg(long)]
     pub episode: Option<String>,
+    /// Topic of episode ends (std_msgs/msg/String: `failure` or `goal`); default none.
+    #[arg(long)]
+    pub terminal_topic: Option<String>,
 }
 
 impl ImportMcapArgs {
@@ -299,6 +302,7 @@ impl ImportMcapArgs {
                     .clone()
                     .unwrap_or_else(|| default_episode(&self.upload.file)),
             ),
+            terminal_topic: self.terminal_topic.clone(),
         };
         serde_urlencoded::to_string(&q).map_err(|e| UploadError::Reply(e.to_string()))
     }
@@ -351,6 +355,9 @@ pub struct ImportParquetArgs {
     /// Reward column (default `reward` if present).
     #[arg(long)]
     pub reward: Option<String>,
+    /// Terminal column, text `failure` / `goal` / null (default `terminal` if present).
+    #[arg(long)]
+    pub terminal: Option<String>,
 }
 
 /// Run `causalnav import parquet`: the upload, with the column mapping as the route's query.
@@ -366,6 +373,7 @@ pub async fn run_import_parquet(args: &ImportParquetArgs) -> Result<UploadOutcom
         step: args.step.clone(),
         propensity: args.propensity.clone(),
         reward: args.reward.clone(),
+        terminal: args.terminal.clone(),
     };
     let query = serde_urlencoded::to_string(&q).map_err(|e| UploadError::Reply(e.to_string()))?;
     let mut upload = args.upload.clone();

@@ -14,6 +14,7 @@ enum CsvSlot {
     NextState(usize),
     Propensity,
     Reward,
+    Terminal,
 }
 
 /// The header's columns mapped to slots (any order; every required column present).
@@ -43,6 +44,7 @@ impl CsvLayout {
                 "action" => CsvSlot::Action,
                 "propensity" => CsvSlot::Propensity,
                 "reward" => CsvSlot::Reward,
+                "terminal" => CsvSlot::Terminal,
                 n => {
                     if let Some(i) = schema.state.iter().position(|d| d.name == n) {
                         CsvSlot::State(i)
@@ -173,6 +175,7 @@ impl CsvLayout {
             next_state: vec![0.0; ds],
             propensity: None,
             reward: None,
+            terminal: None,
         };
         for ((field, slot), name) in fields.iter().zip(&self.slots).zip(&self.names) {
             let text = field.trim();
@@ -228,6 +231,8 @@ impl CsvLayout {
                 // An empty optional cell means "not logged for this row".
                 CsvSlot::Propensity if text.is_empty() => {}
                 CsvSlot::Reward if text.is_empty() => {}
+                CsvSlot::Terminal if text.is_empty() => {}
+                CsvSlot::Terminal => tr.terminal = Some(super::parse_terminal(row, name, text)?),
                 CsvSlot::Propensity => tr.propensity = Some(number()?),
                 CsvSlot::Reward => tr.reward = Some(number()?),
             }

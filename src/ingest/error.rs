@@ -62,8 +62,14 @@ pub enum RowReason {
         /// Where the other rows are: `row 1 of this upload` or `the dataset's rows`.
         elsewhere: String,
     },
+    /// A terminal is neither `failure` nor `goal` (docs/design.md §2).
+    #[error("unknown terminal `{terminal}` (expected `failure` or `goal`)")]
+    UnknownTerminal {
+        /// The value as given.
+        terminal: String,
+    },
     /// A JSON transition has a field the wire format does not define (docs/design.md §5.1a).
-    #[error("unknown field (a transition has episode, t, state, feature, action, next_state, propensity and reward)")]
+    #[error("unknown field (a transition has episode, t, state, feature, action, next_state, propensity, reward and terminal)")]
     UnknownField,
     /// A CSV row has more fields than the header.
     #[error("row has {got} fields, the header has {expected}")]

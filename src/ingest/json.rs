@@ -18,6 +18,7 @@ enum JsonField {
     NextState,
     Propensity,
     Reward,
+    Terminal,
     Other,
 }
 
@@ -32,6 +33,7 @@ impl JsonField {
             JsonField::NextState => "next_state",
             JsonField::Propensity => "propensity",
             JsonField::Reward => "reward",
+            JsonField::Terminal => "terminal",
             JsonField::Other => "",
         }
     }
@@ -39,7 +41,7 @@ impl JsonField {
     fn is_numeric(self) -> bool {
         !matches!(
             self,
-            JsonField::Episode | JsonField::Action | JsonField::Other
+            JsonField::Episode | JsonField::Action | JsonField::Terminal | JsonField::Other
         )
     }
 }
@@ -72,6 +74,7 @@ impl Visitor<'_> for FieldSeed<'_> {
             "next_state" => JsonField::NextState,
             "propensity" => JsonField::Propensity,
             "reward" => JsonField::Reward,
+            "terminal" => JsonField::Terminal,
             _ => {
                 self.unknown.set(Some(s.to_owned()));
                 return Err(E::custom(format_args!("unknown field `{s}`")));
@@ -215,6 +218,8 @@ struct JsonRow {
     next_state: Option<Vec<f64>>,
     propensity: Option<f64>,
     reward: Option<f64>,
+    /// As given: checked against `failure` and `goal` once the row is parsed.
+    terminal: Option<String>,
 }
 
 /// Decodes one JSON object, recording in `current` which field it is inside.
@@ -252,6 +257,7 @@ impl<'de> Visitor<'de> for JsonRowSeed<'_> {
                     row.propensity = map.next_value::<Option<Num>>()?.map(|n| n.0)
                 }
                 JsonField::Reward => row.reward = map.next_value::<Option<Num>>()?.map(|n| n.0),
+                JsonField::Terminal => row.terminal = map.next_value::<Option<String>>()?,
                 // Never produced by `FieldSeed`: an unknown name is an error there.
                 JsonField::Other => {
                     map.next_value::<IgnoredAny>()?;
@@ -314,6 +320,10 @@ pub(super) fn decode_json(
             .action_index(&n)
             .ok_or_else(|| RowError::new(row, "action", RowReason::UnknownAction { action: n }))?,
     };
+    let terminal = r
+        .terminal
+        .map(|t| super::parse_terminal(row, "terminal", &t))
+        .transpose()?;
     Ok(Transition {
         episode: r.episode.ok_or_else(|| missing(JsonField::Episode))?,
         t: r.t.ok_or_else(|| missing(JsonField::T))?,
@@ -329,6 +339,7 @@ pub(super) fn decode_json(
         next_state: r.next_state.ok_or_else(|| missing(JsonField::NextState))?,
         propensity: r.propensity,
         reward: r.reward,
+        terminal,
     })
 }
 

@@ -5,9 +5,9 @@
 
 use super::error::IngestError;
 use super::ros2::{
-    decode_cdr, Odometry, Pose, PoseStamped, Quaternion, Twist, TwistStamped, Vector3,
+    decode_cdr, Odometry, Pose, PoseStamped, Quaternion, StdString, Twist, TwistStamped, Vector3,
 };
-use causalnav_core::estimate::{Schema, Transition};
+use causalnav_core::estimate::{Schema, Terminal, Transition};
 use mcap::sans_io::{LinearReaderOptions, MessageReadEvent, MessageReader};
 use serde::{Deserialize, Serialize};
 use std::cmp::Reverse;
@@ -46,6 +46,10 @@ pub struct McapQuery {
     pub feature: Option<String>,
     /// Episode names are this, a dash and a counter (default `mcap`).
     pub episode: Option<String>,
+    /// Topic of episode ends: std_msgs/msg/String whose data is `failure` or `goal` (default:
+    /// none read). The transition arriving at the first tick at or after such a message is
+    /// marked with it, and the episode ends there.
+    pub terminal_topic: Option<String>,
 }
 
 /// A pose-derived quantity a state dimension can hold.
@@ -129,6 +133,7 @@ pub(super) struct McapMapping {
     command: Vec<usize>,
     feature: Vec<f64>,
     episode: String,
+    terminal_topic: Option<String>,
 }
 
 fn mapping_error(field: &str, reason: impl Into<String>) -> IngestError {
@@ -311,6 +316,7 @@ impl McapMapping {
             command,
             feature,
             episode,
+            terminal_topic: query.terminal_topic.clone(),
         })
     }
 
@@ -340,6 +346,13 @@ pub struct McapImportReport {
     pub without_command: u64,
     /// The largest distance from a stored row's command to its action.
     pub max_command_distance: f64,
+    /// Messages on the terminal topic.
+    #[serde(default)]
+    pub terminal_messages: u64,
+    /// Terminals no stored transition arrives at (its tick had no row): not stored, though
+    /// the episode still ends there.
+    #[serde(default)]
+    pub unattached_terminals: u64,
 }
 
 /// The message types read, by their ROS 2 names.
@@ -349,6 +362,7 @@ enum Role {
     PoseStamped,
     Twist,
     TwistStamped,
+    Terminal,
     Ignored,
 }
 
@@ -359,6 +373,7 @@ fn role_of(name: &str) -> Option<Role> {
         "geometry_msgs/msg/PoseStamped" | "geometry_msgs/PoseStamped" => Role::PoseStamped,
         "geometry_msgs/msg/Twist" | "geometry_msgs/Twist" => Role::Twist,
         "geometry_msgs/msg/TwistStamped" | "geometry_msgs/TwistStamped" => Role::TwistStamped,
+        "std_msgs/msg/String" | "std_msgs/String" => Role::Terminal,
         _ => return None,
     })
 }
@@ -407,6 +422,7 @@ fn twist_values(t: &Twist) -> [f64; 6] {
 enum Sample {
     Pose([f64; POSE_FIELDS]),
     Command([f64; 6]),
+    Terminal(Terminal),
 }
 
 /// Ordered by log time, then by arrival, so equal times keep the file's order.
@@ -447,6 +463,10 @@ struct Resampler<'s> {
     step: i64,
     /// The previous tick's state and action (None: no action stored for it).
     previous: Option<(Vec<f64>, Option<usize>)>,
+    /// A terminal waiting for the first tick at or after its time.
+    terminal: Option<(u64, Terminal)>,
+    /// A terminal ended the episode: the next pose starts a new one.
+    ended: bool,
     out: VecDeque<Transition>,
     report: McapImportReport,
 }
@@ -471,6 +491,8 @@ impl<'s> Resampler<'s> {
             episode: 0,
             step: 0,
             previous: None,
+            terminal: None,
+            ended: false,
             out: VecDeque::new(),
             report: McapImportReport::default(),
         }
@@ -480,18 +502,25 @@ impl<'s> Resampler<'s> {
         match sample {
             Sample::Command(c) => self.commands.push_back((time, c)),
             Sample::Pose(p) => self.pose(time, p),
+            Sample::Terminal(t) => {
+                if self.terminal.replace((time, t)).is_some() {
+                    // Two ends before one tick: the first had no transition to mark.
+                    self.report.unattached_terminals += 1;
+                }
+            }
         }
     }
 
     fn pose(&mut self, time: u64, values: [f64; POSE_FIELDS]) {
         let before = match self.last_pose {
-            Some((t0, v0)) if time - t0 <= self.map.gap_ns => (t0, v0),
+            Some((t0, v0)) if !self.ended && time - t0 <= self.map.gap_ns => (t0, v0),
             _ => {
                 // The first pose, or the first after a gap: a new episode starts here.
                 self.episode += 1;
                 self.report.episodes += 1;
                 self.step = 0;
                 self.previous = None;
+                self.ended = false;
                 self.next_tick = time;
                 (time, values)
             }
@@ -501,6 +530,9 @@ impl<'s> Resampler<'s> {
             let state = self.interpolate(before, (time, values), tick);
             self.tick(tick, state);
             self.next_tick += self.map.period_ns;
+            if self.ended {
+                break;
+            }
         }
         self.last_pose = Some((time, values));
     }
@@ -561,6 +593,18 @@ impl<'s> Resampler<'s> {
                 }
             }
         };
+        let terminal = match self.terminal {
+            Some((time, t)) if time <= tick => {
+                self.terminal = None;
+                self.ended = true;
+                Some(t)
+            }
+            _ => None,
+        };
+        let stored = matches!(self.previous, Some((_, Some(_))));
+        if terminal.is_some() && !stored {
+            self.report.unattached_terminals += 1;
+        }
         if let Some((before, Some(a))) = self.previous.take() {
             self.out.push_back(Transition {
                 episode: format!("{}-{}", self.map.episode, self.episode),
@@ -571,6 +615,7 @@ impl<'s> Resampler<'s> {
                 next_state: state.clone(),
                 propensity: None,
                 reward: None,
+                terminal,
             });
         }
         self.previous = Some((state, action));
@@ -726,10 +771,20 @@ impl<'s> McapDecoder<'s> {
                 let t: TwistStamped = decode_cdr(&m.data).map_err(bad)?;
                 Sample::Command(twist_values(&t.twist))
             }
+            Role::Terminal => {
+                let t: StdString = decode_cdr(&m.data).map_err(bad)?;
+                Sample::Terminal(Terminal::parse(&t.data).ok_or_else(|| {
+                    bad(format!(
+                        "unknown terminal `{}` (expected `failure` or `goal`)",
+                        t.data
+                    ))
+                })?)
+            }
         };
         let values: &[f64] = match &sample {
             Sample::Pose(v) => v,
             Sample::Command(v) => v,
+            Sample::Terminal(_) => &[],
         };
         if let Some(v) = values.iter().find(|v| !v.is_finite()) {
             return Err(bad(format!("a value is not finite ({v})")));
@@ -737,6 +792,7 @@ impl<'s> McapDecoder<'s> {
         match sample {
             Sample::Pose(_) => self.resampler.report.pose_messages += 1,
             Sample::Command(_) => self.resampler.report.command_messages += 1,
+            Sample::Terminal(_) => self.resampler.report.terminal_messages += 1,
         }
         let time = m.log_time;
         if let Some(r) = self.released {
@@ -786,6 +842,8 @@ impl<'s> McapDecoder<'s> {
             "pose"
         } else if channel.topic == map.command_topic {
             "command"
+        } else if map.terminal_topic.as_ref() == Some(&channel.topic) {
+            "terminal"
         } else {
             return Ok(Role::Ignored);
         };
@@ -812,13 +870,14 @@ impl<'s> McapDecoder<'s> {
                 true
             }
             ("command", Some(Role::Twist | Role::TwistStamped)) => true,
+            ("terminal", Some(Role::Terminal)) => true,
             _ => false,
         };
         if !fits {
-            let expected = if wanted == "pose" {
-                "nav_msgs/msg/Odometry or geometry_msgs/msg/PoseStamped"
-            } else {
-                "geometry_msgs/msg/Twist or geometry_msgs/msg/TwistStamped"
+            let expected = match wanted {
+                "pose" => "nav_msgs/msg/Odometry or geometry_msgs/msg/PoseStamped",
+                "command" => "geometry_msgs/msg/Twist or geometry_msgs/msg/TwistStamped",
+                _ => "std_msgs/msg/String",
             };
             return Err(invalid(format!(
                 "the {wanted} topic `{}` carries `{type_name}`, not {expected}",
@@ -831,6 +890,9 @@ impl<'s> McapDecoder<'s> {
     fn finish(&mut self) -> Result<(), IngestError> {
         self.release(true);
         self.finished = true;
+        if self.resampler.terminal.take().is_some() {
+            self.resampler.report.unattached_terminals += 1;
+        }
         let map = &self.resampler.map;
         let report = &self.resampler.report;
         let listed = || {

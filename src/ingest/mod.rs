@@ -20,7 +20,7 @@ pub use parquet::{ParquetImportReport, ParquetQuery};
 
 use crate::store::{MapRef, Store, StoreError, TransitionChunk, UploadBegin, UploadTx};
 use bytes::Bytes;
-use causalnav_core::estimate::{validate_transition, Schema, Transition};
+use causalnav_core::estimate::{validate_transition, Schema, Terminal, Transition};
 use causalnav_core::terrain::{DerivedError, DerivedFeatures, ElevationMap};
 use framing::RecordParser;
 use futures::{Stream, StreamExt};
@@ -257,6 +257,20 @@ impl MapFill {
         tr.feature = feature;
         Ok(())
     }
+}
+
+/// A terminal as an upload gives it (`failure`, `goal`, docs/design.md §2); anything else is a
+/// row error naming `column`.
+pub(crate) fn parse_terminal(row: usize, column: &str, s: &str) -> Result<Terminal, RowError> {
+    Terminal::parse(s).ok_or_else(|| {
+        RowError::new(
+            row,
+            column,
+            RowReason::UnknownTerminal {
+                terminal: s.to_string(),
+            },
+        )
+    })
 }
 
 /// Every decoded row, whatever its format: its map features filled or checked, then the rules

@@ -12,7 +12,7 @@ use arrow_array::types::{
 };
 use arrow_array::{Array, RecordBatch};
 use arrow_schema::{DataType, Schema as ArrowSchema};
-use causalnav_core::estimate::{Schema, Transition};
+use causalnav_core::estimate::{Schema, Terminal, Transition};
 use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
@@ -49,6 +49,8 @@ pub struct ParquetQuery {
     pub propensity: Option<String>,
     /// Reward column (default `reward` if present).
     pub reward: Option<String>,
+    /// Terminal column, text `failure` / `goal` or null (default `terminal` if present).
+    pub terminal: Option<String>,
 }
 
 /// What a Parquet import read and what it left out (docs/design.md §5.1e).
@@ -67,6 +69,10 @@ pub struct ParquetImportReport {
     pub beyond_tolerance: u64,
     /// The largest distance from a stored row's action parameters to its action.
     pub max_action_distance: f64,
+    /// Terminals on frames that no stored transition ends at (an episode's first frame, or after
+    /// a step gap): not stored.
+    #[serde(default)]
+    pub unattached_terminals: u64,
 }
 
 fn mapping_error(field: &str, reason: impl Into<String>) -> IngestError {
@@ -114,6 +120,7 @@ struct Columns {
     step: usize,
     propensity: Option<usize>,
     reward: Option<usize>,
+    terminal: Option<(usize, String)>,
 }
 
 fn is_number(t: &DataType) -> bool {
@@ -353,6 +360,22 @@ impl Columns {
                 }
                 Ok(index)
             };
+        let terminal = match &q.terminal {
+            Some(name) => Some(find(file, "terminal", name)?),
+            None => file.index_of("terminal").ok(),
+        };
+        if let Some(i) = terminal {
+            let t = file.field(i).data_type();
+            if !matches!(t, DataType::Utf8 | DataType::LargeUtf8) {
+                return Err(mapping_error(
+                    "terminal",
+                    format!(
+                        "column `{}` is {t}; a terminal is text: `failure`, `goal` or null",
+                        file.field(i).name()
+                    ),
+                ));
+            }
+        }
         Ok(Self {
             state,
             next_state,
@@ -362,6 +385,7 @@ impl Columns {
             step,
             propensity: optional("propensity", &q.propensity)?,
             reward: optional("reward", &q.reward)?,
+            terminal: terminal.map(|i| (i, file.field(i).name().clone())),
         })
     }
 }
@@ -643,6 +667,17 @@ impl<'s> ParquetDecoder<'s> {
         };
         let propensity = optional(cols.propensity, "propensity")?;
         let reward = optional(cols.reward, "reward")?;
+        let terminal = match &cols.terminal {
+            None => None,
+            Some((c, name)) => match text_at(batch.column(*c).as_ref(), i) {
+                None => None,
+                Some(t) => Some(Terminal::parse(&t).ok_or_else(|| {
+                    invalid(format!(
+                        "row {row}, column `{name}`: unknown terminal `{t}` (expected `failure` or `goal`)"
+                    ))
+                })?),
+            },
+        };
         let new_episode = self.previous.as_ref().is_none_or(|p| p.episode != episode);
         if new_episode {
             self.report.episodes += 1;
@@ -662,12 +697,17 @@ impl<'s> ParquetDecoder<'s> {
                     next_state,
                     propensity,
                     reward,
+                    terminal,
                 });
             }
         } else if let Some(prev) = self.previous.take() {
+            // In frames, a terminal marks the frame where the episode is seen to end, so it
+            // belongs to the transition that arrives at it (docs/design.md §5.1e).
+            let mut attached = false;
             if prev.episode == episode {
                 if step == prev.step + 1 {
                     if let Some(a) = prev.action {
+                        attached = true;
                         self.out.push_back(Transition {
                             episode: prev.episode,
                             t: prev.step,
@@ -677,12 +717,18 @@ impl<'s> ParquetDecoder<'s> {
                             next_state: state.clone(),
                             propensity: prev.propensity,
                             reward: prev.reward,
+                            terminal,
                         });
                     }
                 } else {
                     self.report.step_gaps += 1;
                 }
             }
+            if terminal.is_some() && !attached {
+                self.report.unattached_terminals += 1;
+            }
+        } else if terminal.is_some() {
+            self.report.unattached_terminals += 1;
         }
         self.previous = Some(Frame {
             episode,

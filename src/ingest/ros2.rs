@@ -78,6 +78,12 @@ pub struct TwistStamped {
     pub twist: Twist,
 }
 
+/// `std_msgs/msg/String`: the terminal topic's message (docs/design.md §5.1d).
+#[derive(Debug, Deserialize, Serialize)]
+pub struct StdString {
+    pub data: String,
+}
+
 /// Decode one CDR payload, whose first four bytes are the encapsulation header (byte 1 says the
 /// byte order: 0 big-endian, 1 little-endian).
 pub fn decode_cdr<'de, T: Deserialize<'de>>(data: &'de [u8]) -> Result<T, String> {

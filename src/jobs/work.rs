@@ -5,7 +5,7 @@ use causalnav_core::estimate::{Dataset, EstimateError, MomentEstimator, MomentFi
 use causalnav_core::pipeline::{
     learn_and_plan, map_support, plan_estimator, support_field, PipelineError, Stage,
 };
-use causalnav_core::plan::Termination;
+use causalnav_core::plan::{Policy, Termination};
 use causalnav_core::terrain::ElevationMap;
 use causalnav_core::{CancelFlag, QueryPoints};
 use std::sync::Arc;
@@ -74,6 +74,28 @@ pub trait JobWork: Send + Sync + 'static {
         progress: ProgressFn<'_>,
         cancel: &CancelFlag,
     ) -> Result<WorkOutput, WorkError>;
+}
+
+/// What a plan learned about failures (docs/design.md §3.6): the failure transitions in the
+/// data, the failure column's value, and per action the largest per-step failure probability
+/// over the supporting states; `null` when the data marks none.
+fn failure_summary(data: &Dataset, policy: &Policy) -> serde_json::Value {
+    let transitions = data.failure_count();
+    if transitions == 0 {
+        return serde_json::Value::Null;
+    }
+    let max_per_action: Vec<f64> = (0..policy.actions().len())
+        .map(|a| {
+            (0..policy.len())
+                .filter_map(|i| policy.failure_probability(i, a))
+                .fold(0.0, f64::max)
+        })
+        .collect();
+    serde_json::json!({
+        "transitions": transitions,
+        "value": policy.failure_value(),
+        "max_probability_per_action": max_per_action,
+    })
 }
 
 /// Share of a plan job's progress given to estimation; planning takes the rest. Estimation
@@ -163,6 +185,8 @@ impl PipelineWork {
             "overlap": outcome.overlap,
             "precision": outcome.precision,
             "transitions": data.len,
+            // The learned failure probability the chain sent to its failure column (§3.6, §4.8).
+            "failure": failure_summary(&data, &outcome.policy),
         });
         // The map version the features came from, pinned by the dataset (§2.2, §5.1f), and
         // the support bounds the map cut them to.

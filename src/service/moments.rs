@@ -7,7 +7,7 @@ use uuid::Uuid;
 
 use super::{Service, ServiceError};
 use crate::store::DatasetInfo;
-use causalnav_core::estimate::{EstimatorSettings, MomentEstimator, MomentField};
+use causalnav_core::estimate::{EstimatorSettings, FailureField, MomentEstimator, MomentField};
 use causalnav_core::QueryPoints;
 
 /// Built estimators kept for repeated requests: building one (shifts, indices, propensities) costs
@@ -51,6 +51,9 @@ pub struct MomentsAnswer {
     pub dataset: DatasetInfo,
     /// μ, σ and diagnostics per point and action.
     pub field: MomentField,
+    /// The failure probability per point and action, when the dataset marks failures
+    /// (docs/design.md §3.6).
+    pub failure: Option<FailureField>,
 }
 
 impl Service {
@@ -74,14 +77,24 @@ impl Service {
             QueryPoints::from_rows(points, info.schema.state_dim(), info.schema.feature_dim())
                 .map_err(ServiceError::Points)?;
         let estimator = self.estimator(&info, settings).await?;
-        let field = tokio::task::spawn_blocking(move || estimator.field(&points))
-            .await
-            .map_err(|e| ServiceError::Internal {
-                reason: format!("estimator worker: {e}"),
-            })??;
+        let with_failures = info.failure_rows > 0;
+        let (field, failure) = tokio::task::spawn_blocking(move || {
+            let field = estimator.field(&points)?;
+            let failure = if with_failures {
+                Some(estimator.failure_field(&points)?)
+            } else {
+                None
+            };
+            Ok::<_, causalnav_core::estimate::EstimateError>((field, failure))
+        })
+        .await
+        .map_err(|e| ServiceError::Internal {
+            reason: format!("estimator worker: {e}"),
+        })??;
         Ok(MomentsAnswer {
             dataset: info,
             field,
+            failure,
         })
     }
 

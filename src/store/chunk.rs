@@ -2,7 +2,7 @@
 //! little-endian blobs, so a 5M-row dataset is ~1200 rows in the database, not 5M × dims.
 use super::error::StoreError;
 use super::types::Bounds;
-use causalnav_core::estimate::{Dataset, Schema, Transition};
+use causalnav_core::estimate::{Dataset, Schema, Terminal, Transition};
 use std::collections::HashMap;
 
 /// Transitions per stored chunk; large enough to amortise statement cost, small enough that a
@@ -28,8 +28,12 @@ pub struct TransitionChunk {
     propensity: Vec<f64>,
     /// NaN marks a row without a reward.
     reward: Vec<f64>,
+    /// [`Terminal::code`] per row.
+    terminal: Vec<u8>,
     propensity_rows: usize,
     reward_rows: usize,
+    failure_rows: usize,
+    goal_rows: usize,
 }
 
 /// Column blobs of one chunk as stored.
@@ -55,6 +59,8 @@ pub struct ChunkBlobs {
     pub propensity: Option<Vec<u8>>,
     /// `f64` per row (NaN = absent), or `None` when no row of the chunk has one.
     pub reward: Option<Vec<u8>>,
+    /// One [`Terminal::code`] byte per row, or `None` when no row of the chunk ends an episode.
+    pub terminal: Option<Vec<u8>>,
 }
 
 impl ChunkBlobs {
@@ -69,6 +75,7 @@ impl ChunkBlobs {
             + self.next_state.len()
             + self.propensity.as_ref().map_or(0, Vec::len)
             + self.reward.as_ref().map_or(0, Vec::len)
+            + self.terminal.as_ref().map_or(0, Vec::len)
     }
 }
 
@@ -90,8 +97,11 @@ impl TransitionChunk {
             next_state: Vec::with_capacity(CHUNK_ROWS * ds),
             propensity: Vec::with_capacity(CHUNK_ROWS),
             reward: Vec::with_capacity(CHUNK_ROWS),
+            terminal: Vec::with_capacity(CHUNK_ROWS),
             propensity_rows: 0,
             reward_rows: 0,
+            failure_rows: 0,
+            goal_rows: 0,
         }
     }
 
@@ -131,6 +141,9 @@ impl TransitionChunk {
         self.reward.push(tr.reward.unwrap_or(f64::NAN));
         self.propensity_rows += usize::from(tr.propensity.is_some());
         self.reward_rows += usize::from(tr.reward.is_some());
+        self.terminal.push(Terminal::code(tr.terminal));
+        self.failure_rows += usize::from(tr.terminal == Some(Terminal::Failure));
+        self.goal_rows += usize::from(tr.terminal == Some(Terminal::Goal));
         self.rows += 1;
     }
 
@@ -147,8 +160,11 @@ impl TransitionChunk {
         self.next_state.clear();
         self.propensity.clear();
         self.reward.clear();
+        self.terminal.clear();
         self.propensity_rows = 0;
         self.reward_rows = 0;
+        self.failure_rows = 0;
+        self.goal_rows = 0;
     }
 
     /// Fold this chunk's counts and bounds into running dataset statistics.
@@ -156,6 +172,8 @@ impl TransitionChunk {
         stats.rows += self.rows as u64;
         stats.propensity_rows += self.propensity_rows as u64;
         stats.reward_rows += self.reward_rows as u64;
+        stats.failure_rows += self.failure_rows as u64;
+        stats.goal_rows += self.goal_rows as u64;
         for &a in &self.action {
             if let Some(c) = stats.action_counts.get_mut(a as usize) {
                 *c += 1;
@@ -195,6 +213,7 @@ impl TransitionChunk {
             next_state: pack_f64(&self.next_state),
             propensity: (self.propensity_rows > 0).then(|| pack_f64(&self.propensity)),
             reward: (self.reward_rows > 0).then(|| pack_f64(&self.reward)),
+            terminal: (self.failure_rows + self.goal_rows > 0).then(|| self.terminal.clone()),
         }
     }
 }
@@ -210,6 +229,10 @@ pub struct ChunkStats {
     pub propensity_rows: u64,
     /// Rows with a logged reward.
     pub reward_rows: u64,
+    /// Rows that ended their episode in a failure.
+    pub failure_rows: u64,
+    /// Rows that ended their episode at the goal.
+    pub goal_rows: u64,
     /// Bounds; empty vectors until the first row.
     pub bounds: Bounds,
 }
@@ -228,6 +251,8 @@ impl ChunkStats {
         self.rows += other.rows;
         self.propensity_rows += other.propensity_rows;
         self.reward_rows += other.reward_rows;
+        self.failure_rows += other.failure_rows;
+        self.goal_rows += other.goal_rows;
         if self.action_counts.len() < other.action_counts.len() {
             self.action_counts.resize(other.action_counts.len(), 0);
         }
@@ -380,6 +405,7 @@ impl DatasetAssembler {
                 next_state: Vec::with_capacity(rows * ds),
                 propensity: Some(Vec::with_capacity(rows)),
                 reward: Some(Vec::with_capacity(rows)),
+                terminal: None,
             },
             propensity_complete: true,
             reward_complete: true,
@@ -437,6 +463,22 @@ impl DatasetAssembler {
             n,
             "chunk reward",
         )?;
+        if let Some(b) = b.terminal.as_deref() {
+            check_len("chunk terminal", b, n, 1)?;
+            let codes = b
+                .iter()
+                .map(|&c| Terminal::from_code(c))
+                .collect::<Result<Vec<_>, u8>>()
+                .map_err(|c| StoreError::corrupt("chunk terminal", format!("code {c}")))?;
+            // Rows before the first chunk with a terminal had none.
+            let col = self
+                .ds
+                .terminal
+                .get_or_insert_with(|| vec![None; self.ds.len]);
+            col.extend(codes);
+        } else if let Some(col) = self.ds.terminal.as_mut() {
+            col.resize(self.ds.len + n, None);
+        }
         self.ds.len += n;
         Ok(())
     }
@@ -545,6 +587,7 @@ mod tests {
             next_state: vec![i as f64 + 1.0, 0.25],
             propensity: prop.then_some(0.5),
             reward: None,
+            terminal: None,
         }
     }
 

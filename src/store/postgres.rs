@@ -25,9 +25,10 @@ impl Dialect for Postgres {
     /// Serialises uploaders of one map name, as `LOCK_NAME` does for policies.
     const LOCK_MAP_NAME: &'static str =
         "SELECT latest_version FROM map_names WHERE name = $1 FOR UPDATE";
-    const MIGRATIONS: [&'static str; 2] = [
+    const MIGRATIONS: [&'static str; 3] = [
         include_str!("../../migrations/postgres/0001_init.sql"),
         include_str!("../../migrations/postgres/0002_maps.sql"),
+        include_str!("../../migrations/postgres/0003_terminal.sql"),
     ];
     /// `SKIP LOCKED`: concurrent claimers on other replicas pass over a row being claimed, and
     /// the re-check under the row lock excludes a job another claimer just took.

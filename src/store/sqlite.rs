@@ -21,9 +21,10 @@ impl Dialect for Sqlite {
     const LOCK_DATASET: &'static str =
         concat!("SELECT ", dataset_cols!(), " FROM datasets WHERE id = $1");
     const LOCK_NAME: &'static str = "SELECT current_version FROM policy_names WHERE name = $1";
-    const MIGRATIONS: [&'static str; 2] = [
+    const MIGRATIONS: [&'static str; 3] = [
         include_str!("../../migrations/sqlite/0001_init.sql"),
         include_str!("../../migrations/sqlite/0002_maps.sql"),
+        include_str!("../../migrations/sqlite/0003_terminal.sql"),
     ];
     const LOCK_MAP_NAME: &'static str = "SELECT latest_version FROM map_names WHERE name = $1";
     const CLAIM: &'static str = concat!(

@@ -41,6 +41,12 @@ pub struct DatasetInfo {
     pub propensity_rows: u64,
     /// Rows carrying a logged reward.
     pub reward_rows: u64,
+    /// Rows that ended their episode in a failure (docs/design.md §2).
+    #[serde(default)]
+    pub failure_rows: u64,
+    /// Rows that ended their episode at the goal.
+    #[serde(default)]
+    pub goal_rows: u64,
     /// Bounds of the stored states and features.
     pub bounds: Bounds,
     /// Bytes of packed transition blobs.

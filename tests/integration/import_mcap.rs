@@ -7,12 +7,13 @@ use crate::common;
 use crate::store_support;
 
 use causalnav::ingest::ros2::{
-    encode_cdr, Header, Odometry, Pose, PoseStamped, Quaternion, Time, Twist, TwistStamped, Vector3,
+    encode_cdr, Header, Odometry, Pose, PoseStamped, Quaternion, StdString, Time, Twist,
+    TwistStamped, Vector3,
 };
 use causalnav::ingest::{
     ingest_with_query, ImportReport, IngestError, IngestReport, McapImportReport, MCAP_CONTENT_TYPE,
 };
-use causalnav_core::estimate::{ActionSpec, Dataset, DimKind, Schema, StateDim};
+use causalnav_core::estimate::{ActionSpec, Dataset, DimKind, Schema, StateDim, Terminal};
 use std::collections::BTreeMap;
 use std::io::Cursor;
 use store_support::TestStore;
@@ -615,4 +616,57 @@ async fn a_map_derived_feature_is_filled_at_each_ticks_pose() {
             ds.feature[k]
         );
     }
+}
+
+fn terminal_msg(t: f64, what: &str) -> Msg {
+    Msg {
+        topic: "/terminal",
+        type_name: "std_msgs/msg/String",
+        time: ns(t),
+        data: encode_cdr(&StdString { data: what.into() }).expect("encode terminal"),
+    }
+}
+
+#[tokio::test]
+async fn a_terminal_message_marks_the_transition_it_ends_and_the_episode() {
+    let mut messages = drive(Kinds::OdometryTwist, 2.0, None);
+    messages.push(terminal_msg(0.95, "failure"));
+    messages.sort_by_key(|m| m.time);
+    let body = bag(&messages, 4096);
+    let (report, ds) = import(body.clone(), "episode=run&terminal_topic=/terminal", 4096)
+        .await
+        .expect("import");
+    let m = mcap_report(&report);
+    assert_eq!((m.terminal_messages, m.unattached_terminals), (1, 0));
+    // Episode 1 runs to the first tick at or after the message (1.0 s): 11 ticks, 10 rows, the
+    // last of them the failure. Episode 2 restarts at the next pose (1.02 s) and runs to 2.0 s.
+    assert_eq!(m.episodes, 2);
+    assert_eq!(report.inserted, 19);
+    assert_rows(&ds, &expected_rows(11, "run-1", 0), 0);
+    let terminal = ds.terminal.as_ref().expect("a terminal column");
+    assert_eq!(terminal[9], Some(Terminal::Failure));
+    assert_eq!(terminal.iter().filter(|t| t.is_some()).count(), 1);
+    assert!(ds.episode[10..].iter().all(|e| e == "run-2"));
+    assert_eq!(ds.failure_count(), 1);
+    // Without `terminal_topic` the topic is another one the import skips.
+    let (report, ds) = import(body, "episode=run", 4096).await.expect("import");
+    assert_eq!(report.inserted, 20);
+    assert!(ds.terminal.is_none());
+    // Text that is neither `failure` nor `goal` is refused, naming the message.
+    let mut bad = drive(Kinds::OdometryTwist, 2.0, None);
+    bad.push(terminal_msg(0.5, "crashed"));
+    bad.sort_by_key(|m| m.time);
+    let err = import(bag(&bad, 4096), "terminal_topic=/terminal", 4096)
+        .await
+        .expect_err("unknown terminal");
+    let text = err.to_string();
+    assert!(
+        text.contains("crashed") && text.contains("/terminal"),
+        "{text}"
+    );
+    // The terminal topic must carry std_msgs/msg/String.
+    let err = import(bag(&bad, 4096), "terminal_topic=/cmd_vel", 4096)
+        .await
+        .expect_err("wrong type");
+    assert!(err.to_string().contains("std_msgs/msg/String"), "{err}");
 }

@@ -9,7 +9,9 @@ use crate::store_support;
 use arrow_array::builder::{FixedSizeListBuilder, Float32Builder};
 use arrow_array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
 use causalnav::ingest::{ImportReport, IngestError, IngestReport, PARQUET_CONTENT_TYPE};
-use causalnav_core::estimate::{ActionSpec, Dataset, DimKind, FeatureDim, Schema, StateDim};
+use causalnav_core::estimate::{
+    ActionSpec, Dataset, DimKind, FeatureDim, Schema, StateDim, Terminal,
+};
 use std::sync::Arc;
 
 fn schema() -> Schema {
@@ -397,4 +399,79 @@ async fn a_map_derived_column_the_file_lacks_is_filled_from_the_map() {
         let want = crate::api_terrain::grade(yaw[k]);
         assert!((ds.feature[2 * k + 1] - want).abs() < 1e-5, "row {k}");
     }
+}
+
+/// `lerobot(f)` with a `terminal` text column beside the frames.
+fn lerobot_with_terminal(f: &Frames, terminal: ArrayRef) -> Vec<u8> {
+    let n = f.episode.len();
+    parquet_bytes(vec![
+        (
+            "episode_index",
+            Arc::new(Int64Array::from(f.episode.clone())) as ArrayRef,
+        ),
+        (
+            "frame_index",
+            Arc::new(Int64Array::from(f.frame.clone())) as ArrayRef,
+        ),
+        ("observation.state", f32_lists(&f.state, 3)),
+        ("action", f32_lists(&f.action, 2)),
+        (
+            "grip",
+            Arc::new(Float64Array::from(vec![0.75; n])) as ArrayRef,
+        ),
+        ("terminal", terminal),
+    ])
+}
+
+#[tokio::test]
+async fn a_frames_terminal_marks_the_transition_arriving_at_it() {
+    let f = frames();
+    let n = f.episode.len();
+    // Frame 9 of episode 0 (its last) failed; frame 0 of episode 1 and frame 5 (after the
+    // missing frame 4) have no transition arriving at them.
+    let at = |e: i64, k: i64| {
+        (0..n)
+            .find(|&i| f.episode[i] == e && f.frame[i] == k)
+            .unwrap()
+    };
+    let mut marks: Vec<Option<&str>> = vec![None; n];
+    marks[at(0, 9)] = Some("failure");
+    marks[at(1, 0)] = Some("goal");
+    marks[at(1, 5)] = Some("goal");
+    let (report, ds) = import(
+        lerobot_with_terminal(&f, Arc::new(StringArray::from(marks))),
+        "",
+    )
+    .await;
+    let report = report.expect("import");
+    assert_eq!(report.inserted, 14);
+    assert_eq!(parquet_report(&report).unattached_terminals, 2);
+    let terminal = ds.terminal.as_ref().expect("a terminal column");
+    // Row 8 is episode 0's transition 8 → 9.
+    assert_eq!((ds.episode[8].as_str(), ds.t[8]), ("0", 8));
+    assert_eq!(terminal[8], Some(Terminal::Failure));
+    assert_eq!(terminal.iter().filter(|t| t.is_some()).count(), 1);
+    // Any other text is refused by row and column, and a non-text column by field.
+    let mut bad: Vec<Option<&str>> = vec![None; n];
+    bad[3] = Some("tipped");
+    let (err, ds) = import(
+        lerobot_with_terminal(&f, Arc::new(StringArray::from(bad))),
+        "",
+    )
+    .await;
+    let text = err.expect_err("unknown terminal").to_string();
+    assert!(
+        text.contains("row 4") && text.contains("`terminal`") && text.contains("tipped"),
+        "{text}"
+    );
+    assert_eq!(ds.len, 0);
+    let (err, _) = import(
+        lerobot_with_terminal(&f, Arc::new(Float64Array::from(vec![0.0; n]))),
+        "",
+    )
+    .await;
+    assert!(
+        matches!(err, Err(IngestError::Mapping { ref field, .. }) if field == "terminal"),
+        "{err:?}"
+    );
 }

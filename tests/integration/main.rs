@@ -11,6 +11,7 @@ mod api_auth;
 mod api_conformance;
 mod api_dashboard;
 mod api_datasets;
+mod api_failures;
 mod api_jobs;
 mod api_maps;
 mod api_postgres;

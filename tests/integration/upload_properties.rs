@@ -43,6 +43,7 @@ fn transition(with_optional: bool) -> impl Strategy<Value = Transition> {
             next_state: vec![n.0, n.1, n.2],
             propensity: with_optional.then_some(b),
             reward: with_optional.then_some(r),
+            terminal: None,
         })
 }
 

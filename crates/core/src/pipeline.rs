@@ -4,7 +4,8 @@
 use crate::cancel::CancelFlag;
 use crate::estimate::metric::Metric;
 use crate::estimate::{
-    Dataset, EstimateError, EstimatorSettings, MomentEstimator, MomentField, SettingsError,
+    Dataset, EstimateError, EstimatorSettings, FailureField, MomentEstimator, MomentField,
+    SettingsError,
 };
 use crate::plan::{
     data_supporting_states, support_bounds, support_spacing, supporting_states, IterationReport,
@@ -112,6 +113,8 @@ pub struct SupportField {
     pub moments: MomentField,
     /// Logged reward N × A when the planner's reward is `logged`.
     pub logged_reward: Option<Vec<f64>>,
+    /// The failure probability at the supporting states, when the data marks failures (§3.6).
+    pub failure: Option<FailureField>,
 }
 
 /// Per state dimension `[min, max]` over the dataset's states (docs/design.md §4.1 data bounds).
@@ -230,11 +233,17 @@ pub fn support_field(
         RewardSpec::Logged {} => Some(estimator.reward_field(&points)?),
         _ => None,
     };
+    let failure = if data.failure_count() > 0 {
+        Some(estimator.failure_field(&points)?)
+    } else {
+        None
+    };
     Ok(SupportField {
         support,
         support_feature,
         moments,
         logged_reward,
+        failure,
     })
 }
 
@@ -306,6 +315,7 @@ pub fn problem_for(
         support_feature: field.support_feature,
         moments: field.moments,
         logged_reward: field.logged_reward,
+        failure: field.failure.map(|f| f.probability),
         terminal: terminal.unwrap_or_else(|| vec![None; n]),
         initial_policy: None,
     }

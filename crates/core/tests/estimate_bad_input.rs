@@ -18,6 +18,7 @@ fn good() -> Transition {
         next_state: vec![1.1, 2.0, 0.2],
         propensity: Some(0.5),
         reward: Some(1.0),
+        terminal: None,
     }
 }
 

@@ -53,6 +53,7 @@ fn random_rows(n: usize, actions: usize, seed: u64) -> Vec<Transition> {
                 next_state: next,
                 propensity: Some(0.05 + 0.95 * rng.random::<f64>()),
                 reward: Some(rng.random::<f64>()),
+                terminal: None,
             }
         })
         .collect()
@@ -197,6 +198,7 @@ fn line_row(x: f64, a: usize, d: f64, b: f64) -> Transition {
         next_state: vec![x + d],
         propensity: Some(b),
         reward: Some(d),
+        terminal: None,
     }
 }
 
@@ -334,6 +336,7 @@ fn heading_shift_wraps_at_pi() {
             next_state: vec![i as f64 + 1.0, 0.0, -3.1],
             propensity: Some(1.0),
             reward: None,
+            terminal: None,
         })
         .collect();
     let data = Arc::new(Dataset::from_transitions(pose_schema(1), &rows).unwrap());
@@ -379,6 +382,7 @@ fn neighbourhoods_wrap_across_pi() {
             next_state: vec![0.0, 0.0, h],
             propensity: None,
             reward: None,
+            terminal: None,
         })
         .collect();
     let data = Arc::new(Dataset::from_transitions(pose_schema(1), &rows).unwrap());

@@ -62,6 +62,7 @@ fn randomised_logs(n: usize, seed: u64) -> Dataset {
                 ],
                 propensity: Some(1.0 / MOVES.len() as f64),
                 reward: None,
+                terminal: None,
             }
         })
         .collect();

@@ -228,6 +228,7 @@ fn unicycle_goal_problem(spec: &SupportSpec, gamma: f64) -> (PlanProblem, Planne
         moments: m,
         logged_reward: None,
         terminal: vec![None; n],
+        failure: None,
         initial_policy: None,
     };
     let settings = PlannerSettings {
@@ -374,6 +375,7 @@ fn far_goal_problem() -> (PlanProblem, PlannerSettings) {
         moments: m,
         logged_reward: None,
         terminal: vec![None; n],
+        failure: None,
         initial_policy: None,
     };
     let settings = PlannerSettings {

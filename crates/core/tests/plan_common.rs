@@ -62,6 +62,7 @@ pub fn drift_problem_1d(support: Vec<f64>, c: f64, sigma: f64) -> PlanProblem {
         moments: m,
         logged_reward: None,
         terminal: vec![None; n],
+        failure: None,
         initial_policy: None,
     }
 }

@@ -157,6 +157,7 @@ fn logs(transitions: usize, seed: u64) -> Dataset {
                 next_state: next.to_vec(),
                 propensity: None,
                 reward: None,
+                terminal: None,
             });
             s = next;
         }

@@ -81,6 +81,7 @@ fn problem_2d(m_per_dim: usize, half: f64) -> PlanProblem {
         moments: m,
         logged_reward: None,
         terminal: vec![None; n],
+        failure: None,
         initial_policy: None,
     }
 }
@@ -424,7 +425,7 @@ fn serialise_round_trip_gives_identical_answers() {
 
 /// A chain policy stored in format 2 (moment fields without overlap classes or standard errors),
 /// written by the code of that time: it is still read, its pairs get the overlap class their
-/// `n_a` and `ess` imply and no standard error, and re-encoded in format 3 it answers bit for
+/// `n_a` and `ess` imply and no standard error, and re-encoded in format 4 it answers bit for
 /// bit as it did when read.
 #[test]
 fn format_two_policies_are_read_with_overlap_classes_and_no_standard_errors() {
@@ -446,7 +447,7 @@ fn format_two_policies_are_read_with_overlap_classes_and_no_standard_errors() {
     let again = Policy::from_bytes(&policy.to_bytes()).unwrap();
     assert_eq!(
         u16::from_le_bytes([policy.to_bytes()[8], policy.to_bytes()[9]]),
-        3
+        4
     );
     assert_eq!(again.to_bytes(), policy.to_bytes());
     let (d, dc) = (m.dim, policy.support_feature().len() / m.points);
@@ -504,11 +505,11 @@ fn format_one_policies_are_still_served_as_collocation() {
             .zip(&q)
             .all(|(a, b)| close(*a, *b) || (a.is_nan() && b.is_nan())));
     }
-    // Re-encoded, it is a policy of the current format (3) with the same answers.
+    // Re-encoded, it is a policy of the current format (4) with the same answers.
     let again = Policy::from_bytes(&policy.to_bytes()).unwrap();
     assert_eq!(
         u16::from_le_bytes([again.to_bytes()[8], again.to_bytes()[9]]),
-        3
+        4
     );
     assert!(same_answer(
         &again.action(&[0.4, -0.2], &[]).unwrap(),

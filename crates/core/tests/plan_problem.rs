@@ -261,6 +261,7 @@ fn body_frame_moments_plan_like_their_world_frame_rotation() {
         moments: m,
         logged_reward: None,
         terminal: vec![None; n],
+        failure: None,
         initial_policy: None,
     };
     // Collocation, and a one-step chain (a longer hold rotates the body moments along its

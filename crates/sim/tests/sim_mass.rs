@@ -167,6 +167,7 @@ fn chain_dataset() -> Dataset {
             next_state: vec![next],
             propensity: None,
             reward: Some(r),
+            terminal: None,
         })
     };
     for _ in 0..3 {

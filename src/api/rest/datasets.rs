@@ -103,6 +103,10 @@ pub struct DatasetView {
     pub propensity_rows: u64,
     /// Rows with a logged reward.
     pub reward_rows: u64,
+    /// Rows marked `terminal: "failure"` (docs/design.md §2, §3.6).
+    pub failure_rows: u64,
+    /// Rows marked `terminal: "goal"`.
+    pub goal_rows: u64,
     /// `[min, max]` per state dimension, by name.
     pub state_bounds: BTreeMap<String, [f64; 2]>,
     /// `[min, max]` per feature dimension, by name.
@@ -145,6 +149,8 @@ impl From<DatasetInfo> for DatasetView {
             counts_per_action,
             propensity_rows: d.propensity_rows,
             reward_rows: d.reward_rows,
+            failure_rows: d.failure_rows,
+            goal_rows: d.goal_rows,
             state_bounds,
             feature_bounds,
             size_bytes: d.size_bytes,
@@ -178,6 +184,15 @@ pub struct ActionMoments {
     /// Standard error of each entry of `mu` (docs/design.md §3.5; `null` where there is none).
     #[schema(value_type = Vec<Option<f64>>)]
     pub mu_se: Vec<f64>,
+    /// Probability that one step of the action fails here (docs/design.md §3.6), when the
+    /// dataset marks failures; `null` where undefined.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<f64>)]
+    pub failure: Option<f64>,
+    /// Standard error of `failure` (`null` where there is none).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<f64>)]
+    pub failure_se: Option<f64>,
     /// The §3.4 diagnostics.
     pub diagnostics: Diagnostics,
 }
@@ -284,6 +299,10 @@ pub struct UploadQuery {
     propensity: Option<String>,
     /// Parquet: the reward column.
     reward: Option<String>,
+    /// Parquet: the terminal column (`failure`, `goal` or null; default `terminal`).
+    terminal: Option<String>,
+    /// MCAP: the topic of episode ends, std_msgs/msg/String `failure` or `goal` (default none).
+    terminal_topic: Option<String>,
 }
 
 /// Stream transitions into a dataset (NDJSON, CSV, a JSON array, a ROS 2 bag as MCAP, or a
@@ -367,6 +386,7 @@ pub async fn estimate_moments(
     let MomentsAnswer {
         dataset: info,
         field,
+        failure,
     } = service
         .estimate_moments(id, &req.estimator, &req.points)
         .await?;
@@ -386,6 +406,10 @@ pub async fn estimate_moments(
                     mu: field.mu(p, a).to_vec(),
                     sigma: field.sigma(p, a).to_vec(),
                     mu_se: field.mu_se(p, a).to_vec(),
+                    failure: failure
+                        .as_ref()
+                        .map(|f| f.probability[p * field.actions + a]),
+                    failure_se: failure.as_ref().map(|f| f.se[p * field.actions + a]),
                     diagnostics: *field.diagnostics(p, a),
                 })
                 .collect(),

@@ -89,6 +89,8 @@ where
             action_counts: info.action_counts,
             propensity_rows: info.propensity_rows,
             reward_rows: info.reward_rows,
+            failure_rows: info.failure_rows,
+            goal_rows: info.goal_rows,
             bounds: info.bounds,
         };
         let actions = info.schema.action_count();
@@ -123,6 +125,7 @@ where
                 next_state: r.try_get("next_state")?,
                 propensity: r.try_get("propensity")?,
                 reward: r.try_get("reward")?,
+                terminal: r.try_get("terminal")?,
             };
             asm.push(&blobs)?;
         }
@@ -190,6 +193,7 @@ where
             .bind(b.next_state)
             .bind(b.propensity)
             .bind(b.reward)
+            .bind(b.terminal)
             .execute(&mut *self.tx)
             .await?;
         chunk.accumulate(&mut self.added);
@@ -208,6 +212,8 @@ where
             .bind(total.reward_rows as i64)
             .bind(pack_bounds(&total.bounds))
             .bind(this.size_before + this.added_bytes)
+            .bind(total.failure_rows as i64)
+            .bind(total.goal_rows as i64)
             .execute(&mut *this.tx)
             .await?;
         if let Some(key) = &this.key {

@@ -52,7 +52,7 @@ pub trait Dialect: Database<Arguments: IntoArguments<Self>> {
 }
 
 /// The migrations' descriptions, version 1 first: file `000N_<name>.sql` is version N.
-pub const MIGRATION_NAMES: [&str; 2] = ["init", "maps"];
+pub const MIGRATION_NAMES: [&str; 3] = ["init", "maps", "terminal"];
 
 /// The engine's migrations, built at run time from the SQL compiled into the binary rather
 /// than by `sqlx::migrate!`: that macro would make every build compile both SQL drivers (and
@@ -195,6 +195,8 @@ where
             action_counts: r.try_get("action_counts")?,
             propensity_rows: r.try_get("propensity_rows")?,
             reward_rows: r.try_get("reward_rows")?,
+            failure_rows: r.try_get("failure_rows")?,
+            goal_rows: r.try_get("goal_rows")?,
             bounds: r.try_get("bounds")?,
             size_bytes: r.try_get("size_bytes")?,
         }

@@ -38,6 +38,8 @@ pub(crate) struct DatasetParts {
     pub action_counts: Vec<u8>,
     pub propensity_rows: i64,
     pub reward_rows: i64,
+    pub failure_rows: i64,
+    pub goal_rows: i64,
     pub bounds: Vec<u8>,
     pub size_bytes: i64,
 }
@@ -61,6 +63,8 @@ impl DatasetParts {
             action_counts,
             propensity_rows: self.propensity_rows.max(0) as u64,
             reward_rows: self.reward_rows.max(0) as u64,
+            failure_rows: self.failure_rows.max(0) as u64,
+            goal_rows: self.goal_rows.max(0) as u64,
             bounds,
             size_bytes: self.size_bytes.max(0) as u64,
         })

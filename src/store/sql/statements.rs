@@ -16,7 +16,7 @@ pub(crate) use job_cols;
 macro_rules! dataset_cols {
     () => {
         "id, name, schema, created_ms, row_count, action_counts, propensity_rows, reward_rows, \
-         bounds, size_bytes"
+         failure_rows, goal_rows, bounds, size_bytes"
     };
 }
 pub(crate) use dataset_cols;
@@ -48,12 +48,13 @@ pub const GET_IDEMPOTENT: &str =
 pub const INSERT_IDEMPOTENT: &str =
     "INSERT INTO idempotency_keys (dataset_id, key, response, created_ms) VALUES ($1, $2, $3, $4)";
 pub const INSERT_CHUNK: &str = "INSERT INTO transition_chunks (dataset_id, first_row, n_rows, \
-     episodes, episode_idx, t, state, feature, action, next_state, propensity, reward) \
-     VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12)";
+     episodes, episode_idx, t, state, feature, action, next_state, propensity, reward, terminal) \
+     VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13)";
 pub const UPDATE_DATASET_STATS: &str = "UPDATE datasets SET row_count = $2, action_counts = $3, \
-     propensity_rows = $4, reward_rows = $5, bounds = $6, size_bytes = $7 WHERE id = $1";
+     propensity_rows = $4, reward_rows = $5, bounds = $6, size_bytes = $7, failure_rows = $8, \
+     goal_rows = $9 WHERE id = $1";
 pub const SELECT_CHUNKS: &str = "SELECT n_rows, episodes, episode_idx, t, state, feature, \
-     action, next_state, propensity, reward FROM transition_chunks WHERE dataset_id = $1 \
+     action, next_state, propensity, reward, terminal FROM transition_chunks WHERE dataset_id = $1 \
      ORDER BY first_row";
 
 pub const INSERT_JOB: &str = concat!(

@@ -195,6 +195,7 @@ pub fn transitions(n: usize, with_propensity: bool) -> Vec<Transition> {
                 next_state: vec![x + 0.5, y - 0.25, h + 0.0625],
                 propensity: with_propensity.then_some(0.25),
                 reward: None,
+                terminal: None,
             }
         })
         .collect()

@@ -254,6 +254,7 @@ pub fn benchmark_problem(
         moments: m,
         logged_reward: None,
         terminal: vec![None; n],
+        failure: None,
         initial_policy: None,
     };
     let settings = PlannerSettings {

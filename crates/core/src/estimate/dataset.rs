@@ -3,7 +3,58 @@ use super::schema::{Schema, SchemaError};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-/// One logged transition `(episode, t, s, c, a, s_next)` with optional `b` and `r` (docs/design.md §2).
+/// How a transition ended its episode, when it did (docs/design.md §2): a failure (a tip-over,
+/// a stall) or the goal. A failure is the outcome whose probability the estimators learn (§3.6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum Terminal {
+    /// The episode ended in a failure: the transition's action, taken at its state, failed.
+    Failure,
+    /// The episode ended at its goal.
+    Goal,
+}
+
+impl Terminal {
+    /// The name used on the wire and in errors.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Terminal::Failure => "failure",
+            Terminal::Goal => "goal",
+        }
+    }
+
+    /// The terminal a wire name gives: `failure` or `goal`.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "failure" => Some(Terminal::Failure),
+            "goal" => Some(Terminal::Goal),
+            _ => None,
+        }
+    }
+
+    /// The stored one-byte code: 0 none, 1 failure, 2 goal.
+    pub fn code(t: Option<Terminal>) -> u8 {
+        match t {
+            None => 0,
+            Some(Terminal::Failure) => 1,
+            Some(Terminal::Goal) => 2,
+        }
+    }
+
+    /// The terminal of a stored code; `Err` for a code no version wrote.
+    pub fn from_code(c: u8) -> Result<Option<Terminal>, u8> {
+        match c {
+            0 => Ok(None),
+            1 => Ok(Some(Terminal::Failure)),
+            2 => Ok(Some(Terminal::Goal)),
+            other => Err(other),
+        }
+    }
+}
+
+/// One logged transition `(episode, t, s, c, a, s_next)` with optional `b`, `r` and terminal
+/// (docs/design.md §2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Transition {
     /// Episode identifier.
@@ -22,6 +73,9 @@ pub struct Transition {
     pub propensity: Option<f64>,
     /// Logged reward `r`, if known.
     pub reward: Option<f64>,
+    /// Whether this transition ended its episode, and how.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub terminal: Option<Terminal>,
 }
 
 /// A transition that breaks a rule of docs/design.md §2. Rows are 1-based data rows.
@@ -176,6 +230,9 @@ pub struct Dataset {
     pub propensity: Option<Vec<f64>>,
     /// Logged rewards, when every row has one.
     pub reward: Option<Vec<f64>>,
+    /// Terminal per row, when any row ended its episode; `None` when none did.
+    #[serde(default)]
+    pub terminal: Option<Vec<Option<Terminal>>>,
 }
 
 impl Dataset {
@@ -228,7 +285,29 @@ impl Dataset {
             next_state: self.next_state_row(i).to_vec(),
             propensity: self.propensity.as_ref().map(|b| b[i]),
             reward: self.reward.as_ref().map(|r| r[i]),
+            terminal: self.terminal.as_ref().and_then(|t| t[i]),
         }
+    }
+
+    /// Rows that ended their episode in a failure.
+    pub fn failure_count(&self) -> usize {
+        self.terminal.as_ref().map_or(0, |t| {
+            t.iter().filter(|&&x| x == Some(Terminal::Failure)).count()
+        })
+    }
+
+    /// The failure indicator per row, 1 for a failure transition and 0 otherwise (the outcome
+    /// of docs/design.md §3.6); `None` when no row is a failure.
+    pub fn failure_indicator(&self) -> Option<Vec<f64>> {
+        let t = self.terminal.as_ref()?;
+        if !t.contains(&Some(Terminal::Failure)) {
+            return None;
+        }
+        Some(
+            t.iter()
+                .map(|&x| f64::from(u8::from(x == Some(Terminal::Failure))))
+                .collect(),
+        )
     }
 
     /// Count of transitions per action.
@@ -247,6 +326,7 @@ pub struct DatasetBuilder {
     ds: Dataset,
     prop_rows: usize,
     reward_rows: usize,
+    terminal_rows: usize,
 }
 
 impl DatasetBuilder {
@@ -265,9 +345,11 @@ impl DatasetBuilder {
                 next_state: Vec::new(),
                 propensity: Some(Vec::new()),
                 reward: Some(Vec::new()),
+                terminal: Some(Vec::new()),
             },
             prop_rows: 0,
             reward_rows: 0,
+            terminal_rows: 0,
         })
     }
 
@@ -294,6 +376,10 @@ impl DatasetBuilder {
                 v.push(r);
             }
         }
+        if let Some(t) = d.terminal.as_mut() {
+            t.push(tr.terminal);
+        }
+        self.terminal_rows += usize::from(tr.terminal.is_some());
         d.len += 1;
         Ok(())
     }
@@ -308,6 +394,9 @@ impl DatasetBuilder {
         }
         if self.reward_rows != self.ds.len {
             self.ds.reward = None;
+        }
+        if self.terminal_rows == 0 {
+            self.ds.terminal = None;
         }
         Ok(self.ds)
     }

@@ -13,7 +13,7 @@ use super::settings::{EstimatorKind, PropensityOn, PropensitySource, ValidEstima
 use crate::cancel::CancelFlag;
 use crate::points::{PointError, QueryPoints};
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, OnceLock};
 use std::time::Instant;
@@ -55,6 +55,9 @@ pub enum EstimateError {
     /// A logged reward was asked for but the dataset has no reward column.
     #[error("the dataset has no logged reward on every transition")]
     NoLoggedReward,
+    /// The failure probability was asked for but no transition is marked a failure.
+    #[error("the dataset has no transition marked `terminal: \"failure\"`")]
+    NoFailures,
     /// The points were checked for another shape than the dataset's (state, feature).
     #[error(
         "points have a state of {got_state} and a feature of {got_feature} values, the dataset \
@@ -168,6 +171,19 @@ impl std::fmt::Debug for MomentEstimator {
             .field("metric", &self.metric)
             .finish()
     }
+}
+
+/// The estimated probability of a failure transition per (point, action) (docs/design.md §3.6).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FailureField {
+    /// `points × actions`, in [0, 1]; NaN where the estimate is undefined (as μ is there).
+    pub probability: Vec<f64>,
+    /// Standard errors of the unclipped estimates, `points × actions` (NaN where none, §3.5).
+    pub se: Vec<f64>,
+    /// Pairs whose estimate left [0, 1] and was clipped.
+    pub clipped: usize,
+    /// Failure transitions in the dataset.
+    pub transitions: usize,
 }
 
 /// Per-point outcome estimates before they become a field: `points × actions × p`, and the
@@ -504,6 +520,36 @@ impl MomentEstimator {
             .ok_or(EstimateError::NoLoggedReward)?;
         let est = self.estimate(points, reward, 1, 1, &|_| {}, CancelFlag::never())?;
         Ok(est.values)
+    }
+
+    /// The probability that a transition fails (docs/design.md §3.6): the failure indicator
+    /// estimated like μ, with the same estimator, weights, neighbourhoods and standard errors,
+    /// then clipped to [0, 1] (DR and Horvitz–Thompson can leave it).
+    pub fn failure_field(&self, points: &QueryPoints) -> Result<FailureField, EstimateError> {
+        let failed = self
+            .data
+            .failure_indicator()
+            .ok_or(EstimateError::NoFailures)?;
+        let est = self.estimate(points, &failed, 1, 1, &|_| {}, CancelFlag::never())?;
+        let mut clipped = 0;
+        let probability = est
+            .values
+            .into_iter()
+            .map(|p| {
+                if p.is_nan() {
+                    return p;
+                }
+                let c = p.clamp(0.0, 1.0);
+                clipped += usize::from(c != p);
+                c
+            })
+            .collect();
+        Ok(FailureField {
+            probability,
+            se: est.se,
+            clipped,
+            transitions: self.data.failure_count(),
+        })
     }
 
     /// Kernel-weighted mean feature of the `k` data nearest to each state, by the state part of

@@ -16,9 +16,9 @@ pub(crate) mod schema;
 pub(crate) mod settings;
 pub mod synthetic;
 
-pub use dataset::{validate_transition, DataError, Dataset, DatasetBuilder, Transition};
+pub use dataset::{validate_transition, DataError, Dataset, DatasetBuilder, Terminal, Transition};
 pub use dr::{dr_estimate, dr_standard_error};
-pub use estimator::{BuildTimings, EstimateError, FieldTimings, MomentEstimator};
+pub use estimator::{BuildTimings, EstimateError, FailureField, FieldTimings, MomentEstimator};
 pub use field::{
     ActionOverlap, ActionPrecision, Diagnostics, MomentField, Overlap, ShiftFrame, LOW_ESS,
 };

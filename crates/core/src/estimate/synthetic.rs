@@ -104,6 +104,7 @@ impl SyntheticSpec {
                 next_state: next,
                 propensity: Some(probs[a]),
                 reward: Some(body[0]),
+                terminal: None,
             })?;
         }
         Ok(SyntheticData {

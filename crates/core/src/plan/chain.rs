@@ -29,6 +29,13 @@ pub struct ChainDiagnostics {
     pub max_hold: u32,
     /// Mean transition mass that leaves the support (to the out column).
     pub mean_out_mass: f64,
+    /// Mean probability that a transition fails (to the failure column, docs/design.md §4.8),
+    /// and the largest; both 0 when the data marks no failure.
+    pub mean_failure_mass: f64,
+    /// The largest failure probability of a transition under the policy.
+    pub max_failure_mass: f64,
+    /// The failure column's value, when failures are modelled.
+    pub failure_value: Option<f64>,
     /// Stored entries per row of `I − γ^k P_π` (diagonal included).
     pub nonzeros_per_row: f64,
     /// The out column's value.
@@ -84,6 +91,7 @@ fn attainable(prep: &PreparedProblem, chain: &Chain, reward_range: (f64, f64)) -
         .copied()
         .chain(prep.halt.map(|(_, v)| v))
         .chain(std::iter::once(chain.out_value))
+        .chain(prep.failure.as_ref().map(|_| chain.failure_value))
         .chain(chain.reward.goal_value());
     for v in fixed {
         lo = lo.min(v);
@@ -132,6 +140,7 @@ impl<'p> ChainStep<'p> {
             status: &self.prep.status,
             reward: &self.prep.reward,
             terminal: &self.prep.terminal,
+            failure: self.prep.failure.as_deref(),
         }
     }
 
@@ -159,6 +168,7 @@ impl<'p> ChainStep<'p> {
             discount,
             fixed,
             out_mass: 0.0,
+            failure_mass: 0.0,
             hold: 0,
             reward_range: (f64::INFINITY, f64::NEG_INFINITY),
         };
@@ -189,6 +199,7 @@ impl<'p> ChainStep<'p> {
             mu: &mix.mu[..d],
             sigma: &mix.sigma[..d * d],
             reward: nodes.reward[p],
+            failure: mix.failure,
         };
         self.chain
             .transition(nodes, &start, act, merge, scratch)
@@ -338,12 +349,15 @@ impl<'p> ChainStep<'p> {
 
     fn diagnostics(&self) -> ChainDiagnostics {
         let (mut holds, mut rows, mut max_hold, mut out) = (0.0, 0usize, 0u32, 0.0);
+        let (mut failed, mut max_failed) = (0.0, 0.0f64);
         for s in &self.rows.summary {
             if s.hold > 0 {
                 holds += s.hold as f64;
                 rows += 1;
                 max_hold = max_hold.max(s.hold);
                 out += s.out_mass;
+                failed += s.failure_mass;
+                max_failed = max_failed.max(s.failure_mass);
             }
         }
         let n = self.prep.n.max(1) as f64;
@@ -351,6 +365,9 @@ impl<'p> ChainStep<'p> {
             mean_hold: holds / rows.max(1) as f64,
             max_hold,
             mean_out_mass: out / rows.max(1) as f64,
+            mean_failure_mass: failed / rows.max(1) as f64,
+            max_failure_mass: max_failed,
+            failure_value: self.prep.failure.as_ref().map(|_| self.chain.failure_value),
             nonzeros_per_row: (self.rows.entries.len() as f64 + n) / n,
             out_value: self.chain.out_value,
             value_bounds: self.bounds,
@@ -546,6 +563,7 @@ mod tests {
             moments: m,
             logged_reward: Some(reward),
             terminal,
+            failure: None,
             initial_policy: None,
         };
         let settings = PlannerSettings {

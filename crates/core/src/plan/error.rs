@@ -82,6 +82,20 @@ pub enum PlanError {
     /// The data layout needs logged states and got none.
     #[error("support layout `data` needs the logged states, and none were given")]
     NoDataForSupport,
+    /// A known pair's failure probability is not in [0, 1] (docs/design.md §3.6).
+    #[error("plan problem: `failure[{index}]` = {value} is not a probability in [0, 1]")]
+    FailureProbability {
+        /// Flat index N × A of the pair.
+        index: usize,
+        /// The value given.
+        value: f64,
+    },
+    /// Failure probabilities need the chain evaluation (docs/design.md §4.8).
+    #[error(
+        "evaluation `collocation` does not model failure transitions, and the data marks \
+         some; plan with `evaluation: \"chain\"`"
+    )]
+    FailureNeedsChain,
     /// A planned policy could not be assembled into its stored form.
     #[error("policy: {0}")]
     PolicyBuild(String),

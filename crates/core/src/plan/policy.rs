@@ -22,11 +22,13 @@ use std::f64::consts::PI;
 mod chain_query;
 
 const MAGIC: &[u8; 8] = b"CNPOLICY";
+/// Format 4 adds the failure probabilities (docs/design.md §3.6) as the body's last field.
 /// Format 3 stores moment fields with overlap classes and standard errors (docs/design.md
 /// §3.5). Format 2 (the chain evaluation, moment fields without them) and format 1
 /// (collocation only, before the chain) are still read; format 1 is served as a collocation
 /// policy.
-const FORMAT_VERSION: u16 = 3;
+const FORMAT_VERSION: u16 = 4;
+const FORMAT_V3: u16 = 3;
 const FORMAT_V2: u16 = 2;
 const FORMAT_V1: u16 = 1;
 
@@ -66,6 +68,16 @@ struct PolicyBody<M = MomentField> {
     reward_at_support: Vec<f64>,
     actions_at_support: Vec<usize>,
     evaluation: EvaluationBody,
+    /// Last, so that a body of formats 2 and 3 reads as this one with `None` appended.
+    failure: Option<StoredFailure>,
+}
+
+/// The failure column of a chain policy (docs/design.md §4.8): the probability that one control
+/// step of each pair fails, N × A (0 where the pair is not known), and the column's value.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct StoredFailure {
+    probability: Vec<f64>,
+    value: f64,
 }
 
 impl PolicyBody<LegacyMomentField> {
@@ -89,6 +101,7 @@ impl PolicyBody<LegacyMomentField> {
             reward_at_support: self.reward_at_support,
             actions_at_support: self.actions_at_support,
             evaluation: self.evaluation,
+            failure: self.failure,
         }
     }
 }
@@ -151,6 +164,7 @@ impl PolicyBodyV1 {
             reward_at_support: self.reward_at_support,
             actions_at_support: self.actions_at_support,
             evaluation: EvaluationBody::Collocation { alpha: self.alpha },
+            failure: None,
         })
     }
 }
@@ -206,6 +220,14 @@ struct QueryScratch {
 
 thread_local! {
     static SCRATCH: RefCell<QueryScratch> = RefCell::new(QueryScratch::default());
+}
+
+/// A format-2 or -3 body with the failure field of format 4 appended as `None`.
+fn with_no_failure(body: &[u8]) -> Vec<u8> {
+    let mut v = Vec::with_capacity(body.len() + 1);
+    v.extend_from_slice(body);
+    v.push(0);
+    v
 }
 
 fn feature_scales(
@@ -283,6 +305,7 @@ impl Policy {
             reward_at_support: prep.reward.clone(),
             actions_at_support,
             evaluation,
+            failure: None,
         })
     }
 
@@ -315,7 +338,7 @@ impl Policy {
         values: Vec<f64>,
         actions_at_support: Vec<usize>,
     ) -> Result<Self, PlanError> {
-        let body = Self::body_for(
+        let mut body = Self::body_for(
             problem,
             settings,
             prep,
@@ -327,6 +350,10 @@ impl Policy {
                 out_value: chain.out_value,
             },
         )?;
+        body.failure = prep.failure.as_ref().map(|p| StoredFailure {
+            probability: p.clone(),
+            value: chain.failure_value,
+        });
         Self::rebuild(body).map_err(PlanError::PolicyBuild)
     }
 
@@ -358,8 +385,18 @@ impl Policy {
                     && values.iter().all(|v| v.is_finite())
             }
         };
+        let failure_ok = match (&body.failure, &body.evaluation) {
+            (None, _) => true,
+            (Some(f), EvaluationBody::Chain { .. }) => {
+                f.probability.len() == n * a
+                    && f.probability.iter().all(|p| (0.0..=1.0).contains(p))
+                    && f.value.is_finite()
+            }
+            (Some(_), EvaluationBody::Collocation { .. }) => false,
+        };
         let ok = n > 0
             && evaluation_ok
+            && failure_ok
             && body.support.len() == n * d
             && body.support_feature.len() == n * dc
             && body.lengthscales.len() == d
@@ -417,6 +454,7 @@ impl Policy {
                 &valid,
                 spacing,
                 *out_value,
+                body.failure.as_ref().map_or(*out_value, |f| f.value),
                 reward.clone(),
                 params.clone(),
             )?)),
@@ -488,6 +526,7 @@ impl Policy {
         settings: &ValidPlannerSettings,
         spacing: &[f64],
         out_value: f64,
+        failure_value: f64,
         reward: CompiledReward,
         params: Vec<Vec<f64>>,
     ) -> Result<ChainEngine, String> {
@@ -525,6 +564,7 @@ impl Policy {
             reward,
             params,
             out_value,
+            failure_value,
             clamp: super::transition::clamp_bounds(&body.support, d, &settings.chain.clamp),
         };
         Ok(ChainEngine { chain, index })
@@ -552,9 +592,13 @@ impl Policy {
         let body_error = |e: postcard::Error| PolicyDecodeError::Body(e.to_string());
         let body: PolicyBody = match version {
             FORMAT_VERSION => postcard::from_bytes(rest).map_err(body_error)?,
-            FORMAT_V2 => postcard::from_bytes::<PolicyBody<LegacyMomentField>>(rest)
-                .map_err(body_error)?
-                .upgrade(),
+            // Formats 2 and 3 end before the failure field; postcard writes `None` as one 0.
+            FORMAT_V3 => postcard::from_bytes(&with_no_failure(rest)).map_err(body_error)?,
+            FORMAT_V2 => {
+                postcard::from_bytes::<PolicyBody<LegacyMomentField>>(&with_no_failure(rest))
+                    .map_err(body_error)?
+                    .upgrade()
+            }
             FORMAT_V1 => postcard::from_bytes::<PolicyBodyV1>(rest)
                 .map_err(body_error)?
                 .upgrade()
@@ -622,6 +666,19 @@ impl Policy {
             EvaluationBody::Chain { out_value, .. } => Some(*out_value),
             EvaluationBody::Collocation { .. } => None,
         }
+    }
+
+    /// The failure column's value, when the plan modelled failures (docs/design.md §4.8).
+    pub fn failure_value(&self) -> Option<f64> {
+        self.body.failure.as_ref().map(|f| f.value)
+    }
+
+    /// The probability that one control step of `action` fails at supporting state `point`
+    /// (0 where the pair is not known); `None` when the plan modelled no failures.
+    pub fn failure_probability(&self, point: usize, action: usize) -> Option<f64> {
+        let a = self.body.actions.len();
+        let f = self.body.failure.as_ref()?;
+        (action < a).then(|| f.probability.get(point * a + action).copied())?
     }
 
     /// The lengthscales used.

@@ -423,6 +423,9 @@ impl PolicyIteration {
                     observer,
                     cancel,
                 ),
+                Evaluation::Collocation if prep.failure.is_some() => {
+                    Err(PlanError::FailureNeedsChain)
+                }
                 Evaluation::Collocation => drive(
                     CollocationStep::new(problem, settings, prep),
                     settings.max_iterations,

@@ -35,6 +35,9 @@ pub struct PlanProblem {
     pub logged_reward: Option<Vec<f64>>,
     /// Per supporting state: `Some(v)` pins V_i = v with a Dirichlet row (crash, off-track, goal).
     pub terminal: Vec<Option<f64>>,
+    /// Probability that one control step of the pair fails (docs/design.md §3.6), N × A, in
+    /// [0, 1] (NaN = undefined); `None` when the data marks no failure.
+    pub failure: Option<Vec<f64>>,
     /// Optional starting policy (e.g. the behaviour action most frequent nearby, §4.4);
     /// `None` = greedy under v = 0. Unusable entries fall back to the greedy choice.
     pub initial_policy: Option<Vec<usize>>,
@@ -77,6 +80,8 @@ pub struct PreparedProblem {
     pub halt: Option<(f64, f64)>,
     /// The compiled reward.
     pub compiled_reward: CompiledReward,
+    /// Failure probability per known pair, N × A (0 elsewhere); `None` when not modelled.
+    pub failure: Option<Vec<f64>>,
     /// Squared truncation radius in scaled units.
     pub r2: f64,
 }
@@ -289,6 +294,25 @@ impl PreparedProblem {
                 trace_term[p] = (0..d).map(|k| sg[k * d + k] * inv_l2[k]).sum();
             }
         }
+        let failure = match &problem.failure {
+            None => None,
+            Some(f) => {
+                check_len("failure", n * a, f.len())?;
+                let mut out = vec![0.0; n * a];
+                for (p, (o, &v)) in out.iter_mut().zip(f).enumerate() {
+                    if status[p] != PairStatus::Known {
+                        continue;
+                    }
+                    // A known pair's moments are defined, and its failure estimate comes from
+                    // the same weights, so it is defined too; anything else is a caller's bug.
+                    if !(0.0..=1.0).contains(&v) {
+                        return Err(PlanError::FailureProbability { index: p, value: v });
+                    }
+                    *o = v;
+                }
+                Some(out)
+            }
+        };
         Ok(Self {
             n,
             d,
@@ -307,6 +331,7 @@ impl PreparedProblem {
             lambda: settings.lambda,
             halt,
             compiled_reward,
+            failure,
             r2: settings.truncation * settings.truncation,
         })
     }

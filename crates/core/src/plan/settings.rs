@@ -179,6 +179,9 @@ pub struct ChainSettings {
     /// Value of the absorbing "out" column a transition leaving the support goes to;
     /// `None` = the lowest attainable value, so that leaving is never a free exit.
     pub out_value: Option<f64>,
+    /// Value of the absorbing "failure" column that a transition's failure probability goes to
+    /// when the dataset marks failures (docs/design.md §3.6, §4.8); `None` = the out value.
+    pub failure_value: Option<f64>,
     /// Support spacing per state dimension (the unit of the hold rule and of scattered
     /// interpolation); `None` = the lattice spacing, or the box rule for scattered states.
     pub spacing: Option<Vec<f64>>,
@@ -201,6 +204,7 @@ impl Default for ChainSettings {
         Self {
             max_hold: 8,
             out_value: None,
+            failure_value: None,
             spacing: None,
             clamp: Vec::new(),
             solver: ChainSolver::default(),
@@ -405,6 +409,9 @@ pub enum PlannerSettingsError {
     /// `chain.out_value` must be finite.
     #[error("planner settings: `chain.out_value` must be finite, got {0}")]
     OutValue(f64),
+    /// `chain.failure_value` must be finite.
+    #[error("planner settings: `chain.failure_value` must be finite, got {0}")]
+    FailureValue(f64),
     /// A chain spacing is not finite and > 0.
     #[error("planner settings: `chain.spacing[{index}]` must be finite and > 0, got {value}")]
     Spacing {
@@ -547,6 +554,11 @@ impl PlannerSettings {
         if let Some(v) = c.out_value {
             if !v.is_finite() {
                 return Err(E::OutValue(v));
+            }
+        }
+        if let Some(v) = c.failure_value {
+            if !v.is_finite() {
+                return Err(E::FailureValue(v));
             }
         }
         positive_list(&c.spacing, |index, value| E::Spacing { index, value })?;

@@ -24,6 +24,8 @@ pub(crate) struct Nodes<'a> {
     pub reward: &'a [f64],
     /// Fixed values of terminal supporting states.
     pub terminal: &'a [Option<f64>],
+    /// Probability that one control step fails, N × A (docs/design.md §3.6); `None` = never.
+    pub failure: Option<&'a [f64]>,
 }
 
 /// The chain's fixed parts: geometry, hold rule, reward and absorbing values.
@@ -44,6 +46,8 @@ pub(crate) struct Chain {
     pub params: Vec<Vec<f64>>,
     /// Value of the absorbing "out" column.
     pub out_value: f64,
+    /// Value of the absorbing "failure" column (docs/design.md §4.8).
+    pub failure_value: f64,
     /// Per dimension, the support's bounds a point is projected onto (`chain.clamp`); an
     /// unclamped dimension has (−∞, ∞).
     pub clamp: [[f64; 2]; MAX_DIM],
@@ -69,12 +73,15 @@ pub(crate) struct Start<'x> {
     pub mu: &'x [f64],
     pub sigma: &'x [f64],
     pub reward: f64,
+    /// Probability that the first control step fails.
+    pub failure: f64,
 }
 
 /// The scalar parts of a transition; its node entries are in the scratch's `entries`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct Summary {
-    /// `Σ_{j<k} γ^j R(m_j, a)`.
+    /// `Σ_{j<k} γ^j q_j R(m_j, a) + V_fail Σ_{j<k} γ^{j+1} q_j p_j`, with q_j the probability
+    /// of surviving the first j steps and p_j that of failing step j (§4.8, failures).
     pub reward: f64,
     /// `γ^k`.
     pub discount: f64,
@@ -82,6 +89,8 @@ pub(crate) struct Summary {
     pub fixed: f64,
     /// Sigma-point mass that left the support.
     pub out_mass: f64,
+    /// Probability of a failure during the hold, `1 − q_k`.
+    pub failure_mass: f64,
     /// Control steps held.
     pub hold: u32,
     /// Smallest and largest per-step reward the path used (for the attainable bounds).
@@ -106,11 +115,12 @@ pub(crate) struct TransitionScratch {
     feature: Vec<f64>,
 }
 
-/// A moment mixture: `(μ, σ)` in world frame, symmetrised.
+/// A moment mixture: `(μ, σ)` in world frame, symmetrised, and the failure probability.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Moments {
     pub mu: [f64; MAX_DIM],
     pub sigma: [f64; MAX_DIM * MAX_DIM],
+    pub failure: f64,
 }
 
 /// Rotate (μ, σ) from body to world frame at `heading` (docs/design.md §3.1).
@@ -123,6 +133,7 @@ impl Default for Moments {
         Self {
             mu: [0.0; MAX_DIM],
             sigma: [0.0; MAX_DIM * MAX_DIM],
+            failure: 0.0,
         }
     }
 }
@@ -170,6 +181,7 @@ impl Chain {
                 }
             }
         };
+        let failure_value = settings.chain.failure_value.unwrap_or(out_value);
         Ok(Self {
             d,
             dc: prep.dc,
@@ -184,6 +196,7 @@ impl Chain {
             reward: prep.compiled_reward.clone(),
             params: problem.actions.iter().map(|x| x.params.clone()).collect(),
             out_value,
+            failure_value,
             clamp: clamp_bounds(&problem.support, d, &settings.chain.clamp),
         })
     }
@@ -263,12 +276,15 @@ fn mixture_d<const D: usize>(
 ) -> bool {
     let (d, a) = (D, c.a);
     let (mut mu, mut sigma) = ([0.0; D], [[0.0; D]; D]);
-    let mut sw = 0.0;
+    let (mut sw, mut failure) = (0.0, 0.0);
     for (j, w) in weights {
         if nodes.status[j * a + act] != PairStatus::Known {
             continue;
         }
         sw += w;
+        if let Some(f) = nodes.failure {
+            failure += w * f[j * a + act];
+        }
         let (nm, ns) = (nodes.moments.mu(j, act), nodes.moments.sigma(j, act));
         for r in 0..D {
             mu[r] += w * nm[r];
@@ -281,6 +297,7 @@ fn mixture_d<const D: usize>(
         return false;
     }
     let inv = 1.0 / sw;
+    m.failure = failure * inv;
     for r in 0..D {
         m.mu[r] = mu[r] * inv;
         for k in 0..D {
@@ -315,9 +332,12 @@ fn transition_d<const D: usize>(
     let mix = &mut scratch.moments;
     mix.mu[..d].copy_from_slice(start.mu);
     mix.sigma[..d * d].copy_from_slice(start.sigma);
+    mix.failure = start.failure;
     let mut cov = [[0.0f64; MAX_DIM]; MAX_DIM];
     let k = c.hold(&mix.mu[..d]);
     let mut reward_sum = 0.0;
+    // q_j, the probability of surviving the first j steps, and Σ γ^{j+1} q_j p_j.
+    let (mut survive, mut failed) = (1.0, 0.0);
     let mut discount = 1.0;
     let mut reward = start.reward;
     let mut held = 0u32;
@@ -375,7 +395,9 @@ fn transition_d<const D: usize>(
                 }
             };
         }
-        reward_sum += discount * reward;
+        reward_sum += discount * survive * reward;
+        failed += discount * c.gamma * survive * mix.failure;
+        survive *= 1.0 - mix.failure;
         reward_range = (reward_range.0.min(reward), reward_range.1.max(reward));
         // C ← F C Fᵀ + (σ − μμᵀ): F = I, plus the heading column of the rotation's
         // derivative for body-frame moments (∂μ_w/∂θ = (−μ_y, μ_x) in the x, y rows).
@@ -427,6 +449,8 @@ fn transition_d<const D: usize>(
             }
         }
         c.clamp_point(&mut point);
+        // The mass that survived the hold is spread; what failed went to the failure column.
+        let weight = weight * survive;
         if c.reward.in_goal(&point) {
             fixed += weight * c.reward.goal_value().unwrap_or(0.0);
             continue;
@@ -446,11 +470,15 @@ fn transition_d<const D: usize>(
     if merge {
         merge_entries(&mut scratch.entries);
     }
+    if failed > 0.0 {
+        reward_sum += failed * c.failure_value;
+    }
     Ok(Summary {
         reward: reward_sum,
         discount,
         fixed,
         out_mass,
+        failure_mass: 1.0 - survive,
         hold: held,
         reward_range,
     })

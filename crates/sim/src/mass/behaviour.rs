@@ -396,6 +396,7 @@ fn transition(
         next_state: next.to_vec(),
         propensity,
         reward: Some(reward),
+        terminal: None,
     }
 }
 

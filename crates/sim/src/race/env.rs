@@ -235,6 +235,7 @@ pub fn collect(
                 next_state: step.next_pose.to_vec(),
                 propensity: Some(dist[a].clamp(f64::MIN_POSITIVE, 1.0)),
                 reward: Some(step.reward),
+                terminal: None,
             });
             if step.crashed {
                 break;

@@ -583,6 +583,7 @@ pub fn plan_with(
         support_feature: support_feature.to_vec(),
         moments: est.field(&points)?,
         logged_reward: None,
+        failure: None,
     };
     let estimate_seconds = t0.elapsed().as_secs_f64();
     let neighbours = ice_neighbourhoods(

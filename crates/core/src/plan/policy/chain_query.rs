@@ -102,6 +102,7 @@ pub(super) fn query(
         status: &body.status,
         reward: &body.reward_at_support,
         terminal,
+        failure: body.failure.as_ref().map(|f| f.probability.as_slice()),
     };
     let gamma = chain.gamma;
     let mut q_values = vec![f64::NAN; a];
@@ -129,6 +130,7 @@ pub(super) fn query(
                     mu: &mix.mu[..d],
                     sigma: &mix.sigma[..d * d],
                     reward: s.rewards[act],
+                    failure: mix.failure,
                 };
                 let sum = chain
                     .transition(&nodes, &start, act, false, &mut s.transition)
