@@ -302,12 +302,22 @@ impl McapMapping {
         if episode.is_empty() || episode.len() > 200 {
             return Err(mapping_error("episode", "must be 1 to 200 bytes"));
         }
+        let pose_topic = query.pose_topic.clone().unwrap_or_else(|| "/odom".into());
+        let command_topic = query
+            .command_topic
+            .clone()
+            .unwrap_or_else(|| "/cmd_vel".into());
+        if let Some(t) = &query.terminal_topic {
+            if *t == pose_topic || *t == command_topic {
+                return Err(mapping_error(
+                    "terminal_topic",
+                    format!("`{t}` is already the pose or the command topic"),
+                ));
+            }
+        }
         Ok(Self {
-            pose_topic: query.pose_topic.clone().unwrap_or_else(|| "/odom".into()),
-            command_topic: query
-                .command_topic
-                .clone()
-                .unwrap_or_else(|| "/cmd_vel".into()),
+            pose_topic,
+            command_topic,
             period_ns: nanos(period),
             gap_ns: nanos(gap),
             tolerance,

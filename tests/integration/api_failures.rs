@@ -80,7 +80,7 @@ async fn failures_are_counted_estimated_and_planned_around() {
     let (s, m) = app
         .post(
             &format!("/v1/datasets/{id}/moments"),
-            &json!({"points": [[5.0], [1.0]]}),
+            &json!({"points": [[5.0], [1.0]], "estimator": {"k": 256}}),
         )
         .await;
     assert_eq!(s, StatusCode::OK, "{m}");
@@ -89,14 +89,17 @@ async fn failures_are_counted_estimated_and_planned_around() {
             .as_f64()
             .unwrap()
     };
-    assert!((p(0, 1) - P_TIP).abs() < 0.12, "{m}");
+    // Within four standard errors of the truth, with one to build an interval on.
+    let se = m["points"][0]["actions"][1]["failure_se"].as_f64().unwrap();
+    assert!(se > 0.0 && se < 0.2, "{m}");
+    assert!((p(0, 1) - P_TIP).abs() < 4.0 * se, "{m}");
     assert_eq!(p(0, 0), 0.0);
     assert_eq!(p(1, 1), 0.0);
-    assert!(m["points"][0]["actions"][1]["failure_se"].as_f64().unwrap() > 0.0);
 
     let spec = json!({
         "kind": "plan", "dataset": id, "publish_as": "corridor",
         "feature": {"kind": "constant", "value": []},
+        "estimator": {"k": 256},
         "planner": {
             "support": {"n": 43, "bounds": [[0.0, 10.5]]},
             "gamma": 0.95,

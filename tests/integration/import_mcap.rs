@@ -664,9 +664,22 @@ async fn a_terminal_message_marks_the_transition_it_ends_and_the_episode() {
         text.contains("crashed") && text.contains("/terminal"),
         "{text}"
     );
-    // The terminal topic must carry std_msgs/msg/String.
-    let err = import(bag(&bad, 4096), "terminal_topic=/cmd_vel", 4096)
+    // The terminal topic must carry std_msgs/msg/String, and be a topic of its own.
+    let mut twist = drive(Kinds::OdometryTwist, 2.0, None);
+    twist.push(Msg {
+        topic: "/terminal",
+        ..command_msg(Kinds::OdometryTwist, 0.5, 0.0, 0.0)
+    });
+    twist.sort_by_key(|m| m.time);
+    let err = import(bag(&twist, 4096), "terminal_topic=/terminal", 4096)
         .await
         .expect_err("wrong type");
     assert!(err.to_string().contains("std_msgs/msg/String"), "{err}");
+    let err = import(bag(&bad, 4096), "terminal_topic=/cmd_vel", 4096)
+        .await
+        .expect_err("shared topic");
+    assert!(
+        matches!(&err, IngestError::Mapping { field, .. } if field == "terminal_topic"),
+        "{err}"
+    );
 }
