@@ -2,5 +2,6 @@
 //! the service so that the server binary does not link the physics engine.
 
 pub mod mass;
+pub mod offroad;
 pub mod race;
 pub mod report;

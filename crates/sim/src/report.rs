@@ -241,6 +241,129 @@ impl LinePlot {
     }
 }
 
+/// A grouped bar chart with 95% CI whiskers: one group per category, one bar per series
+/// (used by `offroad`; docs/design.md §6).
+#[derive(Debug, Clone)]
+pub struct BarChart {
+    /// Title above the axes.
+    pub title: String,
+    /// y-axis label.
+    pub y_label: String,
+    /// Group labels along the x axis.
+    pub groups: Vec<String>,
+    /// Per series: legend label, colour and one (mean, half-width) per group; NaN means no bar.
+    pub series: Vec<(String, String, Vec<(f64, f64)>)>,
+}
+
+impl BarChart {
+    /// Render to SVG text (760 × 420 px); the y axis starts at 0 unless a value is negative.
+    pub fn to_svg(&self) -> String {
+        let (w, h) = (760.0, 420.0);
+        let (ml, mr, mt, mb) = (70.0, 150.0, 40.0, 50.0);
+        let vals = self.series.iter().flat_map(|s| s.2.iter()).flat_map(|&(m, e)| {
+            let e = if e.is_finite() { e } else { 0.0 };
+            [m - e, m + e]
+        });
+        let finite: Vec<f64> = vals.filter(|v| v.is_finite()).collect();
+        let (lo, hi) = min_max(&finite).unwrap_or((0.0, 1.0));
+        let (y0, mut y1) = (lo.min(0.0), hi.max(0.0));
+        if y1 - y0 < 1e-12 {
+            y1 = y0 + 1.0;
+        }
+        let y1 = y1 + 0.05 * (y1 - y0);
+        let py = |y: f64| h - mb - (y - y0) / (y1 - y0) * (h - mt - mb);
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">"#
+        );
+        let _ = writeln!(s, r#"<rect width="{w}" height="{h}" fill="white"/>"#);
+        let _ = writeln!(
+            s,
+            r#"<text x="{}" y="22" text-anchor="middle" font-size="14">{}</text>"#,
+            (ml + w - mr) / 2.0,
+            escape(&self.title)
+        );
+        for t in nice_ticks(y0, y1, 6) {
+            let y = py(t);
+            let _ = writeln!(
+                s,
+                r##"<line x1="{ml}" x2="{}" y1="{y:.1}" y2="{y:.1}" stroke="#ddd"/><text x="{}" y="{:.1}" text-anchor="end">{}</text>"##,
+                w - mr,
+                ml - 6.0,
+                y + 4.0,
+                fmt_tick(t)
+            );
+        }
+        let _ = writeln!(
+            s,
+            r#"<text transform="translate(18,{}) rotate(-90)" text-anchor="middle">{}</text>"#,
+            (mt + h - mb) / 2.0,
+            escape(&self.y_label)
+        );
+        let groups = self.groups.len().max(1) as f64;
+        let group_w = (w - ml - mr) / groups;
+        let bar_w = group_w * 0.8 / self.series.len().max(1) as f64;
+        for (g, label) in self.groups.iter().enumerate() {
+            let gx = ml + group_w * g as f64 + group_w * 0.1;
+            for (k, (_, colour, values)) in self.series.iter().enumerate() {
+                let Some(&(m, e)) = values.get(g) else {
+                    continue;
+                };
+                if !m.is_finite() {
+                    continue;
+                }
+                let x = gx + bar_w * k as f64;
+                let (ya, yb) = (py(0.0), py(m));
+                let _ = writeln!(
+                    s,
+                    r#"<rect x="{x:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="{colour}"/>"#,
+                    ya.min(yb),
+                    bar_w * 0.9,
+                    (ya - yb).abs()
+                );
+                if e.is_finite() && e > 0.0 {
+                    let cx = x + bar_w * 0.45;
+                    let _ = writeln!(
+                        s,
+                        r#"<line x1="{cx:.1}" x2="{cx:.1}" y1="{:.1}" y2="{:.1}" stroke="black"/>"#,
+                        py(m - e),
+                        py(m + e)
+                    );
+                }
+            }
+            let _ = writeln!(
+                s,
+                r#"<text x="{:.1}" y="{:.1}" text-anchor="middle">{}</text>"#,
+                gx + group_w * 0.4,
+                h - mb + 18.0,
+                escape(label)
+            );
+        }
+        let _ = writeln!(
+            s,
+            r#"<line x1="{ml}" x2="{}" y1="{:.1}" y2="{:.1}" stroke="black"/>"#,
+            w - mr,
+            py(0.0),
+            py(0.0)
+        );
+        for (k, (name, colour, _)) in self.series.iter().enumerate() {
+            let ly = mt + 14.0 + 20.0 * k as f64;
+            let lx = w - mr + 12.0;
+            let _ = writeln!(
+                s,
+                r#"<rect x="{lx}" y="{}" width="12" height="12" fill="{colour}"/><text x="{}" y="{}">{}</text>"#,
+                ly - 10.0,
+                lx + 18.0,
+                ly,
+                escape(name)
+            );
+        }
+        s.push_str("</svg>\n");
+        s
+    }
+}
+
 fn min_max(v: &[f64]) -> Option<(f64, f64)> {
     let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -271,6 +394,23 @@ mod tests {
         // The expansion meets the normal quantile for large df and 2.042 at df = 30.
         assert!((t_quantile_975(30) - 2.042).abs() < 2e-3);
         assert!((t_quantile_975(100_000) - 1.96).abs() < 1e-3);
+    }
+
+    #[test]
+    fn bar_chart_draws_one_bar_per_finite_value() {
+        let c = BarChart {
+            title: "t".into(),
+            y_label: "y".into(),
+            groups: vec!["A".into(), "B".into()],
+            series: vec![
+                ("s0".into(), PALETTE[0].into(), vec![(0.5, 0.1), (f64::NAN, 0.0)]),
+                ("s1".into(), PALETTE[1].into(), vec![(0.2, f64::NAN), (0.7, 0.2)]),
+            ],
+        };
+        let svg = c.to_svg();
+        // Three bars plus the background and two legend swatches.
+        assert_eq!(svg.matches("<rect").count(), 3 + 1 + 2);
+        assert!(svg.trim_end().ends_with("</svg>"));
     }
 
     #[test]

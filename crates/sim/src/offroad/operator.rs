@@ -1,0 +1,298 @@
+//! The biased operator's logs (docs/design.md §6 `offroad`): the paper's field data came from a
+//! person driving the robot, who drives fast on flat ground, slowly and straight up gentle
+//! slopes, and steers away from steep ones. The logs therefore rarely show fast driving on steep
+//! ground, and which action was taken depends on the slope (the feature): the confounding that
+//! IPW and DR correct and Regression does not. Every row carries its exact propensity.
+use super::env::{slope_at, state_vector, Drive, FieldRules, FAILED_SPEED};
+use super::terrain::Terrain;
+use super::vehicle::{GroundShape, OffroadVehicleError};
+use causalnav_core::estimate::{
+    ActionSpec, DataError, Dataset, DatasetBuilder, DimKind, FeatureDim, Pose, Schema, StateDim,
+    Transition,
+};
+use causalnav_core::terrain::MapFeature;
+use rand::Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// How the operator drives.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OperatorSettings {
+    /// Slope above which ground counts as gentle (drive slowly and straight).
+    pub gentle_slope: f64,
+    /// Slope above which ground counts as steep (steer away).
+    pub steep_slope: f64,
+    /// How far ahead the operator looks for slope, m (three samples up to this distance).
+    pub look_ahead_m: f64,
+    /// On flat ground, the probability of the fast speed (else the middle one).
+    pub fast_on_flat: f64,
+    /// On steep ground, the probability of steering away (else crawl on straight).
+    pub avoid_steep: f64,
+    /// Probability of a uniformly random action instead (the only way fast driving reaches
+    /// steep ground, so it is rare there).
+    pub explore: f64,
+    /// Heading error beyond which the operator turns towards its target, rad.
+    pub turn_threshold: f64,
+}
+
+impl Default for OperatorSettings {
+    fn default() -> Self {
+        Self {
+            gentle_slope: 0.12,
+            steep_slope: 0.3,
+            look_ahead_m: 3.0,
+            fast_on_flat: 0.7,
+            avoid_steep: 0.85,
+            explore: 0.1,
+            turn_threshold: 0.25,
+        }
+    }
+}
+
+/// Logging failed.
+#[derive(Debug, Error)]
+pub enum LogError {
+    /// The vehicle could not be built.
+    #[error(transparent)]
+    Vehicle(#[from] OffroadVehicleError),
+    /// A row broke the schema.
+    #[error(transparent)]
+    Data(#[from] DataError),
+}
+
+/// The experiment's dataset schema: state (x, y, heading, v), the map's slope as the one
+/// feature (derived from the terrain's map, docs/design.md §2.2), and the (v_cmd, omega) actions.
+pub fn schema(rules: &FieldRules, map_name: &str) -> Schema {
+    let lin = |n: &str| StateDim {
+        name: n.into(),
+        kind: DimKind::Linear,
+    };
+    Schema {
+        state: vec![
+            lin("x"),
+            lin("y"),
+            StateDim {
+                name: "heading".into(),
+                kind: DimKind::Angle,
+            },
+            lin("v"),
+        ],
+        features: vec![FeatureDim {
+            name: "slope".into(),
+            map: Some(MapFeature::Slope),
+        }],
+        action_params: vec!["v_cmd".into(), "omega".into()],
+        actions: rules
+            .actions()
+            .iter()
+            .enumerate()
+            .map(|(i, c)| ActionSpec {
+                name: format!("a{i}"),
+                params: vec![c.speed, c.turn_rate],
+            })
+            .collect(),
+        pose: Some(Pose {
+            x: "x".into(),
+            y: "y".into(),
+            heading: "heading".into(),
+        }),
+        map: Some(map_name.into()),
+    }
+}
+
+/// The operator's action distribution at body state `s` heading for `target`.
+pub fn operator_distribution(
+    op: &OperatorSettings,
+    rules: &FieldRules,
+    terrain: &Terrain,
+    s: [f64; 4],
+    target: [f64; 2],
+) -> Vec<f64> {
+    let n = rules.speeds.len() * rules.turn_rates.len();
+    let (fast, mid, slow) = (rules.speeds.len() - 1, rules.speeds.len() / 2, 0);
+    let (right, straight, left) = (0, rules.turn_rates.len() / 2, rules.turn_rates.len() - 1);
+    let (x, y, h) = (s[0], s[1], s[2]);
+    let ahead = |d: f64, dh: f64| slope_at(terrain, x + d * (h + dh).cos(), y + d * (h + dh).sin());
+    let look = op.look_ahead_m;
+    let slope = [0.0, look / 2.0, look]
+        .iter()
+        .filter_map(|&d| ahead(d, 0.0))
+        .fold(0.0, f64::max);
+    let err = angle_diff((target[1] - y).atan2(target[0] - x), h);
+    let towards = if err > op.turn_threshold {
+        left
+    } else if err < -op.turn_threshold {
+        right
+    } else {
+        straight
+    };
+    let mut p = vec![op.explore / n as f64; n];
+    let mut put = |speed: usize, turn: usize, w: f64| {
+        p[rules.action_index(speed, turn)] += (1.0 - op.explore) * w;
+    };
+    if slope > op.steep_slope {
+        // Steer away towards the side that is less steep ahead.
+        let l = ahead(look / 2.0, 0.6).unwrap_or(f64::INFINITY);
+        let r = ahead(look / 2.0, -0.6).unwrap_or(f64::INFINITY);
+        put(slow, if l < r { left } else { right }, op.avoid_steep);
+        put(slow, straight, 1.0 - op.avoid_steep);
+    } else if slope > op.gentle_slope {
+        // Slowly, and straight up the slope unless far off course.
+        let turn = if err.abs() > 3.0 * op.turn_threshold {
+            towards
+        } else {
+            straight
+        };
+        put(slow, turn, 1.0);
+    } else {
+        put(fast, towards, op.fast_on_flat);
+        put(mid, towards, 1.0 - op.fast_on_flat);
+    }
+    p
+}
+
+/// Wrapped a − b in (−π, π].
+pub fn angle_diff(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(std::f64::consts::TAU);
+    if d > std::f64::consts::PI {
+        d - std::f64::consts::TAU
+    } else {
+        d
+    }
+}
+
+/// Draw an index from a discrete distribution.
+pub fn draw<R: Rng + ?Sized>(p: &[f64], rng: &mut R) -> usize {
+    let total: f64 = p.iter().sum();
+    let mut u = rng.random::<f64>() * total;
+    for (i, &w) in p.iter().enumerate() {
+        if u < w {
+            return i;
+        }
+        u -= w;
+    }
+    p.len().saturating_sub(1)
+}
+
+/// A random point on gentle ground (slope < `max_slope`) at least `margin` inside the map.
+pub fn gentle_point<R: Rng + ?Sized>(
+    terrain: &Terrain,
+    max_slope: f64,
+    margin: f64,
+    rng: &mut R,
+) -> [f64; 2] {
+    let [x0, x1, y0, y1] = terrain.map.geometry().extent();
+    let mut best = [0.5 * (x0 + x1), 0.5 * (y0 + y1)];
+    for _ in 0..200 {
+        let p = [
+            rng.random_range(x0 + margin..x1 - margin),
+            rng.random_range(y0 + margin..y1 - margin),
+        ];
+        best = p;
+        if slope_at(terrain, p[0], p[1]).is_some_and(|s| s < max_slope) {
+            break;
+        }
+    }
+    best
+}
+
+/// Counts of what the logs contain, for the report.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LogSummary {
+    /// Rows.
+    pub rows: usize,
+    /// Episodes.
+    pub episodes: usize,
+    /// Rows at slope > the operator's steep threshold.
+    pub steep_rows: usize,
+    /// Of those, rows with the fastest speed command.
+    pub fast_steep_rows: usize,
+    /// Rows with the fastest speed command.
+    pub fast_rows: usize,
+    /// Episodes that ended in a tip-over.
+    pub tipped: usize,
+    /// Episodes that ended in a stall.
+    pub stalled: usize,
+}
+
+/// `episodes` operator episodes of at most `steps` control steps on `terrain`, stream `seed`.
+/// A failed step is logged with speed [`FAILED_SPEED`] and ends the episode.
+pub fn log_operator(
+    terrain: &Terrain,
+    ground: &GroundShape,
+    rules: &FieldRules,
+    op: &OperatorSettings,
+    map_name: &str,
+    episodes: usize,
+    steps: usize,
+    seed: u64,
+) -> Result<(Dataset, LogSummary), LogError> {
+    let fastest = rules.speeds.len() - 1;
+    let per_episode: Vec<(Vec<Transition>, Option<super::env::Failure>)> = (0..episodes)
+        .into_par_iter()
+        .map(|e| -> Result<_, LogError> {
+            let mut rng = crate::mass::stream_rng(seed, 41, e as u64);
+            let start = gentle_point(terrain, op.gentle_slope, 3.0, &mut rng);
+            let heading = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+            let mut drive = Drive::start(terrain, ground, rules, [start[0], start[1], heading])?;
+            let mut target = gentle_point(terrain, 1.0, 3.0, &mut rng);
+            let mut rows = Vec::with_capacity(steps);
+            let mut failed = None;
+            for t in 0..steps {
+                let s = state_vector(&drive.body());
+                if (s[0] - target[0]).hypot(s[1] - target[1]) < 1.5 {
+                    target = gentle_point(terrain, 1.0, 3.0, &mut rng);
+                }
+                let Some(slope) = slope_at(terrain, s[0], s[1]) else {
+                    break;
+                };
+                let p = operator_distribution(op, rules, terrain, s, target);
+                let a = draw(&p, &mut rng);
+                let step = drive.step(a, &mut rng);
+                let mut next = state_vector(&step.body);
+                if step.failure.is_some() {
+                    // The run is over; the row records that it failed (see FAILED_SPEED).
+                    next = [s[0], s[1], s[2], FAILED_SPEED];
+                }
+                rows.push(Transition {
+                    episode: format!("op{e}"),
+                    t: t as i64,
+                    state: s.to_vec(),
+                    feature: vec![slope],
+                    action: a,
+                    next_state: next.to_vec(),
+                    propensity: Some(p[a] / p.iter().sum::<f64>()),
+                    reward: None,
+                });
+                if step.failure.is_some() {
+                    failed = step.failure;
+                    break;
+                }
+            }
+            Ok((rows, failed))
+        })
+        .collect::<Result<_, _>>()?;
+    let mut b = DatasetBuilder::new(schema(rules, map_name))?;
+    let mut sum = LogSummary {
+        episodes,
+        ..LogSummary::default()
+    };
+    for (rows, failed) in &per_episode {
+        match failed {
+            Some(super::env::Failure::Tipped) => sum.tipped += 1,
+            Some(super::env::Failure::Stalled) => sum.stalled += 1,
+            _ => {}
+        }
+        for r in rows {
+            let fast = r.action / rules.turn_rates.len() == fastest;
+            let steep = r.feature[0] > op.steep_slope;
+            sum.rows += 1;
+            sum.fast_rows += usize::from(fast);
+            sum.steep_rows += usize::from(steep);
+            sum.fast_steep_rows += usize::from(fast && steep);
+            b.push(r)?;
+        }
+    }
+    Ok((b.finish()?, sum))
+}
