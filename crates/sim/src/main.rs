@@ -47,6 +47,28 @@ enum ExperimentCommand {
     },
     /// The physics-engine table (paper Table I): chassis mass as the feature, eight methods.
     Mass(MassArgs),
+    /// The field test (paper Table II): a rapier3d vehicle on generated hills, the map's slope
+    /// as the feature, six methods, three waypoint legs.
+    Offroad(OffroadArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct OffroadArgs {
+    /// CI-sized run (one terrain, 4 trials per leg and method, coarser lattice).
+    #[arg(long)]
+    quick: bool,
+    /// Root seed (the first terrain's seed).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output directory.
+    #[arg(long, default_value = "out/offroad")]
+    out: PathBuf,
+    /// Terrain seeds (overrides the preset's count).
+    #[arg(long)]
+    terrains: Option<usize>,
+    /// Trials per leg, method and terrain (overrides the preset).
+    #[arg(long)]
+    trials: Option<usize>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -113,6 +135,7 @@ impl From<EvaluationArg> for causalnav_core::plan::Evaluation {
 fn main() -> ExitCode {
     match Cli::parse().which {
         ExperimentCommand::Mass(a) => run_mass(&a),
+        ExperimentCommand::Offroad(a) => run_offroad(&a),
         ExperimentCommand::RaceTrack {
             quick,
             study,
@@ -191,6 +214,36 @@ fn run_mass(a: &MassArgs) -> ExitCode {
         Err(e) => {
             bar.abandon();
             eprintln!("experiment mass: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run_offroad(a: &OffroadArgs) -> ExitCode {
+    use causalnav_sim::offroad::experiment::{run, OffroadSettings};
+    let mut settings = if a.quick {
+        OffroadSettings::quick(a.seed)
+    } else {
+        OffroadSettings::full(a.seed)
+    };
+    if let Some(t) = a.terrains {
+        settings.terrains = t;
+    }
+    if let Some(t) = a.trials {
+        settings.trials_per_leg = t;
+    }
+    let started = std::time::Instant::now();
+    let progress = |what: &str| {
+        eprintln!("[{:>6.1} s] {what}", started.elapsed().as_secs_f64());
+    };
+    match run(&settings, &a.out, &progress) {
+        Ok(outcome) => {
+            println!("{}", outcome.table.markdown());
+            println!("outputs in {}", a.out.display());
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("experiment offroad: {e}");
             ExitCode::FAILURE
         }
     }

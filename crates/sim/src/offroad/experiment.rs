@@ -434,3 +434,49 @@ pub fn run(
         plans,
     })
 }
+
+#[cfg(test)]
+mod probe {
+    use super::*;
+
+    #[test]
+    #[ignore]
+    fn probe_direct_routes() {
+        let variants: Vec<(f64, f64, f64, f64, f64)> = std::env::var("PROBE")
+            .unwrap_or("1.8,0.07,1.2,30,0.5".into())
+            .split(';')
+            .map(|v| {
+                let x: Vec<f64> = v.split(',').map(|t| t.parse().unwrap()).collect();
+                (x[0], x[1], x[2], x[3], x[4])
+            })
+            .collect();
+        for (hm, amp, wl, tip, zeta) in variants {
+            let mut s = OffroadSettings::quick(1);
+            s.rules.vehicle.damping_ratio = zeta;
+            s.terrain.mound_height_m = hm;
+            s.terrain.bump_amplitude_m = amp;
+            s.terrain.bump_wavelength_m = wl;
+            s.rules.tip_tilt_rad = tip.to_radians();
+            let mut line = format!("H {hm} A {amp} wl {wl} tip {tip} z {zeta}:");
+            for speed in 0..s.rules.speeds.len() {
+                let (mut ok, mut tipped, mut n, mut tilt) = (0, 0, 0, 0.0);
+                for seed in [1u64, 2, 3] {
+                    let terrain = Terrain::generate(&s.terrain, seed).unwrap();
+                    let ground = GroundShape::of(&terrain.map);
+                    for &(from, to) in terrain.legs().iter() {
+                        let ctl = direct_controller(&s.rules, to, speed);
+                        for trial in 0..4 {
+                            let r = drive_leg(&terrain, &ground, &s, from, to, seed, trial, &ctl).unwrap();
+                            n += 1;
+                            ok += usize::from(r.success);
+                            tipped += usize::from(r.failure == Some(Failure::Tipped));
+                            tilt += r.max_tilt_deg;
+                        }
+                    }
+                }
+                line += &format!(" | v{speed}: ok {ok}/{n} tip {tipped} maxtilt {:.1}", tilt / n as f64);
+            }
+            println!("{line}");
+        }
+    }
+}

@@ -34,18 +34,22 @@ pub struct OperatorSettings {
     pub explore: f64,
     /// Heading error beyond which the operator turns towards its target, rad.
     pub turn_threshold: f64,
+    /// Probability that a new target is on the far side of a mound (the operator's errands
+    /// cross the hills, so that the logs hold slow passes over steep ground).
+    pub target_across_mound: f64,
 }
 
 impl Default for OperatorSettings {
     fn default() -> Self {
         Self {
-            gentle_slope: 0.12,
-            steep_slope: 0.3,
-            look_ahead_m: 3.0,
+            gentle_slope: 0.08,
+            steep_slope: 0.2,
+            look_ahead_m: 2.0,
             fast_on_flat: 0.7,
-            avoid_steep: 0.85,
+            avoid_steep: 0.5,
             explore: 0.1,
             turn_threshold: 0.25,
+            target_across_mound: 0.5,
         }
     }
 }
@@ -197,6 +201,27 @@ pub fn gentle_point<R: Rng + ?Sized>(
     best
 }
 
+/// The operator's next target from `at`: with probability `target_across_mound` the point
+/// mirrored through a random mound (so the straight line crosses it), else anywhere.
+fn next_target<R: Rng + ?Sized>(
+    terrain: &Terrain,
+    op: &OperatorSettings,
+    at: [f64; 2],
+    rng: &mut R,
+) -> [f64; 2] {
+    let [x0, x1, y0, y1] = terrain.map.geometry().extent();
+    if !terrain.mounds.is_empty() && rng.random::<f64>() < op.target_across_mound {
+        let m = terrain.mounds[rng.random_range(0..terrain.mounds.len())];
+        let p = [2.0 * m.x - at[0], 2.0 * m.y - at[1]];
+        let m3 = 3.0;
+        return [
+            p[0].clamp(x0 + m3, x1 - m3),
+            p[1].clamp(y0 + m3, y1 - m3),
+        ];
+    }
+    gentle_point(terrain, 1.0, 3.0, rng)
+}
+
 /// Counts of what the logs contain, for the report.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct LogSummary {
@@ -236,13 +261,13 @@ pub fn log_operator(
             let start = gentle_point(terrain, op.gentle_slope, 3.0, &mut rng);
             let heading = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
             let mut drive = Drive::start(terrain, ground, rules, [start[0], start[1], heading])?;
-            let mut target = gentle_point(terrain, 1.0, 3.0, &mut rng);
+            let mut target = next_target(terrain, op, [start[0], start[1]], &mut rng);
             let mut rows = Vec::with_capacity(steps);
             let mut failed = None;
             for t in 0..steps {
                 let s = state_vector(&drive.body());
                 if (s[0] - target[0]).hypot(s[1] - target[1]) < 1.5 {
-                    target = gentle_point(terrain, 1.0, 3.0, &mut rng);
+                    target = next_target(terrain, op, [s[0], s[1]], &mut rng);
                 }
                 let Some(slope) = slope_at(terrain, s[0], s[1]) else {
                     break;

@@ -3,7 +3,9 @@
 //! (§4.6) on supporting states whose features come from the map (`SupportFeature::Map`, §2.2),
 //! optionally with MOReL pessimism (§4.5), evaluated by the chain (§4.8).
 use causalnav_core::estimate::{Dataset, EstimatorKind, EstimatorSettings};
-use causalnav_core::pipeline::{learn_and_plan, map_support, PipelineError, SupportFeature};
+use causalnav_core::pipeline::{
+    learn_and_plan, map_support, support_states, PipelineError, SupportFeature,
+};
 use causalnav_core::plan::{
     ChainSettings, Evaluation, GoalReward, GoalShape, PairStatus, Pessimism, PessimismKind,
     PlannerSettings, Policy, RewardSpec, SupportLayout, SupportSpec, Termination,
@@ -24,7 +26,8 @@ pub struct OffroadPlanning {
     /// Supporting headings (evenly over the circle).
     pub headings: usize,
     /// Supporting speeds, m/s: the lowest lies below rest and above the logged failure speed,
-    /// so that a failure leaves through that face (docs/experiments/offroad.md).
+    /// so that a failure leaves through that face (docs/experiments/offroad.md); its supporting
+    /// states (sliding backwards) are terminal at the failure value.
     pub speeds: Vec<f64>,
     /// Discount per control step.
     pub gamma: f64,
@@ -56,7 +59,7 @@ impl Default for OffroadPlanning {
             spacing_m: 1.5,
             margin_m: 7.0,
             headings: 8,
-            speeds: vec![-0.4, 0.4, 1.2, 2.0, 2.8],
+            speeds: vec![-0.5, 0.2, 0.9, 1.6, 2.3],
             gamma: 0.99,
             step_cost: 1.0,
             arrival: 100.0,
@@ -96,9 +99,9 @@ pub struct PlannedLeg {
     pub termination: Termination,
     /// Iterations run.
     pub iterations: usize,
-    /// Supporting states.
+    /// Supporting states that are not terminal.
     pub support: usize,
-    /// Supporting states whose chosen action is unknown (MOReL's HALT rows).
+    /// Non-terminal supporting states whose chosen action is unknown (MOReL's HALT rows).
     pub halted: usize,
     /// Mean transition mass that leaves the support under the policy (chain).
     pub mean_out_mass: f64,
@@ -218,12 +221,21 @@ pub fn plan_leg(
         &SupportFeature::Map { value: Vec::new() },
         Some(map),
     )?;
+    // The lowest speed row is the failed state (the vehicle slides back): terminal, so that
+    // no estimator is asked for moments where no robot drives and MOReL does not call it
+    // unknown.
+    let support = support_states(data, &planner.support).map_err(PipelineError::from)?;
+    let v_fail = s.speeds.first().copied().unwrap_or(f64::NEG_INFINITY);
+    let terminal: Vec<Option<f64>> = support
+        .chunks_exact(4)
+        .map(|st| (st[3] <= v_fail + 1e-9).then_some(s.failure_value))
+        .collect();
     let outcome = learn_and_plan(
         Arc::clone(data),
         &est,
         &planner,
         &feature,
-        None,
+        Some(terminal.clone()),
         &|_, _| {},
         CancelFlag::never(),
     )?;
@@ -231,12 +243,14 @@ pub fn plan_leg(
     let pi = outcome.policy.actions_at_support();
     let a = outcome.policy.actions().len();
     let halted = (0..pi.len())
+        .filter(|&i| terminal[i].is_none())
         .filter(|&i| status.get(i * a + pi[i]) == Some(&PairStatus::Unknown))
         .count();
+    let live = terminal.iter().filter(|t| t.is_none()).count();
     Ok(PlannedLeg {
         termination: outcome.termination,
         iterations: outcome.reports.len(),
-        support: pi.len(),
+        support: live,
         halted,
         mean_out_mass: outcome.chain.as_ref().map_or(f64::NAN, |c| c.mean_out_mass),
         policy: outcome.policy,

@@ -45,11 +45,11 @@ impl Default for TerrainSettings {
             gentle_hills: 10,
             gentle_height_m: 0.8,
             gentle_sigma_m: 5.0,
-            mound_height_m: 2.2,
+            mound_height_m: 2.0,
             mound_sigma_m: 2.6,
             mound_offset_m: 0.8,
-            bump_amplitude_m: 0.07,
-            bump_wavelength_m: 1.2,
+            bump_amplitude_m: 0.04,
+            bump_wavelength_m: 1.6,
             // S → A → B → C around the field, each leg about 26 m.
             waypoints: vec![[8.0, 8.0], [34.0, 9.0], [35.0, 35.0], [9.0, 34.0]],
         }

@@ -36,6 +36,9 @@ pub struct OffroadVehicleParams {
     pub max_steer_rad: f64,
     /// Suspension stiffness per unit chassis mass (rapier's convention), 1/s².
     pub suspension_stiffness: f64,
+    /// Suspension damping as a fraction of critical (2√k per unit mass): a lightly damped
+    /// suspension rings when rocks pass at its natural frequency, which only fast driving hits.
+    pub damping_ratio: f64,
     /// Tyre friction coefficient (rapier's friction slip).
     pub tyre_friction: f64,
     /// Physics time step, s.
@@ -48,14 +51,17 @@ impl Default for OffroadVehicleParams {
     fn default() -> Self {
         Self {
             mass_kg: 20.0,
-            // 0.45 m g: grades past about tan(asin 0.45) ≈ 0.5 cannot be climbed from rest.
-            max_drive_n: 0.45 * 20.0 * GRAVITY,
-            speed_gain: 4.0,
+            // 0.7 m g: grades past about tan(asin 0.7) ≈ 1 cannot be climbed; the mound's
+            // flanks (≈ 0.5) can, at a crawl.
+            max_drive_n: 0.7 * 20.0 * GRAVITY,
+            // Stiff enough that a 0.3 grade costs only 0.15 m/s of speed error.
+            speed_gain: 20.0,
             wheelbase_m: 0.5,
             track_m: 0.44,
             wheel_radius_m: 0.11,
             max_steer_rad: 0.6,
             suspension_stiffness: 60.0,
+            damping_ratio: 0.2,
             tyre_friction: 1.0,
             physics_dt: 0.02,
             control_period: 0.2,
@@ -94,6 +100,7 @@ impl OffroadVehicleParams {
             ("wheel_radius_m", self.wheel_radius_m),
             ("max_steer_rad", self.max_steer_rad),
             ("suspension_stiffness", self.suspension_stiffness),
+            ("damping_ratio", self.damping_ratio),
             ("tyre_friction", self.tyre_friction),
             ("physics_dt", self.physics_dt),
             ("control_period", self.control_period),
@@ -255,8 +262,8 @@ impl OffroadVehicle {
         let k = params.suspension_stiffness;
         let tuning = WheelTuning {
             suspension_stiffness: k as Real,
-            suspension_compression: (0.8 * k.sqrt()) as Real,
-            suspension_damping: (1.0 * k.sqrt()) as Real,
+            suspension_compression: (1.6 * params.damping_ratio * k.sqrt()) as Real,
+            suspension_damping: (2.0 * params.damping_ratio * k.sqrt()) as Real,
             max_suspension_travel: 0.1,
             side_friction_stiffness: 1.0,
             friction_slip: params.tyre_friction as Real,
@@ -385,6 +392,42 @@ mod probe {
                 println!("leg {leg} v {v}: t {time:.1} end ({:.1},{:.1}) dist_to_goal {:.1} max_tilt {:.1}° max_pitch {:.1}° air {air} minc {min_contact} speed {:.2}",
                     s.x, s.y, (s.x - b[0]).hypot(s.y - b[1]), max_tilt.to_degrees(), max_pitch.to_degrees(), s.speed);
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod probe2 {
+    use super::*;
+    use crate::offroad::terrain::{Terrain, TerrainSettings};
+
+    #[test]
+    #[ignore]
+    fn probe_heightfield_matches_map() {
+        let t = Terrain::generate(&TerrainSettings::default(), 1).unwrap();
+        let ground = GroundShape::of(&t.map);
+        let mut world = PhysicsWorld::new();
+        world.insert(
+            RigidBodyBuilder::fixed().translation(ground.centre),
+            ColliderBuilder::new(ground.shape.clone()),
+        );
+        world.step();
+        for (x, y) in [(8.0, 8.0), (21.0, 8.5), (30.0, 20.0), (35.0, 35.0), (5.0, 40.0)] {
+            let qp = world.broad_phase.as_query_pipeline(
+                world.narrow_phase.query_dispatcher(),
+                &world.bodies,
+                &world.colliders,
+                QueryFilter::default(),
+            );
+            let ray = Ray::new(Vector::new(x as Real, 50.0, -y as Real), Vector::new(0.0, -1.0, 0.0));
+            let hit = qp.cast_ray(&ray, 100.0, true).map(|(_, toi)| 50.0 - toi);
+            println!("({x},{y}) map {:.3} ray {:?}", t.map.elevation(x, y).unwrap(), hit);
+        }
+        let mut car = OffroadVehicle::new(OffroadVehicleParams::default(), &ground, &t.map, 8.0, 8.0, 0.0, 0.0).unwrap();
+        for k in 0..30 {
+            car.step(DriveCommand { speed: 0.5, turn_rate: 0.0 });
+            let s = car.state();
+            if k % 3 == 0 { println!("{k} {:.2} {:.2} h {:.2} v {:.2} pitch {:.1} tilt {:.1} c {}", s.x, s.y, s.heading, s.speed, s.pitch.to_degrees(), s.tilt.to_degrees(), s.wheels_in_contact); }
         }
     }
 }
