@@ -44,7 +44,7 @@ impl Default for FieldRules {
             turn_rates: vec![-0.6, 0.0, 0.6],
             speed_noise: 0.05,
             turn_noise: 0.05,
-            tip_tilt_rad: 30f64.to_radians(),
+            tip_tilt_rad: 25f64.to_radians(),
             stall_time_s: 5.0,
             stall_distance_m: 0.3,
             vehicle: OffroadVehicleParams::default(),

@@ -4,7 +4,8 @@
 //! method and leg plan with a goal reward and drive closed-loop trials in rapier3d.
 use super::env::{slope_at, state_vector, Drive, Failure, FieldRules};
 use super::operator::{
-    angle_diff, draw, log_operator, operator_distribution, LogError, LogSummary, OperatorSettings,
+    angle_diff, draw, log_operator, operator_distribution, LogError, LogSummary, Mode,
+    OperatorSettings,
 };
 use super::planning::{plan_leg, OffroadPlanning, PlanningError};
 use super::report::{write_csv, write_outputs, HazardRecord, OffroadTable, PathRecord, TrialRecord};
@@ -68,7 +69,8 @@ impl OffroadSettings {
         }
     }
 
-    /// The CI-sized run: one terrain, 4 trials per leg, fewer logs, a coarser lattice.
+    /// The CI-sized run: one terrain, 4 trials per leg, fewer logs, a coarser lattice (2 m,
+    /// 8 headings).
     pub fn quick(seed: u64) -> Self {
         let full = Self::full(seed);
         Self {
@@ -79,6 +81,7 @@ impl OffroadSettings {
             log_steps: 250,
             planning: OffroadPlanning {
                 spacing_m: 2.0,
+                headings: 8,
                 max_iterations: 20,
                 ..full.planning.clone()
             },
@@ -306,7 +309,7 @@ fn run_terrain(
         let op = s.operator.clone();
         let operator = |st: &[f64; 4], _: f64, rng: &mut StdRng| {
             draw(
-                &operator_distribution(&op, &s.rules, &terrain, *st, to),
+                &operator_distribution(&op, &s.rules, &terrain, *st, to, Mode::Avoid),
                 rng,
             )
         };
@@ -453,6 +456,12 @@ mod probe {
         for (hm, amp, wl, tip, zeta) in variants {
             let mut s = OffroadSettings::quick(1);
             s.rules.vehicle.damping_ratio = zeta;
+            if let Ok(v) = std::env::var("SIGMA") {
+                s.terrain.mound_sigma_m = v.parse().unwrap();
+            }
+            if let Ok(v) = std::env::var("SPEEDS") {
+                s.rules.speeds = v.split(',').map(|t| t.parse().unwrap()).collect();
+            }
             s.terrain.mound_height_m = hm;
             s.terrain.bump_amplitude_m = amp;
             s.terrain.bump_wavelength_m = wl;
@@ -477,6 +486,59 @@ mod probe {
                 line += &format!(" | v{speed}: ok {ok}/{n} tip {tipped} maxtilt {:.1}", tilt / n as f64);
             }
             println!("{line}");
+        }
+    }
+}
+
+#[cfg(test)]
+mod probe_morel {
+    use super::*;
+
+    #[test]
+    #[ignore]
+    fn probe_morel_start() {
+        let s = OffroadSettings::quick(1);
+        let terrain = Terrain::generate(&s.terrain, 1).unwrap();
+        let ground = GroundShape::of(&terrain.map);
+        let (data, _) = log_operator(&terrain, &ground, &s.rules, &s.operator, "m", s.log_episodes, s.log_steps, 1u64.wrapping_add(7777)).unwrap();
+        let data = Arc::new(data);
+        let (from, to) = terrain.legs()[0];
+        for morel in [false, true] {
+            let p = plan_leg(&data, &terrain.map, EstimatorKind::Regression, morel, from, to, &s.planning).unwrap();
+            println!("morel {morel}: halted {} support {}", p.halted, p.support);
+            for (x, y, h, v) in [(8.0, 8.0, 0.0, 0.0), (8.0, 8.0, 0.0, 0.5), (8.0, 8.0, 0.0, 1.0), (12.0, 8.0, 0.0, 2.0), (8.0, 8.0, 1.0, 0.5), (12.0, 4.0, 0.0, 1.5)] {
+                let sl = slope_at(&terrain, x, y).unwrap();
+                let a = p.policy.action(&[x, y, h, v], &[sl]).unwrap();
+                println!("  ({x},{y},{h},{v}) slope {sl:.2}: a {} value {:.1} q {:?} oos {}", a.action, a.value, a.q_values.iter().map(|q| (q * 10.0).round() / 10.0).collect::<Vec<_>>(), a.out_of_support);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod probe_run {
+    use super::*;
+
+    fn env(name: &str, default: f64) -> f64 {
+        std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+    }
+
+    #[test]
+    #[ignore]
+    fn probe_run() {
+        let mut s = OffroadSettings::quick(env("SEED", 1.0) as u64);
+        s.operator.hurry = env("HURRY", s.operator.hurry);
+        s.operator.explore = env("EXPLORE", s.operator.explore);
+        s.terrains = env("TERRAINS", 1.0) as usize;
+        s.trials_per_leg = env("TRIALS", 4.0) as usize;
+        s.planning.headings = env("HEADINGS", s.planning.headings as f64) as usize;
+        s.planning.spacing_m = env("SPACING", s.planning.spacing_m);
+        s.log_episodes = env("EPISODES", s.log_episodes as f64) as usize;
+        let out = std::path::PathBuf::from("/tmp/oprobe");
+        let o = run(&s, &out, &|w| eprintln!("{w}")).unwrap();
+        println!("{}", o.table.markdown());
+        for l in &o.logs {
+            println!("rows {} steep {} fast_steep {} fast {} tipped {}", l.rows, l.steep_rows, l.fast_steep_rows, l.fast_rows, l.tipped);
         }
     }
 }

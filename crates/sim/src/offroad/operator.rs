@@ -27,8 +27,14 @@ pub struct OperatorSettings {
     pub look_ahead_m: f64,
     /// On flat ground, the probability of the fast speed (else the middle one).
     pub fast_on_flat: f64,
-    /// On steep ground, the probability of steering away (else crawl on straight).
+    /// On steep ground in `Avoid` mode, the probability of steering away (else crawl on).
     pub avoid_steep: f64,
+    /// Probability that an errand is driven in `Crawl` mode (straight across steep ground at
+    /// the slow speed) rather than `Avoid`.
+    pub crawl_across: f64,
+    /// Probability that an errand is driven in `Hurry` mode (fast whatever the slope): the
+    /// rare source of fast driving on steep ground in the logs.
+    pub hurry: f64,
     /// Probability of a uniformly random action instead (the only way fast driving reaches
     /// steep ground, so it is rare there).
     pub explore: f64,
@@ -46,7 +52,9 @@ impl Default for OperatorSettings {
             steep_slope: 0.2,
             look_ahead_m: 2.0,
             fast_on_flat: 0.7,
-            avoid_steep: 0.5,
+            avoid_steep: 0.9,
+            crawl_across: 0.4,
+            hurry: 0.02,
             explore: 0.1,
             turn_threshold: 0.25,
             target_across_mound: 0.5,
@@ -105,13 +113,39 @@ pub fn schema(rules: &FieldRules, map_name: &str) -> Schema {
     }
 }
 
-/// The operator's action distribution at body state `s` heading for `target`.
+/// How the operator drives one errand (drawn per target; not in the logged state).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Mode {
+    /// Steer away from steep ground (the usual).
+    Avoid,
+    /// Crawl straight across steep ground.
+    Crawl,
+    /// Drive fast whatever the ground.
+    Hurry,
+}
+
+impl Mode {
+    /// Draw an errand's mode.
+    pub fn draw<R: Rng + ?Sized>(op: &OperatorSettings, rng: &mut R) -> Self {
+        let u = rng.random::<f64>();
+        if u < op.hurry {
+            Self::Hurry
+        } else if u < op.hurry + op.crawl_across {
+            Self::Crawl
+        } else {
+            Self::Avoid
+        }
+    }
+}
+
+/// The operator's action distribution at body state `s` heading for `target` in `mode`.
 pub fn operator_distribution(
     op: &OperatorSettings,
     rules: &FieldRules,
     terrain: &Terrain,
     s: [f64; 4],
     target: [f64; 2],
+    mode: Mode,
 ) -> Vec<f64> {
     let n = rules.speeds.len() * rules.turn_rates.len();
     let (fast, mid, slow) = (rules.speeds.len() - 1, rules.speeds.len() / 2, 0);
@@ -135,7 +169,11 @@ pub fn operator_distribution(
     let mut put = |speed: usize, turn: usize, w: f64| {
         p[rules.action_index(speed, turn)] += (1.0 - op.explore) * w;
     };
-    if slope > op.steep_slope {
+    if mode == Mode::Hurry {
+        put(fast, towards, 1.0);
+    } else if slope > op.steep_slope && mode == Mode::Crawl {
+        put(slow, towards, 1.0);
+    } else if slope > op.steep_slope {
         // Steer away towards the side that is less steep ahead.
         let l = ahead(look / 2.0, 0.6).unwrap_or(f64::INFINITY);
         let r = ahead(look / 2.0, -0.6).unwrap_or(f64::INFINITY);
@@ -225,6 +263,12 @@ fn next_target<R: Rng + ?Sized>(
 /// Counts of what the logs contain, for the report.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct LogSummary {
+    /// The terrain's seed.
+    pub terrain: u64,
+    /// The terrain's mounds.
+    pub mounds: Vec<super::terrain::Mound>,
+    /// Per leg, the steepest |∇h| on the straight route.
+    pub direct_route_max_slope: Vec<f64>,
     /// Rows.
     pub rows: usize,
     /// Episodes.
@@ -262,17 +306,19 @@ pub fn log_operator(
             let heading = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
             let mut drive = Drive::start(terrain, ground, rules, [start[0], start[1], heading])?;
             let mut target = next_target(terrain, op, [start[0], start[1]], &mut rng);
+            let mut mode = Mode::draw(op, &mut rng);
             let mut rows = Vec::with_capacity(steps);
             let mut failed = None;
             for t in 0..steps {
                 let s = state_vector(&drive.body());
                 if (s[0] - target[0]).hypot(s[1] - target[1]) < 1.5 {
                     target = next_target(terrain, op, [s[0], s[1]], &mut rng);
+                    mode = Mode::draw(op, &mut rng);
                 }
                 let Some(slope) = slope_at(terrain, s[0], s[1]) else {
                     break;
                 };
-                let p = operator_distribution(op, rules, terrain, s, target);
+                let p = operator_distribution(op, rules, terrain, s, target, mode);
                 let a = draw(&p, &mut rng);
                 let step = drive.step(a, &mut rng);
                 let mut next = state_vector(&step.body);
@@ -300,6 +346,11 @@ pub fn log_operator(
         .collect::<Result<_, _>>()?;
     let mut b = DatasetBuilder::new(schema(rules, map_name))?;
     let mut sum = LogSummary {
+        terrain: terrain.seed,
+        mounds: terrain.mounds.clone(),
+        direct_route_max_slope: (0..terrain.legs().len())
+            .map(|l| terrain.direct_route_max_slope(l))
+            .collect(),
         episodes,
         ..LogSummary::default()
     };

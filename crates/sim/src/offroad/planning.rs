@@ -58,8 +58,8 @@ impl Default for OffroadPlanning {
         Self {
             spacing_m: 1.5,
             margin_m: 7.0,
-            headings: 8,
-            speeds: vec![-0.5, 0.2, 0.9, 1.6, 2.3],
+            headings: 12,
+            speeds: vec![-0.5, 0.12, 0.74, 1.36, 1.98, 2.6],
             gamma: 0.99,
             step_cost: 1.0,
             arrival: 100.0,

@@ -413,7 +413,7 @@ fn write_text(dir: &Path, name: &str, text: &str) -> Result<(), OffroadError> {
 }
 
 /// Write every output into `dir`: trials.csv, hazard.csv, table.md, settings.json, logs.json,
-/// plans.json, terrain.svg, success.svg, time.svg, pitch.svg.
+/// plans.json, paths.csv, terrain.svg, success.svg, time.svg, pitch.svg.
 #[allow(clippy::too_many_arguments)]
 pub fn write_outputs(
     dir: &Path,
@@ -446,6 +446,17 @@ pub fn write_outputs(
     );
     write_text(dir, "table.md", &md)?;
     write_text(dir, "terrain.svg", &terrain_svg(terrain, paths, &methods))?;
+    let mut p = String::from("leg,method,path,success,step,x,y\n");
+    for (k, path) in paths.iter().enumerate() {
+        for (i, q) in path.path.iter().enumerate() {
+            let _ = writeln!(
+                p,
+                "{},{},{k},{},{i},{:.3},{:.3}",
+                path.leg, path.method, path.success, q[0], q[1]
+            );
+        }
+    }
+    write_text(dir, "paths.csv", &p)?;
     for (name, svg) in table.charts() {
         write_text(dir, name, &svg)?;
     }

@@ -28,6 +28,9 @@ pub struct TerrainSettings {
     pub mound_sigma_m: f64,
     /// Largest sideways shift of a mound off its leg's straight line, m.
     pub mound_offset_m: f64,
+    /// Half-length of a mound's crest across the leg, m: a ridge, so that the straight route
+    /// meets the same grade wherever it crosses (0 = a round mound).
+    pub mound_half_length_m: f64,
     /// Amplitude of the rocks on a mound's flanks, m (scaled by the flank's share of the
     /// mound's steepest grade, so that flat ground has none).
     pub bump_amplitude_m: f64,
@@ -45,11 +48,12 @@ impl Default for TerrainSettings {
             gentle_hills: 10,
             gentle_height_m: 0.8,
             gentle_sigma_m: 5.0,
-            mound_height_m: 2.0,
+            mound_height_m: 1.4,
             mound_sigma_m: 2.6,
-            mound_offset_m: 0.8,
+            mound_offset_m: 0.3,
+            mound_half_length_m: 0.0,
             bump_amplitude_m: 0.04,
-            bump_wavelength_m: 1.6,
+            bump_wavelength_m: 2.0,
             // S → A → B → C around the field, each leg about 26 m.
             waypoints: vec![[8.0, 8.0], [34.0, 9.0], [35.0, 35.0], [9.0, 34.0]],
         }
@@ -67,6 +71,28 @@ pub struct Mound {
     pub height: f64,
     /// Gaussian width σ, m.
     pub sigma: f64,
+    /// Half-length of the crest, m (along `crest_angle`).
+    pub half_length: f64,
+    /// Direction of the crest, rad (across the leg).
+    pub crest_angle: f64,
+}
+
+impl Mound {
+    /// Height of the mound at (x, y) and its flank weight in [0, 1] (the Gaussian's grade over
+    /// its peak grade, for the rocks).
+    fn at(&self, x: f64, y: f64) -> (f64, f64) {
+        let (sin, cos) = self.crest_angle.sin_cos();
+        let (dx, dy) = (x - self.x, y - self.y);
+        let along = (dx * cos + dy * sin).abs();
+        let across = -dx * sin + dy * cos;
+        // Distance to the crest segment: a ridge with rounded ends.
+        let beyond = (along - self.half_length).max(0.0);
+        let q = (across * across + beyond * beyond) / (self.sigma * self.sigma);
+        let h = self.height * (-0.5 * q).exp();
+        // r/σ · e^{(1 − r²/σ²)/2}: 1 on the steepest flank, 0 on the crest and far away.
+        let flank = q.sqrt() * (0.5 * (1.0 - q)).exp();
+        (h, flank)
+    }
 }
 
 /// A generated terrain: the map the planner reads and the simulator drives on.
@@ -119,6 +145,8 @@ impl Terrain {
                     y: a[1] + along * dy + off * dx / len,
                     height: settings.mound_height_m * rng.random_range(0.9..=1.1),
                     sigma: settings.mound_sigma_m,
+                    half_length: settings.mound_half_length_m,
+                    crest_angle: dy.atan2(dx) + std::f64::consts::FRAC_PI_2,
                 }
             })
             .collect();
@@ -160,11 +188,8 @@ impl Terrain {
                     h += hl.h * (-0.5 * r2 / (hl.s * hl.s)).exp();
                 }
                 for m in &mounds {
-                    let r2 = (x - m.x).powi(2) + (y - m.y).powi(2);
-                    let q = r2 / (m.sigma * m.sigma);
-                    h += m.height * (-0.5 * q).exp();
-                    // Flank weight: the Gaussian's grade r/σ² e^{−r²/2σ²} over its peak at r = σ.
-                    let flank = q.sqrt() * (0.5 * (1.0 - q)).exp();
+                    let (hm, flank) = m.at(x, y);
+                    h += hm;
                     h += settings.bump_amplitude_m
                         * flank
                         * (k * x + phase[0]).sin()

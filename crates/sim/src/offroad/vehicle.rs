@@ -61,7 +61,7 @@ impl Default for OffroadVehicleParams {
             wheel_radius_m: 0.11,
             max_steer_rad: 0.6,
             suspension_stiffness: 60.0,
-            damping_ratio: 0.2,
+            damping_ratio: 0.1,
             tyre_friction: 1.0,
             physics_dt: 0.02,
             control_period: 0.2,
