@@ -260,10 +260,14 @@ impl BarChart {
     pub fn to_svg(&self) -> String {
         let (w, h) = (760.0, 420.0);
         let (ml, mr, mt, mb) = (70.0, 150.0, 40.0, 50.0);
-        let vals = self.series.iter().flat_map(|s| s.2.iter()).flat_map(|&(m, e)| {
-            let e = if e.is_finite() { e } else { 0.0 };
-            [m - e, m + e]
-        });
+        let vals = self
+            .series
+            .iter()
+            .flat_map(|s| s.2.iter())
+            .flat_map(|&(m, e)| {
+                let e = if e.is_finite() { e } else { 0.0 };
+                [m - e, m + e]
+            });
         let finite: Vec<f64> = vals.filter(|v| v.is_finite()).collect();
         let (lo, hi) = min_max(&finite).unwrap_or((0.0, 1.0));
         let (y0, mut y1) = (lo.min(0.0), hi.max(0.0));
@@ -403,8 +407,16 @@ mod tests {
             y_label: "y".into(),
             groups: vec!["A".into(), "B".into()],
             series: vec![
-                ("s0".into(), PALETTE[0].into(), vec![(0.5, 0.1), (f64::NAN, 0.0)]),
-                ("s1".into(), PALETTE[1].into(), vec![(0.2, f64::NAN), (0.7, 0.2)]),
+                (
+                    "s0".into(),
+                    PALETTE[0].into(),
+                    vec![(0.5, 0.1), (f64::NAN, 0.0)],
+                ),
+                (
+                    "s1".into(),
+                    PALETTE[1].into(),
+                    vec![(0.2, f64::NAN), (0.7, 0.2)],
+                ),
             ],
         };
         let svg = c.to_svg();

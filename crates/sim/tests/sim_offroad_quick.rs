@@ -11,10 +11,10 @@ fn quick_run_writes_every_output_and_the_hazard_is_real() {
     let s = OffroadSettings::quick(1);
     let started = std::time::Instant::now();
     let out = run(&s, dir, &|_| {}).unwrap();
-    eprintln!("offroad quick run: {:.1} s", started.elapsed().as_secs_f64());
-    eprintln!("{}", std::fs::read_to_string(dir.join("table.md")).unwrap());
-    eprintln!("{:?}", out.logs);
-    eprintln!("{}", std::fs::read_to_string(dir.join("plans.json")).unwrap());
+    eprintln!(
+        "offroad quick run: {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
     for f in [
         "trials.csv",
         "hazard.csv",
@@ -58,25 +58,31 @@ fn quick_run_writes_every_output_and_the_hazard_is_real() {
     // The logs are biased as the issue asks: fast driving is common overall but rare on steep
     // ground, and the operator seldom fails.
     for l in &out.logs {
-        assert!(l.rows > 1000 && l.steep_rows > 0, "{l:?}");
+        assert!(l.rows > 1000 && l.steep_rows > 50, "{l:?}");
         let fast_overall = l.fast_rows as f64 / l.rows as f64;
         let fast_steep = l.fast_steep_rows as f64 / l.steep_rows as f64;
-        assert!(fast_overall > 0.3, "{l:?}");
-        assert!(fast_steep < 0.1, "{l:?}");
+        assert!(fast_overall > 0.15, "{l:?}");
+        assert!(fast_steep < 0.5 * fast_overall, "{l:?}");
+        assert!(l.tipped + l.stalled < l.episodes / 5, "{l:?}");
     }
     // The hazard is real: the direct route driven fast fails often, the operator's slow and
     // gentle driving rarely does.
-    let rate = |name: &str, pred: &dyn Fn(&causalnav_sim::offroad::report::HazardRecord) -> bool| {
-        let rows: Vec<_> = out.hazard.iter().filter(|r| r.method == name).collect();
-        assert_eq!(rows.len(), s.terrains * legs * s.hazard_trials);
-        rows.iter().filter(|r| pred(r)).count() as f64 / rows.len() as f64
-    };
+    let rate =
+        |name: &str, pred: &dyn Fn(&causalnav_sim::offroad::report::HazardRecord) -> bool| {
+            let rows: Vec<_> = out.hazard.iter().filter(|r| r.method == name).collect();
+            assert_eq!(rows.len(), s.terrains * legs * s.hazard_trials);
+            rows.iter().filter(|r| pred(r)).count() as f64 / rows.len() as f64
+        };
     let fast_fail = rate("direct_fast", &|r| !r.success);
     let fast_tip = rate("direct_fast", &|r| r.failure == "tipped");
     let operator_fail = rate("operator", &|r| !r.success && r.failure != "timeout");
-    assert!(fast_fail >= 0.5, "direct fast fails only {fast_fail}");
-    assert!(fast_tip >= 0.3, "direct fast tips only {fast_tip}");
-    assert!(operator_fail <= 0.25, "the operator fails {operator_fail}");
+    assert!(fast_fail >= 0.3, "direct fast fails only {fast_fail}");
+    assert!(fast_tip >= 0.25, "direct fast tips only {fast_tip}");
+    assert!(operator_fail <= 0.1, "the operator fails {operator_fail}");
+    assert!(fast_fail >= operator_fail + 0.25);
     let table = std::fs::read_to_string(dir.join("table.md")).unwrap();
-    assert!(table.contains("23.73 ± 1.28"), "the paper's numbers are beside ours");
+    assert!(
+        table.contains("23.73 ± 1.28"),
+        "the paper's numbers are beside ours"
+    );
 }

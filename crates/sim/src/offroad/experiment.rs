@@ -8,7 +8,9 @@ use super::operator::{
     OperatorSettings,
 };
 use super::planning::{plan_leg, OffroadPlanning, PlanningError};
-use super::report::{write_csv, write_outputs, HazardRecord, OffroadTable, PathRecord, TrialRecord};
+use super::report::{
+    write_csv, write_outputs, HazardRecord, OffroadTable, PathRecord, TrialRecord,
+};
 use super::terrain::{Terrain, TerrainSettings};
 use super::vehicle::GroundShape;
 use crate::mass::{stream_rng, Method};
@@ -304,7 +306,10 @@ fn run_terrain(
     let ids: Vec<u64> = (0..s.trials_per_leg as u64).collect();
     let hazard_ids: Vec<u64> = (0..s.hazard_trials as u64).collect();
     for (leg, &(from, to)) in legs.iter().enumerate() {
-        progress(&format!("terrain {seed}, leg {}: hazard check", leg_label(leg)));
+        progress(&format!(
+            "terrain {seed}, leg {}: hazard check",
+            leg_label(leg)
+        ));
         let fastest = s.rules.speeds.len() - 1;
         let op = s.operator.clone();
         let operator = |st: &[f64; 4], _: f64, rng: &mut StdRng| {
@@ -349,9 +354,7 @@ fn run_terrain(
             // A failed query (a state the policy cannot answer) crawls straight on.
             let fallback = s.rules.action_index(0, s.rules.turn_rates.len() / 2);
             let policy = |st: &[f64; 4], slope: f64, _: &mut StdRng| {
-                p.policy
-                    .action(st, &[slope])
-                    .map_or(fallback, |a| a.action)
+                p.policy.action(st, &[slope]).map_or(fallback, |a| a.action)
             };
             let runs: Vec<LegRun> = ids
                 .par_iter()
@@ -439,106 +442,42 @@ pub fn run(
 }
 
 #[cfg(test)]
-mod probe {
+mod tests {
     use super::*;
 
     #[test]
-    #[ignore]
-    fn probe_direct_routes() {
-        let variants: Vec<(f64, f64, f64, f64, f64)> = std::env::var("PROBE")
-            .unwrap_or("1.8,0.07,1.2,30,0.5".into())
-            .split(';')
-            .map(|v| {
-                let x: Vec<f64> = v.split(',').map(|t| t.parse().unwrap()).collect();
-                (x[0], x[1], x[2], x[3], x[4])
-            })
-            .collect();
-        for (hm, amp, wl, tip, zeta) in variants {
-            let mut s = OffroadSettings::quick(1);
-            s.rules.vehicle.damping_ratio = zeta;
-            if let Ok(v) = std::env::var("SIGMA") {
-                s.terrain.mound_sigma_m = v.parse().unwrap();
-            }
-            if let Ok(v) = std::env::var("SPEEDS") {
-                s.rules.speeds = v.split(',').map(|t| t.parse().unwrap()).collect();
-            }
-            s.terrain.mound_height_m = hm;
-            s.terrain.bump_amplitude_m = amp;
-            s.terrain.bump_wavelength_m = wl;
-            s.rules.tip_tilt_rad = tip.to_radians();
-            let mut line = format!("H {hm} A {amp} wl {wl} tip {tip} z {zeta}:");
-            for speed in 0..s.rules.speeds.len() {
-                let (mut ok, mut tipped, mut n, mut tilt) = (0, 0, 0, 0.0);
-                for seed in [1u64, 2, 3] {
-                    let terrain = Terrain::generate(&s.terrain, seed).unwrap();
-                    let ground = GroundShape::of(&terrain.map);
-                    for &(from, to) in terrain.legs().iter() {
-                        let ctl = direct_controller(&s.rules, to, speed);
-                        for trial in 0..4 {
-                            let r = drive_leg(&terrain, &ground, &s, from, to, seed, trial, &ctl).unwrap();
-                            n += 1;
-                            ok += usize::from(r.success);
-                            tipped += usize::from(r.failure == Some(Failure::Tipped));
-                            tilt += r.max_tilt_deg;
-                        }
-                    }
-                }
-                line += &format!(" | v{speed}: ok {ok}/{n} tip {tipped} maxtilt {:.1}", tilt / n as f64);
-            }
-            println!("{line}");
-        }
-    }
-}
-
-#[cfg(test)]
-mod probe_morel {
-    use super::*;
-
-    #[test]
-    #[ignore]
-    fn probe_morel_start() {
-        let s = OffroadSettings::quick(1);
+    fn the_direct_route_at_a_crawl_reaches_the_waypoint_on_flat_ground() {
+        // No mounds, no hills: the direct controller must arrive, and the trial must say so.
+        let mut s = OffroadSettings::quick(1);
+        s.terrain.gentle_hills = 0;
+        s.terrain.mound_height_m = 0.0;
+        s.terrain.bump_amplitude_m = 0.0;
         let terrain = Terrain::generate(&s.terrain, 1).unwrap();
         let ground = GroundShape::of(&terrain.map);
-        let (data, _) = log_operator(&terrain, &ground, &s.rules, &s.operator, "m", s.log_episodes, s.log_steps, 1u64.wrapping_add(7777)).unwrap();
-        let data = Arc::new(data);
         let (from, to) = terrain.legs()[0];
-        for morel in [false, true] {
-            let p = plan_leg(&data, &terrain.map, EstimatorKind::Regression, morel, from, to, &s.planning).unwrap();
-            println!("morel {morel}: halted {} support {}", p.halted, p.support);
-            for (x, y, h, v) in [(8.0, 8.0, 0.0, 0.0), (8.0, 8.0, 0.0, 0.5), (8.0, 8.0, 0.0, 1.0), (12.0, 8.0, 0.0, 2.0), (8.0, 8.0, 1.0, 0.5), (12.0, 4.0, 0.0, 1.5)] {
-                let sl = slope_at(&terrain, x, y).unwrap();
-                let a = p.policy.action(&[x, y, h, v], &[sl]).unwrap();
-                println!("  ({x},{y},{h},{v}) slope {sl:.2}: a {} value {:.1} q {:?} oos {}", a.action, a.value, a.q_values.iter().map(|q| (q * 10.0).round() / 10.0).collect::<Vec<_>>(), a.out_of_support);
-            }
-        }
-    }
-}
-
-#[cfg(test)]
-mod probe_run {
-    use super::*;
-
-    fn env(name: &str, default: f64) -> f64 {
-        std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+        let ctl = direct_controller(&s.rules, to, 0);
+        let r = drive_leg(&terrain, &ground, &s, from, to, 1, 0, &ctl).unwrap();
+        assert!(r.success, "{:?}", r.failure);
+        assert!(r.failure.is_none());
+        assert!(
+            r.mean_abs_pitch_deg < 1.0,
+            "flat ground, pitch {}",
+            r.mean_abs_pitch_deg
+        );
+        let dist = (to[0] - from[0]).hypot(to[1] - from[1]);
+        // At 0.5 m/s the time is about the distance over the speed.
+        assert!(
+            r.time_s > dist / 0.6 && r.time_s < dist / 0.35,
+            "time {}",
+            r.time_s
+        );
+        assert_eq!(r.fast_share, 0.0);
     }
 
     #[test]
-    #[ignore]
-    fn probe_run() {
-        let mut s = OffroadSettings::quick(env("SEED", 1.0) as u64);
-        s.operator.hurry = env("HURRY", s.operator.hurry);
-        s.operator.explore = env("EXPLORE", s.operator.explore);
-        s.terrains = env("TERRAINS", 1.0) as usize;
-        s.trials_per_leg = env("TRIALS", 4.0) as usize;
-        s.planning.headings = env("HEADINGS", s.planning.headings as f64) as usize;
-        s.planning.spacing_m = env("SPACING", s.planning.spacing_m);
-        s.log_episodes = env("EPISODES", s.log_episodes as f64) as usize;
-        let out = std::path::PathBuf::from("/tmp/oprobe");
-        let o = run(&s, &out, &|w| eprintln!("{w}")).unwrap();
-        println!("{}", o.table.markdown());
-        for l in &o.logs {
-            println!("rows {} steep {} fast_steep {} fast {} tipped {}", l.rows, l.steep_rows, l.fast_steep_rows, l.fast_rows, l.tipped);
-        }
+    fn leg_labels_follow_the_paper() {
+        assert_eq!(leg_label(0), "A");
+        assert_eq!(leg_label(2), "C");
+        assert_eq!(leg_label(3), "D3");
     }
 }

@@ -252,10 +252,7 @@ fn next_target<R: Rng + ?Sized>(
         let m = terrain.mounds[rng.random_range(0..terrain.mounds.len())];
         let p = [2.0 * m.x - at[0], 2.0 * m.y - at[1]];
         let m3 = 3.0;
-        return [
-            p[0].clamp(x0 + m3, x1 - m3),
-            p[1].clamp(y0 + m3, y1 - m3),
-        ];
+        return [p[0].clamp(x0 + m3, x1 - m3), p[1].clamp(y0 + m3, y1 - m3)];
     }
     gentle_point(terrain, 1.0, 3.0, rng)
 }
@@ -371,4 +368,59 @@ pub fn log_operator(
         }
     }
     Ok((b.finish()?, sum))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::offroad::terrain::TerrainSettings;
+
+    #[test]
+    fn the_operator_is_slow_on_steep_ground_and_fast_on_flat() {
+        let rules = FieldRules::default();
+        let op = OperatorSettings::default();
+        let t = Terrain::generate(&TerrainSettings::default(), 2).unwrap();
+        let m = t.mounds[0];
+        let fast = |p: &[f64]| p[rules.action_index(2, 0)..].iter().sum::<f64>();
+        // Facing the mound's flank from its foot.
+        let at = [m.x - 1.5 * m.sigma, m.y, 0.0, 0.5];
+        for mode in [Mode::Avoid, Mode::Crawl] {
+            let p = operator_distribution(&op, &rules, &t, at, [m.x + 8.0, m.y], mode);
+            assert!((p.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+            // Only exploration drives fast here.
+            assert!(
+                (fast(&p) - op.explore / 3.0).abs() < 1e-12,
+                "{mode:?} {p:?}"
+            );
+        }
+        let p = operator_distribution(&op, &rules, &t, at, [m.x + 8.0, m.y], Mode::Hurry);
+        assert!(fast(&p) > 0.9);
+        // On flat ground, heading at the target: mostly fast.
+        let flat = Terrain::generate(
+            &TerrainSettings {
+                gentle_hills: 0,
+                mound_height_m: 0.0,
+                bump_amplitude_m: 0.0,
+                ..TerrainSettings::default()
+            },
+            2,
+        )
+        .unwrap();
+        let p = operator_distribution(
+            &op,
+            &rules,
+            &flat,
+            [10.0, 10.0, 0.0, 1.0],
+            [20.0, 10.0],
+            Mode::Avoid,
+        );
+        let expect = (1.0 - op.explore) * op.fast_on_flat + op.explore / 3.0;
+        assert!((fast(&p) - expect).abs() < 1e-12, "{p:?}");
+    }
+
+    #[test]
+    fn angle_diff_wraps() {
+        assert!((angle_diff(3.0, -3.0) - (6.0 - std::f64::consts::TAU)).abs() < 1e-12);
+        assert!((angle_diff(0.5, 0.2) - 0.3).abs() < 1e-12);
+    }
 }

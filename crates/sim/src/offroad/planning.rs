@@ -112,7 +112,10 @@ pub struct PlannedLeg {
 fn lattice_through(at: f64, lo: f64, hi: f64, h: f64) -> ([f64; 2], usize) {
     let below = ((at - lo) / h).ceil().max(0.0);
     let above = ((hi - at) / h).ceil().max(0.0);
-    ([at - below * h, at + above * h], (below + above) as usize + 1)
+    (
+        [at - below * h, at + above * h],
+        (below + above) as usize + 1,
+    )
 }
 
 impl OffroadPlanning {

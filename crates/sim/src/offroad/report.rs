@@ -86,9 +86,24 @@ pub struct PathRecord {
 /// The paper's Table II (DR and RG on the Jackal, 10 runs each): per waypoint, success rate,
 /// traversal time (s) and mean pitch (degrees), each (DR, RG); the ± are the paper's.
 pub const PAPER_TABLE_II: [(&str, [f64; 2], [(f64, f64); 2], [(f64, f64); 2]); 3] = [
-    ("A", [0.8, 0.5], [(23.73, 1.28), (21.62, 2.11)], [(1.91, 0.67), (2.93, 0.81)]),
-    ("B", [0.6, 0.3], [(21.76, 3.88), (26.27, 4.6)], [(3.48, 1.2), (4.79, 0.77)]),
-    ("C", [0.9, 0.8], [(34.66, 1.7), (31.66, 2.21)], [(2.41, 0.46), (2.42, 1.02)]),
+    (
+        "A",
+        [0.8, 0.5],
+        [(23.73, 1.28), (21.62, 2.11)],
+        [(1.91, 0.67), (2.93, 0.81)],
+    ),
+    (
+        "B",
+        [0.6, 0.3],
+        [(21.76, 3.88), (26.27, 4.6)],
+        [(3.48, 1.2), (4.79, 0.77)],
+    ),
+    (
+        "C",
+        [0.9, 0.8],
+        [(34.66, 1.7), (31.66, 2.21)],
+        [(2.41, 0.46), (2.42, 1.02)],
+    ),
 ];
 
 /// One cell: success rate, traversal time of successes, mean |pitch| of successes.
@@ -116,7 +131,10 @@ pub struct OffroadTable {
 }
 
 fn cell_of(rows: &[&TrialRecord]) -> Cell {
-    let success: Vec<f64> = rows.iter().map(|r| f64::from(u8::from(r.success))).collect();
+    let success: Vec<f64> = rows
+        .iter()
+        .map(|r| f64::from(u8::from(r.success)))
+        .collect();
     let ok: Vec<&&TrialRecord> = rows.iter().filter(|r| r.success).collect();
     let fails = rows.iter().filter(|r| !r.success).count();
     let tipped = rows.iter().filter(|r| r.failure == "tipped").count();
@@ -208,34 +226,40 @@ impl OffroadTable {
 
     /// One bar chart per metric: (file name, SVG).
     pub fn charts(&self) -> Vec<(&'static str, String)> {
-        let metric = |title: &str, y: &str, pick: &dyn Fn(&Cell) -> MeanCi| BarChart {
-            title: title.into(),
-            y_label: y.into(),
-            groups: self.legs.iter().map(|l| format!("→ {l}")).collect(),
-            series: self
-                .methods
-                .iter()
-                .enumerate()
-                .map(|(m, name)| {
-                    (
-                        name.clone(),
-                        PALETTE[m % PALETTE.len()].to_string(),
-                        self.cells
-                            .iter()
-                            .map(|row| {
-                                let c = pick(&row[m]);
-                                (c.mean, c.half_width)
-                            })
-                            .collect(),
-                    )
-                })
-                .collect(),
-        }
-        .to_svg();
+        let metric = |title: &str, y: &str, pick: &dyn Fn(&Cell) -> MeanCi| {
+            BarChart {
+                title: title.into(),
+                y_label: y.into(),
+                groups: self.legs.iter().map(|l| format!("→ {l}")).collect(),
+                series: self
+                    .methods
+                    .iter()
+                    .enumerate()
+                    .map(|(m, name)| {
+                        (
+                            name.clone(),
+                            PALETTE[m % PALETTE.len()].to_string(),
+                            self.cells
+                                .iter()
+                                .map(|row| {
+                                    let c = pick(&row[m]);
+                                    (c.mean, c.half_width)
+                                })
+                                .collect(),
+                        )
+                    })
+                    .collect(),
+            }
+            .to_svg()
+        };
         vec![
             (
                 "success.svg",
-                metric("Success rate per leg (mean ± 95% CI)", "success rate", &|c| c.success),
+                metric(
+                    "Success rate per leg (mean ± 95% CI)",
+                    "success rate",
+                    &|c| c.success,
+                ),
             ),
             (
                 "time.svg",
@@ -301,7 +325,11 @@ pub fn terrain_svg(terrain: &Terrain, paths: &[PathRecord], methods: &[String]) 
         w + legend,
         w + legend
     );
-    let _ = writeln!(s, r#"<rect width="{}" height="{h}" fill="white"/>"#, w + legend);
+    let _ = writeln!(
+        s,
+        r#"<rect width="{}" height="{h}" fill="white"/>"#,
+        w + legend
+    );
     let cells = 80;
     let (dx, dy) = ((x1 - x0) / cells as f64, (y1 - y0) / cells as f64);
     let heights: Vec<f64> = (0..cells * cells)
@@ -351,7 +379,11 @@ pub fn terrain_svg(terrain: &Terrain, paths: &[PathRecord], methods: &[String]) 
                 s,
                 r#"<polyline points="{}" fill="none" stroke="{colour}" stroke-width="1.6" stroke-opacity="0.85"{}/>"#,
                 pts.join(" "),
-                if p.success { "" } else { r#" stroke-dasharray="4 3""# }
+                if p.success {
+                    ""
+                } else {
+                    r#" stroke-dasharray="4 3""#
+                }
             );
             if let (false, Some(end)) = (p.success, p.path.last()) {
                 let _ = writeln!(
@@ -373,7 +405,11 @@ pub fn terrain_svg(terrain: &Terrain, paths: &[PathRecord], methods: &[String]) 
         );
     }
     for (k, p) in terrain.waypoints.iter().enumerate() {
-        let label = if k == 0 { "S".to_string() } else { leg_label(k - 1) };
+        let label = if k == 0 {
+            "S".to_string()
+        } else {
+            leg_label(k - 1)
+        };
         let _ = writeln!(
             s,
             r#"<circle cx="{:.1}" cy="{:.1}" r="6" fill="black"/><text x="{:.1}" y="{:.1}" font-size="16" font-weight="bold">{label}</text>"#,

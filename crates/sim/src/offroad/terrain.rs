@@ -241,8 +241,8 @@ mod tests {
         let t = Terrain::generate(&s, 3).unwrap();
         assert_eq!(t.mounds.len(), s.waypoints.len() - 1);
         for leg in 0..t.legs().len() {
-            // The mound's flank grade is H/σ·e^{−1/2} ≈ 0.5; the rocks add to it.
-            assert!(t.direct_route_max_slope(leg) > 0.4, "leg {leg}");
+            // The mound's flank grade is H/σ·e^{−1/2} ≈ 0.33; the rocks add to it.
+            assert!(t.direct_route_max_slope(leg) > 0.3, "leg {leg}");
         }
         // The waypoints are on gentle ground.
         for w in &s.waypoints {

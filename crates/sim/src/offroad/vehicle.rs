@@ -296,7 +296,8 @@ impl OffroadVehicle {
         for _ in 0..self.substeps {
             let v = self.state().speed;
             // Speed loop with a saturated drive force (the source of stalls on steep grades).
-            let force = (p.speed_gain * p.mass_kg * (cmd.speed - v)).clamp(-p.max_drive_n, p.max_drive_n);
+            let force =
+                (p.speed_gain * p.mass_kg * (cmd.speed - v)).clamp(-p.max_drive_n, p.max_drive_n);
             // The turn rate through a bicycle model: tan δ = ω L / v, at a floor speed so that
             // the command still turns the wheels at a crawl.
             let steer = (cmd.turn_rate * p.wheelbase_m / v.abs().max(0.3))
@@ -361,73 +362,103 @@ impl OffroadVehicle {
 }
 
 #[cfg(test)]
-mod probe {
+mod tests {
     use super::*;
-    use crate::offroad::terrain::{Terrain, TerrainSettings};
+    use causalnav_core::terrain::MapGeometry;
 
-    #[test]
-    #[ignore]
-    fn probe_speeds_over_the_mound() {
-        let t = Terrain::generate(&TerrainSettings::default(), 1).unwrap();
-        let ground = GroundShape::of(&t.map);
-        for leg in 0..3 {
-            let (a, b) = t.legs()[leg];
-            let heading = (b[1] - a[1]).atan2(b[0] - a[0]);
-            for v in [0.4, 0.8, 1.2, 1.6, 2.0, 2.5] {
-                let mut car =
-                    OffroadVehicle::new(OffroadVehicleParams::default(), &ground, &t.map, a[0], a[1], heading, 0.0).unwrap();
-                let (mut max_tilt, mut max_pitch, mut air, mut min_contact) = (0.0f64, 0.0f64, 0, 4);
-                let mut time = 0.0;
-                let mut s = car.state();
-                for k in 0..400 {
-                    car.step(DriveCommand { speed: v, turn_rate: 0.0 });
-                    s = car.state();
-                    max_tilt = max_tilt.max(s.tilt);
-                    max_pitch = max_pitch.max(s.pitch.abs());
-                    if s.wheels_in_contact < 2 { air += 1; }
-                    min_contact = min_contact.min(s.wheels_in_contact);
-                    time = (k + 1) as f64 * 0.2;
-                    if (s.x - b[0]).hypot(s.y - b[1]) < 1.0 || s.tilt > 1.2 { break; }
-                }
-                println!("leg {leg} v {v}: t {time:.1} end ({:.1},{:.1}) dist_to_goal {:.1} max_tilt {:.1}° max_pitch {:.1}° air {air} minc {min_contact} speed {:.2}",
-                    s.x, s.y, (s.x - b[0]).hypot(s.y - b[1]), max_tilt.to_degrees(), max_pitch.to_degrees(), s.speed);
-            }
-        }
+    /// A plane rising along x with grade `g`, 20 m square at 0.25 m.
+    fn plane(g: f64) -> ElevationMap {
+        let n = 81u32;
+        let geometry = MapGeometry {
+            origin_x: 0.0,
+            origin_y: 0.0,
+            resolution: 0.25,
+            cols: n,
+            rows: n,
+        };
+        let heights = (0..n * n)
+            .map(|k| (g * f64::from(k % n) * 0.25) as f32)
+            .collect();
+        ElevationMap::new(geometry, heights).unwrap()
     }
-}
 
-#[cfg(test)]
-mod probe2 {
-    use super::*;
-    use crate::offroad::terrain::{Terrain, TerrainSettings};
+    fn drive(map: &ElevationMap, heading: f64, cmd: DriveCommand, steps: usize) -> BodyState {
+        let ground = GroundShape::of(map);
+        let p = OffroadVehicleParams::default();
+        let mut car = OffroadVehicle::new(p, &ground, map, 5.0, 10.0, heading, 0.0).unwrap();
+        for _ in 0..steps {
+            car.step(cmd);
+        }
+        car.state()
+    }
 
     #[test]
-    #[ignore]
-    fn probe_heightfield_matches_map() {
-        let t = Terrain::generate(&TerrainSettings::default(), 1).unwrap();
-        let ground = GroundShape::of(&t.map);
-        let mut world = PhysicsWorld::new();
-        world.insert(
-            RigidBodyBuilder::fixed().translation(ground.centre),
-            ColliderBuilder::new(ground.shape.clone()),
+    fn on_flat_ground_it_tracks_the_speed_and_stays_level() {
+        let s = drive(
+            &plane(0.0),
+            0.0,
+            DriveCommand {
+                speed: 1.0,
+                turn_rate: 0.0,
+            },
+            25,
         );
-        world.step();
-        for (x, y) in [(8.0, 8.0), (21.0, 8.5), (30.0, 20.0), (35.0, 35.0), (5.0, 40.0)] {
-            let qp = world.broad_phase.as_query_pipeline(
-                world.narrow_phase.query_dispatcher(),
-                &world.bodies,
-                &world.colliders,
-                QueryFilter::default(),
-            );
-            let ray = Ray::new(Vector::new(x as Real, 50.0, -y as Real), Vector::new(0.0, -1.0, 0.0));
-            let hit = qp.cast_ray(&ray, 100.0, true).map(|(_, toi)| 50.0 - toi);
-            println!("({x},{y}) map {:.3} ray {:?}", t.map.elevation(x, y).unwrap(), hit);
-        }
-        let mut car = OffroadVehicle::new(OffroadVehicleParams::default(), &ground, &t.map, 8.0, 8.0, 0.0, 0.0).unwrap();
-        for k in 0..30 {
-            car.step(DriveCommand { speed: 0.5, turn_rate: 0.0 });
-            let s = car.state();
-            if k % 3 == 0 { println!("{k} {:.2} {:.2} h {:.2} v {:.2} pitch {:.1} tilt {:.1} c {}", s.x, s.y, s.heading, s.speed, s.pitch.to_degrees(), s.tilt.to_degrees(), s.wheels_in_contact); }
-        }
+        assert!((s.speed - 1.0).abs() < 0.15, "speed {}", s.speed);
+        assert!(s.tilt.to_degrees() < 2.0);
+        assert!(s.x > 8.0 && (s.y - 10.0).abs() < 0.5, "({}, {})", s.x, s.y);
+        assert_eq!(s.wheels_in_contact, 4);
+    }
+
+    #[test]
+    fn pitch_follows_the_grade_uphill_and_the_turn_rate_turns_left() {
+        let g = 0.2;
+        let s = drive(
+            &plane(g),
+            0.0,
+            DriveCommand {
+                speed: 0.5,
+                turn_rate: 0.0,
+            },
+            20,
+        );
+        // Nose up by about atan(0.2) ≈ 11.3° (the heightfield's x is the map's x).
+        assert!(
+            (s.pitch - g.atan()).abs() < 0.05,
+            "pitch {}",
+            s.pitch.to_degrees()
+        );
+        let s = drive(
+            &plane(0.0),
+            0.0,
+            DriveCommand {
+                speed: 1.0,
+                turn_rate: 0.5,
+            },
+            10,
+        );
+        assert!(s.heading > 0.4 && s.heading < 1.4, "heading {}", s.heading);
+    }
+
+    #[test]
+    fn invalid_params_are_named() {
+        let p = OffroadVehicleParams {
+            mass_kg: 0.0,
+            ..OffroadVehicleParams::default()
+        };
+        assert_eq!(
+            p.validate(),
+            Err(OffroadVehicleError::NotPositive {
+                name: "mass_kg",
+                value: 0.0
+            })
+        );
+        let p = OffroadVehicleParams {
+            control_period: 0.21,
+            ..OffroadVehicleParams::default()
+        };
+        assert!(matches!(
+            p.validate(),
+            Err(OffroadVehicleError::ControlPeriod(_))
+        ));
     }
 }
