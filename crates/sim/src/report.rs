@@ -251,8 +251,19 @@ pub struct BarChart {
     pub y_label: String,
     /// Group labels along the x axis.
     pub groups: Vec<String>,
-    /// Per series: legend label, colour and one (mean, half-width) per group; NaN means no bar.
-    pub series: Vec<(String, String, Vec<(f64, f64)>)>,
+    /// The series, one bar per group each.
+    pub series: Vec<BarSeries>,
+}
+
+/// One series of a [`BarChart`].
+#[derive(Debug, Clone)]
+pub struct BarSeries {
+    /// Legend label.
+    pub name: String,
+    /// SVG colour.
+    pub colour: String,
+    /// One (mean, CI half-width) per group; a NaN mean draws no bar, a NaN half-width no whisker.
+    pub values: Vec<(f64, f64)>,
 }
 
 impl BarChart {
@@ -263,7 +274,7 @@ impl BarChart {
         let vals = self
             .series
             .iter()
-            .flat_map(|s| s.2.iter())
+            .flat_map(|s| s.values.iter())
             .flat_map(|&(m, e)| {
                 let e = if e.is_finite() { e } else { 0.0 };
                 [m - e, m + e]
@@ -310,8 +321,9 @@ impl BarChart {
         let bar_w = group_w * 0.8 / self.series.len().max(1) as f64;
         for (g, label) in self.groups.iter().enumerate() {
             let gx = ml + group_w * g as f64 + group_w * 0.1;
-            for (k, (_, colour, values)) in self.series.iter().enumerate() {
-                let Some(&(m, e)) = values.get(g) else {
+            for (k, ser) in self.series.iter().enumerate() {
+                let colour = &ser.colour;
+                let Some(&(m, e)) = ser.values.get(g) else {
                     continue;
                 };
                 if !m.is_finite() {
@@ -351,16 +363,17 @@ impl BarChart {
             py(0.0),
             py(0.0)
         );
-        for (k, (name, colour, _)) in self.series.iter().enumerate() {
+        for (k, ser) in self.series.iter().enumerate() {
             let ly = mt + 14.0 + 20.0 * k as f64;
             let lx = w - mr + 12.0;
             let _ = writeln!(
                 s,
-                r#"<rect x="{lx}" y="{}" width="12" height="12" fill="{colour}"/><text x="{}" y="{}">{}</text>"#,
+                r#"<rect x="{lx}" y="{}" width="12" height="12" fill="{}"/><text x="{}" y="{}">{}</text>"#,
                 ly - 10.0,
+                ser.colour,
                 lx + 18.0,
                 ly,
-                escape(name)
+                escape(&ser.name)
             );
         }
         s.push_str("</svg>\n");
@@ -407,16 +420,16 @@ mod tests {
             y_label: "y".into(),
             groups: vec!["A".into(), "B".into()],
             series: vec![
-                (
-                    "s0".into(),
-                    PALETTE[0].into(),
-                    vec![(0.5, 0.1), (f64::NAN, 0.0)],
-                ),
-                (
-                    "s1".into(),
-                    PALETTE[1].into(),
-                    vec![(0.2, f64::NAN), (0.7, 0.2)],
-                ),
+                BarSeries {
+                    name: "s0".into(),
+                    colour: PALETTE[0].into(),
+                    values: vec![(0.5, 0.1), (f64::NAN, 0.0)],
+                },
+                BarSeries {
+                    name: "s1".into(),
+                    colour: PALETTE[1].into(),
+                    values: vec![(0.2, f64::NAN), (0.7, 0.2)],
+                },
             ],
         };
         let svg = c.to_svg();

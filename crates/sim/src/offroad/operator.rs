@@ -284,6 +284,7 @@ pub struct LogSummary {
 
 /// `episodes` operator episodes of at most `steps` control steps on `terrain`, stream `seed`.
 /// A failed step is logged with speed [`FAILED_SPEED`] and ends the episode.
+#[allow(clippy::too_many_arguments)]
 pub fn log_operator(
     terrain: &Terrain,
     ground: &GroundShape,

@@ -4,7 +4,7 @@
 use super::experiment::{leg_label, LegRun, OffroadError, OffroadSettings, PlanRecord, METHODS};
 use super::operator::LogSummary;
 use super::terrain::Terrain;
-use crate::report::{mean_ci95, BarChart, MeanCi, PALETTE};
+use crate::report::{mean_ci95, BarChart, BarSeries, MeanCi, PALETTE};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 use std::io;
@@ -83,33 +83,47 @@ pub struct PathRecord {
     pub path: Vec<[f64; 2]>,
 }
 
-/// The paper's Table II (DR and RG on the Jackal, 10 runs each): per waypoint, success rate,
-/// traversal time (s) and mean pitch (degrees), each (DR, RG); the ± are the paper's.
-pub const PAPER_TABLE_II: [(&str, [f64; 2], [(f64, f64); 2], [(f64, f64); 2]); 3] = [
-    (
-        "A",
-        [0.8, 0.5],
-        [(23.73, 1.28), (21.62, 2.11)],
-        [(1.91, 0.67), (2.93, 0.81)],
-    ),
-    (
-        "B",
-        [0.6, 0.3],
-        [(21.76, 3.88), (26.27, 4.6)],
-        [(3.48, 1.2), (4.79, 0.77)],
-    ),
-    (
-        "C",
-        [0.9, 0.8],
-        [(34.66, 1.7), (31.66, 2.21)],
-        [(2.41, 0.46), (2.42, 1.02)],
-    ),
+/// One waypoint row of the paper's Table II; each pair is (DR, RG), times and pitches as
+/// (mean, the paper's ±).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PaperRow {
+    /// Waypoint label.
+    pub waypoint: &'static str,
+    /// Success rate.
+    pub success: [f64; 2],
+    /// Traversal time, s.
+    pub time: [(f64, f64); 2],
+    /// Mean pitch θ_y, degrees.
+    pub pitch: [(f64, f64); 2],
+}
+
+/// The paper's Table II (DR and RG on the Jackal, 10 runs each).
+pub const PAPER_TABLE_II: [PaperRow; 3] = [
+    PaperRow {
+        waypoint: "A",
+        success: [0.8, 0.5],
+        time: [(23.73, 1.28), (21.62, 2.11)],
+        pitch: [(1.91, 0.67), (2.93, 0.81)],
+    },
+    PaperRow {
+        waypoint: "B",
+        success: [0.6, 0.3],
+        time: [(21.76, 3.88), (26.27, 4.6)],
+        pitch: [(3.48, 1.2), (4.79, 0.77)],
+    },
+    PaperRow {
+        waypoint: "C",
+        success: [0.9, 0.8],
+        time: [(34.66, 1.7), (31.66, 2.21)],
+        pitch: [(2.41, 0.46), (2.42, 1.02)],
+    },
 ];
 
 /// One cell: success rate, traversal time of successes, mean |pitch| of successes.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Cell {
-    /// Success rate with its CI (over trials, all terrains pooled).
+    /// Success rate with its CI (over trials, all terrains pooled: Student-t on the 0/1
+    /// outcomes).
     pub success: MeanCi,
     /// Traversal time of successful trials, s.
     pub time: MeanCi,
@@ -117,6 +131,9 @@ pub struct Cell {
     pub pitch: MeanCi,
     /// Share of failures that were tip-overs.
     pub tipped: f64,
+    /// Success rate on each terrain, in seed order (the terrain-to-terrain spread that the
+    /// pooled CI does not show).
+    pub per_terrain: Vec<f64>,
 }
 
 /// The aggregated table: legs × methods.
@@ -138,7 +155,18 @@ fn cell_of(rows: &[&TrialRecord]) -> Cell {
     let ok: Vec<&&TrialRecord> = rows.iter().filter(|r| r.success).collect();
     let fails = rows.iter().filter(|r| !r.success).count();
     let tipped = rows.iter().filter(|r| r.failure == "tipped").count();
+    let mut seeds: Vec<u64> = rows.iter().map(|r| r.terrain).collect();
+    seeds.sort_unstable();
+    seeds.dedup();
+    let per_terrain = seeds
+        .iter()
+        .map(|&t| {
+            let on: Vec<&&TrialRecord> = rows.iter().filter(|r| r.terrain == t).collect();
+            on.iter().filter(|r| r.success).count() as f64 / on.len().max(1) as f64
+        })
+        .collect();
     Cell {
+        per_terrain,
         success: mean_ci95(&success),
         time: mean_ci95(&ok.iter().map(|r| r.time_s).collect::<Vec<_>>()),
         pitch: mean_ci95(&ok.iter().map(|r| r.mean_abs_pitch_deg).collect::<Vec<_>>()),
@@ -187,10 +215,10 @@ impl OffroadTable {
             }
         };
         let mut s = String::from(
-            "| Waypoint | Method | Success rate | Traversal time (s) | Mean \\|pitch\\| (°) | n | tip share of failures | paper success | paper time (s) | paper pitch (°) |\n|---|---|---|---|---|---|---|---|---|---|\n",
+            "| Waypoint | Method | Success rate | per terrain | Traversal time (s) | Mean \\|pitch\\| (°) | n | tip share of failures | paper success | paper time (s) | paper pitch (°) |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
         );
         for (l, leg) in self.legs.iter().enumerate() {
-            let paper = PAPER_TABLE_II.iter().find(|p| p.0 == leg);
+            let paper = PAPER_TABLE_II.iter().find(|p| p.waypoint == leg);
             for (m, method) in self.methods.iter().enumerate() {
                 let c = &self.cells[l][m];
                 let col = match method.as_str() {
@@ -200,9 +228,9 @@ impl OffroadTable {
                 };
                 let (ps, pt, pp) = match (paper, col) {
                     (Some(p), Some(k)) => (
-                        format!("{:.1}", p.1[k]),
-                        format!("{:.2} ± {:.2}", p.2[k].0, p.2[k].1),
-                        format!("{:.2} ± {:.2}", p.3[k].0, p.3[k].1),
+                        format!("{:.1}", p.success[k]),
+                        format!("{:.2} ± {:.2}", p.time[k].0, p.time[k].1),
+                        format!("{:.2} ± {:.2}", p.pitch[k].0, p.pitch[k].1),
                     ),
                     _ => ("".into(), "".into(), "".into()),
                 };
@@ -213,8 +241,13 @@ impl OffroadTable {
                 };
                 let _ = writeln!(
                     s,
-                    "| {leg} | {method} | {} | {} | {} | {} | {tip} | {ps} | {pt} | {pp} |",
+                    "| {leg} | {method} | {} | {} | {} | {} | {} | {tip} | {ps} | {pt} | {pp} |",
                     f(&c.success, 2),
+                    c.per_terrain
+                        .iter()
+                        .map(|v| format!("{v:.2}"))
+                        .collect::<Vec<_>>()
+                        .join(" / "),
                     f(&c.time, 1),
                     f(&c.pitch, 2),
                     c.success.n
@@ -235,18 +268,17 @@ impl OffroadTable {
                     .methods
                     .iter()
                     .enumerate()
-                    .map(|(m, name)| {
-                        (
-                            name.clone(),
-                            PALETTE[m % PALETTE.len()].to_string(),
-                            self.cells
-                                .iter()
-                                .map(|row| {
-                                    let c = pick(&row[m]);
-                                    (c.mean, c.half_width)
-                                })
-                                .collect(),
-                        )
+                    .map(|(m, name)| BarSeries {
+                        name: name.clone(),
+                        colour: PALETTE[m % PALETTE.len()].to_string(),
+                        values: self
+                            .cells
+                            .iter()
+                            .map(|row| {
+                                let c = pick(&row[m]);
+                                (c.mean, c.half_width)
+                            })
+                            .collect(),
                     })
                     .collect(),
             }

@@ -172,7 +172,7 @@ impl GroundShape {
         for i in 0..cols {
             for r in 0..rows {
                 let j = rows - 1 - r;
-                data.push(heights[j * cols + i] as Real);
+                data.push(heights[j * cols + i]);
             }
         }
         let sx = (cols - 1) as f64 * g.resolution;
