@@ -16,7 +16,7 @@ use std::collections::VecDeque;
 /// (docs/experiments/offroad.md, "How a failure enters the logs").
 pub const FAILED_SPEED: f64 = -1.0;
 
-/// The world every drive shares: actions, noise, failure rules and the vehicle.
+/// The world every drive shares: actions, noise, failure rules and the vehicle (§6).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FieldRules {
     /// Commanded speeds, m/s (slow to fast).
@@ -71,7 +71,7 @@ impl FieldRules {
     }
 }
 
-/// Why a drive ended early.
+/// Why a drive ended early (§6 `offroad`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Failure {
@@ -83,7 +83,7 @@ pub enum Failure {
     OffMap,
 }
 
-/// One control step's result.
+/// One control step's result (§6 `offroad`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Step {
     /// The body after the step.
@@ -92,7 +92,7 @@ pub struct Step {
     pub failure: Option<Failure>,
 }
 
-/// A drive in progress.
+/// A drive in progress (docs/design.md §6 `offroad`).
 pub struct Drive<'a> {
     terrain: &'a Terrain,
     rules: &'a FieldRules,
@@ -113,7 +113,8 @@ impl std::fmt::Debug for Drive<'_> {
     }
 }
 
-/// The planner's state vector (x, y, heading, speed) of a body.
+/// The planner's state vector (x, y, heading, speed) of a body (docs/design.md §2.2: speed
+/// is in the state because the hazard depends on it).
 pub fn state_vector(b: &BodyState) -> [f64; 4] {
     [b.x, b.y, b.heading, b.speed]
 }

@@ -23,7 +23,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use thiserror::Error;
 
-/// Everything the experiment runs with (written to `settings.json`).
+/// Everything the experiment runs with (written to `settings.json`; docs/design.md §6).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct OffroadSettings {
     /// Terrain seeds are `seed, seed + 1, …` (this many).
@@ -92,7 +92,7 @@ impl OffroadSettings {
     }
 }
 
-/// Why the experiment stopped.
+/// Why the experiment stopped (docs/design.md §6).
 #[derive(Debug, Error)]
 pub enum OffroadError {
     /// The settings are unusable.
@@ -117,10 +117,10 @@ pub enum OffroadError {
     },
 }
 
-/// The six model-based methods: (method, estimator, MOReL?), as in `mass`.
+/// The six model-based methods: (method, estimator, MOReL?), as in `mass` (§3.4, §4.5).
 pub const METHODS: [(Method, EstimatorKind, bool); 6] = crate::mass::experiment::MODEL_BASED;
 
-/// One closed-loop drive of one leg.
+/// One closed-loop drive of one leg (docs/design.md §6 `offroad`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct LegRun {
     /// Reached the waypoint.
@@ -139,7 +139,7 @@ pub struct LegRun {
     pub path: Vec<[f64; 2]>,
 }
 
-/// A controller: state (x, y, heading, v) and slope to an action index.
+/// A controller: state (x, y, heading, v) and slope to an action index (§6).
 pub type Controller<'a> = dyn Fn(&[f64; 4], f64, &mut StdRng) -> usize + Sync + 'a;
 
 /// Drive leg `from → to` once with `controller`; trial `trial`'s noise is stream
@@ -243,7 +243,7 @@ struct TerrainOutcome {
     plans: Vec<PlanRecord>,
 }
 
-/// How one plan ended (`plans.json`).
+/// How one plan ended (`plans.json`; docs/design.md §4.10).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PlanRecord {
     /// Terrain seed.
@@ -264,7 +264,7 @@ pub struct PlanRecord {
     pub mean_out_mass: f64,
 }
 
-/// Leg labels, as the paper's waypoints.
+/// Leg labels, as the paper's waypoints (docs/design.md §6).
 pub const LEG_LABELS: [&str; 3] = ["A", "B", "C"];
 
 /// The label of leg `k` (A, B, C, then D4, D5, …).
@@ -377,7 +377,7 @@ fn run_terrain(
     Ok(out)
 }
 
-/// What a run produced.
+/// What a run produced (docs/design.md §6).
 #[derive(Debug)]
 pub struct OffroadOutcome {
     /// Every trial.
@@ -392,7 +392,8 @@ pub struct OffroadOutcome {
     pub plans: Vec<PlanRecord>,
 }
 
-/// Run the experiment and write its outputs into `out`; `progress(what)` reports each stage.
+/// Run the experiment and write its outputs into `out` (docs/design.md §6); `progress(what)`
+/// reports each stage.
 pub fn run(
     s: &OffroadSettings,
     out: &Path,

@@ -16,7 +16,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-/// How the operator drives.
+/// How the operator drives (docs/design.md §6 `offroad`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct OperatorSettings {
     /// Slope above which ground counts as gentle (drive slowly and straight).
@@ -62,7 +62,7 @@ impl Default for OperatorSettings {
     }
 }
 
-/// Logging failed.
+/// Logging failed (docs/design.md §2).
 #[derive(Debug, Error)]
 pub enum LogError {
     /// The vehicle could not be built.
@@ -113,7 +113,7 @@ pub fn schema(rules: &FieldRules, map_name: &str) -> Schema {
     }
 }
 
-/// How the operator drives one errand (drawn per target; not in the logged state).
+/// How the operator drives one errand (drawn per target; not in the logged state; §6).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Mode {
     /// Steer away from steep ground (the usual).
@@ -138,7 +138,8 @@ impl Mode {
     }
 }
 
-/// The operator's action distribution at body state `s` heading for `target` in `mode`.
+/// The operator's action distribution at body state `s` heading for `target` in `mode`
+/// (the logged propensity, docs/design.md §3.3).
 pub fn operator_distribution(
     op: &OperatorSettings,
     rules: &FieldRules,
@@ -194,7 +195,7 @@ pub fn operator_distribution(
     p
 }
 
-/// Wrapped a − b in (−π, π].
+/// Wrapped a − b in (−π, π] (angles as in docs/design.md §3.1).
 pub fn angle_diff(a: f64, b: f64) -> f64 {
     let d = (a - b).rem_euclid(std::f64::consts::TAU);
     if d > std::f64::consts::PI {
@@ -204,7 +205,7 @@ pub fn angle_diff(a: f64, b: f64) -> f64 {
     }
 }
 
-/// Draw an index from a discrete distribution.
+/// Draw an index from a discrete distribution (the operator's action, §6).
 pub fn draw<R: Rng + ?Sized>(p: &[f64], rng: &mut R) -> usize {
     let total: f64 = p.iter().sum();
     let mut u = rng.random::<f64>() * total;
@@ -217,7 +218,8 @@ pub fn draw<R: Rng + ?Sized>(p: &[f64], rng: &mut R) -> usize {
     p.len().saturating_sub(1)
 }
 
-/// A random point on gentle ground (slope < `max_slope`) at least `margin` inside the map.
+/// A random point on gentle ground (slope < `max_slope`, §2.1) at least `margin` inside the
+/// map.
 pub fn gentle_point<R: Rng + ?Sized>(
     terrain: &Terrain,
     max_slope: f64,
@@ -257,7 +259,7 @@ fn next_target<R: Rng + ?Sized>(
     gentle_point(terrain, 1.0, 3.0, rng)
 }
 
-/// Counts of what the logs contain, for the report.
+/// Counts of what the logs contain, for the report (docs/design.md §6).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct LogSummary {
     /// The terrain's seed.

@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use thiserror::Error;
 
-/// Planner settings shared by every method and leg.
+/// Planner settings shared by every method and leg (docs/design.md §4.9).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct OffroadPlanning {
     /// Lattice spacing in x and y, m.
@@ -79,7 +79,7 @@ impl Default for OffroadPlanning {
     }
 }
 
-/// A planner that could not be built or solved.
+/// A planner that could not be built or solved (docs/design.md §4).
 #[derive(Debug, Error)]
 pub enum PlanningError {
     /// Estimation or planning failed.
@@ -90,7 +90,7 @@ pub enum PlanningError {
     Settings(String),
 }
 
-/// A solved leg.
+/// A solved leg (docs/design.md §4.10).
 #[derive(Debug)]
 pub struct PlannedLeg {
     /// The policy.
@@ -165,7 +165,8 @@ impl OffroadPlanning {
     }
 }
 
-/// Plan the leg `from → to` on `map` from `data` with `kind`, with or without MOReL.
+/// Plan the leg `from → to` on `map` from `data` with `kind`, with or without MOReL
+/// (docs/design.md §3–§4, §4.5).
 pub fn plan_leg(
     data: &Arc<Dataset>,
     map: &ElevationMap,

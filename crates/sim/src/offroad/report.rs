@@ -10,7 +10,7 @@ use std::fmt::Write as _;
 use std::io;
 use std::path::Path;
 
-/// One closed-loop trial of one method on one leg.
+/// One closed-loop trial of one method on one leg (docs/design.md §6).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrialRecord {
     /// Terrain seed.
@@ -67,10 +67,10 @@ impl TrialRecord {
     }
 }
 
-/// One drive of the hazard check (same columns as a trial; `method` is the controller).
+/// One drive of the hazard check (same columns as a trial; `method` is the controller; §6).
 pub type HazardRecord = TrialRecord;
 
-/// A drawn path (first terrain, first trials).
+/// A drawn path (first terrain, first trials; docs/design.md §6).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PathRecord {
     /// Leg index.
@@ -97,7 +97,7 @@ pub struct PaperRow {
     pub pitch: [(f64, f64); 2],
 }
 
-/// The paper's Table II (DR and RG on the Jackal, 10 runs each).
+/// The paper's Table II (DR and RG on the Jackal, 10 runs each; docs/design.md §6).
 pub const PAPER_TABLE_II: [PaperRow; 3] = [
     PaperRow {
         waypoint: "A",
@@ -136,7 +136,7 @@ pub struct Cell {
     pub per_terrain: Vec<f64>,
 }
 
-/// The aggregated table: legs × methods.
+/// The aggregated table: legs × methods (docs/design.md §6).
 #[derive(Debug, Clone, PartialEq)]
 pub struct OffroadTable {
     /// Leg labels.
@@ -313,7 +313,7 @@ impl OffroadTable {
     }
 }
 
-/// The hazard check as markdown: per leg and controller, success rate and tip-overs.
+/// The hazard check as markdown: per leg and controller, success rate and tip-overs (§6).
 pub fn hazard_markdown(legs: usize, hazard: &[HazardRecord]) -> String {
     let mut s = String::from(
         "| Waypoint | Controller | Success rate | Tipped | Stalled | Other failures | Mean fast share | n |\n|---|---|---|---|---|---|---|---|\n",
@@ -343,7 +343,8 @@ pub fn hazard_markdown(legs: usize, hazard: &[HazardRecord]) -> String {
     s
 }
 
-/// The terrain (elevation shading, slope > 0.3 hatched red) with each method's drawn paths.
+/// The terrain (elevation shading, slope > 0.3 in red) with each method's drawn paths
+/// (docs/design.md §2.1, §6).
 pub fn terrain_svg(terrain: &Terrain, paths: &[PathRecord], methods: &[String]) -> String {
     let [x0, x1, y0, y1] = terrain.map.geometry().extent();
     let (w, h) = (640.0, 640.0);
@@ -466,7 +467,7 @@ pub fn terrain_svg(terrain: &Terrain, paths: &[PathRecord], methods: &[String]) 
     s
 }
 
-/// Write rows as CSV.
+/// Write rows as CSV (docs/design.md §6).
 pub fn write_csv(path: &Path, records: &[TrialRecord]) -> io::Result<()> {
     let mut w = csv::Writer::from_path(path).map_err(io::Error::other)?;
     for r in records {

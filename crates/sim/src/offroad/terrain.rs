@@ -9,7 +9,7 @@ use causalnav_core::terrain::{ElevationMap, MapError, MapGeometry};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-/// How a terrain is generated (everything but the seed).
+/// How a terrain is generated (everything but the seed; docs/design.md §2.1, §6).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TerrainSettings {
     /// Side of the square map, m.
@@ -60,7 +60,7 @@ impl Default for TerrainSettings {
     }
 }
 
-/// One steep mound.
+/// One steep mound (the hazard, docs/design.md §6 `offroad`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Mound {
     /// Centre x, m.
@@ -95,7 +95,7 @@ impl Mound {
     }
 }
 
-/// A generated terrain: the map the planner reads and the simulator drives on.
+/// A generated terrain: the map the planner reads and the simulator drives on (§2.1).
 #[derive(Debug, Clone)]
 pub struct Terrain {
     /// The elevation map (the features' source and the heightfield collider).

@@ -17,7 +17,7 @@ use thiserror::Error;
 /// Standard gravity, m/s².
 pub const GRAVITY: f64 = 9.81;
 
-/// Physical settings of the vehicle (SI units); a Jackal-sized robot.
+/// Physical settings of the vehicle (SI units); a Jackal-sized robot (docs/design.md §6).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct OffroadVehicleParams {
     /// Chassis mass, kg.
@@ -69,7 +69,7 @@ impl Default for OffroadVehicleParams {
     }
 }
 
-/// Settings or a terrain that cannot be simulated.
+/// Settings or a terrain that cannot be simulated (docs/design.md §6).
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum OffroadVehicleError {
     /// A parameter is not finite or not positive.
@@ -118,7 +118,7 @@ impl OffroadVehicleParams {
     }
 }
 
-/// A (speed, turn rate) command, the differential-drive interface.
+/// A (speed, turn rate) command, the differential-drive interface (§6).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DriveCommand {
     /// Commanded forward speed, m/s.
@@ -127,7 +127,7 @@ pub struct DriveCommand {
     pub turn_rate: f64,
 }
 
-/// What the vehicle's body is doing, read from the rigid body.
+/// What the vehicle's body is doing, read from the rigid body (§6).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct BodyState {
     /// Planar x, m.
@@ -148,7 +148,8 @@ pub struct BodyState {
     pub wheels_in_contact: usize,
 }
 
-/// The terrain as a rapier heightfield shape, built once and shared by every episode on it.
+/// The terrain as a rapier heightfield shape, built once and shared by every episode on it
+/// (docs/design.md §2.1 grid).
 #[derive(Clone)]
 pub struct GroundShape {
     shape: SharedShape,
@@ -190,7 +191,7 @@ impl GroundShape {
     }
 }
 
-/// One vehicle on one terrain, stepped by rapier.
+/// One vehicle on one terrain, stepped by rapier (docs/design.md §6 `offroad`).
 pub struct OffroadVehicle {
     params: OffroadVehicleParams,
     substeps: usize,
