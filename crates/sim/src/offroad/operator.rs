@@ -10,7 +10,7 @@ use causalnav_core::estimate::{
     ActionSpec, DataError, Dataset, DatasetBuilder, DimKind, FeatureDim, Pose, Schema, StateDim,
     Transition,
 };
-use causalnav_core::terrain::MapFeature;
+use causalnav_core::terrain::{DerivedFeatures, MapFeature};
 use rand::Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -71,6 +71,9 @@ pub enum LogError {
     /// A row broke the schema.
     #[error(transparent)]
     Data(#[from] DataError),
+    /// The schema derives no feature from the map (cannot happen with [`schema`]).
+    #[error("the offroad schema derives no map feature")]
+    Schema,
 }
 
 /// The experiment's dataset schema: state (x, y, heading, v), the map's slope as the one
@@ -298,6 +301,10 @@ pub fn log_operator(
     seed: u64,
 ) -> Result<(Dataset, LogSummary), LogError> {
     let fastest = rules.speeds.len() - 1;
+    let schema = schema(rules, map_name);
+    // The rows' features come from the map as the service derives them for an upload that
+    // leaves them out (docs/design.md §2.2).
+    let derived = DerivedFeatures::of(&schema).ok_or(LogError::Schema)?;
     let per_episode: Vec<(Vec<Transition>, Option<super::env::Failure>)> = (0..episodes)
         .into_par_iter()
         .map(|e| -> Result<_, LogError> {
@@ -315,7 +322,7 @@ pub fn log_operator(
                     target = next_target(terrain, op, [s[0], s[1]], &mut rng);
                     mode = Mode::draw(op, &mut rng);
                 }
-                let Some(slope) = slope_at(terrain, s[0], s[1]) else {
+                let Ok(feature) = derived.complete(&terrain.map, &s, &[]) else {
                     break;
                 };
                 let p = operator_distribution(op, rules, terrain, s, target, mode);
@@ -330,7 +337,7 @@ pub fn log_operator(
                     episode: format!("op{e}"),
                     t: t as i64,
                     state: s.to_vec(),
-                    feature: vec![slope],
+                    feature,
                     action: a,
                     next_state: next.to_vec(),
                     propensity: Some(p[a] / p.iter().sum::<f64>()),
@@ -344,7 +351,7 @@ pub fn log_operator(
             Ok((rows, failed))
         })
         .collect::<Result<_, _>>()?;
-    let mut b = DatasetBuilder::new(schema(rules, map_name))?;
+    let mut b = DatasetBuilder::new(schema)?;
     let mut sum = LogSummary {
         terrain: terrain.seed,
         mounds: terrain.mounds.clone(),
