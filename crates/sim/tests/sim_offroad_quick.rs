@@ -80,6 +80,9 @@ fn quick_run_writes_every_output_and_the_hazard_is_real() {
     assert!(fast_tip >= 0.25, "direct fast tips only {fast_tip}");
     assert!(operator_fail <= 0.1, "the operator fails {operator_fail}");
     assert!(fast_fail >= operator_fail + 0.25);
+    // ... and it is the speed: the same straight line at a crawl tips less often.
+    let slow_tip = rate("direct_slow", &|r| r.failure == "tipped");
+    assert!(slow_tip < fast_tip, "slow {slow_tip} ≥ fast {fast_tip}");
     let table = std::fs::read_to_string(dir.join("table.md")).unwrap();
     assert!(
         table.contains("23.73 ± 1.28"),
