@@ -386,6 +386,9 @@ async fn the_job_stream_lists_the_newest_jobs_then_each_new_one() {
     let first = app
         .submit(&plan_spec(&dataset, "a", 64, "-(x*x + y*y)"))
         .await;
+    // Jobs are ordered by creation time in ms, ties by id: two submits in one millisecond
+    // would list in the order of their random ids.
+    tokio::time::sleep(Duration::from_millis(5)).await;
     let second = app
         .submit(&plan_spec(&dataset, "b", 64, "-(x*x + y*y)"))
         .await;
