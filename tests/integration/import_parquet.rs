@@ -106,8 +106,13 @@ fn frames() -> Frames {
 }
 
 fn lerobot(f: &Frames) -> Vec<u8> {
+    lerobot_with(f, Vec::new())
+}
+
+/// The LeRobot frames of `f` and the columns `extra` beside them.
+fn lerobot_with(f: &Frames, extra: Vec<(&str, ArrayRef)>) -> Vec<u8> {
     let n = f.episode.len();
-    parquet_bytes(vec![
+    let mut columns = vec![
         (
             "episode_index",
             Arc::new(Int64Array::from(f.episode.clone())) as ArrayRef,
@@ -128,7 +133,9 @@ fn lerobot(f: &Frames) -> Vec<u8> {
             "grip",
             Arc::new(Float64Array::from(vec![0.75; n])) as ArrayRef,
         ),
-    ])
+    ];
+    columns.extend(extra);
+    parquet_bytes(columns)
 }
 
 async fn import(body: Vec<u8>, query: &str) -> (Result<IngestReport, IngestError>, Dataset) {
@@ -401,28 +408,6 @@ async fn a_map_derived_column_the_file_lacks_is_filled_from_the_map() {
     }
 }
 
-/// `lerobot(f)` with a `terminal` text column beside the frames.
-fn lerobot_with_terminal(f: &Frames, terminal: ArrayRef) -> Vec<u8> {
-    let n = f.episode.len();
-    parquet_bytes(vec![
-        (
-            "episode_index",
-            Arc::new(Int64Array::from(f.episode.clone())) as ArrayRef,
-        ),
-        (
-            "frame_index",
-            Arc::new(Int64Array::from(f.frame.clone())) as ArrayRef,
-        ),
-        ("observation.state", f32_lists(&f.state, 3)),
-        ("action", f32_lists(&f.action, 2)),
-        (
-            "grip",
-            Arc::new(Float64Array::from(vec![0.75; n])) as ArrayRef,
-        ),
-        ("terminal", terminal),
-    ])
-}
-
 #[tokio::test]
 async fn a_frames_terminal_marks_the_transition_arriving_at_it() {
     let f = frames();
@@ -439,7 +424,10 @@ async fn a_frames_terminal_marks_the_transition_arriving_at_it() {
     marks[at(1, 0)] = Some("goal");
     marks[at(1, 5)] = Some("goal");
     let (report, ds) = import(
-        lerobot_with_terminal(&f, Arc::new(StringArray::from(marks))),
+        lerobot_with(
+            &f,
+            vec![("terminal", Arc::new(StringArray::from(marks)) as ArrayRef)],
+        ),
         "",
     )
     .await;
@@ -455,7 +443,10 @@ async fn a_frames_terminal_marks_the_transition_arriving_at_it() {
     let mut bad: Vec<Option<&str>> = vec![None; n];
     bad[3] = Some("tipped");
     let (err, ds) = import(
-        lerobot_with_terminal(&f, Arc::new(StringArray::from(bad))),
+        lerobot_with(
+            &f,
+            vec![("terminal", Arc::new(StringArray::from(bad)) as ArrayRef)],
+        ),
         "",
     )
     .await;
@@ -466,7 +457,13 @@ async fn a_frames_terminal_marks_the_transition_arriving_at_it() {
     );
     assert_eq!(ds.len, 0);
     let (err, _) = import(
-        lerobot_with_terminal(&f, Arc::new(Float64Array::from(vec![0.0; n]))),
+        lerobot_with(
+            &f,
+            vec![(
+                "terminal",
+                Arc::new(Float64Array::from(vec![0.0; n])) as ArrayRef,
+            )],
+        ),
         "",
     )
     .await;

@@ -138,29 +138,8 @@ impl LinePlot {
         let (x0, x1) = (x0 - xpad, x1 + xpad);
         let px = |x: f64| ml + (x - x0) / (x1 - x0) * (w - ml - mr);
         let py = |y: f64| h - mb - (y - y0) / (y1 - y0) * (h - mt - mb);
-        let mut s = String::new();
-        let _ = writeln!(
-            s,
-            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">"#
-        );
-        let _ = writeln!(s, r#"<rect width="{w}" height="{h}" fill="white"/>"#);
-        let _ = writeln!(
-            s,
-            r#"<text x="{}" y="22" text-anchor="middle" font-size="14">{}</text>"#,
-            (ml + w - mr) / 2.0,
-            escape(&self.title)
-        );
-        for t in nice_ticks(y0, y1, 6) {
-            let y = py(t);
-            let _ = writeln!(
-                s,
-                r##"<line x1="{ml}" x2="{}" y1="{y:.1}" y2="{y:.1}" stroke="#ddd"/><text x="{}" y="{:.1}" text-anchor="end">{}</text>"##,
-                w - mr,
-                ml - 6.0,
-                y + 4.0,
-                fmt_tick(t)
-            );
-        }
+        let mut s = svg_frame(w, h, ml, mr, &self.title);
+        y_grid(&mut s, (y0, y1), &py, ml, w - mr);
         for t in nice_ticks(x0, x1, 6) {
             let x = px(t);
             let _ = writeln!(
@@ -241,6 +220,38 @@ impl LinePlot {
     }
 }
 
+/// The opening of a chart's SVG: the element, a white background and the title centred over
+/// the plot area between the margins `ml` and `mr`.
+fn svg_frame(w: f64, h: f64, ml: f64, mr: f64, title: &str) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">"#
+    );
+    let _ = writeln!(s, r#"<rect width="{w}" height="{h}" fill="white"/>"#);
+    let _ = writeln!(
+        s,
+        r#"<text x="{}" y="22" text-anchor="middle" font-size="14">{}</text>"#,
+        (ml + w - mr) / 2.0,
+        escape(title)
+    );
+    s
+}
+
+/// Horizontal grid lines with their labels at nice ticks over `y0..y1`, from `ml` to `x_right`.
+fn y_grid(s: &mut String, (y0, y1): (f64, f64), py: &dyn Fn(f64) -> f64, ml: f64, x_right: f64) {
+    for t in nice_ticks(y0, y1, 6) {
+        let y = py(t);
+        let _ = writeln!(
+            s,
+            r##"<line x1="{ml}" x2="{x_right}" y1="{y:.1}" y2="{y:.1}" stroke="#ddd"/><text x="{}" y="{:.1}" text-anchor="end">{}</text>"##,
+            ml - 6.0,
+            y + 4.0,
+            fmt_tick(t)
+        );
+    }
+}
+
 /// A grouped bar chart with 95% CI whiskers: one group per category, one bar per series
 /// (used by `offroad`; docs/design.md §6).
 #[derive(Debug, Clone)]
@@ -287,29 +298,8 @@ impl BarChart {
         }
         let y1 = y1 + 0.05 * (y1 - y0);
         let py = |y: f64| h - mb - (y - y0) / (y1 - y0) * (h - mt - mb);
-        let mut s = String::new();
-        let _ = writeln!(
-            s,
-            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">"#
-        );
-        let _ = writeln!(s, r#"<rect width="{w}" height="{h}" fill="white"/>"#);
-        let _ = writeln!(
-            s,
-            r#"<text x="{}" y="22" text-anchor="middle" font-size="14">{}</text>"#,
-            (ml + w - mr) / 2.0,
-            escape(&self.title)
-        );
-        for t in nice_ticks(y0, y1, 6) {
-            let y = py(t);
-            let _ = writeln!(
-                s,
-                r##"<line x1="{ml}" x2="{}" y1="{y:.1}" y2="{y:.1}" stroke="#ddd"/><text x="{}" y="{:.1}" text-anchor="end">{}</text>"##,
-                w - mr,
-                ml - 6.0,
-                y + 4.0,
-                fmt_tick(t)
-            );
-        }
+        let mut s = svg_frame(w, h, ml, mr, &self.title);
+        y_grid(&mut s, (y0, y1), &py, ml, w - mr);
         let _ = writeln!(
             s,
             r#"<text transform="translate(18,{}) rotate(-90)" text-anchor="middle">{}</text>"#,
