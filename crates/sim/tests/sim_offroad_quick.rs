@@ -83,7 +83,20 @@ fn quick_run_writes_every_output_and_the_hazard_is_real() {
     // ... and it is the speed: the same straight line at a crawl tips less often.
     let slow_tip = rate("direct_slow", &|r| r.failure == "tipped");
     assert!(slow_tip < fast_tip, "slow {slow_tip} ≥ fast {fast_tip}");
+    // The logs' tips and stalls reach the planner as learned failure probabilities (§3.6): every
+    // plan models them, at the failure value, and they lie in [0, 1].
+    assert!(out.logs.iter().any(|l| l.tipped + l.stalled > 0));
+    for p in &out.plans {
+        let f = &p.failure;
+        assert_eq!(f.failure_value, Some(s.planning.failure_value), "{p:?}");
+        assert!(f.steep_states > 0, "{p:?}");
+        for x in [f.fast_steep, f.slow_steep, f.fast_flat, f.mean_failure_mass] {
+            assert!((0.0..=1.0).contains(&x), "{p:?}");
+        }
+        assert!(f.max_failure_mass >= f.mean_failure_mass, "{p:?}");
+    }
     let table = std::fs::read_to_string(dir.join("table.md")).unwrap();
+    assert!(table.contains("Learned failure probability"));
     assert!(
         table.contains("23.73 ± 1.28"),
         "the paper's numbers are beside ours"

@@ -11,11 +11,6 @@ use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
-/// The speed a failed transition is logged with: below every physical speed and outside the
-/// planner's speed range, so that the chain sends a learned failure to its out column
-/// (docs/experiments/offroad.md, "How a failure enters the logs").
-pub const FAILED_SPEED: f64 = -1.0;
-
 /// The world every drive shares: actions, noise, failure rules and the vehicle (§6).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FieldRules {

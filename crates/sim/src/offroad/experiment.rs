@@ -7,7 +7,7 @@ use super::operator::{
     angle_diff, draw, log_operator, operator_distribution, LogError, LogSummary, Mode,
     OperatorSettings,
 };
-use super::planning::{plan_leg, OffroadPlanning, PlanningError};
+use super::planning::{plan_leg, FailureDiagnostics, OffroadPlanning, PlanningError};
 use super::report::{
     write_csv, write_outputs, HazardRecord, OffroadTable, PathRecord, TrialRecord,
 };
@@ -262,6 +262,8 @@ pub struct PlanRecord {
     pub halted_share: f64,
     /// Mean transition mass leaving the support under the policy.
     pub mean_out_mass: f64,
+    /// The learned failure probability where the hazard is and where it is not (§3.6).
+    pub failure: FailureDiagnostics,
 }
 
 /// Leg labels, as the paper's waypoints (docs/design.md §6).
@@ -350,6 +352,7 @@ fn run_terrain(
                 support: p.support,
                 halted_share: p.halted as f64 / p.support.max(1) as f64,
                 mean_out_mass: p.mean_out_mass,
+                failure: p.failure.clone(),
             });
             // A failed query (a state the policy cannot answer) crawls straight on.
             let fallback = s.rules.action_index(0, s.rules.turn_rates.len() / 2);

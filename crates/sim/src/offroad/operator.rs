@@ -3,12 +3,12 @@
 //! slopes, and steers away from steep ones. The logs therefore rarely show fast driving on steep
 //! ground, and which action was taken depends on the slope (the feature): the confounding that
 //! IPW and DR correct and Regression does not. Every row carries its exact propensity.
-use super::env::{slope_at, state_vector, Drive, FieldRules, FAILED_SPEED};
+use super::env::{slope_at, state_vector, Drive, FieldRules};
 use super::terrain::Terrain;
 use super::vehicle::{GroundShape, OffroadVehicleError};
 use causalnav_core::estimate::{
     ActionSpec, DataError, Dataset, DatasetBuilder, DimKind, FeatureDim, Pose, Schema, StateDim,
-    Transition,
+    Terminal, Transition,
 };
 use causalnav_core::terrain::{DerivedFeatures, MapFeature};
 use rand::Rng;
@@ -288,7 +288,9 @@ pub struct LogSummary {
 }
 
 /// `episodes` operator episodes of at most `steps` control steps on `terrain`, stream `seed`.
-/// A failed step is logged with speed [`FAILED_SPEED`] and ends the episode.
+/// A failed step (tip or stall) is logged with the vehicle's state after the step as its next
+/// state, marked `terminal: Failure` (docs/design.md §3.6), and ends the episode. Leaving the
+/// map is not a failure of the action: that row is logged as an ordinary step and ends it too.
 #[allow(clippy::too_many_arguments)]
 pub fn log_operator(
     terrain: &Terrain,
@@ -328,11 +330,14 @@ pub fn log_operator(
                 let p = operator_distribution(op, rules, terrain, s, target, mode);
                 let a = draw(&p, &mut rng);
                 let step = drive.step(a, &mut rng);
-                let mut next = state_vector(&step.body);
-                if step.failure.is_some() {
-                    // The run is over; the row records that it failed (see FAILED_SPEED).
-                    next = [s[0], s[1], s[2], FAILED_SPEED];
-                }
+                // The real next state: μ and σ are learned over every row, failures included
+                // (§3.6), and the failure itself is counted once, by the terminal mark.
+                let next = state_vector(&step.body);
+                let terminal = matches!(
+                    step.failure,
+                    Some(super::env::Failure::Tipped | super::env::Failure::Stalled)
+                )
+                .then_some(Terminal::Failure);
                 rows.push(Transition {
                     episode: format!("op{e}"),
                     t: t as i64,
@@ -342,7 +347,7 @@ pub fn log_operator(
                     next_state: next.to_vec(),
                     propensity: Some(p[a] / p.iter().sum::<f64>()),
                     reward: None,
-                    terminal: None,
+                    terminal,
                 });
                 if step.failure.is_some() {
                     failed = step.failure;

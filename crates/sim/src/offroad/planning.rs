@@ -3,9 +3,7 @@
 //! (§4.6) on supporting states whose features come from the map (`SupportFeature::Map`, §2.2),
 //! optionally with MOReL pessimism (§4.5), evaluated by the chain (§4.8).
 use causalnav_core::estimate::{Dataset, EstimatorKind, EstimatorSettings};
-use causalnav_core::pipeline::{
-    learn_and_plan, map_support, support_states, PipelineError, SupportFeature,
-};
+use causalnav_core::pipeline::{learn_and_plan, map_support, PipelineError, SupportFeature};
 use causalnav_core::plan::{
     ChainSettings, Evaluation, GoalReward, GoalShape, PairStatus, Pessimism, PessimismKind,
     PlannerSettings, Policy, RewardSpec, SupportLayout, SupportSpec, Termination,
@@ -25,9 +23,11 @@ pub struct OffroadPlanning {
     pub margin_m: f64,
     /// Supporting headings (evenly over the circle).
     pub headings: usize,
-    /// Supporting speeds, m/s: the lowest lies below rest and above the logged failure speed,
-    /// so that a failure leaves through that face (docs/experiments/offroad.md); its supporting
-    /// states (sliding backwards) are terminal at the failure value.
+    /// Supporting speeds, m/s, evenly spaced. The lowest is rest (0): every trial starts
+    /// there, so the lattice needs that row, and nothing below it, since failures are learned
+    /// as a probability (docs/design.md §3.6) and no longer leave through a speed face. The
+    /// highest lies one spacing above the fast command, so that fast driving's own noise stays
+    /// inside; the speed faces reflect (`clamp`), as no speed is beyond either.
     pub speeds: Vec<f64>,
     /// Discount per control step.
     pub gamma: f64,
@@ -37,9 +37,14 @@ pub struct OffroadPlanning {
     pub arrival: f64,
     /// Radius of the goal ball in (x, y), m.
     pub goal_radius_m: f64,
-    /// Value of a failure: the chain's out column (tips leave through the speed face, §4.8)
-    /// and MOReL's V_halt.
+    /// Value of a failure (a tip or stall): the chain's failure column (§4.8), the out column
+    /// (leaving the leg's planning area) and MOReL's V_halt.
     pub failure_value: f64,
+    /// Supporting states at a slope above this count as steep in the failure diagnostics
+    /// (`plans.json`): the operator's steep threshold.
+    pub steep_slope: f64,
+    /// Supporting states at a slope below this count as flat in the failure diagnostics.
+    pub flat_slope: f64,
     /// Extra reward terms (evalexpr over state, feature and action-parameter names, §4.6);
     /// empty by default, so that only learned dynamics tell the methods apart.
     pub terms: Vec<String>,
@@ -59,12 +64,14 @@ impl Default for OffroadPlanning {
             spacing_m: 1.5,
             margin_m: 7.0,
             headings: 12,
-            speeds: vec![-0.5, 0.12, 0.74, 1.36, 1.98, 2.6],
+            speeds: vec![0.0, 0.65, 1.3, 1.95, 2.6],
             gamma: 0.99,
             step_cost: 1.0,
             arrival: 100.0,
             goal_radius_m: 1.0,
             failure_value: -300.0,
+            steep_slope: 0.2,
+            flat_slope: 0.08,
             terms: Vec::new(),
             max_iterations: 30,
             evaluation: Evaluation::Chain,
@@ -99,12 +106,98 @@ pub struct PlannedLeg {
     pub termination: Termination,
     /// Iterations run.
     pub iterations: usize,
-    /// Supporting states that are not terminal.
+    /// Supporting states (none is terminal: the goal ball absorbs through the reward).
     pub support: usize,
     /// Non-terminal supporting states whose chosen action is unknown (MOReL's HALT rows).
     pub halted: usize,
     /// Mean transition mass that leaves the support under the policy (chain).
     pub mean_out_mass: f64,
+    /// What the plan learned about failures.
+    pub failure: FailureDiagnostics,
+}
+
+/// The learned failure probability (docs/design.md §3.6) of one plan, summarised where the
+/// hazard is (steep supporting states) and where it is not (flat ones), for the fast and the
+/// slow speed command, over the known pairs only (an unknown or unavailable pair carries no
+/// probability, so MOReL's means are its base estimator's on the pairs it trusts); NaN where
+/// the plan modelled no failure or no pair qualifies.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct FailureDiagnostics {
+    /// Mean per-step failure probability of the fast actions at steep supporting states.
+    pub fast_steep: f64,
+    /// Largest of those.
+    pub fast_steep_max: f64,
+    /// Mean per-step failure probability of the slow actions at steep supporting states.
+    pub slow_steep: f64,
+    /// Mean per-step failure probability of the fast actions at flat supporting states.
+    pub fast_flat: f64,
+    /// Steep supporting states.
+    pub steep_states: usize,
+    /// Known (steep state, fast action) pairs the fast-steep figures average over.
+    pub fast_steep_pairs: usize,
+    /// The chain's mean per-transition failure mass under the policy.
+    pub mean_failure_mass: f64,
+    /// The largest.
+    pub max_failure_mass: f64,
+    /// The failure column's value.
+    pub failure_value: Option<f64>,
+}
+
+/// The failure diagnostics of `policy` (see [`FailureDiagnostics`]).
+fn failure_diagnostics(
+    policy: &Policy,
+    chain: Option<&causalnav_core::plan::ChainDiagnostics>,
+    s: &OffroadPlanning,
+) -> FailureDiagnostics {
+    let speed = |a: &causalnav_core::estimate::ActionSpec| a.params[0];
+    let acts = policy.actions();
+    let v_hi = acts.iter().map(speed).fold(f64::NEG_INFINITY, f64::max);
+    let v_lo = acts.iter().map(speed).fold(f64::INFINITY, f64::min);
+    let fast: Vec<usize> = (0..acts.len())
+        .filter(|&a| speed(&acts[a]) == v_hi)
+        .collect();
+    let slow: Vec<usize> = (0..acts.len())
+        .filter(|&a| speed(&acts[a]) == v_lo)
+        .collect();
+    let slope = policy.support_feature();
+    let steep: Vec<usize> = (0..policy.len())
+        .filter(|&i| slope[i] > s.steep_slope)
+        .collect();
+    let flat: Vec<usize> = (0..policy.len())
+        .filter(|&i| slope[i] < s.flat_slope)
+        .collect();
+    let status = policy.pair_status();
+    let known = |i: usize, a: usize| status.get(i * acts.len() + a) == Some(&PairStatus::Known);
+    let ps = |states: &[usize], actions: &[usize]| -> Vec<f64> {
+        states
+            .iter()
+            .flat_map(|&i| {
+                actions
+                    .iter()
+                    .filter(move |&&a| known(i, a))
+                    .filter_map(move |&a| policy.failure_probability(i, a))
+            })
+            .collect()
+    };
+    let mean = |v: Vec<f64>| {
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            v.iter().sum::<f64>() / v.len() as f64
+        }
+    };
+    let fs = ps(&steep, &fast);
+    FailureDiagnostics {
+        fast_steep_pairs: fs.len(),
+        fast_steep_max: fs.iter().copied().fold(f64::NAN, f64::max),
+        fast_steep: mean(fs),
+        slow_steep: mean(ps(&steep, &slow)),
+        fast_flat: mean(ps(&flat, &fast)),
+        steep_states: steep.len(),
+        mean_failure_mass: chain.map_or(f64::NAN, |c| c.mean_failure_mass),
+        max_failure_mass: chain.map_or(f64::NAN, |c| c.max_failure_mass),
+        failure_value: policy.failure_value(),
+    }
 }
 
 /// Bounds of one dimension as a lattice through `at` with spacing `h` covering [lo, hi]
@@ -185,10 +278,15 @@ pub fn plan_leg(
     let planner = PlannerSettings {
         evaluation: s.evaluation,
         chain: ChainSettings {
+            // Leaving the leg's planning area is as bad as failing (the trial would be lost),
+            // and a learned failure goes to its own column at the same value (§4.8). A failed
+            // step is counted once: its row's next state is where the robot ended up, which
+            // stays on the lattice, and only the terminal mark carries the failure.
             out_value: Some(s.failure_value),
-            // Every face absorbs: x and y faces are the planning area's edge, the low speed
-            // face is where a logged failure goes, the high one lies beyond every speed.
-            clamp: vec![false, false, false, false],
+            failure_value: Some(s.failure_value),
+            // The x and y faces are the planning area's edge and absorb; the speed faces
+            // reflect: rest is the lowest speed, and the top row lies above every command.
+            clamp: vec![false, false, false, true],
             ..ChainSettings::default()
         },
         support: SupportSpec {
@@ -225,21 +323,12 @@ pub fn plan_leg(
         &SupportFeature::Map { value: Vec::new() },
         Some(map),
     )?;
-    // The lowest speed row is the failed state (the vehicle slides back): terminal, so that
-    // no estimator is asked for moments where no robot drives and MOReL does not call it
-    // unknown.
-    let support = support_states(data, &planner.support).map_err(PipelineError::from)?;
-    let v_fail = s.speeds.first().copied().unwrap_or(f64::NEG_INFINITY);
-    let terminal: Vec<Option<f64>> = support
-        .chunks_exact(4)
-        .map(|st| (st[3] <= v_fail + 1e-9).then_some(s.failure_value))
-        .collect();
     let outcome = learn_and_plan(
         Arc::clone(data),
         &est,
         &planner,
         &feature,
-        Some(terminal.clone()),
+        None,
         &|_, _| {},
         CancelFlag::never(),
     )?;
@@ -247,16 +336,17 @@ pub fn plan_leg(
     let pi = outcome.policy.actions_at_support();
     let a = outcome.policy.actions().len();
     let halted = (0..pi.len())
-        .filter(|&i| terminal[i].is_none())
         .filter(|&i| status.get(i * a + pi[i]) == Some(&PairStatus::Unknown))
         .count();
-    let live = terminal.iter().filter(|t| t.is_none()).count();
+    let live = pi.len();
+    let failure = failure_diagnostics(&outcome.policy, outcome.chain.as_ref(), s);
     Ok(PlannedLeg {
         termination: outcome.termination,
         iterations: outcome.reports.len(),
         support: live,
         halted,
         mean_out_mass: outcome.chain.as_ref().map_or(f64::NAN, |c| c.mean_out_mass),
+        failure,
         policy: outcome.policy,
     })
 }

@@ -506,12 +506,15 @@ pub fn write_outputs(
     write_text(dir, "logs.json", &to_json(&logs)?)?;
     write_text(dir, "plans.json", &to_json(&plans)?)?;
     let md = format!(
-        "# offroad (seed {}, {} terrain(s), {} trials per leg and method per terrain)\n\n{}\n## Hazard check (the direct route driven fast and slow, and the operator)\n\n{}",
+        "# offroad (seed {}, {} terrain(s), {} trials per leg and method per terrain)\n\n{}\n## Hazard check (the direct route driven fast and slow, and the operator)\n\n{}\n## Learned failure probability per control step (mean over the terrains' plans)\n\nSteep: supporting states at slope > {}; flat: < {}. Fast / slow: the fastest / slowest speed command, every turn rate.\n\n{}",
         s.seed,
         s.terrains,
         s.trials_per_leg,
         table.markdown(),
-        hazard_markdown(legs, hazard)
+        hazard_markdown(legs, hazard),
+        s.planning.steep_slope,
+        s.planning.flat_slope,
+        failure_markdown(legs, &methods, plans)
     );
     write_text(dir, "table.md", &md)?;
     write_text(dir, "terrain.svg", &terrain_svg(terrain, paths, &methods))?;
@@ -530,6 +533,42 @@ pub fn write_outputs(
         write_text(dir, name, &svg)?;
     }
     Ok(table)
+}
+
+/// The learned failure probabilities per leg and method, averaged over the terrains'
+/// plans (`plans.json` has them per plan; docs/design.md §3.6).
+pub fn failure_markdown(legs: usize, methods: &[String], plans: &[PlanRecord]) -> String {
+    let mut s = String::from(
+        "| Waypoint | Method | p(fail) fast, steep | max fast, steep | p(fail) slow, steep | p(fail) fast, flat | mean failure mass | plans |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for leg in 0..legs {
+        for m in methods {
+            let ps: Vec<&PlanRecord> = plans
+                .iter()
+                .filter(|p| p.leg == leg && &p.method == m)
+                .collect();
+            let mean = |f: &dyn Fn(&PlanRecord) -> f64| {
+                let v: Vec<f64> = ps.iter().map(|p| f(p)).filter(|x| x.is_finite()).collect();
+                if v.is_empty() {
+                    "—".to_string()
+                } else {
+                    format!("{:.4}", v.iter().sum::<f64>() / v.len() as f64)
+                }
+            };
+            let _ = writeln!(
+                s,
+                "| {} | {m} | {} | {} | {} | {} | {} | {} |",
+                leg_label(leg),
+                mean(&|p| p.failure.fast_steep),
+                mean(&|p| p.failure.fast_steep_max),
+                mean(&|p| p.failure.slow_steep),
+                mean(&|p| p.failure.fast_flat),
+                mean(&|p| p.failure.mean_failure_mass),
+                ps.len()
+            );
+        }
+    }
+    s
 }
 
 fn to_json<T: Serialize>(v: &T) -> Result<String, OffroadError> {
