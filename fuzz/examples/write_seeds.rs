@@ -6,7 +6,7 @@ use causalnav_core::estimate::synthetic::{Logging, SyntheticSpec};
 use causalnav_core::estimate::{EstimatorSettings, Transition};
 use causalnav_core::pipeline::{learn_and_plan, SupportFeature};
 use causalnav_core::plan::{Evaluation, PlannerSettings, SupportSpec};
-use causalnav_core::terrain::{encode_raw, ElevationMap, MapGeometry};
+use causalnav_core::terrain::{encode_geotiff, encode_raw, ElevationMap, MapGeometry};
 use causalnav_core::CancelFlag;
 use causalnav_fuzz::{ndjson, schema, transition_json};
 use serde_json::json;
@@ -201,6 +201,8 @@ fn main() {
         .collect();
     write("map_raster", "npy-f4", &seed(0x0b, &npy("<f4", 5, 6, &f4)));
     write("map_raster", "npy-f8", &seed(0x01, &npy("<f8", 5, 6, &f8)));
+    let tif = encode_geotiff(&map).expect("the seed map encodes");
+    write("map_raster", "geotiff", &seed(0x81, &tif));
 }
 
 /// A version-1 `.npy` file as NumPy writes it: the header dict padded with spaces so that the

@@ -1,5 +1,5 @@
-//! The elevation-raster decoders (raw layout and `.npy`): any bytes, split anywhere, decode the
-//! same way, and an accepted map round-trips and has finite features.
+//! The elevation-raster decoders (raw layout, `.npy` and GeoTIFF): any bytes, split anywhere,
+//! decode the same way, and an accepted map round-trips and has finite features.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 

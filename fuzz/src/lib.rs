@@ -156,8 +156,11 @@ pub fn check_map_raster(data: &[u8]) {
     let Some((&first, body)) = data.split_first() else {
         return;
     };
+    // Even: raw; odd with the top bit: GeoTIFF; other odd: .npy (the seeds' control bytes).
     let format = if first & 1 == 0 {
         RasterFormat::Raw
+    } else if first & 0x80 != 0 {
+        RasterFormat::GeoTiff
     } else {
         RasterFormat::Npy {
             origin_x: -1.0,

@@ -13,6 +13,9 @@ use causalnav_core::terrain::{ElevationMap, RasterDecoder, RasterFormat, MAX_MAP
 
 /// Content type of causalnav's raw raster layout (docs/design.md §2.1).
 pub const RAW_MAP_CONTENT_TYPE: &str = "application/x-causalnav-elevation";
+/// Content type of a GeoTIFF raster.
+pub const GEOTIFF_CONTENT_TYPE: &str = "image/tiff";
+
 /// Content type of a NumPy `.npy` raster.
 pub const NPY_CONTENT_TYPE: &str = "application/x-npy";
 
@@ -92,6 +95,15 @@ fn raster_format(
             }
             Ok(RasterFormat::Raw)
         }
+        GEOTIFF_CONTENT_TYPE | "image/geotiff" => {
+            if !query.is_empty() {
+                return Err(ServiceError::invalid(
+                    "query",
+                    "a GeoTIFF carries its own georeference; query parameters are for .npy only",
+                ));
+            }
+            Ok(RasterFormat::GeoTiff)
+        }
         NPY_CONTENT_TYPE | "application/npy" => {
             let q: NpyQuery = serde_urlencoded::from_str(query).map_err(|e| {
                 ServiceError::invalid(
@@ -107,7 +119,7 @@ fn raster_format(
         }
         _ => Err(ServiceError::UnsupportedMediaType {
             content_type: content_type.unwrap_or("none").to_owned(),
-            expected: "application/x-causalnav-elevation (or application/octet-stream) or application/x-npy",
+            expected: "application/x-causalnav-elevation (or application/octet-stream), application/x-npy or image/tiff (GeoTIFF)",
         }),
     }
 }
@@ -252,8 +264,16 @@ mod tests {
             raster_format(Some(RAW_MAP_CONTENT_TYPE), Some("origin_x=1")),
             Err(ServiceError::InvalidArgument { .. })
         ));
+        assert_eq!(
+            raster_format(Some("image/tiff"), None).ok(),
+            Some(RasterFormat::GeoTiff)
+        );
         assert!(matches!(
-            raster_format(Some("image/tiff"), None),
+            raster_format(Some("image/tiff"), Some("resolution=1")),
+            Err(ServiceError::InvalidArgument { .. })
+        ));
+        assert!(matches!(
+            raster_format(Some("image/png"), None),
             Err(ServiceError::UnsupportedMediaType { .. })
         ));
     }

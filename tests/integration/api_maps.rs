@@ -312,7 +312,7 @@ async fn bad_map_bodies_are_refused_by_name_and_store_nothing() {
     assert!(message(&body).contains("crs"), "{body}");
 
     // Unknown content type, bad name, and a body over --max-upload-bytes.
-    let (status, body) = put(&app, "m", "image/tiff", "", vec![0; 16]).await;
+    let (status, body) = put(&app, "m", "image/png", "", vec![0; 16]).await;
     assert_eq!(
         (status, code(&body).as_str()),
         (StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported_media_type")
@@ -344,5 +344,40 @@ async fn bad_map_bodies_are_refused_by_name_and_store_nothing() {
         Some(1),
         "{shown}"
     );
+    app.finish().await;
+}
+
+#[tokio::test]
+async fn a_geotiff_map_is_georeferenced_by_its_tags() {
+    let app = TestApp::start().await;
+    let map = ramp(40, 30, (100.0, -20.0), 0.5);
+    let tif = causalnav_core::terrain::encode_geotiff(&map).unwrap();
+    let (status, v1) = put(&app, "survey", "image/tiff", "", tif.clone()).await;
+    assert_eq!(status, StatusCode::CREATED, "{v1}");
+    assert_eq!(v1["extent"], serde_json::json!([100.0, 119.5, -20.0, -5.5]));
+    let (_, loaded) = app
+        .service()
+        .load_map(&MapRef::parse("survey").unwrap())
+        .await
+        .unwrap();
+    assert_eq!(loaded.geometry(), map.geometry());
+    assert_eq!(loaded.heights(), map.heights());
+    // The georeference is the file's: a query is refused by name, and a broken file is an
+    // invalid map; neither stores anything.
+    let (status, body) = put(&app, "survey2", "image/tiff", "resolution=1", tif.clone()).await;
+    assert_eq!(status, StatusCode::BAD_REQUEST, "{body}");
+    assert_eq!(body["error"]["field"], "query", "{body}");
+    let (status, body) = put(
+        &app,
+        "survey2",
+        "image/tiff",
+        "",
+        tif[..tif.len() / 2].to_vec(),
+    )
+    .await;
+    assert_eq!(status, StatusCode::BAD_REQUEST, "{body}");
+    assert_eq!(body["error"]["code"], "invalid_map", "{body}");
+    let (status, _) = app.get("/v1/maps/survey2").await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
     app.finish().await;
 }

@@ -87,7 +87,8 @@ pub struct MapView {
             (Vec<u8> = "application/x-causalnav-elevation"),
             (Vec<u8> = "application/octet-stream"),
             (Vec<u8> = "application/x-npy"),
-        ), description = "causalnav's raw layout (`CNELEV01`, u32 cols and rows, f64 origin_x, origin_y and resolution, then cols·rows little-endian f32 heights row by row; as application/x-causalnav-elevation or application/octet-stream), or a NumPy .npy of a C-order 2-D <f4 or <f8 array of shape (rows, cols) with the georeference in the query (docs/design.md §2.1, §5.1f)"),
+            (Vec<u8> = "image/tiff"),
+        ), description = "causalnav's raw layout (`CNELEV01`, u32 cols and rows, f64 origin_x, origin_y and resolution, then cols·rows little-endian f32 heights row by row; as application/x-causalnav-elevation or application/octet-stream), a NumPy .npy of a C-order 2-D <f4 or <f8 array of shape (rows, cols) with the georeference in the query, or a single-band north-up GeoTIFF (image/tiff) georeferenced by its ModelPixelScale and ModelTiepoint tags (docs/design.md §2.1, §5.1f)"),
     responses(
         (status = 201, description = "Stored as the next version", body = MapVersionView),
         (status = 400, description = "An invalid map (the node or header field named); nothing stored"),

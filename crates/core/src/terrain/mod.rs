@@ -6,9 +6,11 @@
 //! `i < cols`, `j < rows`, stored row by row (row `j` holds every `i` at one `y`) as `f32`, the
 //! precision mapping stacks publish. Every computation here is in `f64`.
 mod derived;
+mod geotiff;
 mod raster;
 
 pub use derived::{DerivedError, DerivedFeatures, DERIVED_TOLERANCE};
+pub use geotiff::encode_geotiff;
 pub use raster::{encode_raw, RasterDecoder, RasterFormat, RAW_MAGIC};
 
 use serde::{Deserialize, Serialize};

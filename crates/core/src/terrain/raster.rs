@@ -1,9 +1,14 @@
 //! Streaming decoders of elevation rasters (docs/design.md §2.1): causalnav's raw layout and
-//! NumPy `.npy`. Bytes arrive in pieces of any size. Heights are checked as they arrive, so a
+//! NumPy `.npy`, and GeoTIFF (buffered whole: its directory may be anywhere in the file). Bytes arrive in pieces of any size. Heights are checked as they arrive, so a
 //! NaN is reported at its node, and a body that runs past its size stops at the first extra
 //! byte. Errors come in the order of the bytes, so however a body is split it fails the same
 //! way (the `map_raster` fuzz target checks this). The only allocation is the map itself.
 use super::{ElevationMap, MapError, MapGeometry};
+
+/// `push` buffers a GeoTIFF whole, so the streamed header path never sees one.
+fn geotiff_has_no_header() -> MapError {
+    MapError::Format("GeoTIFF bodies are decoded whole, not by a streamed header".into())
+}
 
 /// The first 8 bytes of the raw layout.
 pub const RAW_MAGIC: [u8; 8] = *b"CNELEV01";
@@ -32,6 +37,9 @@ pub enum RasterFormat {
         /// Node spacing.
         resolution: f64,
     },
+    /// GeoTIFF: one band, north up, georeferenced by its ModelPixelScale and ModelTiepoint
+    /// tags (`terrain/geotiff.rs`). Decoded once the body is whole.
+    GeoTiff,
 }
 
 /// Element type of the heights in the body.
@@ -89,6 +97,19 @@ impl RasterDecoder {
 
     /// Feed the next bytes of the body.
     pub fn push(&mut self, mut bytes: &[u8]) -> Result<(), MapError> {
+        if self.format == RasterFormat::GeoTiff {
+            // A map's nodes are never fewer than its file's bytes / 8 plus a directory, so a
+            // body far past that is refused while it arrives.
+            let cap = self.max_nodes.saturating_mul(8).saturating_add(1 << 20);
+            if (self.pending.len() + bytes.len()) as u64 > cap {
+                return Err(MapError::TooLarge {
+                    nodes: (self.pending.len() + bytes.len()) as u64 / 8,
+                    max: self.max_nodes,
+                });
+            }
+            self.pending.extend_from_slice(bytes);
+            return Ok(());
+        }
         while self.body.is_none() {
             let target = self.header_target()?;
             let take = target.saturating_sub(self.pending.len()).min(bytes.len());
@@ -113,6 +134,9 @@ impl RasterDecoder {
 
     /// The map, once every byte has been pushed.
     pub fn finish(self) -> Result<ElevationMap, MapError> {
+        if self.format == RasterFormat::GeoTiff {
+            return super::geotiff::decode(&self.pending, self.max_nodes);
+        }
         let Some(body) = self.body else {
             return Err(MapError::Format(format!(
                 "the body ended inside the header, after {} bytes",
@@ -162,6 +186,7 @@ impl RasterDecoder {
                     Some(_) => 12,
                 }),
             },
+            RasterFormat::GeoTiff => Err(geotiff_has_no_header()),
         }
     }
 
@@ -215,6 +240,7 @@ impl RasterDecoder {
                     element,
                 )
             }
+            RasterFormat::GeoTiff => return Err(geotiff_has_no_header()),
         };
         geometry.validate()?;
         let nodes = geometry.nodes() as u64;

@@ -546,3 +546,137 @@ fn schemas_with_map_features_need_a_map_and_a_pose() {
     )
     .is_err());
 }
+
+/// A single-band GeoTIFF of `values` (north row first) with the given tags, each optional.
+fn geotiff_with(
+    (w, h): (u32, u32),
+    values: &[f32],
+    scale: Option<&[f64]>,
+    tie: Option<&[f64]>,
+    geokeys: Option<&[u16]>,
+    nodata: Option<&str>,
+    transform: bool,
+) -> Vec<u8> {
+    use tiff::tags::Tag;
+    let mut out = std::io::Cursor::new(Vec::new());
+    let mut enc = tiff::encoder::TiffEncoder::new(&mut out).unwrap();
+    let mut image = enc
+        .new_image::<tiff::encoder::colortype::Gray32Float>(w, h)
+        .unwrap();
+    let e = image.encoder();
+    if let Some(s) = scale {
+        e.write_tag(Tag::ModelPixelScaleTag, s).unwrap();
+    }
+    if let Some(t) = tie {
+        e.write_tag(Tag::ModelTiepointTag, t).unwrap();
+    }
+    if let Some(k) = geokeys {
+        e.write_tag(Tag::GeoKeyDirectoryTag, k).unwrap();
+    }
+    if let Some(n) = nodata {
+        e.write_tag(Tag::GdalNodata, n).unwrap();
+    }
+    if transform {
+        let m = [
+            1.0, 0.1, 0.0, 0.0, 0.1, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+        ];
+        e.write_tag(Tag::ModelTransformationTag, &m[..]).unwrap();
+    }
+    image.write_data(values).unwrap();
+    out.into_inner()
+}
+
+#[test]
+fn a_geotiff_decodes_to_the_map_it_was_written_from_in_any_pieces() {
+    let g = geometry(23, 17, 0.5);
+    let map = sampled(g, |x, y| 0.3 * x - 0.2 * y + 1.0);
+    let bytes = encode_geotiff(&map).unwrap();
+    for pieces in [&[usize::MAX][..], &[1, 7, 4096][..]] {
+        let back = decode(RasterFormat::GeoTiff, &bytes, pieces).unwrap();
+        assert_eq!(back.geometry(), map.geometry());
+        assert_eq!(back.heights(), map.heights());
+    }
+    // Too many nodes for the cap: refused by its count before the heights are read.
+    let mut d = RasterDecoder::new(RasterFormat::GeoTiff, 100);
+    d.push(&bytes).unwrap();
+    assert_eq!(
+        d.finish().unwrap_err(),
+        MapError::TooLarge {
+            nodes: 23 * 17,
+            max: 100
+        }
+    );
+}
+
+#[test]
+fn geotiff_tags_fix_the_geometry_and_their_faults_are_named() {
+    // 3 × 2 cells of 2 m, the tie point at the north-west corner (10, 20).
+    let values = [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0];
+    let scale = [2.0, 2.0, 0.0];
+    let tie = [0.0, 0.0, 0.0, 10.0, 20.0, 0.0];
+    let area = geotiff_with((3, 2), &values, Some(&scale), Some(&tie), None, None, false);
+    let m = decode(RasterFormat::GeoTiff, &area, &[usize::MAX]).unwrap();
+    // PixelIsArea (the default): nodes at cell centres; row 0 is the southern row.
+    let g = m.geometry();
+    assert_eq!((g.origin_x, g.origin_y, g.resolution), (11.0, 17.0, 2.0));
+    assert_eq!(m.heights(), &[4.0, 5.0, 6.0, 1.0, 2.0, 3.0]);
+    assert_eq!(m.elevation(11.0, 19.0).unwrap(), 1.0);
+    // PixelIsPoint: the tie point is the node itself.
+    let keys = [1u16, 1, 0, 1, 1025, 0, 1, 2];
+    let point = geotiff_with(
+        (3, 2),
+        &values,
+        Some(&scale),
+        Some(&tie),
+        Some(&keys),
+        None,
+        false,
+    );
+    let g = *decode(RasterFormat::GeoTiff, &point, &[usize::MAX])
+        .unwrap()
+        .geometry();
+    assert_eq!((g.origin_x, g.origin_y), (10.0, 18.0));
+    let err = |bytes: Vec<u8>| {
+        decode(RasterFormat::GeoTiff, &bytes, &[usize::MAX])
+            .unwrap_err()
+            .to_string()
+    };
+    let no_scale = geotiff_with((3, 2), &values, None, Some(&tie), None, None, false);
+    assert!(err(no_scale).contains("ModelPixelScaleTag"));
+    let no_tie = geotiff_with((3, 2), &values, Some(&scale), None, None, None, false);
+    assert!(err(no_tie).contains("ModelTiepointTag"));
+    let oblong = geotiff_with(
+        (3, 2),
+        &values,
+        Some(&[2.0, 1.0, 0.0]),
+        Some(&tie),
+        None,
+        None,
+        false,
+    );
+    assert!(err(oblong).contains("square"));
+    let rotated = geotiff_with((3, 2), &values, Some(&scale), Some(&tie), None, None, true);
+    assert!(err(rotated).contains("ModelTransformationTag"));
+    let gaps = [1.0f32, -9999.0, 3.0, 4.0, 5.0, 6.0];
+    let with_gap = geotiff_with(
+        (3, 2),
+        &gaps,
+        Some(&scale),
+        Some(&tie),
+        None,
+        Some("-9999"),
+        false,
+    );
+    let text = err(with_gap);
+    assert!(
+        text.contains("no-data") && text.contains("column 1, row 1"),
+        "{text}"
+    );
+    let nan = [1.0f32, f32::NAN, 3.0, 4.0, 5.0, 6.0];
+    let with_nan = geotiff_with((3, 2), &nan, Some(&scale), Some(&tie), None, None, false);
+    assert!(matches!(
+        decode(RasterFormat::GeoTiff, &with_nan, &[usize::MAX]).unwrap_err(),
+        MapError::BadHeight { col: 1, row: 1, .. }
+    ));
+    assert!(err(b"II*\0 not really".to_vec()).contains("not a readable TIFF"));
+}
