@@ -2,8 +2,11 @@
 # The service benchmark of issue 4: a real `causalnav serve` on loopback (SQLite in a temp dir),
 # the quickstart dataset, a plan job over a 64×64 grid (4096 supporting states), then
 # `causalnav loadtest` for GetAction (64 callers) and StreamActions, each printing JSON.
-# Usage: [BIN=path/to/causalnav] benches/service-loadtest.sh [duration-seconds]   (after
-# `cargo build --release`; BIN compares another build in the same run)
+# Usage: [BIN=path/to/causalnav] [RPCS="health-check get-action"] [ROUNDS=n]
+#        benches/service-loadtest.sh [duration-seconds]
+# (after `cargo build --release`; BIN compares another build in the same run). ROUNDS repeats
+# the RPCs in turn, so each ratio to the health-check baseline comes from neighbouring minutes
+# of the same machine; a summary per round goes to stderr.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=${BIN:-target/release/causalnav}
@@ -36,7 +39,22 @@ while :; do
 done
 curl -sf "http://$REST/v1/policies/bench4096" >&2; echo >&2
 # health-check first: the trivial RPC on the same server, the baseline of the others.
-for RPC in ${RPCS:-health-check get-action stream get-actions}; do
-  "$BIN" loadtest --grpc-url "http://$GRPC" --policy bench4096 --rpc "$RPC" \
-    --concurrency 64 --duration-secs "$DUR" --state 0,0 --spread 2 --feature 0.6
+for ROUND in $(seq "${ROUNDS:-1}"); do
+  for RPC in ${RPCS:-health-check get-action stream get-actions}; do
+    "$BIN" loadtest --grpc-url "http://$GRPC" --policy bench4096 --rpc "$RPC" \
+      --concurrency 64 --duration-secs "$DUR" --state 0,0 --spread 2 --feature 0.6 |
+      tee -a "$DIR/reports.json"
+  done
 done
+# One line per run: its rate against the round's health-check, its tail, and the steal.
+awk -F': ' '
+  /^  "rpc"/ { gsub(/[",]/, "", $2); rpc = $2 }
+  /^  "qps"/ { gsub(/,/, "", $2); qps = $2 + 0; if (rpc == "health-check") { base = qps; round++ } }
+  /^  "p99_us"/ { gsub(/,/, "", $2); p99 = $2 / 1000 }
+  /^  "p999_us"/ { gsub(/,/, "", $2); p999 = $2 / 1000 }
+  /^  "max_us"/ { gsub(/,/, "", $2); mx = $2 / 1000 }
+  /^    "steal"/ { gsub(/,/, "", $2); steal = $2 + 0 }
+  /^}/ {
+    ratio = base > 0 ? sprintf("%.2f", qps / base) : "-"
+    printf "round %d %-13s %8.0f req/s  %s of health-check  p99 %.1f ms  p99.9 %.1f ms  max %.1f ms  steal %.2f\n", round, rpc, qps, ratio, p99, p999, mx, steal
+  }' "$DIR/reports.json" >&2

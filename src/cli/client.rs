@@ -22,6 +22,7 @@ use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
 use tonic_health::pb::HealthCheckRequest;
 
+use super::cpu::{CpuShares, CpuTicks};
 use crate::proto::planner_client::PlannerClient;
 use crate::proto::planner_server::SERVICE_NAME as PLANNER_SERVICE;
 use crate::proto::{ActionBatch, ActionRequest, PolicyRequest};
@@ -360,6 +361,9 @@ pub struct LoadtestReport {
     /// The distinct error messages seen, most frequent first (at most
     /// [`MAX_ERROR_MESSAGES`]; the rest are counted under one entry).
     pub error_messages: Vec<ErrorCount>,
+    /// Where the machine's CPU time went while it was measured (`null` off Linux): with the
+    /// server on the same machine, a tail under heavy steal is the host's, not the service's.
+    pub machine_cpu: Option<CpuShares>,
 }
 
 /// Distinct error messages a load-test report lists.
@@ -586,6 +590,8 @@ pub async fn run_loadtest(args: &LoadtestArgs) -> Result<LoadtestReport, ClientE
             end,
         )));
     }
+    tokio::time::sleep_until(warmup_end.into()).await;
+    let cpu_start = CpuTicks::read();
     let mut hist = new_histogram();
     let (mut ok, mut errors, mut messages) = (0u64, 0u64, HashMap::<String, u64>::new());
     for t in tasks {
@@ -605,6 +611,9 @@ pub async fn run_loadtest(args: &LoadtestArgs) -> Result<LoadtestReport, ClientE
             }
         }
     }
+    let machine_cpu = cpu_start
+        .zip(CpuTicks::read())
+        .and_then(|(a, b)| a.shares_until(&b));
     let error_messages = error_list(messages);
     if ok == 0 {
         return Err(ClientError::NothingSucceeded {
@@ -635,6 +644,7 @@ pub async fn run_loadtest(args: &LoadtestArgs) -> Result<LoadtestReport, ClientE
         max_us: hist.max(),
         mean_us: hist.mean(),
         error_messages,
+        machine_cpu,
     })
 }
 
@@ -681,6 +691,14 @@ mod tests {
             .unwrap();
         assert!(report.requests > 0 && report.errors == 0, "{report:?}");
         assert!(report.max_us >= report.p999_us && report.p999_us >= report.p50_us);
+        #[cfg(target_os = "linux")]
+        {
+            let cpu = report.machine_cpu.expect("/proc is read on Linux");
+            assert!(
+                (cpu.busy + cpu.steal + cpu.idle - 1.0).abs() < 1e-9,
+                "{cpu:?}"
+            );
+        }
         let Err(ClientError::NothingSucceeded { first }) =
             run_loadtest(&args(url, LoadRpc::GetAction, "nosuch")).await
         else {

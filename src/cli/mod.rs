@@ -3,6 +3,7 @@
 //! gRPC client side of `query` and `loadtest`; `upload` is the REST uploader.
 
 mod client;
+mod cpu;
 mod upload;
 
 use crate::serve::{self, ServeConfig};
@@ -245,8 +246,16 @@ fn print_json<T: Serialize, E: std::fmt::Display>(what: &str, r: Result<T, E>) -
         serde_json::to_string_pretty(&v).map_err(|e| format!("cannot encode the report: {e}"))
     }) {
         Ok(s) => {
-            println!("{s}");
-            ExitCode::SUCCESS
+            // A closed pipe (`... | head`) is the reader's choice, not a crash.
+            use std::io::Write;
+            match writeln!(std::io::stdout(), "{s}") {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("{what}: cannot write the report: {e}");
+                    ExitCode::FAILURE
+                }
+            }
         }
         Err(e) => {
             eprintln!("{what}: {e}");
