@@ -21,9 +21,60 @@ fn format(detail: impl std::fmt::Display) -> MapError {
     MapError::Format(format!("GeoTIFF: {detail}"))
 }
 
+/// Tags whose first value `tiff` 0.10 reads without checking that there is one.
+const SAMPLE_TAGS: [(u16, &str); 2] = [(258, "BitsPerSample"), (339, "SampleFormat")];
+
+/// Refuse a first directory holding a sample tag with no values. `tiff` 0.10.3 indexes the
+/// first `SampleFormat` value unchecked and panics on an empty one (the map_raster fuzz target
+/// found it); a request must get a 400, so the directory is walked here first. A header this
+/// walk cannot follow is left for the decoder to name.
+fn refuse_empty_sample_tags(bytes: &[u8]) -> Result<(), MapError> {
+    let little = match bytes.get(..2) {
+        Some(b"II") => true,
+        Some(b"MM") => false,
+        _ => return Ok(()),
+    };
+    let int = |at: usize, len: usize| -> Option<u64> {
+        let b = bytes.get(at..at.checked_add(len)?)?;
+        let fold = |acc: u64, &x: &u8| (acc << 8) | u64::from(x);
+        Some(if little {
+            b.iter().rev().fold(0, fold)
+        } else {
+            b.iter().fold(0, fold)
+        })
+    };
+    // Classic TIFF: 4-byte offsets and 12-byte entries; BigTIFF: 8-byte and 20-byte.
+    let (ifd, count_len, entry_len, entry_count_len) = match int(2, 2) {
+        Some(42) => (int(4, 4), 4, 12, 2),
+        Some(43) => (int(8, 8), 8, 20, 8),
+        _ => return Ok(()),
+    };
+    let Some(ifd) = ifd.and_then(|o| usize::try_from(o).ok()) else {
+        return Ok(());
+    };
+    let Some(entries) = int(ifd, entry_count_len) else {
+        return Ok(());
+    };
+    for i in 0..entries.min(4096) as usize {
+        let at = ifd + entry_count_len + i * entry_len;
+        let (Some(tag), Some(count)) = (int(at, 2), int(at + 4, count_len)) else {
+            return Ok(());
+        };
+        if let Some((_, name)) = SAMPLE_TAGS.iter().find(|(t, _)| u64::from(*t) == tag) {
+            if count == 0 {
+                return Err(format(format_args!(
+                    "{name} ({tag}) has no values; it needs one per band"
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Decode a whole GeoTIFF body into a map of at most `max_nodes` nodes, refusing a larger one
 /// before its heights are read.
 pub(super) fn decode(bytes: &[u8], max_nodes: u64) -> Result<ElevationMap, MapError> {
+    refuse_empty_sample_tags(bytes)?;
     let mut limits = Limits::default();
     // The decoded samples may be 8 bytes each; the directory's own values stay small.
     limits.decoding_buffer_size =

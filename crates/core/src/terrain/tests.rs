@@ -608,6 +608,38 @@ fn a_geotiff_decodes_to_the_map_it_was_written_from_in_any_pieces() {
     );
 }
 
+/// The map_raster fuzz target's finding: a directory whose SampleFormat tag has no values made
+/// the `tiff` crate index an empty list. It is a named format error, for either byte order.
+#[test]
+fn a_geotiff_sample_tag_without_values_is_refused_not_a_panic() {
+    let found = include_bytes!(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/geotiff-empty-sample-format.tif"
+    ));
+    let MapError::Format(m) = decode(RasterFormat::GeoTiff, found, &[usize::MAX]).unwrap_err()
+    else {
+        panic!("a format error");
+    };
+    assert!(m.contains("SampleFormat (339) has no values"), "{m}");
+    // The same fault written on purpose, big-endian, in BitsPerSample: header, one entry.
+    let mut big = b"MM\0\x2a\0\0\0\x08\0\x01".to_vec();
+    big.extend_from_slice(&[0x01, 0x02, 0, 3, 0, 0, 0, 0, 0, 0, 0, 0]);
+    big.extend_from_slice(&[0; 4]);
+    let MapError::Format(m) = decode(RasterFormat::GeoTiff, &big, &[usize::MAX]).unwrap_err()
+    else {
+        panic!("a format error");
+    };
+    assert!(m.contains("BitsPerSample (258) has no values"), "{m}");
+    // A well-formed file still decodes: the walk refuses only what it names.
+    let map = sampled(geometry(4, 3, 1.0), |x, y| x + y);
+    assert!(decode(
+        RasterFormat::GeoTiff,
+        &encode_geotiff(&map).unwrap(),
+        &[usize::MAX]
+    )
+    .is_ok());
+}
+
 #[test]
 fn geotiff_tags_fix_the_geometry_and_their_faults_are_named() {
     // 3 × 2 cells of 2 m, the tie point at the north-west corner (10, 20).
