@@ -24,6 +24,9 @@ fn format(detail: impl std::fmt::Display) -> MapError {
 /// Tags whose first value `tiff` 0.10 reads without checking that there is one.
 const SAMPLE_TAGS: [(u16, &str); 2] = [(258, "BitsPerSample"), (339, "SampleFormat")];
 
+/// TIFF field types BYTE, SHORT, LONG and LONG8.
+const UNSIGNED_TYPES: [u64; 4] = [1, 3, 4, 16];
+
 /// Refuse a first directory holding a sample tag with no values. `tiff` 0.10.3 indexes the
 /// first `SampleFormat` value unchecked and panics on an empty one (the map_raster fuzz target
 /// found it); a request must get a 400, so the directory is walked here first. A header this
@@ -57,13 +60,22 @@ fn refuse_empty_sample_tags(bytes: &[u8]) -> Result<(), MapError> {
     };
     for i in 0..entries.min(4096) as usize {
         let at = ifd + entry_count_len + i * entry_len;
-        let (Some(tag), Some(count)) = (int(at, 2), int(at + 4, count_len)) else {
+        let (Some(tag), Some(kind), Some(count)) =
+            (int(at, 2), int(at + 2, 2), int(at + 4, count_len))
+        else {
             return Ok(());
         };
         if let Some((_, name)) = SAMPLE_TAGS.iter().find(|(t, _)| u64::from(*t) == tag) {
             if count == 0 {
                 return Err(format(format_args!(
                     "{name} ({tag}) has no values; it needs one per band"
+                )));
+            }
+            // Values of another type (ASCII, say) read as an empty list, which panics the same.
+            if !UNSIGNED_TYPES.contains(&kind) {
+                return Err(format(format_args!(
+                    "{name} ({tag}) is of TIFF type {kind}; it must be an unsigned integer \
+                     (BYTE, SHORT, LONG or LONG8)"
                 )));
             }
         }

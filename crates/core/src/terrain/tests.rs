@@ -630,6 +630,19 @@ fn a_geotiff_sample_tag_without_values_is_refused_not_a_panic() {
         panic!("a format error");
     };
     assert!(m.contains("BitsPerSample (258) has no values"), "{m}");
+    // The campaign's second find: SampleFormat written as 107 ASCII bytes, no integer in it.
+    let ascii = include_bytes!(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/geotiff-ascii-sample-format.tif"
+    ));
+    let MapError::Format(m) = decode(RasterFormat::GeoTiff, ascii, &[usize::MAX]).unwrap_err()
+    else {
+        panic!("a format error");
+    };
+    assert!(
+        m.contains("(258) is of TIFF type 19") || m.contains("(339) is of TIFF type 2"),
+        "{m}"
+    );
     // A well-formed file still decodes: the walk refuses only what it names.
     let map = sampled(geometry(4, 3, 1.0), |x, y| x + y);
     assert!(decode(
