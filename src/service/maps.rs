@@ -85,24 +85,25 @@ fn raster_format(
     query: Option<&str>,
 ) -> Result<RasterFormat, ServiceError> {
     let query = query.unwrap_or("");
+    // A self-georeferenced body takes no query parameters.
+    let without_query = |layout: &str, format: RasterFormat| {
+        if query.is_empty() {
+            Ok(format)
+        } else {
+            Err(ServiceError::invalid(
+                "query",
+                format!(
+                    "{layout} carries its own georeference; query parameters are for .npy only"
+                ),
+            ))
+        }
+    };
     match crate::ingest::media_type(content_type).as_str() {
         RAW_MAP_CONTENT_TYPE | "application/octet-stream" => {
-            if !query.is_empty() {
-                return Err(ServiceError::invalid(
-                    "query",
-                    "the raw layout carries its own georeference; query parameters are for .npy only",
-                ));
-            }
-            Ok(RasterFormat::Raw)
+            without_query("the raw layout", RasterFormat::Raw)
         }
         GEOTIFF_CONTENT_TYPE | "image/geotiff" => {
-            if !query.is_empty() {
-                return Err(ServiceError::invalid(
-                    "query",
-                    "a GeoTIFF carries its own georeference; query parameters are for .npy only",
-                ));
-            }
-            Ok(RasterFormat::GeoTiff)
+            without_query("a GeoTIFF", RasterFormat::GeoTiff)
         }
         NPY_CONTENT_TYPE | "application/npy" => {
             let q: NpyQuery = serde_urlencoded::from_str(query).map_err(|e| {

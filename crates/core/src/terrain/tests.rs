@@ -612,37 +612,30 @@ fn a_geotiff_decodes_to_the_map_it_was_written_from_in_any_pieces() {
 /// the `tiff` crate index an empty list. It is a named format error, for either byte order.
 #[test]
 fn a_geotiff_sample_tag_without_values_is_refused_not_a_panic() {
+    let format_error = |bytes: &[u8]| match decode(RasterFormat::GeoTiff, bytes, &[usize::MAX]) {
+        Err(MapError::Format(m)) => m,
+        other => panic!("a format error, not {other:?}"),
+    };
     let found = include_bytes!(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/tests/fixtures/geotiff-empty-sample-format.tif"
     ));
-    let MapError::Format(m) = decode(RasterFormat::GeoTiff, found, &[usize::MAX]).unwrap_err()
-    else {
-        panic!("a format error");
-    };
+    let m = format_error(found);
     assert!(m.contains("SampleFormat (339) has no values"), "{m}");
     // The same fault written on purpose, big-endian, in BitsPerSample: header, one entry.
     let mut big = b"MM\0\x2a\0\0\0\x08\0\x01".to_vec();
     big.extend_from_slice(&[0x01, 0x02, 0, 3, 0, 0, 0, 0, 0, 0, 0, 0]);
     big.extend_from_slice(&[0; 4]);
-    let MapError::Format(m) = decode(RasterFormat::GeoTiff, &big, &[usize::MAX]).unwrap_err()
-    else {
-        panic!("a format error");
-    };
+    let m = format_error(&big);
     assert!(m.contains("BitsPerSample (258) has no values"), "{m}");
-    // The campaign's second find: SampleFormat written as 107 ASCII bytes, no integer in it.
+    // The campaign's second find: SampleFormat written as 107 ASCII bytes. Its BitsPerSample,
+    // of the unknown type 19, comes first in the directory and is refused first.
     let ascii = include_bytes!(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/tests/fixtures/geotiff-ascii-sample-format.tif"
     ));
-    let MapError::Format(m) = decode(RasterFormat::GeoTiff, ascii, &[usize::MAX]).unwrap_err()
-    else {
-        panic!("a format error");
-    };
-    assert!(
-        m.contains("(258) is of TIFF type 19") || m.contains("(339) is of TIFF type 2"),
-        "{m}"
-    );
+    let m = format_error(ascii);
+    assert!(m.contains("BitsPerSample (258) is of TIFF type 19"), "{m}");
     // A well-formed file still decodes: the walk refuses only what it names.
     let map = sampled(geometry(4, 3, 1.0), |x, y| x + y);
     assert!(decode(
