@@ -2,11 +2,14 @@
 # The service benchmark of issue 4: a real `causalnav serve` on loopback (SQLite in a temp dir),
 # the quickstart dataset, a plan job over a 64×64 grid (4096 supporting states), then
 # `causalnav loadtest` for GetAction (64 callers) and StreamActions, each printing JSON.
-# Usage: [BIN=path/to/causalnav] [RPCS="health-check get-action"] [ROUNDS=n]
+# Usage: [BIN=path/to/causalnav] [RPCS="health-check get-action"] [ROUNDS=n] [SPLIT=1]
 #        benches/service-loadtest.sh [duration-seconds]
 # (after `cargo build --release`; BIN compares another build in the same run). ROUNDS repeats
 # the RPCs in turn, so each ratio to the health-check baseline comes from neighbouring minutes
-# of the same machine; a summary per round goes to stderr.
+# of the same machine; a summary per round goes to stderr. SPLIT=1 pins the server to the first
+# core and the load generator to the second (`taskset`), the nearest this machine comes to a
+# client on its own host: the two no longer preempt each other, so the tails are the server's,
+# and the ratio to the health check is the ratio of the server's own costs per call.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=${BIN:-target/release/causalnav}
@@ -14,7 +17,12 @@ DUR=${1:-10}
 DIR=$(mktemp -d)
 REST=127.0.0.1:18080
 GRPC=127.0.0.1:15051
-"$BIN" serve --insecure-no-auth --database-url "sqlite:$DIR/bench.db" \
+SERVER_CPU=() CLIENT_CPU=()
+if [ "${SPLIT:-0}" = 1 ]; then
+  [ "$(nproc)" -ge 2 ] || { echo "SPLIT=1 needs two cores" >&2; exit 1; }
+  SERVER_CPU=(taskset -c 0) CLIENT_CPU=(taskset -c 1)
+fi
+"${SERVER_CPU[@]}" "$BIN" serve --insecure-no-auth --database-url "sqlite:$DIR/bench.db" \
   --rest-addr "$REST" --grpc-addr "$GRPC" --log warn > "$DIR/serve.log" 2>&1 &
 SERVER=$!
 trap 'kill $SERVER 2>/dev/null; wait $SERVER 2>/dev/null; rm -rf "$DIR"' EXIT
@@ -41,7 +49,7 @@ curl -sf "http://$REST/v1/policies/bench4096" >&2; echo >&2
 # health-check first: the trivial RPC on the same server, the baseline of the others.
 for ROUND in $(seq "${ROUNDS:-1}"); do
   for RPC in ${RPCS:-health-check get-action stream get-actions}; do
-    "$BIN" loadtest --grpc-url "http://$GRPC" --policy bench4096 --rpc "$RPC" \
+    "${CLIENT_CPU[@]}" "$BIN" loadtest --grpc-url "http://$GRPC" --policy bench4096 --rpc "$RPC" \
       --concurrency 64 --duration-secs "$DUR" --state 0,0 --spread 2 --feature 0.6 |
       tee -a "$DIR/reports.json"
   done
