@@ -673,3 +673,50 @@ fn a_scattered_support_too_wide_for_the_cell_grid_is_handled() {
         assert!(answered, "no feature length answers at a supporting state");
     }
 }
+
+/// A stored collocation policy whose supporting coordinates (near −1e155 and 5e303) are
+/// finite but overflow once divided by the lengthscales (an input the `policy_decode` fuzz
+/// target found): the cell count along that span cast to `usize::MAX`, the product over
+/// dimensions wrapped, and building the cell list panicked. It is refused at decode, naming
+/// the state. (A finite span past f64 is built safely too: `plan::index`'s unit tests.)
+#[test]
+fn a_collocation_support_that_overflows_its_scaling_is_refused_at_decode() {
+    let bytes = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/policy-collocation-span-overflow.bin"
+    ))
+    .unwrap();
+    match Policy::from_bytes(&bytes) {
+        Err(PolicyDecodeError::Invalid(reason)) => assert_eq!(
+            reason,
+            "supporting state 0 overflows when divided by its lengthscales"
+        ),
+        Err(other) => panic!("refused for another reason: {other}"),
+        Ok(_) => panic!("a support that overflows its scaling decoded"),
+    }
+}
+
+/// Decoding refuses a supporting state that is not finite, naming it.
+#[test]
+fn a_supporting_state_that_is_not_finite_is_refused_at_decode() {
+    let bytes = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/policy-collocation-span-overflow.bin"
+    ))
+    .unwrap();
+    let mut bytes = bytes;
+    // The fixture's 5e303 (f64 bits 0x7F00…00, little-endian) becomes +∞ (0x7FF0…00).
+    let at = bytes
+        .windows(8)
+        .position(|w| w == 0x7F00_0000_0000_0000u64.to_le_bytes())
+        .expect("the fixture holds 5e303");
+    bytes[at..at + 8].copy_from_slice(&f64::INFINITY.to_le_bytes());
+    match Policy::from_bytes(&bytes) {
+        Err(PolicyDecodeError::Invalid(reason)) => assert!(
+            reason.starts_with("supporting state ") && reason.ends_with(" is not finite"),
+            "{reason}"
+        ),
+        Err(other) => panic!("refused for another reason: {other}"),
+        Ok(_) => panic!("an infinite supporting state decoded"),
+    }
+}

@@ -26,6 +26,7 @@ impl SupportIndex {
         let mut cells = vec![1usize; dims];
         let mut extent = vec![0.0; dims];
         let periodic: Vec<bool> = period.iter().map(|p| *p > 0.0).collect();
+        let cap = 4 * n.max(1);
         for k in 0..dims {
             let col = &z[k * n..(k + 1) * n];
             if periodic[k] {
@@ -37,10 +38,21 @@ impl SupportIndex {
                 origin[k] = lo;
                 extent[k] = hi - lo;
             }
-            cells[k] = ((extent[k] / radius).floor() as usize).max(1);
+            // Capped before the cast: an infinite span (finite states whose difference
+            // overflows) would cast to usize::MAX, and the product below would wrap.
+            let per_radius = (extent[k] / radius).floor();
+            cells[k] = if per_radius >= 1.0 {
+                per_radius.min(cap as f64) as usize
+            } else {
+                1
+            };
         }
         // Keep the cell table O(n): coarsen the finest dimension until it fits.
-        while cells.iter().product::<usize>() > 4 * n.max(1) {
+        while cells
+            .iter()
+            .try_fold(1usize, |p, &c| p.checked_mul(c))
+            .is_none_or(|p| p > cap)
+        {
             let k = (0..dims).max_by_key(|&k| cells[k]).unwrap_or(0);
             cells[k] = (cells[k] / 2).max(1);
         }
@@ -182,6 +194,31 @@ impl SupportIndex {
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    /// Finite states whose span overflows f64 (the `policy_decode` fuzz find): the grid is
+    /// built without overflow, stays within 4n cells, and a query at a supporting state still
+    /// has that state among its candidates.
+    #[test]
+    fn a_span_beyond_f64_gives_a_small_grid_that_still_finds_its_points() {
+        let (n, d) = (3, 2);
+        // Structure of arrays: x = (-1e308, 0, 1e308), y = (1e308, 0, -1e308).
+        let z = [-1e308, 0.0, 1e308, 1e308, 0.0, -1e308];
+        let idx = SupportIndex::new(&z, n, d, &[0.0, 0.0], 6.0);
+        assert!(
+            idx.cells.iter().product::<usize>() <= 4 * n,
+            "{:?}",
+            idx.cells
+        );
+        let mut ranges = Vec::new();
+        for j in 0..n {
+            idx.candidate_ranges(&[z[j], z[n + j]], &mut ranges);
+            let t = idx.order.iter().position(|&o| o == j).unwrap();
+            assert!(
+                ranges.iter().any(|&(s, e)| s <= t && t < e),
+                "point {j} is not its own candidate: {ranges:?}"
+            );
+        }
+    }
 
     #[test]
     fn candidates_cover_the_ball_on_a_circle() {

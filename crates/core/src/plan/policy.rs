@@ -430,6 +430,17 @@ impl Policy {
                 ));
             }
         }
+        // The planner writes only finite supporting states and features; a stored policy with
+        // others is corrupt (docs/design.md §4.11).
+        if let Some(i) = body.support.iter().position(|v| !v.is_finite()) {
+            return Err(format!("supporting state {} is not finite", i / d));
+        }
+        if let Some(i) = body.support_feature.iter().position(|v| !v.is_finite()) {
+            return Err(format!(
+                "the feature of supporting state {} is not finite",
+                i / dc
+            ));
+        }
         let reward = CompiledReward::compile(
             &settings.reward,
             &body.state_names,
@@ -497,6 +508,13 @@ impl Policy {
                 };
                 z[k * n + j] = s / body.lengthscales[k];
             }
+        }
+        // Finite states can still overflow when divided by a tiny lengthscale.
+        if let Some(i) = z.iter().position(|v| !v.is_finite()) {
+            return Err(format!(
+                "supporting state {} overflows when divided by its lengthscales",
+                i % n
+            ));
         }
         let index = SupportIndex::new(&z, n, d, &period, settings.truncation);
         let mut z_sorted = vec![0.0; d * n];
