@@ -641,17 +641,22 @@ proptest::proptest! {
 /// panic at its first body-frame query.
 #[test]
 fn a_pose_outside_the_state_is_refused_at_decode() {
-    let bytes = std::fs::read(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/fixtures/policy-pose-out-of-range.bin"
-    ))
-    .unwrap();
-    match Policy::from_bytes(&bytes) {
-        Err(PolicyDecodeError::Invalid(reason)) => {
-            assert!(reason.starts_with("pose (x "), "{reason}")
-        }
+    let reason = invalid_reason(&fixture("policy-pose-out-of-range.bin"));
+    assert!(reason.starts_with("pose (x "), "{reason}");
+}
+
+/// The bytes of a file under `tests/fixtures/`.
+fn fixture(name: &str) -> Vec<u8> {
+    let path = format!("{}/tests/fixtures/{name}", env!("CARGO_MANIFEST_DIR"));
+    std::fs::read(&path).unwrap_or_else(|e| panic!("{path}: {e}"))
+}
+
+/// Why decoding refuses `bytes` as an invalid policy; any other outcome fails the test.
+fn invalid_reason(bytes: &[u8]) -> String {
+    match Policy::from_bytes(bytes) {
+        Err(PolicyDecodeError::Invalid(reason)) => reason,
         Err(other) => panic!("refused for another reason: {other}"),
-        Ok(_) => panic!("a pose outside the state decoded"),
+        Ok(_) => panic!("the policy decoded"),
     }
 }
 
@@ -661,12 +666,7 @@ fn a_pose_outside_the_state_is_refused_at_decode() {
 /// walk over ~10¹² cells without), and a decoded one answers at its first supporting state.
 #[test]
 fn a_scattered_support_too_wide_for_the_cell_grid_is_handled() {
-    let bytes = std::fs::read(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/fixtures/policy-wide-scattered-support.bin"
-    ))
-    .unwrap();
-    if let Ok(policy) = Policy::from_bytes(&bytes) {
+    if let Ok(policy) = Policy::from_bytes(&fixture("policy-wide-scattered-support.bin")) {
         let d = policy.support().len() / policy.len();
         let first = &policy.support()[..d];
         let answered = (0..=4).any(|dc| policy.action(first, &vec![0.0; dc]).is_ok());
@@ -681,42 +681,25 @@ fn a_scattered_support_too_wide_for_the_cell_grid_is_handled() {
 /// the state. (A finite span past f64 is built safely too: `plan::index`'s unit tests.)
 #[test]
 fn a_collocation_support_that_overflows_its_scaling_is_refused_at_decode() {
-    let bytes = std::fs::read(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/fixtures/policy-collocation-span-overflow.bin"
-    ))
-    .unwrap();
-    match Policy::from_bytes(&bytes) {
-        Err(PolicyDecodeError::Invalid(reason)) => assert_eq!(
-            reason,
-            "supporting state 0 overflows when divided by its lengthscales"
-        ),
-        Err(other) => panic!("refused for another reason: {other}"),
-        Ok(_) => panic!("a support that overflows its scaling decoded"),
-    }
+    assert_eq!(
+        invalid_reason(&fixture("policy-collocation-span-overflow.bin")),
+        "supporting state 0 overflows when divided by its lengthscales"
+    );
 }
 
 /// Decoding refuses a supporting state that is not finite, naming it.
 #[test]
 fn a_supporting_state_that_is_not_finite_is_refused_at_decode() {
-    let bytes = std::fs::read(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/fixtures/policy-collocation-span-overflow.bin"
-    ))
-    .unwrap();
-    let mut bytes = bytes;
+    let mut bytes = fixture("policy-collocation-span-overflow.bin");
     // The fixture's 5e303 (f64 bits 0x7F00…00, little-endian) becomes +∞ (0x7FF0…00).
     let at = bytes
         .windows(8)
         .position(|w| w == 0x7F00_0000_0000_0000u64.to_le_bytes())
         .expect("the fixture holds 5e303");
     bytes[at..at + 8].copy_from_slice(&f64::INFINITY.to_le_bytes());
-    match Policy::from_bytes(&bytes) {
-        Err(PolicyDecodeError::Invalid(reason)) => assert!(
-            reason.starts_with("supporting state ") && reason.ends_with(" is not finite"),
-            "{reason}"
-        ),
-        Err(other) => panic!("refused for another reason: {other}"),
-        Ok(_) => panic!("an infinite supporting state decoded"),
-    }
+    let reason = invalid_reason(&bytes);
+    assert!(
+        reason.starts_with("supporting state ") && reason.ends_with(" is not finite"),
+        "{reason}"
+    );
 }
