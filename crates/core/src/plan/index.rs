@@ -195,9 +195,9 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
 
-    /// Finite states whose span overflows f64 (the `policy_decode` fuzz find): the grid is
-    /// built without overflow, stays within 4n cells, and a query at a supporting state still
-    /// has that state among its candidates.
+    /// Finite states whose span overflows f64, the way the `policy_decode` fuzz find reached an
+    /// infinite extent: the grid is built without overflow, stays within 4n cells, and a query
+    /// at a supporting state still has that state among its candidates.
     #[test]
     fn a_span_beyond_f64_gives_a_small_grid_that_still_finds_its_points() {
         let (n, d) = (3, 2);
